@@ -1,0 +1,284 @@
+"""Validated reading and atomic writing of ocrirl artifacts (SPEC section 1).
+
+An artifact is an HDF5 file with root attributes `schema = "ocrirl"` and `schema_version`, and one
+group per stage that has run. In memory it is an `Artifact`: an ordered mapping from stage name to
+`Group` (its `GroupMeta` and a flat dict of numpy arrays keyed by their path inside the group,
+e.g. "expert/theta"). Reading validates everything a stage relies on before any computation:
+root attributes, each group's metadata and parameters, dataset dtype, shape and finiteness.
+Writing goes to a temporary file in the target folder that is renamed into place only when
+complete; `-` means standard input / standard output.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+from pydantic import ValidationError
+
+from schemas.models import DATASETS, NEEDS, PARAMS, DatasetSpec, GroupMeta
+from stages.errors import UserError
+
+SCHEMA = "ocrirl"
+SCHEMA_VERSION = 1
+STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
+COMPRESS_ABOVE = 4096  # elements; larger float arrays are stored with gzip + shuffle
+
+
+class ArtifactError(UserError):
+    """A file that is not an ocrirl artifact this stage can use."""
+
+
+@dataclass(frozen=True)
+class Group:
+    meta: GroupMeta
+    arrays: dict[str, np.ndarray]
+
+    @property
+    def params(self) -> dict:
+        return self.meta.params
+
+    @property
+    def info(self) -> dict:
+        return self.meta.info
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.arrays[key]
+
+
+@dataclass
+class Artifact:
+    groups: dict[str, Group] = field(default_factory=dict)
+    source: str = "<memory>"
+
+    def __getitem__(self, stage: str) -> Group:
+        return self.groups[stage]
+
+    def __contains__(self, stage: str) -> bool:
+        return stage in self.groups
+
+    def digest(self, stage: str) -> str:
+        return group_digest(self.groups[stage])
+
+    def upstream_digests(self, stage: str) -> dict[str, str]:
+        return {name: self.digest(name) for name in NEEDS[stage]}
+
+    def with_group(self, stage: str, group: Group) -> Artifact:
+        """A new artifact holding the upstream groups of `stage` and `group`; downstream groups
+        (stale once `stage` reruns) are dropped."""
+        keep = STAGES[: STAGES.index(stage)]
+        groups = {name: g for name, g in self.groups.items() if name in keep}
+        groups[stage] = group
+        return Artifact(groups=groups, source=self.source)
+
+
+def group_digest(group: Group) -> str:
+    """SHA-256 over the group's metadata JSON and every dataset's name, dtype, shape and bytes."""
+    h = hashlib.sha256()
+    h.update(group.meta.model_dump_json().encode())
+    for key in sorted(group.arrays):
+        arr = np.ascontiguousarray(group.arrays[key])
+        h.update(f"{key}|{arr.dtype.str}|{arr.shape}".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+# --- reading ---------------------------------------------------------------------------------------
+
+
+def read_artifact(source: str | Path, *, needs: tuple[str, ...] = (), stage: str = "") -> Artifact:
+    """Read and validate an artifact; `source` is a path or "-" for standard input.
+
+    `needs` lists the groups the calling stage requires; a missing one is an error that names the
+    stage to run first.
+    """
+    name = str(source)
+    if name == "-":
+        data = sys.stdin.buffer.read()
+        if not data:
+            raise ArtifactError("standard input is empty: pipe an artifact into --in -")
+        handle: io.BytesIO | str = io.BytesIO(data)
+        if not data.startswith(b"\x89HDF\r\n\x1a\n"):
+            raise ArtifactError("standard input is not an HDF5 file: pipe an ocrirl artifact")
+    else:
+        path = Path(name)
+        if not path.exists():
+            raise ArtifactError(f"input file '{name}' does not exist")
+        if path.is_dir():
+            raise ArtifactError(f"input '{name}' is a folder, not an artifact file")
+        if not h5py.is_hdf5(path):
+            raise ArtifactError(
+                f"'{name}' is not an HDF5 file: ocrirl artifacts are written by `ocrirl demos` "
+                "and the stages after it"
+            )
+        handle = str(path)
+    try:
+        with h5py.File(handle, "r") as f:
+            artifact = _read_open_file(f, name)
+    except ArtifactError:
+        raise
+    except (OSError, KeyError, ValueError) as exc:
+        raise ArtifactError(
+            f"'{name}' could not be read as HDF5 (truncated or corrupt?): {_first_line(exc)}"
+        ) from exc
+    for group in needs:
+        if group not in artifact:
+            have = ", ".join(f"/{g}" for g in artifact.groups) or "no stage groups"
+            raise ArtifactError(
+                f"'{name}' holds {have}; {stage or 'this stage'} needs /{group}: "
+                f"run `ocrirl {group}` on it first"
+            )
+    return artifact
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _read_open_file(f: h5py.File, name: str) -> Artifact:
+    schema = f.attrs.get("schema")
+    if isinstance(schema, bytes):
+        schema = schema.decode()
+    if schema != SCHEMA:
+        raise ArtifactError(f"'{name}' is HDF5 but not an ocrirl artifact (root attribute schema)")
+    version = f.attrs.get("schema_version")
+    if version is None or int(version) != SCHEMA_VERSION:
+        raise ArtifactError(
+            f"'{name}' has schema_version {version}, this ocrirl reads {SCHEMA_VERSION}: "
+            "regenerate it with this version's `ocrirl demos`"
+        )
+    unknown = [key for key in f.keys() if key not in STAGES]
+    if unknown:
+        raise ArtifactError(f"'{name}' holds unknown groups {unknown}; expected some of {STAGES}")
+    groups: dict[str, Group] = {}
+    for stage in STAGES:
+        if stage not in f:
+            continue
+        groups[stage] = _read_group(f[stage], stage, name)
+    return Artifact(groups=groups, source=name)
+
+
+def _read_group(g: h5py.Group, stage: str, name: str) -> Group:
+    where = f"'{name}' /{stage}"
+    raw = g.attrs.get("meta")
+    if raw is None:
+        raise ArtifactError(f"{where} has no meta attribute")
+    try:
+        meta = GroupMeta.model_validate_json(raw)
+        PARAMS[stage].model_validate(meta.params)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"])
+        raise ArtifactError(f"{where} metadata is invalid at '{loc}': {first['msg']}") from exc
+    if meta.stage != stage:
+        raise ArtifactError(f"{where} says it was written by stage '{meta.stage}'")
+    arrays: dict[str, np.ndarray] = {}
+    g.visititems(lambda key, obj: arrays.__setitem__(key, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+    group = Group(meta=meta, arrays=arrays)
+    validate_datasets(group, stage, where)
+    return group
+
+
+def validate_datasets(group: Group, stage: str, where: str) -> None:
+    """Check every dataset of `DATASETS[stage]`: present, dtype kind, consistent shape, finite."""
+    bound: dict[str, int] = {}
+    for key, spec in DATASETS[stage].items():
+        if key not in group.arrays:
+            raise ArtifactError(f"{where} lacks dataset '{key}'")
+        _check_dataset(np.asarray(group.arrays[key]), spec, bound, f"{where}/{key}")
+
+
+def _check_dataset(arr: np.ndarray, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:
+    if arr.dtype.kind not in spec.kinds:
+        raise ArtifactError(f"{where} has dtype {arr.dtype}, expected kind '{spec.kinds}'")
+    if arr.ndim != len(spec.shape):
+        raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected {len(spec.shape)}")
+    for axis, (size, want) in enumerate(zip(arr.shape, spec.shape, strict=True)):
+        if want is None:
+            continue
+        if isinstance(want, int):
+            if size != want:
+                raise ArtifactError(f"{where} axis {axis} has size {size}, expected {want}")
+            continue
+        if bound.setdefault(want, size) != size:
+            raise ArtifactError(
+                f"{where} axis {axis} has size {size}, but '{want}' is {bound[want]} elsewhere"
+            )
+    if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise ArtifactError(f"{where} holds NaN or Inf; the file is corrupt or was edited")
+
+
+# --- writing ---------------------------------------------------------------------------------------
+
+
+def check_output(target: str | Path, *, force: bool) -> None:
+    """Refuse, before any work, an output that exists without `--force` or cannot be written."""
+    name = str(target)
+    if name == "-":
+        if sys.stdout.isatty():
+            raise ArtifactError(
+                "refusing to write binary HDF5 to a terminal: redirect --out - or name a file"
+            )
+        return
+    path = Path(name)
+    if path.is_dir():
+        raise ArtifactError(f"output '{name}' is a folder; name a file")
+    if path.exists() and not force:
+        raise ArtifactError(f"output '{name}' exists; pass --force to overwrite it")
+    if not path.parent.exists():
+        raise ArtifactError(f"output folder '{path.parent}' does not exist")
+
+
+def write_artifact(artifact: Artifact, target: str | Path, *, force: bool = False) -> None:
+    """Write atomically: a temporary file in the target folder, renamed when complete."""
+    check_output(target, force=force)
+    name = str(target)
+    if name == "-":
+        buffer = io.BytesIO()
+        with h5py.File(buffer, "w") as f:
+            _write_open_file(f, artifact)
+        sys.stdout.buffer.write(buffer.getvalue())
+        sys.stdout.buffer.flush()
+        return
+    path = Path(name)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            _write_open_file(f, artifact)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
+    f.attrs["schema"] = SCHEMA
+    f.attrs["schema_version"] = SCHEMA_VERSION
+    for stage in STAGES:
+        if stage not in artifact.groups:
+            continue
+        group = artifact.groups[stage]
+        g = f.create_group(stage)
+        g.attrs["meta"] = group.meta.model_dump_json()
+        g.attrs["stage"] = stage
+        g.attrs["program_version"] = group.meta.program_version
+        for key in sorted(group.arrays):
+            arr = np.asarray(group.arrays[key])
+            kwargs = {}
+            if arr.dtype.kind == "f" and arr.size > COMPRESS_ABOVE:
+                kwargs = {"compression": "gzip", "shuffle": True}
+            g.create_dataset(key, data=arr, **kwargs)
+
+
+def meta_json(meta: GroupMeta) -> str:
+    return json.dumps(json.loads(meta.model_dump_json()), indent=2)

@@ -1,0 +1,196 @@
+"""Pydantic models of the artifact groups and the dataset contract of each stage (SPEC section 1).
+
+Every stage group carries one JSON attribute `meta`, a `GroupMeta`: the stage name, the program
+version, the parameters it ran with (validated again by the stage's own parameter model), the
+SHA-256 digests of the upstream groups it used, the seed, the wall time, and `info`: diagnostics
+and descriptions that are not arrays (ranks, tolerances, the domain and policy specifications).
+
+`DATASETS[stage]` lists the datasets a group must hold: dtype kind, symbolic shape and whether the
+values must be finite. Symbolic dimensions bind once per group, so `("n", "p")` and `("n",)` must
+agree on `n`; an integer is a fixed size; `None` is free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class GroupMeta(Frozen):
+    """Attributes of one stage group."""
+
+    stage: str
+    program_version: str
+    params: dict[str, Any]
+    upstream: dict[str, str] = Field(default_factory=dict)
+    seed: int | None = None
+    wall_time: float = 0.0
+    info: dict[str, Any] = Field(default_factory=dict)
+
+
+# --- parameters of each stage -------------------------------------------------------------------
+
+
+class DemosParams(Frozen):
+    domain: Literal["four-rooms"]
+    episodes: int = Field(gt=0)
+    max_steps: int = Field(gt=0)
+    learn_options: bool
+    oc_episodes: int = Field(gt=0)
+
+
+class Phase1Params(Frozen):
+    rank_tol: float = Field(gt=0, lt=1)
+    fit_expert: bool
+    policy_features: Literal["tabular", "rooms", "rooms-xy"]
+    l2: float = Field(ge=0)
+
+
+class Phase2Params(Frozen):
+    shaping: Literal["paper", "exact"]
+    range_tol: float = Field(gt=0, lt=1)
+
+
+class SelectParams(Frozen):
+    baseline: Literal["none", "mean", "weighted"]
+    definiteness: Literal["strict", "dominant"]
+    hessian: Literal["theta", "vartheta", "both"]
+    definiteness_tol: float = Field(ge=0, lt=1)
+    lambda_theta: float | None = None
+    lambda_vartheta: float | None = None
+
+
+class ExtendParams(Frozen):
+    method: Literal["zero", "knn"]
+    k: int = Field(gt=0)
+    sigma_s: float = Field(gt=0)
+    sigma_a: float = Field(gt=0)
+
+
+class EvaluateParams(Frozen):
+    runs: int = Field(gt=0)
+    episodes: int = Field(gt=0)
+    alpha: float = Field(gt=0, le=1)
+    temperature: float = Field(gt=0)
+    gamma: float = Field(gt=0, le=1)
+    max_steps: int = Field(gt=0)
+
+
+PARAMS: dict[str, type[Frozen]] = {
+    "demos": DemosParams,
+    "phase1": Phase1Params,
+    "phase2": Phase2Params,
+    "select": SelectParams,
+    "extend": ExtendParams,
+    "evaluate": EvaluateParams,
+}
+
+
+# --- datasets of each stage ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    kinds: str  # numpy dtype kinds accepted: "f" float, "i" signed int, "b" bool
+    shape: tuple[int | str | None, ...]
+    finite: bool = True
+
+
+F, INT, B = "f", "i", "b"
+CSR = {  # a scipy.sparse CSR matrix stored as its three arrays, square over the points
+    "data": DatasetSpec(F, ("nnz",)),
+    "indices": DatasetSpec(INT, ("nnz",)),
+    "indptr": DatasetSpec(INT, (None,)),
+}
+
+
+def _csr(prefix: str) -> dict[str, DatasetSpec]:
+    return {f"{prefix}/{key}": spec for key, spec in CSR.items()}
+
+
+DATASETS: dict[str, dict[str, DatasetSpec]] = {
+    "demos": {
+        "offsets": DatasetSpec(INT, ("N1",)),
+        "option": DatasetSpec(INT, ("T",)),
+        "state": DatasetSpec(INT, ("T",)),
+        "action": DatasetSpec(INT, ("T",)),
+        "termination": DatasetSpec(B, ("T",)),
+        "reward": DatasetSpec(F, ("T",)),
+        "final_state": DatasetSpec(INT, ("N",)),
+        "absorbed": DatasetSpec(B, ("N",)),
+        "expert/theta": DatasetSpec(F, ("K", "S", "A")),
+        "expert/vartheta": DatasetSpec(F, ("K", "S")),
+        "expert/q_omega": DatasetSpec(F, ("S", "K")),
+    },
+    "phase1": {
+        "points/option": DatasetSpec(INT, ("n",)),
+        "points/state": DatasetSpec(INT, ("n",)),
+        "points/action": DatasetSpec(INT, ("n",)),
+        "points/mu": DatasetSpec(F, ("n",)),
+        "points/beta": DatasetSpec(F, ("n",)),
+        "sample_point": DatasetSpec(INT, ("T",)),
+        "arrivals/option": DatasetSpec(INT, ("r",)),
+        "arrivals/state": DatasetSpec(INT, ("r",)),
+        "arrivals/mu1": DatasetSpec(F, ("r",)),
+        "arrivals/estimated": DatasetSpec(B, ("r",)),
+        "theta": DatasetSpec(F, ("k",)),
+        "vartheta": DatasetSpec(F, ("k2",)),
+        "pi_omega_table": DatasetSpec(F, ("S", "K")),
+        "policy_features": DatasetSpec(F, ("S", "f")),
+        "phi": DatasetSpec(F, ("n", "p")),
+        "singular_values": DatasetSpec(F, (None,)),
+        "singular_values_x1": DatasetSpec(F, (None,)),
+        "singular_values_x2": DatasetSpec(F, (None,)),
+        **_csr("pi"),
+        **{f"pi_omega/{key}": spec for key, spec in CSR.items() if key != "data"},
+        "pi_omega/data": DatasetSpec(F, ("nnz2",)),
+    },
+    "phase2": {
+        "psi": DatasetSpec(F, ("n", "p2")),
+        "singular_values": DatasetSpec(F, (None,)),
+    },
+    "select": {
+        "reward": DatasetSpec(F, ("n",)),
+        "kept": DatasetSpec(B, ("p2",)),
+        "sign": DatasetSpec(F, ("p2",)),
+        "weight": DatasetSpec(F, ("p2",)),
+        "trace_theta": DatasetSpec(F, ("p2",)),
+        "trace_vartheta": DatasetSpec(F, ("p2",)),
+        "eig_min_theta": DatasetSpec(F, ("p2",)),
+        "eig_max_theta": DatasetSpec(F, ("p2",)),
+        "eig_min_vartheta": DatasetSpec(F, ("p2",)),
+        "eig_max_vartheta": DatasetSpec(F, ("p2",)),
+        "class_theta": DatasetSpec(INT, ("p2",)),
+        "class_vartheta": DatasetSpec(INT, ("p2",)),
+        "baseline_theta": DatasetSpec(F, ("p2",)),
+        "baseline_vartheta": DatasetSpec(F, ("p2",)),
+    },
+    "extend": {
+        "reward_option": DatasetSpec(F, ("K", "S", "A")),
+        "reward": DatasetSpec(F, ("S", "A")),
+        "visited": DatasetSpec(B, ("K", "S", "A")),
+    },
+    "evaluate": {
+        "returns": DatasetSpec(F, ("m", "R", "E")),
+        "steps": DatasetSpec(INT, ("m", "R", "E")),
+        "mean": DatasetSpec(F, ("m", "E")),
+        "std": DatasetSpec(F, ("m", "E")),
+        "training_rewards": DatasetSpec(F, ("m", "S", "A")),
+    },
+}
+
+# Which groups each stage reads (its input must hold them) — the pipeline order of SPEC section 1.
+NEEDS: dict[str, tuple[str, ...]] = {
+    "demos": (),
+    "phase1": ("demos",),
+    "phase2": ("demos", "phase1"),
+    "select": ("demos", "phase1", "phase2"),
+    "extend": ("demos", "phase1", "phase2", "select"),
+    "evaluate": ("demos", "phase1", "phase2", "select", "extend"),
+}

@@ -1,0 +1,92 @@
+"""Phase 1: Q-features compatible with the expert (paper section 3, Algorithm 1 steps 1-7).
+
+Shapes: n points, k intra-option parameters (theta), k' termination parameters (vartheta),
+r arrival rows.
+- `G` (n, k): row i is grad_theta log pi_{w_i}(a_i | s_i); `mu` (n,).
+- `X1 = G^T diag(mu)` (k, n): the intra-option policy gradient condition (eq. "policy gradient").
+- `dbeta` (r, k'): row r is grad_vartheta beta_{w_r}(s'_r); `mu1` (r,); `B` (r, n): row r is
+  `Qhat(s'_r, w_r) - Vhat(s'_r)` as a functional of q.
+- `X2 = dbeta^T diag(mu1) B` (k', n): the termination gradient condition (eq. "termination
+  gradient").
+- `phi` (n, p): orthonormal basis of null([X1 / ||X1||_2 ; X2 / ||X2||_2]), p = n - rank.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+
+def policy_gradient_condition(G: sp.spmatrix, mu: np.ndarray) -> sp.csr_matrix:
+    """X1 = G^T diag(mu), (k, n)."""
+    return sp.csr_matrix(sp.csr_matrix(G).T @ sp.diags(mu))
+
+
+def termination_gradient_condition(dbeta: sp.spmatrix, mu1: np.ndarray, B: sp.spmatrix) -> sp.csr_matrix:
+    """X2 = dbeta^T diag(mu1) B, (k', n)."""
+    return sp.csr_matrix(sp.csr_matrix(dbeta).T @ sp.diags(mu1) @ sp.csr_matrix(B))
+
+
+def nonzero_rows_dense(X: sp.spmatrix) -> np.ndarray:
+    """The rows of X that hold a non-zero, as a dense array (zero rows change no null space)."""
+    X = sp.csr_matrix(X)
+    X.eliminate_zeros()
+    rows = np.flatnonzero(np.diff(X.indptr) > 0)
+    return X[rows].toarray()
+
+
+def singular_values(X: np.ndarray) -> np.ndarray:
+    if X.size == 0:
+        return np.zeros(0)
+    return scipy.linalg.svd(X, compute_uv=False)
+
+
+def numerical_rank(sv: np.ndarray, rank_tol: float) -> int:
+    """Number of singular values above rank_tol times the largest."""
+    if len(sv) == 0 or sv[0] == 0:
+        return 0
+    return int(np.sum(sv > rank_tol * sv[0]))
+
+
+@dataclass(frozen=True)
+class NullSpace:
+    phi: np.ndarray  # (n, p)
+    singular_values: np.ndarray  # of the stacked, scaled constraint matrix
+    singular_values_x1: np.ndarray
+    singular_values_x2: np.ndarray
+    rank: int
+    nullity_x1: int
+    nullity_x2: int
+    pinned: int  # points every compatible Q-feature is zero at
+
+
+def compatible_q_features(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> NullSpace:
+    """Orthonormal basis of null([X1/||X1||_2 ; X2/||X2||_2]) by SVD (Algorithm 1, step 7).
+
+    Each block is scaled by its largest singular value so that one relative tolerance serves both.
+    """
+    n = X1.shape[1]
+    d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
+    sv1, sv2 = singular_values(d1), singular_values(d2)
+    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
+    M = np.vstack(blocks) if blocks else np.zeros((0, n))
+    if M.shape[0] == 0:
+        sv, Vt = np.zeros(0), np.eye(n)
+    else:
+        _, sv, Vt = scipy.linalg.svd(M, full_matrices=True)
+    rank = numerical_rank(sv, rank_tol)
+    phi = Vt[rank:].T.copy()
+    pinned = int(np.sum(np.linalg.norm(phi, axis=1) < 1e-8)) if phi.shape[1] else n
+    return NullSpace(
+        phi=phi,
+        singular_values=sv,
+        singular_values_x1=sv1,
+        singular_values_x2=sv2,
+        rank=rank,
+        nullity_x1=n - numerical_rank(sv1, rank_tol),
+        nullity_x2=n - numerical_rank(sv2, rank_tol),
+        pinned=pinned,
+    )

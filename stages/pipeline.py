@@ -1,0 +1,403 @@
+"""One function per stage: plain arrays and dataclasses in, arrays and diagnostics out.
+
+These glue the pure kernels of `phase1`, `phase2`, `select`, `extend` and `sarsa` into the
+four-rooms pipeline. Each returns `(arrays, info)`: the datasets of the stage's artifact group
+(flat keys, "points/mu") and a JSON-able dict of diagnostics. The command line turns artifacts into
+these inputs and the outputs back into artifact groups; nothing here reads or writes files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from stages import phase1 as p1
+from stages import phase2 as p2
+from stages import select as sel
+from stages.expert import OptionModel, fit_expert, tabular_expert, termination_events
+from stages.extend import extend_tabular, merge_options
+from stages.four_rooms import FourRooms
+from stages.option_critic import LearnedOptions
+from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
+from stages.policies import LinearBoltzmann, LinearSigmoid
+from stages.rollouts import Demonstrations, call_and_return
+from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
+
+Arrays = dict[str, np.ndarray]
+Progress = Callable[[float], None]
+
+EXPERT_TEMPERATURE = 0.01  # option-critic's intra-option temperature (SPEC section 7)
+EXPERT_TEMPERATURE_OMEGA = 0.01  # and of its Boltzmann policy over options
+
+
+def _noop(_: float) -> None:
+    return None
+
+
+def csr_arrays(prefix: str, M: sp.spmatrix) -> Arrays:
+    M = sp.csr_matrix(M)
+    return {
+        f"{prefix}/data": M.data.astype(float),
+        f"{prefix}/indices": M.indices.astype(np.int64),
+        f"{prefix}/indptr": M.indptr.astype(np.int64),
+    }
+
+
+def csr_from(arrays: Arrays, prefix: str, n: int) -> sp.csr_matrix:
+    return sp.csr_matrix(
+        (arrays[f"{prefix}/data"], arrays[f"{prefix}/indices"], arrays[f"{prefix}/indptr"]), shape=(n, n)
+    )
+
+
+def demos_from(arrays: Arrays) -> Demonstrations:
+    return Demonstrations(**{name: arrays[name] for name in Demonstrations.__dataclass_fields__})
+
+
+# --- demos -------------------------------------------------------------------------------------------
+
+
+def demos_four_rooms(
+    env: FourRooms, options: LearnedOptions, *, episodes: int, max_steps: int, rng: np.random.Generator
+) -> tuple[Arrays, dict]:
+    """Call-and-return demonstrations of the option-critic expert."""
+    expert = tabular_expert(
+        options.theta,
+        options.vartheta,
+        options.q_omega,
+        temperature=EXPERT_TEMPERATURE,
+        temperature_omega=EXPERT_TEMPERATURE_OMEGA,
+    )
+    demos = call_and_return(
+        env,
+        pi=expert.pi,
+        beta=expert.beta,
+        pi_omega=expert.pi_omega,
+        n_episodes=episodes,
+        max_steps=max_steps,
+        rng=rng,
+    )
+    arrays = demos.as_arrays()
+    arrays |= {
+        "expert/theta": options.theta,
+        "expert/vartheta": options.vartheta,
+        "expert/q_omega": options.q_omega,
+    }
+    info = {
+        "domain": {
+            "name": "four-rooms",
+            "goal": list(env.goal),
+            "slip": env.slip,
+            "gamma": env.gamma,
+            "n_states": env.n_states,
+            "n_actions": env.n_actions,
+        },
+        "expert": {
+            "policy": "tabular-boltzmann",
+            "temperature": EXPERT_TEMPERATURE,
+            "termination": "tabular-sigmoid",
+            "policy_over_options": "boltzmann-over-q-omega",
+            "temperature_omega": EXPERT_TEMPERATURE_OMEGA,
+            "n_options": int(options.theta.shape[0]),
+        },
+        "terminations_recorded": True,
+        "n_trajectories": demos.n_trajectories,
+        "n_steps": int(len(demos.state)),
+        "mean_length": float(demos.lengths.mean()),
+        "absorbed": int(demos.absorbed.sum()),
+    }
+    return arrays, info
+
+
+def expert_from_demos(arrays: Arrays, info: dict) -> OptionModel:
+    e = info["expert"]
+    return tabular_expert(
+        arrays["expert/theta"],
+        arrays["expert/vartheta"],
+        arrays["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+
+
+def env_from_demos(info: dict) -> FourRooms:
+    d = info["domain"]
+    return FourRooms(goal=tuple(d["goal"]), slip=d["slip"], gamma=d["gamma"])
+
+
+# --- phase 1 ------------------------------------------------------------------------------------------
+
+
+def phase1_tabular(
+    demos: Demonstrations,
+    expert: OptionModel,
+    *,
+    gamma: float,
+    rank_tol: float,
+    policy_features: np.ndarray | None = None,
+    l2: float = 1e-3,
+) -> tuple[Arrays, dict]:
+    """Points, aggregation and the Q-feature basis Phi (Algorithm 1, steps 1-7).
+
+    With `policy_features` (S, f), the expert's parameters are first fitted to the demonstrations
+    (`--fit-expert`); otherwise the expert's own parameters are used.
+    """
+    S = expert.policy.features.shape[0]
+    K, A = expert.policy.n_options, expert.policy.n_actions
+    fitted = policy_features is not None
+    if fitted:
+        expert = fit_expert(
+            demos,
+            policy_features,
+            n_options=K,
+            n_actions=A,
+            temperature_omega=expert.over_options.temperature,
+            l2=l2,
+        )
+    model, term = expert.policy, expert.termination
+    pts = tabular_points(demos, n_states=S, n_actions=A, gamma=gamma)
+    pi_at = np.exp(model.log_prob(expert.theta, pts.option, pts.state, pts.action))
+    pi_omega = expert.pi_omega
+    agg = tabular_aggregation(pts, pi_at_points=pi_at, pi_omega_table=pi_omega)
+    X1 = p1.policy_gradient_condition(
+        model.grad_log_prob(expert.theta, pts.option, pts.state, pts.action).to_csr(), pts.mu
+    )
+    arr = tabular_arrivals(demos, n_states=S, gamma=gamma)
+    B, estimated = agg.advantage_rows(arr.option, arr.state)
+    dbeta = term.grad_beta(expert.vartheta, arr.option[estimated], arr.state[estimated]).to_csr()
+    X2 = p1.termination_gradient_condition(dbeta, arr.mu1[estimated], B)
+    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    beta_at = term.beta(expert.vartheta, pts.option, pts.state)
+    arrays: Arrays = {
+        "points/option": pts.option,
+        "points/state": pts.state,
+        "points/action": pts.action,
+        "points/mu": pts.mu,
+        "points/beta": beta_at,
+        "sample_point": pts.sample_point,
+        "arrivals/option": arr.option,
+        "arrivals/state": arr.state,
+        "arrivals/mu1": arr.mu1,
+        "arrivals/estimated": estimated,
+        "theta": expert.theta,
+        "vartheta": expert.vartheta,
+        "pi_omega_table": pi_omega,
+        "policy_features": np.asarray(model.features, float),
+        "phi": ns.phi,
+        "singular_values": ns.singular_values,
+        "singular_values_x1": ns.singular_values_x1,
+        "singular_values_x2": ns.singular_values_x2,
+        **csr_arrays("pi", agg.pi),
+        **csr_arrays("pi_omega", agg.pi_omega),
+    }
+    info = {
+        "expert_source": "fitted" if fitted else "demos/expert",
+        "policy": {
+            "kind": "linear-boltzmann",
+            "temperature": model.temperature,
+            "n_options": K,
+            "n_actions": A,
+            "n_features": model.n_features,
+        },
+        "termination": {"kind": "linear-sigmoid", "n_features": term.n_features},
+        "n_points": pts.n,
+        "n_theta": model.n_params,
+        "n_vartheta": term.n_params,
+        "n_arrivals": int(len(arr.mu1)),
+        "arrivals_without_estimate": int((~estimated).sum()),
+        "rank": ns.rank,
+        "p": int(ns.phi.shape[1]),
+        "nullity_x1": ns.nullity_x1,
+        "nullity_x2": ns.nullity_x2,
+        "pinned": ns.pinned,
+        "rank_tol": rank_tol,
+        "path": "dense",
+    }
+    return arrays, info
+
+
+def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann, LinearSigmoid]:
+    pol = info["policy"]
+    features = arrays["policy_features"]
+    return (
+        LinearBoltzmann(features, pol["n_options"], pol["n_actions"], pol["temperature"]),
+        LinearSigmoid(features, pol["n_options"]),
+    )
+
+
+# --- phase 2 ------------------------------------------------------------------------------------------
+
+
+def phase2_features(phase1: Arrays, *, shaping: str, range_tol: float) -> tuple[Arrays, dict]:
+    """Reward features Psi by option reward shaping (Algorithm 1, steps 8-9)."""
+    n = len(phase1["points/mu"])
+    raw = p2.shaped_reward_features(
+        phase1["phi"],
+        pi=csr_from(phase1, "pi", n),
+        pi_omega=csr_from(phase1, "pi_omega", n),
+        beta=phase1["points/beta"],
+        shaping=shaping,
+    )
+    rf = p2.orthonormal_range(raw, range_tol=range_tol)
+    info = {
+        "shaping": shaping,
+        "p": int(raw.shape[1]),
+        "p2": int(rf.psi.shape[1]),
+        "dropped": rf.dropped,
+        "range_tol": range_tol,
+    }
+    return {"psi": rf.psi, "singular_values": rf.singular_values}, info
+
+
+# --- select -------------------------------------------------------------------------------------------
+
+
+def select_tabular(
+    demos: Demonstrations,
+    phase1: Arrays,
+    phase1_info: dict,
+    psi: np.ndarray,
+    *,
+    gamma: float,
+    baseline: str,
+    rule: str,
+    tol: float,
+    hessian: str,
+    lambda_theta: float | None,
+    lambda_vartheta: float | None,
+    progress: Progress = _noop,
+) -> tuple[Arrays, dict]:
+    """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12)."""
+    policy, term = models_from_phase1(phase1, phase1_info)
+    theta, vartheta = phase1["theta"], phase1["vartheta"]
+    N, n = demos.n_trajectories, psi.shape[0]
+    traj, time, sp_ = demos.trajectory, demos.time, phase1["sample_point"]
+    returns = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma) @ psi
+    returns_hat = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1) @ psi
+    w, s, a = demos.option, demos.state, demos.action
+    th = sel.trajectory_hessians(
+        policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
+    )
+    ev_traj, _, w_prev, s_ev, b_ev = termination_events(demos)
+    tv = sel.trajectory_hessians(
+        term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
+        term.hess_log_prob(vartheta, w_prev, s_ev, b_ev),
+        ev_traj,
+        N,
+    )
+    progress(0.1)
+    hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
+    progress(0.55)
+    hs_v = sel.hessian_summary(tv, returns_hat, baseline_kind=baseline)
+    progress(0.95)
+    choice = sel.select_reward(
+        psi,
+        hs_t,
+        hs_v,
+        rule=rule,
+        tol=tol,
+        hessian=hessian,
+        lambda_theta=lambda_theta,
+        lambda_vartheta=lambda_vartheta,
+    )
+    arrays = {
+        "reward": choice.reward,
+        "kept": choice.kept,
+        "sign": choice.sign,
+        "weight": choice.weight,
+        "trace_theta": hs_t.trace,
+        "trace_vartheta": hs_v.trace,
+        "eig_min_theta": hs_t.eig_min,
+        "eig_max_theta": hs_t.eig_max,
+        "eig_min_vartheta": hs_v.eig_min,
+        "eig_max_vartheta": hs_v.eig_max,
+        "class_theta": choice.class_theta,
+        "class_vartheta": choice.class_vartheta,
+        "baseline_theta": hs_t.baseline,
+        "baseline_vartheta": hs_v.baseline,
+    }
+    counts = {
+        f"{which}_{name}": int(np.sum(cls == code))
+        for which, cls in (("theta", choice.class_theta), ("vartheta", choice.class_vartheta))
+        for code, name in sel.CLASS_NAMES.items()
+    }
+    info = {
+        "kept": int(choice.kept.sum()),
+        "flipped": int(np.sum(choice.sign < 0)),
+        "p2": int(psi.shape[1]),
+        "active_theta": th.n_params,
+        "active_vartheta": tv.n_params,
+        "classes": counts,
+        "reward_min": float(choice.reward.min()),
+        "reward_max": float(choice.reward.max()),
+    }
+    return arrays, info
+
+
+# --- extend -------------------------------------------------------------------------------------------
+
+
+def extend_four_rooms(
+    env: FourRooms,
+    phase1: Arrays,
+    reward: np.ndarray,
+    *,
+    n_options: int,
+    method: str,
+    k: int,
+    sigma_s: float,
+    sigma_a: float,
+) -> tuple[Arrays, dict]:
+    """Option-wise reward tables over every (w, s, a) and the merged reward R(s, a)."""
+    table, visited = extend_tabular(
+        option=phase1["points/option"],
+        state=phase1["points/state"],
+        action=phase1["points/action"],
+        reward=reward,
+        cells=env.cells,
+        n_options=n_options,
+        n_actions=env.n_actions,
+        method=method,
+        k=k,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+    )
+    merged = merge_options(table, phase1["pi_omega_table"])
+    info = {"visited": int(visited.sum()), "filled": int((~visited).sum()), "method": method}
+    return {"reward_option": table, "reward": merged, "visited": visited}, info
+
+
+# --- evaluate -----------------------------------------------------------------------------------------
+
+
+def evaluate_four_rooms(
+    env: FourRooms, recovered: np.ndarray, config: SarsaConfig, *, seed: int, progress: Progress = _noop
+) -> tuple[Arrays, dict]:
+    """SARSA learning curves under the default and the rescaled recovered reward."""
+    rescaled, lo, hi = rescale_to_default(recovered)
+    labels = ["default", "ocr-irl"]
+    tables = [env.default_reward_table(), rescaled]
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(labels))]
+    returns, steps = [], []
+    for i, (table, rng) in enumerate(zip([None, rescaled], rngs, strict=True)):
+        r, st = sarsa_learning_curves(env, table, config, rng)
+        returns.append(r)
+        steps.append(st)
+        progress((i + 1) / len(labels))
+    ret = np.stack(returns)
+    arrays = {
+        "returns": ret,
+        "steps": np.stack(steps),
+        "mean": ret.mean(axis=1),
+        "std": ret.std(axis=1),
+        "training_rewards": np.stack(tables),
+    }
+    tail = max(1, config.episodes // 10)
+    info = {
+        "labels": labels,
+        "rescale": {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0},
+        "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
+        "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
+    }
+    return arrays, info

@@ -1,0 +1,140 @@
+"""Points, occupancy weights and the aggregation operators Pi and PiOmega (SPEC section 2).
+
+Tabular domains: the points are the distinct visited triples (w, s, a); `sample_point` (T,) maps
+every demonstration step to its point and `mu` (n,) is `(1/N) sum gamma^t` over the steps mapped to
+a point (Algorithm 1, step 1).
+
+Aggregation of a Q-feature vector q (n,):
+- `Qhat(s, w) = sum_{j in N_w(s)} pi_w(a_j|s) q_j / sum_{j in N_w(s)} pi_w(a_j|s)`, the policy
+  renormalised over the visited actions of (w, s) (`group_op`, one row per visited (w, s));
+- `Vhat(s) = sum_{w'} pi_Omega(w'|s) Qhat(s, w')` over the options visited at s, pi_Omega
+  renormalised over them (`state_op`, one row per visited state);
+- `Pi` (n x n): row i is `Qhat(s_i, w_i)`; `PiOmega` (n x n): row i is `Vhat(s_i)`.
+All are scipy.sparse CSR matrices; nothing here is dense in n x n.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from stages.rollouts import Demonstrations
+
+
+@dataclass(frozen=True)
+class Points:
+    option: np.ndarray  # (n,)
+    state: np.ndarray  # (n,)
+    action: np.ndarray  # (n,)
+    mu: np.ndarray  # (n,)
+    sample_point: np.ndarray  # (T,)
+
+    @property
+    def n(self) -> int:
+        return len(self.mu)
+
+
+def tabular_points(demos: Demonstrations, *, n_states: int, n_actions: int, gamma: float) -> Points:
+    """Distinct visited (w, s, a) with weights mu_i = (1/N) sum_{(tau,t) -> i} gamma^t."""
+    key = (demos.option * n_states + demos.state) * n_actions + demos.action
+    uniq, inverse = np.unique(key, return_inverse=True)
+    mu = np.bincount(inverse, weights=gamma ** demos.time.astype(float), minlength=len(uniq))
+    mu /= demos.n_trajectories
+    return Points(
+        option=uniq // (n_states * n_actions),
+        state=(uniq // n_actions) % n_states,
+        action=uniq % n_actions,
+        mu=mu,
+        sample_point=inverse.astype(np.int64),
+    )
+
+
+@dataclass(frozen=True)
+class Aggregation:
+    group_keys: np.ndarray  # (G,) key w * S + s of each visited (w, s)
+    group_of_point: np.ndarray  # (n,)
+    group_op: sp.csr_matrix  # (G, n): row g gives Qhat(s, w)
+    state_ids: np.ndarray  # (Sv,) visited states, sorted
+    state_of_point: np.ndarray  # (n,) row of state_op for each point
+    state_op: sp.csr_matrix  # (Sv, n): row gives Vhat(s)
+    pi: sp.csr_matrix  # (n, n)
+    pi_omega: sp.csr_matrix  # (n, n)
+    n_states: int
+
+    def advantage_rows(self, option: np.ndarray, state: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """Rows `Qhat(s, w) - Vhat(s)` as linear functionals of q, for (w, s) pairs (r,).
+
+        Returns the (r', n) matrix for the pairs whose (w, s) was visited and the (r,) mask of
+        those pairs; a pair never visited has no estimate of Q_Omega(s, w).
+        """
+        key = option * self.n_states + state
+        pos = np.searchsorted(self.group_keys, key)
+        pos = np.minimum(pos, len(self.group_keys) - 1)
+        ok = self.group_keys[pos] == key
+        srow = np.searchsorted(self.state_ids, state)
+        srow = np.minimum(srow, len(self.state_ids) - 1)
+        ok &= self.state_ids[srow] == state
+        B = self.group_op[pos[ok]] - self.state_op[srow[ok]]
+        return sp.csr_matrix(B), ok
+
+
+def row_normalise(M: sp.csr_matrix) -> sp.csr_matrix:
+    """Divide each row by its sum (along the row, SPEC section 10)."""
+    sums = np.asarray(M.sum(axis=1)).ravel()
+    return sp.csr_matrix(sp.diags(1.0 / sums) @ M)
+
+
+def tabular_aggregation(
+    points: Points, *, pi_at_points: np.ndarray, pi_omega_table: np.ndarray
+) -> Aggregation:
+    """Build Pi and PiOmega over the points.
+
+    pi_at_points (n,): pi_{w_i}(a_i | s_i); pi_omega_table (S, K): pi_Omega(w | s).
+    """
+    S, K = pi_omega_table.shape
+    n = points.n
+    gkey = points.option * S + points.state
+    group_keys, group_of_point = np.unique(gkey, return_inverse=True)
+    G = len(group_keys)
+    group_op = row_normalise(sp.csr_matrix((pi_at_points, (group_of_point, np.arange(n))), shape=(G, n)))
+    state_ids, state_of_group = np.unique(group_keys % S, return_inverse=True)
+    group_option = group_keys // S
+    weights = pi_omega_table[group_keys % S, group_option]
+    W = row_normalise(sp.csr_matrix((weights, (state_of_group, np.arange(G))), shape=(len(state_ids), G)))
+    state_op = sp.csr_matrix(W @ group_op)
+    state_of_point = state_of_group[group_of_point]
+    return Aggregation(
+        group_keys=group_keys,
+        group_of_point=group_of_point,
+        group_op=group_op,
+        state_ids=state_ids,
+        state_of_point=state_of_point,
+        state_op=state_op,
+        pi=sp.csr_matrix(group_op[group_of_point]),
+        pi_omega=sp.csr_matrix(state_op[state_of_point]),
+        n_states=S,
+    )
+
+
+@dataclass(frozen=True)
+class Arrivals:
+    """Arrival rows of the termination condition (SPEC section 3, step 2): option w_t arriving at
+    s_{t+1}, weight mu1 = gamma^t / N, merged over identical (w, s')."""
+
+    option: np.ndarray  # (r,)
+    state: np.ndarray  # (r,)
+    mu1: np.ndarray  # (r,)
+
+
+def tabular_arrivals(demos: Demonstrations, *, n_states: int, gamma: float) -> Arrivals:
+    """Every step t whose next step t+1 is in the demonstration gives an arrival (w_t, s_{t+1})."""
+    T = len(demos.state)
+    has_next = np.ones(T, dtype=bool)
+    has_next[demos.offsets[1:] - 1] = False
+    t_idx = np.flatnonzero(has_next)
+    key = demos.option[t_idx] * n_states + demos.state[t_idx + 1]
+    uniq, inverse = np.unique(key, return_inverse=True)
+    mu1 = np.bincount(inverse, weights=gamma ** demos.time[t_idx].astype(float), minlength=len(uniq))
+    return Arrivals(option=uniq // n_states, state=uniq % n_states, mu1=mu1 / demos.n_trajectories)

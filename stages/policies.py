@@ -1,0 +1,238 @@
+"""Policy parametrisations: log-probability, gradient and Hessian, vectorised over samples.
+
+Every member answers for a batch of samples `(w, s, a)` (option, state, choice), each `(n,)`:
+- `log_prob(params, w, s, a) -> (n,)`;
+- `grad_log_prob(params, w, s, a) -> SparseRows`: row i is grad_params log p(a_i | w_i, s_i);
+- `hess_log_prob(params, w, s, a) -> HessianBlocks`: sample i's Hessian, supported on the same
+  small index set as its gradient (a `(m, m)` block at `idx[i]`), so no `(n, k, k)` tensor exists.
+
+Members (SPEC sections 3 and 7):
+- `LinearBoltzmann`: intra-option policies `pi_w(a|s) = softmax_a(phi(s) . theta[w, :, a] / T)`,
+  `theta` of shape `(K, f, A)` flattened; with one-hot state features it is the tabular Boltzmann
+  policy `theta[w, s, a]` of option-critic (`tabular_boltzmann`), with one option and the options
+  as choices it is the Boltzmann policy over options on `Q_Omega` (`boltzmann_over_q`).
+- `LinearSigmoid`: terminations `beta_w(s) = sigmoid(phi(s) . vartheta[w])`, `vartheta` of shape
+  `(K, f)`; the choice is the termination indicator b in {0, 1}; with one-hot features it is
+  tabular (`tabular_sigmoid`).
+State features are held as a padded sparse table (each state's non-zero features), so one-hot
+features cost one entry per state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.special import expit, log_expit, log_softmax, softmax
+
+
+@dataclass(frozen=True)
+class SparseRows:
+    """Row i has values `vals[i]` at columns `idx[i]` (duplicates add). Shapes (n, m)."""
+
+    idx: np.ndarray
+    vals: np.ndarray
+    n_cols: int
+
+    def to_csr(self) -> sp.csr_matrix:
+        n, m = self.idx.shape
+        rows = np.repeat(np.arange(n), m)
+        return sp.csr_matrix((self.vals.ravel(), (rows, self.idx.ravel())), shape=(n, self.n_cols))
+
+    def dense(self) -> np.ndarray:
+        return self.to_csr().toarray()
+
+    def scaled(self, factor: np.ndarray) -> SparseRows:
+        return SparseRows(self.idx, self.vals * factor[:, None], self.n_cols)
+
+
+@dataclass(frozen=True)
+class HessianBlocks:
+    """Sample i's Hessian is `blocks[i]` (m, m) at rows and columns `idx[i]` (m,) of a k x k
+    matrix. Shapes: idx (n, m), blocks (n, m, m)."""
+
+    idx: np.ndarray
+    blocks: np.ndarray
+    n_params: int
+
+    def weighted_sum(self, d: np.ndarray) -> np.ndarray:
+        """sum_i d[i] * H_i as a dense (k, k) matrix; d (n,)."""
+        k = self.n_params
+        flat = (self.idx[:, :, None] * k + self.idx[:, None, :]).ravel()
+        out = np.bincount(flat, weights=(d[:, None, None] * self.blocks).ravel(), minlength=k * k)
+        return out.reshape(k, k)
+
+    def traces(self) -> np.ndarray:
+        """(n,) trace of each sample's Hessian (repeated indices inside a block are not used)."""
+        return np.einsum("ijj->i", self.blocks)
+
+    def matvec(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(sum_i d[i] H_i) v for v (k,) -> (k,)."""
+        local = np.einsum("imn,in->im", self.blocks, v[self.idx]) * d[:, None]
+        return np.bincount(self.idx.ravel(), weights=local.ravel(), minlength=self.n_params)
+
+    def dense(self, i: int) -> np.ndarray:
+        return self.weighted_sum(np.eye(len(self.idx))[i])
+
+
+def padded_sparse_features(features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(S, f) features -> (S, m) column indices and values of each state's non-zero entries,
+    padded with (0, 0.0) to the largest count m (at least 1)."""
+    nz = features != 0
+    m = max(int(nz.sum(axis=1).max(initial=0)), 1)
+    S = features.shape[0]
+    idx = np.zeros((S, m), dtype=np.int64)
+    val = np.zeros((S, m))
+    order = np.argsort(~nz, axis=1, kind="stable")[:, :m]
+    take = np.take_along_axis(nz, order, axis=1)
+    idx[:] = np.where(take, order, 0)
+    val[:] = np.where(take, np.take_along_axis(features, order, axis=1), 0.0)
+    return idx, val
+
+
+@dataclass(frozen=True)
+class LinearBoltzmann:
+    """pi_w(a|s) = softmax_a(phi(s) . theta[w, :, a] / T); params `theta` (K * f * A,)."""
+
+    features: np.ndarray  # (S, f)
+    n_options: int
+    n_actions: int
+    temperature: float = 1.0
+    _sparse: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_sparse", padded_sparse_features(np.asarray(self.features, float)))
+
+    @property
+    def n_features(self) -> int:
+        return self.features.shape[1]
+
+    @property
+    def n_params(self) -> int:
+        return self.n_options * self.n_features * self.n_actions
+
+    def logits(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(n, A) logits phi(s) . theta[w] / T."""
+        theta = params.reshape(self.n_options, self.n_features, self.n_actions)
+        fidx, fval = self._sparse[0][s], self._sparse[1][s]  # (n, m)
+        rows = theta[w[:, None], fidx]  # (n, m, A)
+        return np.einsum("nm,nma->na", fval, rows) / self.temperature
+
+    def probs(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return softmax(self.logits(params, w, s), axis=1)
+
+    def table(self, params: np.ndarray) -> np.ndarray:
+        """(K, S, A) probabilities at every option and state."""
+        S = self.features.shape[0]
+        w = np.repeat(np.arange(self.n_options), S)
+        s = np.tile(np.arange(S), self.n_options)
+        return self.probs(params, w, s).reshape(self.n_options, S, self.n_actions)
+
+    def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+        logp = log_softmax(self.logits(params, w, s), axis=1)
+        return logp[np.arange(len(a)), a]
+
+    def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, m*A) parameter indices (w, feature, action) and (n, m) feature values."""
+        fidx, fval = self._sparse[0][s], self._sparse[1][s]
+        A = self.n_actions
+        base = (w[:, None] * self.n_features + fidx) * A  # (n, m)
+        idx = (base[:, :, None] + np.arange(A)[None, None, :]).reshape(len(w), -1)
+        return idx, fval
+
+    def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> SparseRows:
+        """d log pi(a|s) / d theta[w, j, b] = phi_j(s) (1[a = b] - pi(b|s)) / T."""
+        pi = self.probs(params, w, s)
+        onehot = np.eye(self.n_actions)[a]
+        idx, fval = self._support(w, s)
+        vals = fval[:, :, None] * (onehot - pi)[:, None, :] / self.temperature
+        return SparseRows(idx, vals.reshape(len(w), -1), self.n_params)
+
+    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> HessianBlocks:
+        """-phi phi^T (x) (diag(pi) - pi pi^T) / T^2, independent of the action taken."""
+        pi = self.probs(params, w, s)
+        idx, fval = self._support(w, s)
+        cov = np.einsum("nb,bc->nbc", pi, np.eye(self.n_actions)) - pi[:, :, None] * pi[:, None, :]
+        outer = fval[:, :, None] * fval[:, None, :]
+        blocks = -np.einsum("nij,nbc->nibjc", outer, cov) / self.temperature**2
+        m = idx.shape[1]
+        return HessianBlocks(idx, blocks.reshape(len(w), m, m), self.n_params)
+
+
+@dataclass(frozen=True)
+class LinearSigmoid:
+    """beta_w(s) = sigmoid(phi(s) . vartheta[w]); params `vartheta` (K * f,). The choice b = 1
+    means "terminate"."""
+
+    features: np.ndarray  # (S, f)
+    n_options: int
+    _sparse: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_sparse", padded_sparse_features(np.asarray(self.features, float)))
+
+    @property
+    def n_features(self) -> int:
+        return self.features.shape[1]
+
+    @property
+    def n_params(self) -> int:
+        return self.n_options * self.n_features
+
+    def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fidx, fval = self._sparse[0][s], self._sparse[1][s]
+        return w[:, None] * self.n_features + fidx, fval
+
+    def logit(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        idx, fval = self._support(w, s)
+        return np.einsum("nm,nm->n", fval, params[idx])
+
+    def beta(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return expit(self.logit(params, w, s))
+
+    def table(self, params: np.ndarray) -> np.ndarray:
+        """(K, S) termination probabilities."""
+        S = self.features.shape[0]
+        w = np.repeat(np.arange(self.n_options), S)
+        s = np.tile(np.arange(S), self.n_options)
+        return self.beta(params, w, s).reshape(self.n_options, S)
+
+    def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> np.ndarray:
+        x = self.logit(params, w, s)
+        return np.where(b.astype(bool), log_expit(x), log_expit(-x))
+
+    def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> SparseRows:
+        """d log P(b) / d vartheta[w, j] = phi_j(s) (b - beta)."""
+        idx, fval = self._support(w, s)
+        beta = self.beta(params, w, s)
+        return SparseRows(idx, fval * (b.astype(float) - beta)[:, None], self.n_params)
+
+    def grad_beta(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> SparseRows:
+        """d beta_w(s) / d vartheta[w, j] = phi_j(s) beta (1 - beta)."""
+        idx, fval = self._support(w, s)
+        beta = self.beta(params, w, s)
+        return SparseRows(idx, fval * (beta * (1 - beta))[:, None], self.n_params)
+
+    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> HessianBlocks:
+        """-phi phi^T beta (1 - beta), the same for b = 0 and b = 1."""
+        idx, fval = self._support(w, s)
+        beta = self.beta(params, w, s)
+        blocks = -(beta * (1 - beta))[:, None, None] * fval[:, :, None] * fval[:, None, :]
+        return HessianBlocks(idx, blocks, self.n_params)
+
+
+def tabular_boltzmann(n_states: int, n_options: int, n_actions: int, temperature: float) -> LinearBoltzmann:
+    """theta[w, s, a] with pi_w(a|s) = softmax(theta[w, s, :] / T) (option-critic's policy)."""
+    return LinearBoltzmann(np.eye(n_states), n_options, n_actions, temperature)
+
+
+def tabular_sigmoid(n_states: int, n_options: int) -> LinearSigmoid:
+    """vartheta[w, s] with beta_w(s) = sigmoid(vartheta[w, s])."""
+    return LinearSigmoid(np.eye(n_states), n_options)
+
+
+def boltzmann_over_q(n_states: int, n_options: int, temperature: float) -> LinearBoltzmann:
+    """pi_Omega(w|s) = softmax_w(Q_Omega[s, w] / T): params are the table Q_Omega (S, K)
+    flattened; the option index of the samples is always 0 and the choice is the option."""
+    return LinearBoltzmann(np.eye(n_states), 1, n_options, temperature)

@@ -1,0 +1,265 @@
+"""Select: the second-order condition and the trace weights (paper section 5, steps 10-12).
+
+Shapes: N trajectories, p reward features, T steps; k_a active intra-option parameters (those a
+demonstration step touches), k'_a active termination parameters.
+- `returns` (N, p): R_i(tau) = sum_t gamma^t Psi[point(tau, t), i]; `returns_hat` (N, p):
+  Rhat_i(tau) = sum_{t >= 1} gamma^(t-1) Psi[point(tau, t), i].
+- Per trajectory, `M_tau = g_tau g_tau^T + H_tau` with g, H the sums over its steps of the
+  gradients and Hessians of log pi_{w_t}(a_t|s_t) (theta) or log P(b_t | w_{t-1}, s_t) (vartheta).
+- `H_i = (1/N) sum_tau M_tau (R_i(tau) - b_i)`. Every H_i is a combination of the N matrices M_tau,
+  which are never formed as a (p, k, k) tensor: traces come from (||g_tau||^2 + tr H_tau) and the
+  extreme eigenvalues of each H_i from a dense k_a x k_a matrix when k_a is small, else from Lanczos
+  (scipy.sparse.linalg.eigsh) on the implicit operator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from stages.errors import UserError
+from stages.policies import HessianBlocks, SparseRows
+
+DENSE_EIG_MAX = 400  # active parameters up to which H_i is formed densely for its eigenvalues
+
+ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
+CLASS_NAMES = {ZERO: "zero", NSD: "nsd", PSD: "psd", INDEFINITE: "indefinite"}
+
+
+def discounted_incidence(
+    sample_point: np.ndarray,
+    traj: np.ndarray,
+    time: np.ndarray,
+    *,
+    n_traj: int,
+    n_points: int,
+    gamma: float,
+    start: int = 0,
+) -> sp.csr_matrix:
+    """C (N, n) with C[tau, i] = sum over steps t >= start of tau at point i of gamma^(t - start)."""
+    keep = time >= start
+    return sp.csr_matrix(
+        (gamma ** (time[keep] - start).astype(float), (traj[keep], sample_point[keep])),
+        shape=(n_traj, n_points),
+    )
+
+
+@dataclass(frozen=True)
+class TrajectoryHessians:
+    """The N per-trajectory matrices M_tau = g_tau g_tau^T + H_tau over the active parameters."""
+
+    g: np.ndarray  # (N, k_a)
+    hess: HessianBlocks  # per step, indices into the k_a active parameters
+    step_traj: np.ndarray  # (T',) trajectory of each step
+
+    @property
+    def n_traj(self) -> int:
+        return self.g.shape[0]
+
+    @property
+    def n_params(self) -> int:
+        return self.g.shape[1]
+
+    def traces(self) -> np.ndarray:
+        """(N,) tr M_tau."""
+        trh = np.bincount(self.step_traj, weights=self.hess.traces(), minlength=self.n_traj)
+        return np.einsum("tk,tk->t", self.g, self.g) + trh
+
+    def frobenius_sq(self) -> np.ndarray:
+        """(N,) ||M_tau||_F^2 = ||g||^4 + 2 g^T H g + ||H||_F^2."""
+        N, k = self.g.shape
+        gg = np.einsum("tk,tk->t", self.g, self.g)
+        idx, blocks = self.hess.idx, self.hess.blocks
+        local_g = self.g[self.step_traj[:, None], idx]  # (T', m)
+        gHg = np.bincount(
+            self.step_traj, weights=np.einsum("im,imn,in->i", local_g, blocks, local_g), minlength=N
+        )
+        cols = (idx[:, :, None] * k + idx[:, None, :]).reshape(len(idx), -1)
+        rows = np.repeat(self.step_traj, cols.shape[1])
+        Hs = sp.csr_matrix((blocks.ravel(), (rows, cols.ravel())), shape=(N, k * k))
+        Hs.sum_duplicates()
+        hh = np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
+        return gg**2 + 2 * gHg + hh
+
+    def combination_dense(self, c: np.ndarray) -> np.ndarray:
+        """sum_tau c[tau] M_tau as a dense (k_a, k_a) matrix."""
+        return (self.g.T * c) @ self.g + self.hess.weighted_sum(c[self.step_traj])
+
+    def extreme_eigenvalues(self, c: np.ndarray) -> tuple[float, float]:
+        """(lambda_min, lambda_max) of sum_tau c[tau] M_tau."""
+        k = self.n_params
+        if k == 0 or not np.any(c):
+            return 0.0, 0.0
+        if k <= DENSE_EIG_MAX:
+            ev = np.linalg.eigvalsh(self.combination_dense(c))
+            return float(ev[0]), float(ev[-1])
+        d = c[self.step_traj]
+
+        def matvec(v: np.ndarray) -> np.ndarray:
+            v = np.ravel(v)
+            return self.g.T @ (c * (self.g @ v)) + self.hess.matvec(d, v)
+
+        op = spla.LinearOperator((k, k), matvec=matvec, dtype=float)
+        v0 = np.ones(k) / np.sqrt(k)
+        try:
+            lmax = spla.eigsh(op, k=1, which="LA", v0=v0, tol=1e-10, return_eigenvectors=False)[0]
+            lmin = spla.eigsh(op, k=1, which="SA", v0=v0, tol=1e-10, return_eigenvectors=False)[0]
+        except spla.ArpackNoConvergence:
+            ev = np.linalg.eigvalsh(self.combination_dense(c))
+            return float(ev[0]), float(ev[-1])
+        return float(lmin), float(lmax)
+
+
+def trajectory_hessians(
+    grads: SparseRows, hess: HessianBlocks, step_traj: np.ndarray, n_traj: int
+) -> TrajectoryHessians:
+    """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
+    touched = np.concatenate([grads.idx[grads.vals != 0], hess.idx[np.any(hess.blocks != 0, axis=2)]])
+    active = np.unique(touched)
+    remap = np.zeros(grads.n_cols, dtype=np.int64)
+    remap[active] = np.arange(len(active))
+    k_a = len(active)
+    G = SparseRows(remap[grads.idx], grads.vals, k_a).to_csr()
+    incidence = sp.csr_matrix(
+        (np.ones(len(step_traj)), (step_traj, np.arange(len(step_traj)))), shape=(n_traj, len(step_traj))
+    )
+    g = np.asarray((incidence @ G).todense()).reshape(n_traj, k_a)
+    return TrajectoryHessians(g=g, hess=HessianBlocks(remap[hess.idx], hess.blocks, k_a), step_traj=step_traj)
+
+
+def baseline(returns: np.ndarray, frob_sq: np.ndarray, kind: str) -> np.ndarray:
+    """(p,) constant baseline b_i of the Hessian estimator (any constant keeps it unbiased)."""
+    if kind == "none":
+        return np.zeros(returns.shape[1])
+    if kind == "mean":
+        return returns.mean(axis=0)
+    if kind == "weighted":
+        total = frob_sq.sum()
+        if total == 0:
+            return np.zeros(returns.shape[1])
+        return frob_sq @ returns / total
+    raise ValueError(f"unknown baseline '{kind}': choose none, mean or weighted")
+
+
+@dataclass(frozen=True)
+class HessianSummary:
+    trace: np.ndarray  # (p,)
+    eig_min: np.ndarray  # (p,)
+    eig_max: np.ndarray  # (p,)
+    baseline: np.ndarray  # (p,)
+
+
+def hessian_summary(th: TrajectoryHessians, returns: np.ndarray, *, baseline_kind: str) -> HessianSummary:
+    """Trace and extreme eigenvalues of H_i = (1/N) sum_tau M_tau (R_i(tau) - b_i), every i."""
+    N, p = returns.shape
+    b = baseline(returns, th.frobenius_sq() if baseline_kind == "weighted" else np.zeros(N), baseline_kind)
+    coef = (returns - b) / N  # (N, p)
+    trace = th.traces() @ coef
+    eig = np.array([th.extreme_eigenvalues(coef[:, i]) for i in range(p)]).reshape(p, 2)
+    return HessianSummary(trace=trace, eig_min=eig[:, 0], eig_max=eig[:, 1], baseline=b)
+
+
+def classify(eig_min: np.ndarray, eig_max: np.ndarray, *, rule: str, tol: float) -> np.ndarray:
+    """Class of each Hessian: ZERO, NSD, PSD or INDEFINITE.
+
+    strict: NSD when lambda_max <= tol * max|lambda|, PSD when lambda_min >= -tol * max|lambda|;
+    dominant (the CR-IRL reference heuristic): NSD when lambda_max < -lambda_min, else PSD.
+    """
+    scale = np.maximum(np.abs(eig_min), np.abs(eig_max))
+    zero = scale == 0
+    if rule == "strict":
+        nsd = eig_max <= tol * scale
+        psd = eig_min >= -tol * scale
+    elif rule == "dominant":
+        nsd = eig_max < -eig_min
+        psd = ~nsd
+    else:
+        raise ValueError(f"unknown definiteness rule '{rule}': choose strict or dominant")
+    out = np.full(len(scale), INDEFINITE, dtype=np.int64)
+    out[nsd & ~psd] = NSD
+    out[psd & ~nsd] = PSD
+    out[zero | (nsd & psd)] = ZERO
+    return out
+
+
+def common_sign(class_theta: np.ndarray, class_vartheta: np.ndarray, hessian: str) -> np.ndarray:
+    """(p,) +1 keeps a feature, -1 flips it, 0 discards it: after one common sign every Hessian
+    the test uses (`hessian` = theta, vartheta or both) must be negative semidefinite."""
+    used = {"theta": [class_theta], "vartheta": [class_vartheta], "both": [class_theta, class_vartheta]}[
+        hessian
+    ]
+    plus = np.all([(c == NSD) | (c == ZERO) for c in used], axis=0)
+    minus = np.all([(c == PSD) | (c == ZERO) for c in used], axis=0)
+    return np.where(plus, 1.0, np.where(minus, -1.0, 0.0))
+
+
+def trace_weights(
+    tr_theta: np.ndarray,
+    tr_vartheta: np.ndarray,
+    *,
+    lambda_theta: float | None = None,
+    lambda_vartheta: float | None = None,
+) -> np.ndarray:
+    """w = -v / ||v||, v = lambda_theta tr_theta + lambda_vartheta tr_vartheta, the minimiser of
+    lambda_theta w.tr_theta + lambda_vartheta w.tr_vartheta on ||w|| = 1 (paper section 5, with
+    the closed form's typo fixed). Default lambdas 1/||tr|| (0 for a zero trace vector)."""
+
+    def default(tr: np.ndarray) -> float:
+        norm = np.linalg.norm(tr)
+        return 1.0 / norm if norm > 0 else 0.0
+
+    lt = default(tr_theta) if lambda_theta is None else lambda_theta
+    lv = default(tr_vartheta) if lambda_vartheta is None else lambda_vartheta
+    v = lt * tr_theta + lv * tr_vartheta
+    norm = np.linalg.norm(v)
+    if norm == 0:
+        raise UserError(
+            "every kept feature has zero Hessian trace, so no weighting is preferred: "
+            "more demonstrations or a policy class with fewer parameters (--policy-features) help"
+        )
+    return -v / norm
+
+
+@dataclass(frozen=True)
+class Selection:
+    kept: np.ndarray  # (p,) bool
+    sign: np.ndarray  # (p,) +1, -1 or 0
+    weight: np.ndarray  # (p,) weight of each signed feature, 0 where discarded
+    reward: np.ndarray  # (n,) R = Psi (sign * weight)
+    class_theta: np.ndarray
+    class_vartheta: np.ndarray
+
+
+def select_reward(
+    psi: np.ndarray,
+    theta: HessianSummary,
+    vartheta: HessianSummary,
+    *,
+    rule: str,
+    tol: float,
+    hessian: str,
+    lambda_theta: float | None = None,
+    lambda_vartheta: float | None = None,
+) -> Selection:
+    """Hessian test, sign flips, trace weights and the reward at the points (steps 11-12)."""
+    ct = classify(theta.eig_min, theta.eig_max, rule=rule, tol=tol)
+    cv = classify(vartheta.eig_min, vartheta.eig_max, rule=rule, tol=tol)
+    sign = common_sign(ct, cv, hessian)
+    kept = sign != 0
+    if not kept.any():
+        counts = {name: int(np.sum(ct == code)) for code, name in CLASS_NAMES.items()}
+        raise UserError(
+            f"no reward feature survived the Hessian test (theta classes {counts}): try "
+            "--definiteness dominant, --hessian theta or vartheta, or a larger --definiteness-tol"
+        )
+    use_t = hessian in ("theta", "both")
+    use_v = hessian in ("vartheta", "both")
+    tt = sign[kept] * theta.trace[kept] * use_t
+    tv = sign[kept] * vartheta.trace[kept] * use_v
+    weight = np.zeros(len(sign))
+    weight[kept] = trace_weights(tt, tv, lambda_theta=lambda_theta, lambda_vartheta=lambda_vartheta)
+    reward = psi @ (sign * weight)
+    return Selection(kept=kept, sign=sign, weight=weight, reward=reward, class_theta=ct, class_vartheta=cv)
