@@ -17,6 +17,8 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -238,6 +240,24 @@ def check_output(target: str | Path, *, force: bool) -> None:
         raise ArtifactError(f"output folder '{path.parent}' does not exist")
 
 
+@contextmanager
+def atomic_path(target: str | Path) -> Iterator[str]:
+    """Yield a temporary path in the target's folder; on success it gets the usual permissions
+    (0666 less the umask) and is renamed onto the target, on any error it is removed."""
+    path = Path(target)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_artifact(artifact: Artifact, target: str | Path, *, force: bool = False) -> None:
     """Write atomically: a temporary file in the target folder, renamed when complete."""
     check_output(target, force=force)
@@ -249,16 +269,8 @@ def write_artifact(artifact: Artifact, target: str | Path, *, force: bool = Fals
         sys.stdout.buffer.write(buffer.getvalue())
         sys.stdout.buffer.flush()
         return
-    path = Path(name)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            _write_open_file(f, artifact)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(name) as tmp, h5py.File(tmp, "w") as f:
+        _write_open_file(f, artifact)
 
 
 def _write_open_file(f: h5py.File, artifact: Artifact) -> None:

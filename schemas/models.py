@@ -103,15 +103,15 @@ class DatasetSpec:
 
 
 F, INT, B = "f", "i", "b"
-CSR = {  # a scipy.sparse CSR matrix stored as its three arrays, square over the points
-    "data": DatasetSpec(F, ("nnz",)),
-    "indices": DatasetSpec(INT, ("nnz",)),
-    "indptr": DatasetSpec(INT, (None,)),
-}
 
 
-def _csr(prefix: str) -> dict[str, DatasetSpec]:
-    return {f"{prefix}/{key}": spec for key, spec in CSR.items()}
+def _csr(prefix: str, nnz: str) -> dict[str, DatasetSpec]:
+    """A scipy.sparse CSR matrix stored as its three arrays; `nnz` names its entry count."""
+    return {
+        f"{prefix}/data": DatasetSpec(F, (nnz,)),
+        f"{prefix}/indices": DatasetSpec(INT, (nnz,)),
+        f"{prefix}/indptr": DatasetSpec(INT, (None,)),
+    }
 
 
 DATASETS: dict[str, dict[str, DatasetSpec]] = {
@@ -147,9 +147,8 @@ DATASETS: dict[str, dict[str, DatasetSpec]] = {
         "singular_values": DatasetSpec(F, (None,)),
         "singular_values_x1": DatasetSpec(F, (None,)),
         "singular_values_x2": DatasetSpec(F, (None,)),
-        **_csr("pi"),
-        **{f"pi_omega/{key}": spec for key, spec in CSR.items() if key != "data"},
-        "pi_omega/data": DatasetSpec(F, ("nnz2",)),
+        **_csr("pi", "nnz_pi"),
+        **_csr("pi_omega", "nnz_pi_omega"),
     },
     "phase2": {
         "psi": DatasetSpec(F, ("n", "p2")),

@@ -1,0 +1,1 @@
+"""The `ocrirl` command line: parsing, progress and display. No mathematics lives here."""

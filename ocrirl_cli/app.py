@@ -1,0 +1,58 @@
+"""The `ocrirl` typer application: one subcommand per stage of the card, plus inspect and run."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from ocrirl_cli import demos, evaluate, extend, inspect, phase1, phase2, run, select
+from ocrirl_cli.common import State
+from stages import __version__
+
+app = typer.Typer(
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+    help="OCR-IRL: Option Compatible Reward Inverse Reinforcement Learning, one HDF5 artifact per stage.\n\n"
+    "demos -> phase1 -> phase2 -> select -> extend -> evaluate; `ocrirl run four-rooms` runs them all.",
+)
+
+
+def version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"ocrirl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of known errors too.")] = False,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=version_callback, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    State.debug = State.debug or debug
+    State.progress = not no_progress
+
+
+app.add_typer(demos.app, name="demos")
+app.command("phase1")(phase1.command)
+app.command("phase2")(phase2.command)
+app.command("select")(select.command)
+app.command("extend")(extend.command)
+app.command("evaluate")(evaluate.command)
+app.command("inspect")(inspect.command)
+app.add_typer(run.app, name="run")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,159 @@
+"""What every subcommand shares: option types, the stage runner, errors and display.
+
+The runner reads and validates the input artifact, refuses an existing output without `--force`
+before any work, times the stage function, records its parameters, upstream digests, seed and
+wall time, and writes the grown artifact atomically. Known failures (`UserError`) become a
+one-line message on stderr and exit code 1; `--debug` or OCRIRL_DEBUG=1 shows the traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from pydantic import BaseModel, ValidationError
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from schemas.artifact import Artifact, Group, check_output, read_artifact, validate_datasets, write_artifact
+from schemas.models import NEEDS, PARAMS, GroupMeta
+from stages import __version__
+from stages.errors import UserError
+
+console = Console(stderr=True)
+
+
+class State:
+    debug: bool = bool(os.environ.get("OCRIRL_DEBUG"))
+    progress: bool = True
+
+
+InPath = Annotated[str, typer.Option("--in", "-i", help="Input artifact (HDF5); '-' reads standard input.")]
+OutPath = Annotated[
+    str, typer.Option("--out", "-o", help="Output artifact (HDF5); '-' writes standard output.")
+]
+Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existing output.")]
+Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
+
+
+def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn a UserError into one line on stderr and exit code 1 (traceback only with --debug)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except UserError as exc:
+            if State.debug:
+                raise
+            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            console.print("[bold red]interrupted[/]: nothing was written")
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def make_params(stage: str, **values: Any) -> BaseModel:
+    """Validate a stage's parameters with its pydantic model; a bad value is a usage error."""
+    try:
+        return PARAMS[stage](**values)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = "--" + str(first["loc"][0]).replace("_", "-")
+        raise typer.BadParameter(f"{name}: {first['msg']}") from None
+
+
+@contextmanager
+def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
+    """A progress bar on stderr (off when stderr is not a terminal or with --no-progress)."""
+    enabled = State.progress and sys.stderr.isatty()
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not enabled,
+        transient=False,
+    ) as progress:
+        task = progress.add_task(description, total=1.0)
+
+        def update(fraction: float) -> None:
+            progress.update(task, completed=min(max(fraction, 0.0), 1.0))
+
+        yield update
+        update(1.0)
+
+
+def run_stage(
+    stage: str,
+    *,
+    source: str | Artifact | None,
+    out: str,
+    force: bool,
+    params: BaseModel,
+    compute: Callable[[Artifact, Callable[[float], None]], tuple[dict, dict]],
+    seed: int | None = None,
+) -> Artifact:
+    """Read, compute, record and write one stage; returns the new artifact."""
+    check_output(out, force=force)
+    if isinstance(source, Artifact):
+        artifact = source
+    elif source is None:
+        artifact = Artifact()
+    else:
+        artifact = read_artifact(source, needs=NEEDS[stage], stage=stage)
+    start = time.perf_counter()
+    with stage_progress(stage) as progress:
+        arrays, info = compute(artifact, progress)
+    meta = GroupMeta(
+        stage=stage,
+        program_version=__version__,
+        params=params.model_dump(),
+        upstream=artifact.upstream_digests(stage) if stage != "demos" else {},
+        seed=seed,
+        wall_time=time.perf_counter() - start,
+        info=info,
+    )
+    group = Group(meta=meta, arrays=arrays)
+    validate_datasets(group, stage, f"new /{stage}")
+    result = artifact.with_group(stage, group)
+    write_artifact(result, out, force=force)
+    return result
+
+
+def summary_table(title: str, rows: list[tuple[str, Any]]) -> None:
+    """Print a two-column summary on stderr (stdout stays machine-readable)."""
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column("quantity", style="bold")
+    table.add_column("value")
+    for key, value in rows:
+        table.add_row(key, fmt(value))
+    console.print(table)
+
+
+def fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def existing_file(path: str | None, *, force: bool, what: str) -> None:
+    """Refuse an existing side output (a figure, saved options) without --force."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.exists() and not force:
+        raise UserError(f"{what} '{path}' exists; pass --force to overwrite it")
+    if not p.parent.exists():
+        raise UserError(f"folder '{p.parent}' for {what} does not exist")

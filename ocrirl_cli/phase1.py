@@ -1,0 +1,119 @@
+"""`ocrirl phase1`: the Q-feature basis Phi of the null spaces (paper section 3)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import typer
+
+from ocrirl_cli.common import Force, InPath, OutPath, handles_errors, make_params, run_stage, summary_table
+from schemas.artifact import Artifact
+from stages.pipeline import demos_from, env_from_demos, expert_from_demos, phase1_tabular
+
+Features = Literal["tabular", "rooms", "rooms-xy"]
+
+
+def phase1_stage(
+    source: str | Artifact,
+    *,
+    out: str,
+    force: bool,
+    rank_tol: float,
+    fit_expert: bool,
+    policy_features: str | None,
+    l2: float,
+) -> Artifact:
+    if policy_features is not None and not fit_expert:
+        raise typer.BadParameter("--policy-features chooses the class of a fitted expert: add --fit-expert")
+    features = policy_features or "tabular"
+    params = make_params("phase1", rank_tol=rank_tol, fit_expert=fit_expert, policy_features=features, l2=l2)
+
+    def compute(art: Artifact, progress) -> tuple[dict, dict]:
+        demos = art["demos"]
+        env = env_from_demos(demos.info)
+        feats = env.state_features(features) if fit_expert else None
+        return phase1_tabular(
+            demos_from(demos.arrays),
+            expert_from_demos(demos.arrays, demos.info),
+            gamma=env.gamma,
+            rank_tol=rank_tol,
+            policy_features=feats,
+            l2=l2,
+        )
+
+    return run_stage("phase1", source=source, out=out, force=force, params=params, compute=compute)
+
+
+def show(art: Artifact, out: str) -> None:
+    i = art["phase1"].info
+    rows = [
+        ("expert parameters", i["expert_source"]),
+        ("points n", i["n_points"]),
+        ("theta size k", i["n_theta"]),
+        ("vartheta size k'", i["n_vartheta"]),
+        ("arrival rows", f"{i['n_arrivals']} ({i['arrivals_without_estimate']} without Q_Omega estimate)"),
+        ("rank (tol)", f"{i['rank']} ({i['rank_tol']:g})"),
+        ("null space of X1 alone", i["nullity_x1"]),
+        ("null space of X2 alone", i["nullity_x2"]),
+        ("Q-features p", i["p"]),
+        ("points pinned to zero", i["pinned"]),
+        ("path", i["path"]),
+        ("written", out),
+    ]
+    summary_table("phase1", rows)
+    if i["p"] == 0:
+        from ocrirl_cli.common import console
+
+        console.print(
+            "[yellow]warning:[/] no compatible Q-feature: every point is pinned to zero. With the "
+            "expert's own tabular Boltzmann policy every action has positive probability; try "
+            "--fit-expert --policy-features rooms-xy (k << n) or a larger --rank-tol."
+        )
+
+
+def command(
+    source: InPath = "demos.h5",
+    out: OutPath = "phase1.h5",
+    rank_tol: Annotated[
+        float, typer.Option(help="Rank tolerance, relative to the largest singular value.", min=0, max=1)
+    ] = 1e-10,
+    fit_expert: Annotated[
+        bool,
+        typer.Option(
+            "--fit-expert",
+            help="Fit the expert's parametrisation to the "
+            "demonstrations by L2-regularised maximum likelihood instead of "
+            "using /demos/expert.",
+        ),
+    ] = False,
+    policy_features: Annotated[
+        Features | None,
+        typer.Option(
+            help="State features of the fitted policy class: "
+            "tabular, rooms (one-hot room) or rooms-xy (room and "
+            "room-local coordinates). Needs --fit-expert."
+        ),
+    ] = None,
+    l2: Annotated[float, typer.Option(help="L2 penalty of --fit-expert.", min=0)] = 1e-3,
+    force: Force = False,
+) -> None:
+    """Q-features that make the expert stationary: the null spaces (Algorithm 1, steps 1-7).
+
+    The basis Phi of the Q-features under which the expert's intra-option policy gradient and
+    termination gradient vanish.
+    """
+    show(
+        phase1_stage(
+            source,
+            out=out,
+            force=force,
+            rank_tol=rank_tol,
+            fit_expert=fit_expert,
+            policy_features=policy_features,
+            l2=l2,
+        ),
+        out,
+    )
+
+
+command = handles_errors(command)

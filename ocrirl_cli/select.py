@@ -1,0 +1,151 @@
+"""`ocrirl select`: Hessian test, trace weights and the option-wise reward (paper section 5)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import typer
+
+from ocrirl_cli.common import (
+    Force,
+    InPath,
+    OutPath,
+    console,
+    handles_errors,
+    make_params,
+    run_stage,
+    summary_table,
+)
+from schemas.artifact import Artifact
+from stages.pipeline import demos_from, env_from_demos, select_tabular
+from stages.select import CLASS_NAMES
+
+
+def select_stage(
+    source: str | Artifact,
+    *,
+    out: str,
+    force: bool,
+    baseline: str,
+    definiteness: str,
+    hessian: str,
+    definiteness_tol: float,
+    lambda_theta: float | None,
+    lambda_vartheta: float | None,
+) -> Artifact:
+    params = make_params(
+        "select",
+        baseline=baseline,
+        definiteness=definiteness,
+        hessian=hessian,
+        definiteness_tol=definiteness_tol,
+        lambda_theta=lambda_theta,
+        lambda_vartheta=lambda_vartheta,
+    )
+
+    def compute(art: Artifact, progress) -> tuple[dict, dict]:
+        demos, p1 = art["demos"], art["phase1"]
+        gamma = env_from_demos(demos.info).gamma
+        return select_tabular(
+            demos_from(demos.arrays),
+            p1.arrays,
+            p1.info,
+            art["phase2"]["psi"],
+            gamma=gamma,
+            baseline=baseline,
+            rule=definiteness,
+            tol=definiteness_tol,
+            hessian=hessian,
+            lambda_theta=lambda_theta,
+            lambda_vartheta=lambda_vartheta,
+            progress=progress,
+        )
+
+    return run_stage("select", source=source, out=out, force=force, params=params, compute=compute)
+
+
+def show(art: Artifact, out: str, *, features: int = 12) -> None:
+    g = art["select"]
+    i = g.info
+    summary_table(
+        "select",
+        [
+            ("reward features", i["p2"]),
+            ("kept", i["kept"]),
+            ("sign flipped", i["flipped"]),
+            ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
+            ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
+            ("written", out),
+        ],
+    )
+    from rich.table import Table
+
+    table = Table(title=f"per feature (first {features})", title_justify="left")
+    for col in ("i", "tr theta", "class theta", "tr vartheta", "class vartheta", "sign", "weight"):
+        table.add_column(col, justify="right")
+    for k in range(min(features, len(g["sign"]))):
+        table.add_row(
+            str(k),
+            f"{g['trace_theta'][k]:.3g}",
+            CLASS_NAMES[int(g["class_theta"][k])],
+            f"{g['trace_vartheta'][k]:.3g}",
+            CLASS_NAMES[int(g["class_vartheta"][k])],
+            f"{g['sign'][k]:+.0f}",
+            f"{g['weight'][k]:.3g}",
+        )
+    console.print(table)
+
+
+@handles_errors
+def command(
+    source: InPath = "phase2.h5",
+    out: OutPath = "reward.h5",
+    baseline: Annotated[
+        Literal["none", "mean", "weighted"],
+        typer.Option(
+            help="Baseline of the Hessian estimator: none, mean, or weighted "
+            "(by ||g g^T + H||_F^2, as the CR-IRL reference intends)."
+        ),
+    ] = "weighted",
+    definiteness: Annotated[
+        Literal["strict", "dominant"],
+        typer.Option(
+            help="strict: NSD/PSD up to --definiteness-tol, indefinite "
+            "features discarded; dominant: the CR-IRL heuristic, negative when "
+            "lambda_max < -lambda_min."
+        ),
+    ] = "dominant",
+    hessian: Annotated[
+        Literal["theta", "vartheta", "both"],
+        typer.Option(help="Which Hessians the test uses: theta, vartheta or both."),
+    ] = "both",
+    definiteness_tol: Annotated[
+        float, typer.Option(help="Relative eigenvalue tolerance of the strict test.", min=0, max=1)
+    ] = 1e-6,
+    lambda_theta: Annotated[
+        float | None, typer.Option(help="Weight of tr_theta (default 1/||tr_theta||).")
+    ] = None,
+    lambda_vartheta: Annotated[
+        float | None, typer.Option(help="Weight of tr_vartheta (default 1/||tr_vartheta||).")
+    ] = None,
+    force: Force = False,
+) -> None:
+    """Hessian test and trace weights: the option-wise reward (Algorithm 1, steps 10-12).
+
+    Keeps the features whose policy Hessians are negative semidefinite and weighs them by their
+    traces.
+    """
+    show(
+        select_stage(
+            source,
+            out=out,
+            force=force,
+            baseline=baseline,
+            definiteness=definiteness,
+            hessian=hessian,
+            definiteness_tol=definiteness_tol,
+            lambda_theta=lambda_theta,
+            lambda_vartheta=lambda_vartheta,
+        ),
+        out,
+    )
