@@ -1,0 +1,111 @@
+"""Every parametrisation's gradient and Hessian against finite differences of its log-probability,
+and the sparse containers against dense naive loops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from stages.policies import (
+    HessianBlocks,
+    LinearBoltzmann,
+    LinearSigmoid,
+    boltzmann_over_q,
+    padded_sparse_features,
+    tabular_boltzmann,
+    tabular_sigmoid,
+)
+from tests.exact import finite_difference_gradient, finite_difference_hessian
+
+rng0 = np.random.default_rng(0)
+S, K, A = 6, 3, 4
+MEMBERS = {
+    "linear-boltzmann": LinearBoltzmann(rng0.normal(size=(S, 3)), K, A, 0.7),
+    "sparse-features-boltzmann": LinearBoltzmann(np.where(rng0.random((S, 5)) < 0.4, rng0.normal(size=(S, 5)), 0), K, A),
+    "tabular-boltzmann": tabular_boltzmann(S, K, A, 0.5),
+    "boltzmann-over-q": boltzmann_over_q(S, K, 0.3),
+    "linear-sigmoid": LinearSigmoid(rng0.normal(size=(S, 3)), K),
+    "tabular-sigmoid": tabular_sigmoid(S, K),
+}
+
+
+def samples(model, rng, n=4):
+    is_sigmoid = isinstance(model, LinearSigmoid)
+    n_opt = model.n_options
+    w = rng.integers(n_opt, size=n)
+    s = rng.integers(S, size=n)
+    c = rng.integers(2 if is_sigmoid else model.n_actions, size=n)
+    return w, s, c
+
+
+@pytest.mark.parametrize("name", sorted(MEMBERS))
+def test_gradient_and_hessian_match_finite_differences(name):
+    model = MEMBERS[name]
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=model.n_params)
+    w, s, c = samples(model, rng)
+    G = model.grad_log_prob(x, w, s, c).dense()
+    H = model.hess_log_prob(x, w, s, c)
+    for i in range(len(w)):
+        f = lambda y, i=i: model.log_prob(y, w[i : i + 1], s[i : i + 1], c[i : i + 1])[0]  # noqa: E731
+        assert_allclose(G[i], finite_difference_gradient(f, x), atol=1e-7)
+        assert_allclose(H.dense(i), finite_difference_hessian(f, x), atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["linear-sigmoid", "tabular-sigmoid"])
+def test_grad_beta_matches_finite_differences(name):
+    model = MEMBERS[name]
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=model.n_params)
+    w, s, _ = samples(model, rng)
+    G = model.grad_beta(x, w, s).dense()
+    for i in range(len(w)):
+        f = lambda y, i=i: model.beta(y, w[i : i + 1], s[i : i + 1])[0]  # noqa: E731
+        assert_allclose(G[i], finite_difference_gradient(f, x), atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["linear-boltzmann", "tabular-boltzmann", "boltzmann-over-q"])
+def test_probabilities_sum_to_one_and_match_log_prob(name):
+    model = MEMBERS[name]
+    x = np.random.default_rng(3).normal(size=model.n_params)
+    table = model.table(x)
+    assert_allclose(table.sum(axis=2), 1.0, rtol=1e-12)
+    w, s, a = np.array([0, 0]), np.array([1, 4]), np.array([2, 1])
+    assert_allclose(np.exp(model.log_prob(x, w, s, a)), table[w, s, a], rtol=1e-12)
+
+
+def test_tabular_boltzmann_is_softmax_of_theta_over_temperature():
+    model = tabular_boltzmann(S, K, A, 0.25)
+    theta = np.random.default_rng(4).normal(size=(K, S, A))
+    expected = np.exp(theta / 0.25)
+    expected /= expected.sum(axis=2, keepdims=True)
+    assert_allclose(model.table(theta.ravel()), expected, rtol=1e-12)
+
+
+def test_padded_sparse_features_reconstruct_the_matrix():
+    rng = np.random.default_rng(5)
+    F = np.where(rng.random((8, 6)) < 0.5, rng.normal(size=(8, 6)), 0.0)
+    idx, val = padded_sparse_features(F)
+    back = np.zeros_like(F)
+    for s in range(8):
+        for j in range(idx.shape[1]):
+            back[s, idx[s, j]] += val[s, j]
+    assert_allclose(back, F)
+
+
+def test_hessian_blocks_against_naive_loops():
+    rng = np.random.default_rng(6)
+    n, m, k = 9, 3, 7
+    idx = np.stack([rng.choice(k, size=m, replace=False) for _ in range(n)])
+    blocks = rng.normal(size=(n, m, m))
+    hb = HessianBlocks(idx, blocks, k)
+    d, v = rng.normal(size=n), rng.normal(size=k)
+    naive = np.zeros((k, k))
+    for i in range(n):
+        for p in range(m):
+            for q in range(m):
+                naive[idx[i, p], idx[i, q]] += d[i] * blocks[i, p, q]
+    assert_allclose(hb.weighted_sum(d), naive, atol=1e-12)
+    assert_allclose(hb.matvec(d, v), naive @ v, atol=1e-12)
+    assert_allclose(hb.traces(), [np.trace(hb.dense(i)) for i in range(n)], atol=1e-12)
