@@ -1,0 +1,69 @@
+"""Vectorised SARSA against a naive one-run loop that draws the same random numbers, and the
+rescaling of recovered rewards."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose
+from scipy.special import softmax
+
+from stages.four_rooms import FourRooms
+from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
+
+
+def naive_sarsa(env, reward_table, config, rng):
+    """One run, plain Python, the same sequence of generator calls as the vectorised code."""
+    q = np.zeros((env.n_states, env.n_actions))
+    cum = lambda p: np.minimum((np.cumsum(p) < rng.random(1)[0]).sum(), len(p) - 1)  # noqa: E731
+    returns, steps = [], []
+    s = int(env.sample_start(1, rng)[0])
+    a = int(cum(softmax(q[s] / config.temperature)))
+    ep_ret, ep_len = 0.0, 0
+    while len(returns) < config.episodes:
+        u = rng.random(1)[0]
+        s2 = int(np.sum(env.cumulative_transitions[s, a] < u))
+        done = s2 == env.goal_state
+        r_default = 0.0 if done else -1.0
+        r = r_default if reward_table is None else reward_table[s, a]
+        a2 = int(cum(softmax(q[s2] / config.temperature)))
+        target = r + config.gamma * (0.0 if done else q[s2, a2])
+        q[s, a] += config.alpha * (target - q[s, a])
+        ep_ret += r_default
+        ep_len += 1
+        s, a = s2, a2
+        if done or ep_len >= config.max_steps:
+            returns.append(ep_ret)
+            steps.append(ep_len)
+            ep_ret, ep_len = 0.0, 0
+            s = int(env.sample_start(1, rng)[0])
+            a = int(cum(softmax(q[s] / config.temperature)))
+    return np.array(returns), np.array(steps)
+
+
+def test_vectorised_sarsa_equals_naive_loop():
+    env = FourRooms()
+    config = SarsaConfig(runs=1, episodes=8, max_steps=60)
+    table = np.random.default_rng(3).uniform(-1, 0, size=(env.n_states, 4))
+    for reward in (None, table):
+        r1, s1 = sarsa_learning_curves(env, reward, config, np.random.default_rng(11))
+        r2, s2 = naive_sarsa(env, reward, config, np.random.default_rng(11))
+        assert_allclose(r1[0], r2)
+        np.testing.assert_array_equal(s1[0], s2)
+
+
+def test_returns_are_default_reward_returns_and_learning_helps():
+    env = FourRooms()
+    config = SarsaConfig(runs=8, episodes=60)
+    ret, steps = sarsa_learning_curves(env, None, config, np.random.default_rng(0))
+    reached = steps < config.max_steps
+    assert_allclose(ret[reached], -(steps[reached] - 1.0))  # -1 a step, 0 for the goal step
+    assert ret[:, -10:].mean() > ret[:, :10].mean() + 50
+
+
+def test_rescale_to_default():
+    r = np.array([[2.0, -1.0], [0.5, 3.0]])
+    out, lo, hi = rescale_to_default(r)
+    assert (lo, hi) == (-1.0, 3.0)
+    assert_allclose(out, -1.0 + (r + 1.0) / 4.0)
+    const, _, _ = rescale_to_default(np.full((2, 2), 0.3))
+    assert_allclose(const, -1.0)

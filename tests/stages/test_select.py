@@ -1,0 +1,130 @@
+"""Select's kernels against dense per-trajectory matrices, and the trace weights against a
+numerical optimiser on the unit sphere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.optimize import minimize
+
+from stages import select as sel
+from stages.errors import UserError
+from stages.policies import LinearBoltzmann, tabular_boltzmann
+
+
+def naive_matrices(model, x, w, s, a, traj, N):
+    """Dense M_tau = g g^T + H per trajectory by explicit loops."""
+    k = model.n_params
+    G = model.grad_log_prob(x, w, s, a).dense()
+    H = model.hess_log_prob(x, w, s, a)
+    Ms = []
+    for tau in range(N):
+        steps = np.flatnonzero(traj == tau)
+        g = G[steps].sum(axis=0)
+        Hs = sum((H.dense(i) for i in steps), np.zeros((k, k)))
+        Ms.append(np.outer(g, g) + Hs)
+    return np.array(Ms)
+
+
+@pytest.mark.parametrize("model", [LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3),
+                                   tabular_boltzmann(5, 2, 3, 0.5)])
+@pytest.mark.parametrize("dense_max", [10_000, 0])
+def test_trajectory_hessians_against_dense_loop(model, dense_max, monkeypatch):
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)  # 0 forces the Lanczos path
+    rng = np.random.default_rng(0)
+    N, T = 4, 23
+    traj = np.sort(rng.integers(N, size=T))
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    active = np.flatnonzero(np.abs(Ms).sum(axis=(0, 1)) > 0)
+    Ms_a = Ms[:, active][:, :, active]
+    assert th.n_params >= len(active)
+    assert_allclose(th.traces(), np.trace(Ms, axis1=1, axis2=2), atol=1e-10)
+    assert_allclose(th.frobenius_sq(), (Ms**2).sum(axis=(1, 2)), rtol=1e-10)
+    c = rng.normal(size=N)
+    ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", c, Ms_a))
+    lo, hi = th.extreme_eigenvalues(c)
+    # the inactive parameters add exact zero eigenvalues, which the active restriction drops
+    assert_allclose([lo, hi], [min(ev[0], 0) if th.n_params > len(active) else ev[0], ev[-1]], atol=1e-7)
+
+
+def test_hessian_summary_and_baselines_against_naive():
+    rng = np.random.default_rng(1)
+    model = LinearBoltzmann(rng.normal(size=(4, 2)), 1, 3)
+    N, T, p = 5, 30, 3
+    traj = np.sort(rng.integers(N, size=T))
+    traj[:N] = np.arange(N)
+    traj.sort()
+    w, s, a = np.zeros(T, dtype=int), rng.integers(4, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    returns = rng.normal(size=(N, p))
+    frob = (Ms**2).sum(axis=(1, 2))
+    for kind, b in (("none", np.zeros(p)), ("mean", returns.mean(axis=0)),
+                    ("weighted", (frob[:, None] * returns).sum(axis=0) / frob.sum())):
+        hs = sel.hessian_summary(th, returns, baseline_kind=kind)
+        assert_allclose(hs.baseline, b, rtol=1e-10, atol=1e-14)
+        for i in range(p):
+            Hi = np.einsum("t,tij->ij", (returns[:, i] - b[i]) / N, Ms)
+            ev = np.linalg.eigvalsh(Hi)
+            assert_allclose(hs.trace[i], np.trace(Hi), atol=1e-10)
+            assert_allclose([hs.eig_min[i], hs.eig_max[i]], [ev[0], ev[-1]], atol=1e-9)
+
+
+def test_classify_rules():
+    lo = np.array([-2.0, -1.0, 0.0, -1e-9, -3.0, 0.0])
+    hi = np.array([-1.0, 2.0, 1.0, 1.0, 1.0, 0.0])
+    strict = sel.classify(lo, hi, rule="strict", tol=1e-6)
+    assert strict.tolist() == [sel.NSD, sel.INDEFINITE, sel.PSD, sel.PSD, sel.INDEFINITE, sel.ZERO]
+    dominant = sel.classify(lo, hi, rule="dominant", tol=0)
+    assert dominant.tolist() == [sel.NSD, sel.PSD, sel.PSD, sel.PSD, sel.NSD, sel.ZERO]
+
+
+def test_common_sign():
+    N, P, Z, I = sel.NSD, sel.PSD, sel.ZERO, sel.INDEFINITE
+    ct = np.array([N, P, N, Z, I, P])
+    cv = np.array([N, P, P, P, N, Z])
+    assert sel.common_sign(ct, cv, "both").tolist() == [1, -1, 0, -1, 0, -1]
+    assert sel.common_sign(ct, cv, "theta").tolist() == [1, -1, 1, 1, 0, -1]
+    assert sel.common_sign(ct, cv, "vartheta").tolist() == [1, -1, -1, -1, 1, 1]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trace_weights_solve_the_unit_norm_problem(seed):
+    rng = np.random.default_rng(seed)
+    tt, tv = -np.abs(rng.normal(size=5)) * 10, -np.abs(rng.normal(size=5)) * 0.01
+    w = sel.trace_weights(tt, tv)
+    lt, lv = 1 / np.linalg.norm(tt), 1 / np.linalg.norm(tv)
+
+    def objective(x):
+        u = x / np.linalg.norm(x)
+        return lt * u @ tt + lv * u @ tv
+
+    best = min((minimize(objective, rng.normal(size=5), method="BFGS") for _ in range(5)), key=lambda r: r.fun)
+    assert_allclose(np.linalg.norm(w), 1.0, rtol=1e-12)
+    assert_allclose(objective(w), best.fun, atol=1e-8)
+    assert_allclose(w, best.x / np.linalg.norm(best.x), atol=1e-4)
+    # no termination parameters: w = -tr_theta / ||tr_theta||
+    assert_allclose(sel.trace_weights(tt, np.zeros(5)), -tt / np.linalg.norm(tt), rtol=1e-12)
+    with pytest.raises(UserError):
+        sel.trace_weights(np.zeros(5), np.zeros(5))
+
+
+def test_select_reward_signs_weights_and_no_survivor():
+    psi = np.eye(4)
+    hs = sel.HessianSummary(trace=np.array([-1.0, 2.0, -3.0, 0.5]), eig_min=np.array([-2.0, 0.0, -1.0, -1.0]),
+                            eig_max=np.array([-0.5, 3.0, 1.0, 1.0]), baseline=np.zeros(4))
+    zero = sel.HessianSummary(trace=np.zeros(4), eig_min=np.zeros(4), eig_max=np.zeros(4), baseline=np.zeros(4))
+    out = sel.select_reward(psi, hs, zero, rule="strict", tol=1e-6, hessian="both")
+    assert out.kept.tolist() == [True, True, False, False]
+    assert out.sign.tolist() == [1, -1, 0, 0]
+    expected = -np.array([-1.0, -2.0]) / np.linalg.norm([1.0, 2.0])
+    assert_allclose(out.weight[:2], expected)
+    assert_allclose(out.reward, psi @ (out.sign * out.weight))
+    indefinite = sel.HessianSummary(trace=np.ones(4), eig_min=-np.ones(4), eig_max=np.ones(4), baseline=np.zeros(4))
+    with pytest.raises(UserError, match="no reward feature survived"):
+        sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
