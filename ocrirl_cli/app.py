@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
 
 import typer
@@ -36,7 +37,7 @@ def main_options(
         ),
     ] = False,
 ) -> None:
-    State.debug = State.debug or debug
+    State.debug = debug or bool(os.environ.get("OCRIRL_DEBUG"))
     State.progress = not no_progress
 
 

@@ -36,6 +36,7 @@ def four_rooms(
     policy_features: Annotated[
         phase1.Features, typer.Option(help="State features of the fitted expert.")
     ] = "rooms-xy",
+    rank_tol: Annotated[float, typer.Option(help="Phase 1 rank tolerance.", min=0, max=1)] = 1e-10,
     shaping: Annotated[Literal["paper", "exact"], typer.Option(help="Phase 2 shaping.")] = "paper",
     runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
@@ -65,7 +66,7 @@ def four_rooms(
         art,
         out=path["phase1.h5"],
         force=force,
-        rank_tol=1e-10,
+        rank_tol=rank_tol,
         fit_expert=fit_expert,
         policy_features=policy_features if fit_expert else None,
         l2=1e-3,

@@ -180,7 +180,8 @@ def _read_group(g: h5py.Group, stage: str, name: str) -> Group:
     except ValidationError as exc:
         first = exc.errors()[0]
         loc = ".".join(str(x) for x in first["loc"])
-        raise ArtifactError(f"{where} metadata is invalid at '{loc}': {first['msg']}") from exc
+        where_in = "params." if first["loc"] and first["loc"][0] not in GroupMeta.model_fields else ""
+        raise ArtifactError(f"{where} metadata is invalid at '{where_in}{loc}': {first['msg']}") from exc
     if meta.stage != stage:
         raise ArtifactError(f"{where} says it was written by stage '{meta.stage}'")
     arrays: dict[str, np.ndarray] = {}

@@ -245,6 +245,11 @@ def select_reward(
     lambda_vartheta: float | None = None,
 ) -> Selection:
     """Hessian test, sign flips, trace weights and the reward at the points (steps 11-12)."""
+    if psi.shape[1] == 0:
+        raise UserError(
+            "there are no reward features to select from (phase2 kept none): rerun phase1 with "
+            "--fit-expert --policy-features rooms-xy (k << n) or a larger --rank-tol"
+        )
     ct = classify(theta.eig_min, theta.eig_max, rule=rule, tol=tol)
     cv = classify(vartheta.eig_min, vartheta.eig_max, rule=rule, tol=tol)
     sign = common_sign(ct, cv, hessian)

@@ -1,0 +1,174 @@
+"""The command line: help, the pipeline, bad input, pipes and reproducibility."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from schemas.artifact import SCHEMA_VERSION, read_artifact
+from tests.cli.conftest import STAGE_ARGS, invoke, run_pipeline
+
+STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
+
+
+def test_help_lists_the_six_stages(tmp_path):
+    result = invoke(["--help"], tmp_path)
+    assert result.exit_code == 0
+    for stage in STAGES:
+        assert stage in result.stdout
+    for args in (["demos", "four-rooms"], ["phase1"], ["phase2"], ["select"], ["extend"], ["evaluate"],
+                 ["inspect"], ["run", "four-rooms"]):
+        result = invoke([*args, "--help"], tmp_path)
+        assert result.exit_code == 0, args
+        assert "--" in result.stdout
+
+
+def test_pipeline_writes_every_artifact_with_its_groups(pipeline):
+    expected = []
+    for out, args in STAGE_ARGS:
+        stage = args[0]
+        expected.append(stage)
+        art = read_artifact(pipeline / out)
+        assert list(art.groups) == expected
+        meta = art[stage].meta
+        assert meta.stage == stage and meta.wall_time >= 0
+        assert set(meta.upstream) == set(expected[:-1])
+        for name in expected[:-1]:  # upstream digests are the digests of the groups it holds
+            assert meta.upstream[name] == art.digest(name)
+    assert (pipeline / "eval.png").stat().st_size > 1000
+    art = read_artifact(pipeline / "eval.h5")
+    assert art["evaluate"]["returns"].shape == (2, 2, 4)
+
+
+def test_inspect_shows_groups_and_json(pipeline):
+    result = invoke(["inspect", "eval.h5"], pipeline)
+    assert result.exit_code == 0
+    for stage in STAGES:
+        assert f"/{stage}" in result.stdout
+    result = invoke(["inspect", "--json", "reward.h5"], pipeline)
+    import json
+
+    description = json.loads(result.stdout)
+    assert description["select"]["params"]["definiteness"] == "dominant"
+    assert description["phase1"]["datasets"]["phi"][0] == "float64"
+
+
+def corrupt(path, how):
+    with h5py.File(path, "r+") as f:
+        if how == "version":
+            f.attrs["schema_version"] = SCHEMA_VERSION + 7
+        elif how == "nan":
+            f["demos"]["reward"][0] = np.nan
+
+
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("missing", "does not exist"),
+        ("not-hdf5", "not an HDF5 file"),
+        ("truncated", "truncated or corrupt"),
+        ("wrong-stage", "needs /phase1"),
+        ("version", "schema_version"),
+        ("nan", "NaN or Inf"),
+        ("exists", "pass --force"),
+    ],
+)
+def test_bad_input_one_line_exit_1_nothing_written(pipeline, tmp_path, case, message):
+    src = tmp_path / "in.h5"
+    out = tmp_path / "out.h5"
+    args = ["phase2", "--in", str(src), "--out", str(out)]
+    if case == "missing":
+        pass
+    elif case == "not-hdf5":
+        src.write_text("not an artifact\n")
+    elif case == "truncated":
+        data = (pipeline / "phase1.h5").read_bytes()
+        src.write_bytes(data[: len(data) // 3])
+    elif case == "wrong-stage":
+        shutil.copy(pipeline / "demos.h5", src)
+    elif case in ("version", "nan"):
+        shutil.copy(pipeline / "phase1.h5", src)
+        corrupt(src, case)
+    elif case == "exists":
+        shutil.copy(pipeline / "phase1.h5", src)
+        out.write_bytes(b"precious")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    result = invoke(args, tmp_path)
+    assert result.exit_code == 1, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert lines[0].startswith("error:")
+    assert "Traceback" not in result.output
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    result = invoke(["--debug", "phase2", "--in", "nope.h5"], tmp_path)
+    assert result.exit_code != 0
+    assert type(result.exception).__name__ == "ArtifactError"
+
+
+def test_usage_errors_exit_2(pipeline, tmp_path):
+    for args in (["phase2", "--in", str(pipeline / "phase1.h5"), "--shaping", "bogus"],
+                 ["phase1", "--in", str(pipeline / "demos.h5"), "--policy-features", "rooms"],
+                 ["evaluate", "--runs", "0"], ["frobnicate"]):
+        result = invoke([*args, "--out", str(tmp_path / "x.h5")] if args[0] != "frobnicate" else args, tmp_path)
+        assert result.exit_code == 2, (args, result.output)
+        assert not (tmp_path / "x.h5").exists()
+
+
+def test_no_surviving_feature_is_a_one_line_error(pipeline, tmp_path):
+    result = invoke(["select", "--in", str(pipeline / "phase2.h5"), "--out", str(tmp_path / "r.h5"),
+                     "--definiteness", "strict", "--definiteness-tol", "0"], tmp_path)
+    assert result.exit_code == 1
+    assert "no reward feature survived" in result.stderr
+    assert not (tmp_path / "r.h5").exists()
+
+
+def test_existing_figure_is_not_overwritten(pipeline, tmp_path):
+    fig = tmp_path / "f.png"
+    fig.write_bytes(b"keep")
+    result = invoke(["evaluate", "--in", str(pipeline / "model.h5"), "--out", str(tmp_path / "e.h5"), "--runs",
+                     "1", "--episodes", "1", "--plot", str(fig)], tmp_path)
+    assert result.exit_code == 1 and "pass --force" in result.stderr
+    assert fig.read_bytes() == b"keep" and not (tmp_path / "e.h5").exists()
+
+
+def test_shell_pipeline_through_stdin_and_stdout(tmp_path):
+    cli = f"{sys.executable} -m ocrirl_cli.app --no-progress"
+    cmd = (f"{cli} demos four-rooms --episodes 6 --out - | {cli} phase1 --in - --out - --fit-expert "
+           f"--policy-features rooms | {cli} phase2 --in - --out p2.h5")
+    done = subprocess.run(cmd, shell=True, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    art = read_artifact(tmp_path / "p2.h5")
+    assert list(art.groups) == ["demos", "phase1", "phase2"]
+
+
+def test_same_seed_gives_identical_arrays(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    run_pipeline(a)
+    run_pipeline(b)
+    for out, _ in STAGE_ARGS:
+        ga, gb = read_artifact(a / out), read_artifact(b / out)
+        for stage in ga.groups:
+            assert ga[stage].arrays.keys() == gb[stage].arrays.keys()
+            for key in ga[stage].arrays:
+                np.testing.assert_array_equal(ga[stage][key], gb[stage][key], err_msg=f"{out}:{stage}/{key}")
+            assert ga[stage].info == gb[stage].info
+
+
+def test_shipped_and_learned_options_agree(tmp_path):
+    """The shipped options are exactly what `--learn-options --seed 0` produces."""
+    r1 = invoke(["demos", "four-rooms", "--episodes", "5", "--out", "s.h5"], tmp_path)
+    r2 = invoke(["demos", "four-rooms", "--episodes", "5", "--learn-options", "--out", "l.h5"], tmp_path)
+    assert r1.exit_code == 0 and r2.exit_code == 0, r2.stderr
+    s, l_ = read_artifact(tmp_path / "s.h5"), read_artifact(tmp_path / "l.h5")
+    for key in ("expert/theta", "expert/vartheta", "expert/q_omega", "state", "action", "option", "termination"):
+        np.testing.assert_array_equal(s["demos"][key], l_["demos"][key])

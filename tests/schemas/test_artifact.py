@@ -1,0 +1,131 @@
+"""The artifact layer: round trip, validation of every dataset, atomic writes, digests."""
+
+from __future__ import annotations
+
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from schemas.artifact import (
+    SCHEMA_VERSION,
+    Artifact,
+    ArtifactError,
+    Group,
+    group_digest,
+    read_artifact,
+    write_artifact,
+)
+from schemas.models import GroupMeta
+
+
+def phase2_group(n=5, p=3, value=None) -> Group:
+    psi = np.arange(n * p, dtype=float).reshape(n, p) if value is None else value
+    meta = GroupMeta(stage="phase2", program_version="test", params={"shaping": "exact", "range_tol": 1e-10})
+    return Group(meta=meta, arrays={"psi": psi, "singular_values": np.ones(p)})
+
+
+def test_round_trip_keeps_arrays_and_meta(tmp_path):
+    art = Artifact(groups={"phase2": phase2_group()})
+    path = tmp_path / "a.h5"
+    write_artifact(art, path)
+    back = read_artifact(path)
+    np.testing.assert_array_equal(back["phase2"]["psi"], art["phase2"]["psi"])
+    assert back["phase2"].meta == art["phase2"].meta
+    assert group_digest(back["phase2"]) == group_digest(art["phase2"])
+    assert oct(os.stat(path).st_mode & 0o777) != "0o600"  # not the temporary file's mode
+
+
+def test_missing_group_names_the_stage_to_run(tmp_path):
+    path = tmp_path / "a.h5"
+    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    with pytest.raises(ArtifactError, match="needs /select: run `ocrirl select`"):
+        read_artifact(path, needs=("phase2", "select"), stage="extend")
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda f: f["phase2"]["psi"].__setitem__((0, 0), np.nan), "NaN or Inf"),
+        (lambda f: f.attrs.__setitem__("schema_version", SCHEMA_VERSION + 1), "schema_version"),
+        (lambda f: f.attrs.__setitem__("schema", "other"), "not an ocrirl artifact"),
+        (lambda f: f["phase2"].__delitem__("singular_values"), "lacks dataset 'singular_values'"),
+        (lambda f: f["phase2"].attrs.__setitem__("meta", "{"), "metadata is invalid"),
+        (lambda f: f.create_group("bogus"), "unknown groups"),
+    ],
+)
+def test_invalid_files_are_refused(tmp_path, mutate, message):
+    path = tmp_path / "a.h5"
+    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    with h5py.File(path, "r+") as f:
+        mutate(f)
+    with pytest.raises(ArtifactError, match=message):
+        read_artifact(path)
+
+
+def test_shape_and_dtype_checks(tmp_path):
+    path = tmp_path / "a.h5"
+    bad = phase2_group()
+    bad.arrays["singular_values"] = np.ones(7)  # free axis: accepted
+    write_artifact(Artifact(groups={"phase2": bad}), path)
+    read_artifact(path)
+    with h5py.File(path, "r+") as f:
+        del f["phase2"]["psi"]
+        f["phase2"]["psi"] = np.zeros((5, 3), dtype=np.int64)
+    with pytest.raises(ArtifactError, match="dtype int64"):
+        read_artifact(path)
+
+
+def test_bad_params_are_refused(tmp_path):
+    path = tmp_path / "a.h5"
+    g = phase2_group()
+    meta = g.meta.model_copy(update={"params": {"shaping": "bogus", "range_tol": 1e-10}})
+    write_artifact(Artifact(groups={"phase2": Group(meta=meta, arrays=g.arrays)}), path)
+    with pytest.raises(ArtifactError, match="params.shaping"):
+        read_artifact(path)
+
+
+def test_not_hdf5_truncated_and_missing(tmp_path):
+    with pytest.raises(ArtifactError, match="does not exist"):
+        read_artifact(tmp_path / "nope.h5")
+    text = tmp_path / "t.h5"
+    text.write_text("hello")
+    with pytest.raises(ArtifactError, match="not an HDF5 file"):
+        read_artifact(text)
+    good = tmp_path / "g.h5"
+    write_artifact(Artifact(groups={"phase2": phase2_group(n=400, p=30)}), good)
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ArtifactError, match="truncated or corrupt"):
+        read_artifact(cut)
+
+
+def test_no_overwrite_without_force_and_nothing_left_on_error(tmp_path):
+    path = tmp_path / "a.h5"
+    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    before = path.read_bytes()
+    with pytest.raises(ArtifactError, match="pass --force"):
+        write_artifact(Artifact(groups={"phase2": phase2_group(value=np.ones((5, 3)))}), path)
+    assert path.read_bytes() == before
+
+    class Boom(Artifact):
+        @property
+        def groups(self):  # fails half way through writing
+            raise RuntimeError("boom")
+
+        @groups.setter
+        def groups(self, value):
+            pass
+
+    with pytest.raises(RuntimeError):
+        write_artifact(Boom(), path, force=True)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]
+
+
+def test_with_group_drops_downstream_groups():
+    demos = GroupMeta(stage="demos", program_version="t", params={})
+    art = Artifact(groups={"demos": Group(demos, {}), "phase2": phase2_group(), "select": Group(demos, {})})
+    new = art.with_group("phase1", Group(demos, {}))
+    assert list(new.groups) == ["demos", "phase1"]
