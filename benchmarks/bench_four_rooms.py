@@ -19,8 +19,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from schemas.artifact import read_artifact  # noqa: E402
 
-FILES = {"demos": "demos.h5", "phase1": "phase1.h5", "phase2": "phase2.h5", "select": "reward.h5",
-         "extend": "model.h5", "evaluate": "eval.h5"}
+FILES = {
+    "demos": "demos.h5",
+    "phase1": "phase1.h5",
+    "phase2": "phase2.h5",
+    "select": "reward.h5",
+    "extend": "model.h5",
+    "evaluate": "eval.h5",
+}
 
 
 def main() -> None:
@@ -31,14 +37,29 @@ def main() -> None:
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory() as d:
             start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "ocrirl_cli.app", "--no-progress", "run", "four-rooms",
-                            "--dir", d, *extra], check=True, capture_output=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "ocrirl_cli.app",
+                    "--no-progress",
+                    "run",
+                    "four-rooms",
+                    "--dir",
+                    d,
+                    *extra,
+                ],
+                check=True,
+                capture_output=True,
+            )
             totals.append(time.perf_counter() - start)
             for name, file in FILES.items():
                 stages[name].append(read_artifact(Path(d) / file)[name].meta.wall_time)
     best = min(totals)
-    print(f"ocrirl run four-rooms {' '.join(extra)}: best of {args.repeats}: {best:.2f} s "
-          f"(all: {', '.join(f'{t:.2f}' for t in totals)})")
+    print(
+        f"ocrirl run four-rooms {' '.join(extra)}: best of {args.repeats}: {best:.2f} s "
+        f"(all: {', '.join(f'{t:.2f}' for t in totals)})"
+    )
     for name, times in stages.items():
         t = min(times)
         print(f"  {name:<9} {t:7.3f} s  {100 * t / best:5.1f} %")

@@ -97,13 +97,28 @@ class TinyOptionMDP:
         return reward + self.gamma * np.einsum("sat,kt->ksa", self.P, U)
 
 
-def random_tiny_mdp(rng: np.random.Generator, *, S: int = 5, A: int = 3, K: int = 2, f: int = 2,
-                    gamma: float = 0.9, temperature: float = 1.0) -> TinyOptionMDP:
+def random_tiny_mdp(
+    rng: np.random.Generator,
+    *,
+    S: int = 5,
+    A: int = 3,
+    K: int = 2,
+    f: int = 2,
+    gamma: float = 0.9,
+    temperature: float = 1.0,
+) -> TinyOptionMDP:
     P = rng.dirichlet(np.ones(S), size=(S, A))
     features = rng.normal(size=(S, f))
     pi_omega = rng.dirichlet(np.ones(K), size=S)
-    return TinyOptionMDP(P=P, p0=rng.dirichlet(np.ones(S)), gamma=gamma, features=features,
-                         temperature=temperature, pi_omega=pi_omega, n_options=K)
+    return TinyOptionMDP(
+        P=P,
+        p0=rng.dirichlet(np.ones(S)),
+        gamma=gamma,
+        features=features,
+        temperature=temperature,
+        pi_omega=pi_omega,
+        n_options=K,
+    )
 
 
 def finite_difference_gradient(f, x: np.ndarray, h: float = 1e-5) -> np.ndarray:
@@ -122,5 +137,7 @@ def finite_difference_hessian(f, x: np.ndarray, h: float = 1e-4) -> np.ndarray:
         for j in range(i, n):
             ei, ej = np.zeros(n), np.zeros(n)
             ei[i], ej[j] = h, h
-            H[i, j] = H[j, i] = (f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej) + f(x - ei - ej)) / (4 * h * h)
+            H[i, j] = H[j, i] = (f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej) + f(x - ei - ej)) / (
+                4 * h * h
+            )
     return H

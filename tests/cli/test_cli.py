@@ -21,8 +21,16 @@ def test_help_lists_the_six_stages(tmp_path):
     assert result.exit_code == 0
     for stage in STAGES:
         assert stage in result.stdout
-    for args in (["demos", "four-rooms"], ["phase1"], ["phase2"], ["select"], ["extend"], ["evaluate"],
-                 ["inspect"], ["run", "four-rooms"]):
+    for args in (
+        ["demos", "four-rooms"],
+        ["phase1"],
+        ["phase2"],
+        ["select"],
+        ["extend"],
+        ["evaluate"],
+        ["inspect"],
+        ["run", "four-rooms"],
+    ):
         result = invoke([*args, "--help"], tmp_path)
         assert result.exit_code == 0, args
         assert "--" in result.stdout
@@ -114,17 +122,34 @@ def test_debug_shows_the_traceback(tmp_path):
 
 
 def test_usage_errors_exit_2(pipeline, tmp_path):
-    for args in (["phase2", "--in", str(pipeline / "phase1.h5"), "--shaping", "bogus"],
-                 ["phase1", "--in", str(pipeline / "demos.h5"), "--policy-features", "rooms"],
-                 ["evaluate", "--runs", "0"], ["frobnicate"]):
-        result = invoke([*args, "--out", str(tmp_path / "x.h5")] if args[0] != "frobnicate" else args, tmp_path)
+    for args in (
+        ["phase2", "--in", str(pipeline / "phase1.h5"), "--shaping", "bogus"],
+        ["phase1", "--in", str(pipeline / "demos.h5"), "--policy-features", "rooms"],
+        ["evaluate", "--runs", "0"],
+        ["frobnicate"],
+    ):
+        result = invoke(
+            [*args, "--out", str(tmp_path / "x.h5")] if args[0] != "frobnicate" else args, tmp_path
+        )
         assert result.exit_code == 2, (args, result.output)
         assert not (tmp_path / "x.h5").exists()
 
 
 def test_no_surviving_feature_is_a_one_line_error(pipeline, tmp_path):
-    result = invoke(["select", "--in", str(pipeline / "phase2.h5"), "--out", str(tmp_path / "r.h5"),
-                     "--definiteness", "strict", "--definiteness-tol", "0"], tmp_path)
+    result = invoke(
+        [
+            "select",
+            "--in",
+            str(pipeline / "phase2.h5"),
+            "--out",
+            str(tmp_path / "r.h5"),
+            "--definiteness",
+            "strict",
+            "--definiteness-tol",
+            "0",
+        ],
+        tmp_path,
+    )
     assert result.exit_code == 1
     assert "no reward feature survived" in result.stderr
     assert not (tmp_path / "r.h5").exists()
@@ -133,16 +158,32 @@ def test_no_surviving_feature_is_a_one_line_error(pipeline, tmp_path):
 def test_existing_figure_is_not_overwritten(pipeline, tmp_path):
     fig = tmp_path / "f.png"
     fig.write_bytes(b"keep")
-    result = invoke(["evaluate", "--in", str(pipeline / "model.h5"), "--out", str(tmp_path / "e.h5"), "--runs",
-                     "1", "--episodes", "1", "--plot", str(fig)], tmp_path)
+    result = invoke(
+        [
+            "evaluate",
+            "--in",
+            str(pipeline / "model.h5"),
+            "--out",
+            str(tmp_path / "e.h5"),
+            "--runs",
+            "1",
+            "--episodes",
+            "1",
+            "--plot",
+            str(fig),
+        ],
+        tmp_path,
+    )
     assert result.exit_code == 1 and "pass --force" in result.stderr
     assert fig.read_bytes() == b"keep" and not (tmp_path / "e.h5").exists()
 
 
 def test_shell_pipeline_through_stdin_and_stdout(tmp_path):
     cli = f"{sys.executable} -m ocrirl_cli.app --no-progress"
-    cmd = (f"{cli} demos four-rooms --episodes 6 --out - | {cli} phase1 --in - --out - --fit-expert "
-           f"--policy-features rooms | {cli} phase2 --in - --out p2.h5")
+    cmd = (
+        f"{cli} demos four-rooms --episodes 6 --out - | {cli} phase1 --in - --out - --fit-expert "
+        f"--policy-features rooms | {cli} phase2 --in - --out p2.h5"
+    )
     done = subprocess.run(cmd, shell=True, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     art = read_artifact(tmp_path / "p2.h5")
@@ -170,5 +211,13 @@ def test_shipped_and_learned_options_agree(tmp_path):
     r2 = invoke(["demos", "four-rooms", "--episodes", "5", "--learn-options", "--out", "l.h5"], tmp_path)
     assert r1.exit_code == 0 and r2.exit_code == 0, r2.stderr
     s, l_ = read_artifact(tmp_path / "s.h5"), read_artifact(tmp_path / "l.h5")
-    for key in ("expert/theta", "expert/vartheta", "expert/q_omega", "state", "action", "option", "termination"):
+    for key in (
+        "expert/theta",
+        "expert/vartheta",
+        "expert/q_omega",
+        "state",
+        "action",
+        "option",
+        "termination",
+    ):
         np.testing.assert_array_equal(s["demos"][key], l_["demos"][key])

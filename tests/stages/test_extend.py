@@ -23,7 +23,9 @@ def test_kernel_knn_against_all_pairs_loop():
     rng = np.random.default_rng(0)
     support, values, query = rng.normal(size=(40, 3)), rng.normal(size=40), rng.normal(size=(15, 3))
     for k in (1, 5, 40):
-        assert_allclose(kernel_knn(support, values, query, k=k), naive_kernel_knn(support, values, query, k), rtol=1e-10)
+        assert_allclose(
+            kernel_knn(support, values, query, k=k), naive_kernel_knn(support, values, query, k), rtol=1e-10
+        )
 
 
 def test_kernel_knn_far_queries_do_not_underflow():
@@ -37,14 +39,40 @@ def test_tabular_extension_keeps_visited_and_fills_the_rest():
     env = FourRooms()
     rng = np.random.default_rng(1)
     n = 30
-    option, state, action = rng.integers(2, size=n), rng.choice(env.n_states, size=n, replace=False), rng.integers(4, size=n)
+    option, state, action = (
+        rng.integers(2, size=n),
+        rng.choice(env.n_states, size=n, replace=False),
+        rng.integers(4, size=n),
+    )
     reward = rng.normal(size=n)
-    zero, visited = extend_tabular(option=option, state=state, action=action, reward=reward, cells=env.cells,
-                                   n_options=2, n_actions=4, method="zero", k=3, sigma_s=1.0, sigma_a=1.0)
+    zero, visited = extend_tabular(
+        option=option,
+        state=state,
+        action=action,
+        reward=reward,
+        cells=env.cells,
+        n_options=2,
+        n_actions=4,
+        method="zero",
+        k=3,
+        sigma_s=1.0,
+        sigma_a=1.0,
+    )
     assert_allclose(zero[option, state, action], reward)
     assert visited.sum() == n and zero[~visited].tolist() == [0.0] * int((~visited).sum())
-    knn, _ = extend_tabular(option=option, state=state, action=action, reward=reward, cells=env.cells,
-                            n_options=2, n_actions=4, method="knn", k=3, sigma_s=2.0, sigma_a=0.5)
+    knn, _ = extend_tabular(
+        option=option,
+        state=state,
+        action=action,
+        reward=reward,
+        cells=env.cells,
+        n_options=2,
+        n_actions=4,
+        method="knn",
+        k=3,
+        sigma_s=2.0,
+        sigma_a=0.5,
+    )
     assert_allclose(knn[option, state, action], reward)
     w, s, a = 0, 5, 2
     if not visited[w, s, a]:

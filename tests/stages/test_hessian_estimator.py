@@ -25,7 +25,9 @@ def dp_return(mdp, reward, theta, vartheta, start=0):
     K, S = mdp.n_options, mdp.S
     r = np.einsum("ksa,ksa->sk", pi, reward)  # (S, K)
     move = np.einsum("ksa,sat->skt", pi, mdp.P)  # (S, K, S')
-    switch = (1 - beta.T)[:, :, None] * np.eye(K)[None] + beta.T[:, :, None] * mdp.pi_omega[:, None, :]  # (S', K, K')
+    switch = (1 - beta.T)[:, :, None] * np.eye(K)[None] + beta.T[:, :, None] * mdp.pi_omega[
+        :, None, :
+    ]  # (S', K, K')
     V = np.zeros((S, K))
     values = []
     for _ in range(HORIZON):
@@ -56,7 +58,9 @@ def enumerate_trajectories(mdp, theta, vartheta):
                 s, w, a, _ = steps[-1]
                 for s2 in range(S):
                     ps = prob * mdp.P[s, a, s2]
-                    choices = [(0, w, 1 - beta[w, s2])] + [(1, w2, beta[w, s2] * mdp.pi_omega[s2, w2]) for w2 in range(K)]
+                    choices = [(0, w, 1 - beta[w, s2])] + [
+                        (1, w2, beta[w, s2] * mdp.pi_omega[s2, w2]) for w2 in range(K)
+                    ]
                     for b, w2, pb in choices:
                         for a2 in range(A):
                             nxt.append((steps + [(s2, w2, a2, b)], ps * pb * pi[w2, s2, a2]))
@@ -77,8 +81,13 @@ def test_enumerated_estimator_equals_finite_difference_hessian(seed):
     steps = np.array([st for steps, _ in trajs for st in steps])
     N = len(trajs)
     demos = Demonstrations(
-        offsets=np.arange(N + 1) * HORIZON, state=steps[:, 0], option=steps[:, 1], action=steps[:, 2],
-        termination=steps[:, 3].astype(bool), reward=np.zeros(len(steps)), final_state=np.zeros(N, dtype=int),
+        offsets=np.arange(N + 1) * HORIZON,
+        state=steps[:, 0],
+        option=steps[:, 1],
+        action=steps[:, 2],
+        termination=steps[:, 3].astype(bool),
+        reward=np.zeros(len(steps)),
+        final_state=np.zeros(N, dtype=int),
         absorbed=np.zeros(N, dtype=bool),
     )
     t = demos.time
@@ -88,8 +97,9 @@ def test_enumerated_estimator_equals_finite_difference_hessian(seed):
 
     policy = LinearBoltzmann(mdp.features, 2, 2, mdp.temperature)
     w, s, a = demos.option, demos.state, demos.action
-    th = trajectory_hessians(policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a),
-                             demos.trajectory, N)
+    th = trajectory_hessians(
+        policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), demos.trajectory, N
+    )
     assert th.n_params == len(theta)  # every parameter is active here
     est_theta = th.combination_dense(probs * R)
     fd_theta = finite_difference_hessian(lambda x: dp_return(mdp, reward, x, vartheta), theta)
@@ -99,8 +109,12 @@ def test_enumerated_estimator_equals_finite_difference_hessian(seed):
 
     term = LinearSigmoid(mdp.features, 2)
     ev_traj, _, w_prev, s_ev, b_ev = termination_events(demos)
-    tv = trajectory_hessians(term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
-                             term.hess_log_prob(vartheta, w_prev, s_ev, b_ev), ev_traj, N)
+    tv = trajectory_hessians(
+        term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
+        term.hess_log_prob(vartheta, w_prev, s_ev, b_ev),
+        ev_traj,
+        N,
+    )
     est_vartheta = tv.combination_dense(probs * Rhat)
     fd_vartheta = finite_difference_hessian(lambda x: dp_return(mdp, reward, theta, x, start=1), vartheta)
     assert_allclose(est_vartheta, fd_vartheta, atol=2e-6)
@@ -113,6 +127,8 @@ def test_dp_return_matches_enumeration():
     mdp = random_tiny_mdp(rng, S=2, A=2, K=2, f=2, gamma=0.9)
     theta, vartheta = rng.normal(size=8), rng.normal(size=4)
     reward = rng.normal(size=(2, 2, 2))
-    total = sum(p * sum(mdp.gamma**t * reward[w, s, a] for t, (s, w, a, _) in enumerate(steps))
-                for steps, p in enumerate_trajectories(mdp, theta, vartheta))
+    total = sum(
+        p * sum(mdp.gamma**t * reward[w, s, a] for t, (s, w, a, _) in enumerate(steps))
+        for steps, p in enumerate_trajectories(mdp, theta, vartheta)
+    )
     assert_allclose(dp_return(mdp, reward, theta, vartheta), total, rtol=1e-12)

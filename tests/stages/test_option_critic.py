@@ -22,8 +22,9 @@ def test_option_critic_learns_options_that_reach_the_goal():
     rng = np.random.default_rng(1)
     demos = call_and_return(env, pi=pi, beta=beta, pi_omega=pi_omega, n_episodes=100, max_steps=1000, rng=rng)
     assert demos.absorbed.all()
-    uniform = call_and_return(env, pi=np.full_like(pi, 0.25), beta=beta, pi_omega=pi_omega, n_episodes=100,
-                              max_steps=1000, rng=rng)
+    uniform = call_and_return(
+        env, pi=np.full_like(pi, 0.25), beta=beta, pi_omega=pi_omega, n_episodes=100, max_steps=1000, rng=rng
+    )
     assert demos.lengths.mean() < 100
     assert demos.lengths.mean() < uniform.lengths.mean() / 3
 

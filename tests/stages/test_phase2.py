@@ -17,7 +17,9 @@ def build(rng, K):
     pts = tabular_points(d, n_states=S, n_actions=A, gamma=0.9)
     pi_table = rng.dirichlet(np.ones(A), size=(K, S))
     pi_omega = rng.dirichlet(np.ones(K), size=S)
-    agg = tabular_aggregation(pts, pi_at_points=pi_table[pts.option, pts.state, pts.action], pi_omega_table=pi_omega)
+    agg = tabular_aggregation(
+        pts, pi_at_points=pi_table[pts.option, pts.state, pts.action], pi_omega_table=pi_omega
+    )
     return pts, pi_table, pi_omega, agg
 
 
@@ -49,7 +51,9 @@ def test_one_option_reduces_to_q_minus_v():
     pts, pi_table, _, agg = build(rng, K=1)
     phi = rng.normal(size=(pts.n, 3))
     for shaping in ("paper", "exact"):
-        got = p2.shaped_reward_features(phi, pi=agg.pi, pi_omega=agg.pi_omega, beta=rng.random(pts.n), shaping=shaping)
+        got = p2.shaped_reward_features(
+            phi, pi=agg.pi, pi_omega=agg.pi_omega, beta=rng.random(pts.n), shaping=shaping
+        )
         for i in range(pts.n):
             s = pts.state[i]
             group = [j for j in range(pts.n) if pts.state[j] == s]

@@ -22,8 +22,13 @@ def random_demos(rng, *, N=6, S=7, A=3, K=2, max_len=9):
         if not termination[t]:
             option[t] = option[t - 1]
     return Demonstrations(
-        offsets=offsets, option=option, state=rng.integers(S, size=T), action=rng.integers(A, size=T),
-        termination=termination, reward=np.zeros(T), final_state=np.zeros(N, dtype=int),
+        offsets=offsets,
+        option=option,
+        state=rng.integers(S, size=T),
+        action=rng.integers(A, size=T),
+        termination=termination,
+        reward=np.zeros(T),
+        final_state=np.zeros(N, dtype=int),
         absorbed=np.zeros(N, dtype=bool),
     )
 
@@ -69,7 +74,9 @@ def test_aggregation_against_naive_formulas():
     pts = tabular_points(d, n_states=S, n_actions=A, gamma=0.9)
     pi_table = rng.dirichlet(np.ones(A), size=(K, S))
     pi_omega = rng.dirichlet(np.ones(K), size=S)
-    agg = tabular_aggregation(pts, pi_at_points=pi_table[pts.option, pts.state, pts.action], pi_omega_table=pi_omega)
+    agg = tabular_aggregation(
+        pts, pi_at_points=pi_table[pts.option, pts.state, pts.action], pi_omega_table=pi_omega
+    )
     q = rng.normal(size=pts.n)
     Pi, PiO = agg.pi.toarray(), agg.pi_omega.toarray()
     assert_allclose(Pi.sum(axis=1), 1.0, rtol=1e-12)
@@ -92,8 +99,12 @@ def test_aggregation_against_naive_formulas():
     const = rng.normal(size=(K, S))[pts.option, pts.state]
     assert_allclose(Pi @ const, const, rtol=1e-12)
     # advantage rows: visited pairs get Qhat - Vhat, unvisited ones are reported
-    B, ok = agg.advantage_rows(np.array([pts.option[0], (pts.option[0] + 1) % K]), np.array([pts.state[0]] * 2))
+    B, ok = agg.advantage_rows(
+        np.array([pts.option[0], (pts.option[0] + 1) % K]), np.array([pts.state[0]] * 2)
+    )
     assert ok[0]
     assert_allclose((B @ q)[0], qhat(pts.option[0], pts.state[0]) - vhat(pts.state[0]), rtol=1e-10)
-    visited_other = any(pts.option[j] == (pts.option[0] + 1) % K and pts.state[j] == pts.state[0] for j in range(pts.n))
+    visited_other = any(
+        pts.option[j] == (pts.option[0] + 1) % K and pts.state[j] == pts.state[0] for j in range(pts.n)
+    )
     assert ok[1] == visited_other

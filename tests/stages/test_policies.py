@@ -22,7 +22,9 @@ rng0 = np.random.default_rng(0)
 S, K, A = 6, 3, 4
 MEMBERS = {
     "linear-boltzmann": LinearBoltzmann(rng0.normal(size=(S, 3)), K, A, 0.7),
-    "sparse-features-boltzmann": LinearBoltzmann(np.where(rng0.random((S, 5)) < 0.4, rng0.normal(size=(S, 5)), 0), K, A),
+    "sparse-features-boltzmann": LinearBoltzmann(
+        np.where(rng0.random((S, 5)) < 0.4, rng0.normal(size=(S, 5)), 0), K, A
+    ),
     "tabular-boltzmann": tabular_boltzmann(S, K, A, 0.5),
     "boltzmann-over-q": boltzmann_over_q(S, K, 0.3),
     "linear-sigmoid": LinearSigmoid(rng0.normal(size=(S, 3)), K),

@@ -47,7 +47,11 @@ def test_same_seed_same_rollouts():
     pi = np.full((2, env.n_states, 4), 0.25)
     beta = np.full((2, env.n_states), 0.5)
     po = np.full((env.n_states, 2), 0.5)
-    a = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=5, max_steps=50, rng=np.random.default_rng(7))
-    b = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=5, max_steps=50, rng=np.random.default_rng(7))
+    a = call_and_return(
+        env, pi=pi, beta=beta, pi_omega=po, n_episodes=5, max_steps=50, rng=np.random.default_rng(7)
+    )
+    b = call_and_return(
+        env, pi=pi, beta=beta, pi_omega=po, n_episodes=5, max_steps=50, rng=np.random.default_rng(7)
+    )
     for key, value in a.as_arrays().items():
         np.testing.assert_array_equal(value, b.as_arrays()[key])

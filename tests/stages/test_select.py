@@ -27,8 +27,10 @@ def naive_matrices(model, x, w, s, a, traj, N):
     return np.array(Ms)
 
 
-@pytest.mark.parametrize("model", [LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3),
-                                   tabular_boltzmann(5, 2, 3, 0.5)])
+@pytest.mark.parametrize(
+    "model",
+    [LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3), tabular_boltzmann(5, 2, 3, 0.5)],
+)
 @pytest.mark.parametrize("dense_max", [10_000, 0])
 def test_trajectory_hessians_against_dense_loop(model, dense_max, monkeypatch):
     monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)  # 0 forces the Lanczos path
@@ -64,8 +66,11 @@ def test_hessian_summary_and_baselines_against_naive():
     Ms = naive_matrices(model, x, w, s, a, traj, N)
     returns = rng.normal(size=(N, p))
     frob = (Ms**2).sum(axis=(1, 2))
-    for kind, b in (("none", np.zeros(p)), ("mean", returns.mean(axis=0)),
-                    ("weighted", (frob[:, None] * returns).sum(axis=0) / frob.sum())):
+    for kind, b in (
+        ("none", np.zeros(p)),
+        ("mean", returns.mean(axis=0)),
+        ("weighted", (frob[:, None] * returns).sum(axis=0) / frob.sum()),
+    ):
         hs = sel.hessian_summary(th, returns, baseline_kind=kind)
         assert_allclose(hs.baseline, b, rtol=1e-10, atol=1e-14)
         for i in range(p):
@@ -85,8 +90,8 @@ def test_classify_rules():
 
 
 def test_common_sign():
-    N, P, Z, I = sel.NSD, sel.PSD, sel.ZERO, sel.INDEFINITE
-    ct = np.array([N, P, N, Z, I, P])
+    N, P, Z, X = sel.NSD, sel.PSD, sel.ZERO, sel.INDEFINITE
+    ct = np.array([N, P, N, Z, X, P])
     cv = np.array([N, P, P, P, N, Z])
     assert sel.common_sign(ct, cv, "both").tolist() == [1, -1, 0, -1, 0, -1]
     assert sel.common_sign(ct, cv, "theta").tolist() == [1, -1, 1, 1, 0, -1]
@@ -104,7 +109,9 @@ def test_trace_weights_solve_the_unit_norm_problem(seed):
         u = x / np.linalg.norm(x)
         return lt * u @ tt + lv * u @ tv
 
-    best = min((minimize(objective, rng.normal(size=5), method="BFGS") for _ in range(5)), key=lambda r: r.fun)
+    best = min(
+        (minimize(objective, rng.normal(size=5), method="BFGS") for _ in range(5)), key=lambda r: r.fun
+    )
     assert_allclose(np.linalg.norm(w), 1.0, rtol=1e-12)
     assert_allclose(objective(w), best.fun, atol=1e-8)
     assert_allclose(w, best.x / np.linalg.norm(best.x), atol=1e-4)
@@ -116,15 +123,23 @@ def test_trace_weights_solve_the_unit_norm_problem(seed):
 
 def test_select_reward_signs_weights_and_no_survivor():
     psi = np.eye(4)
-    hs = sel.HessianSummary(trace=np.array([-1.0, 2.0, -3.0, 0.5]), eig_min=np.array([-2.0, 0.0, -1.0, -1.0]),
-                            eig_max=np.array([-0.5, 3.0, 1.0, 1.0]), baseline=np.zeros(4))
-    zero = sel.HessianSummary(trace=np.zeros(4), eig_min=np.zeros(4), eig_max=np.zeros(4), baseline=np.zeros(4))
+    hs = sel.HessianSummary(
+        trace=np.array([-1.0, 2.0, -3.0, 0.5]),
+        eig_min=np.array([-2.0, 0.0, -1.0, -1.0]),
+        eig_max=np.array([-0.5, 3.0, 1.0, 1.0]),
+        baseline=np.zeros(4),
+    )
+    zero = sel.HessianSummary(
+        trace=np.zeros(4), eig_min=np.zeros(4), eig_max=np.zeros(4), baseline=np.zeros(4)
+    )
     out = sel.select_reward(psi, hs, zero, rule="strict", tol=1e-6, hessian="both")
     assert out.kept.tolist() == [True, True, False, False]
     assert out.sign.tolist() == [1, -1, 0, 0]
     expected = -np.array([-1.0, -2.0]) / np.linalg.norm([1.0, 2.0])
     assert_allclose(out.weight[:2], expected)
     assert_allclose(out.reward, psi @ (out.sign * out.weight))
-    indefinite = sel.HessianSummary(trace=np.ones(4), eig_min=-np.ones(4), eig_max=np.ones(4), baseline=np.zeros(4))
+    indefinite = sel.HessianSummary(
+        trace=np.ones(4), eig_min=-np.ones(4), eig_max=np.ones(4), baseline=np.zeros(4)
+    )
     with pytest.raises(UserError, match="no reward feature survived"):
         sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
