@@ -24,7 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from schemas.artifact import Artifact, Group, check_output, read_artifact, validate_datasets, write_artifact
-from schemas.models import NEEDS, PARAMS, GroupMeta
+from schemas.models import META, NEEDS, PARAMS
 from stages import __version__
 from stages.errors import UserError
 
@@ -116,10 +116,10 @@ def run_stage(
     start = time.perf_counter()
     with stage_progress(stage) as progress:
         arrays, info = compute(artifact, progress)
-    meta = GroupMeta(
+    meta = META[stage](
         stage=stage,
         program_version=__version__,
-        params=params.model_dump(),
+        params=params,
         upstream=artifact.upstream_digests(stage) if stage != "demos" else {},
         seed=seed,
         wall_time=time.perf_counter() - start,

@@ -30,7 +30,7 @@ def describe(art: Artifact) -> dict:
             "program_version": g.meta.program_version,
             "seed": g.meta.seed,
             "wall_time": round(g.meta.wall_time, 3),
-            "params": g.meta.params,
+            "params": g.params,
             "headline": {key: g.info.get(key) for key in HEADLINES[stage] if key in g.info},
             "datasets": {key: [str(a.dtype), list(a.shape)] for key, a in sorted(g.arrays.items())},
             "upstream": g.meta.upstream,

@@ -26,7 +26,7 @@ import h5py
 import numpy as np
 from pydantic import ValidationError
 
-from schemas.models import DATASETS, NEEDS, PARAMS, DatasetSpec, GroupMeta
+from schemas.models import DATASETS, META, NEEDS, DatasetSpec, GroupMeta
 from stages.errors import UserError
 
 SCHEMA = "ocrirl"
@@ -46,7 +46,9 @@ class Group:
 
     @property
     def params(self) -> dict:
-        return self.meta.params
+        """The stage's parameters as a plain dict."""
+        p = self.meta.params
+        return p.model_dump() if hasattr(p, "model_dump") else dict(p)
 
     @property
     def info(self) -> dict:
@@ -175,13 +177,11 @@ def _read_group(g: h5py.Group, stage: str, name: str) -> Group:
     if raw is None:
         raise ArtifactError(f"{where} has no meta attribute")
     try:
-        meta = GroupMeta.model_validate_json(raw)
-        PARAMS[stage].model_validate(meta.params)
+        meta = META[stage].model_validate_json(raw)
     except ValidationError as exc:
         first = exc.errors()[0]
         loc = ".".join(str(x) for x in first["loc"])
-        where_in = "params." if first["loc"] and first["loc"][0] not in GroupMeta.model_fields else ""
-        raise ArtifactError(f"{where} metadata is invalid at '{where_in}{loc}': {first['msg']}") from exc
+        raise ArtifactError(f"{where} metadata is invalid at '{loc}': {first['msg']}") from exc
     if meta.stage != stage:
         raise ArtifactError(f"{where} says it was written by stage '{meta.stage}'")
     arrays: dict[str, np.ndarray] = {}

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 
 class Frozen(BaseModel):
@@ -23,11 +23,11 @@ class Frozen(BaseModel):
 
 
 class GroupMeta(Frozen):
-    """Attributes of one stage group."""
+    """Attributes of one stage group; `META[stage]` narrows `params` to the stage's own model."""
 
     stage: str
     program_version: str
-    params: dict[str, Any]
+    params: Any
     upstream: dict[str, str] = Field(default_factory=dict)
     seed: int | None = None
     wall_time: float = 0.0
@@ -90,6 +90,14 @@ PARAMS: dict[str, type[Frozen]] = {
     "extend": ExtendParams,
     "evaluate": EvaluateParams,
 }
+
+
+def _stage_meta(name: str, params: type[Frozen]) -> type[GroupMeta]:
+    """The frozen metadata model of one stage group: GroupMeta with typed parameters."""
+    return create_model(f"{name.capitalize()}Meta", __base__=GroupMeta, params=(params, ...))
+
+
+META: dict[str, type[GroupMeta]] = {stage: _stage_meta(stage, model) for stage, model in PARAMS.items()}
 
 
 # --- datasets of each stage ----------------------------------------------------------------------

@@ -17,12 +17,14 @@ from schemas.artifact import (
     read_artifact,
     write_artifact,
 )
-from schemas.models import GroupMeta
+from schemas.models import META, GroupMeta, Phase2Params
 
 
 def phase2_group(n=5, p=3, value=None) -> Group:
     psi = np.arange(n * p, dtype=float).reshape(n, p) if value is None else value
-    meta = GroupMeta(stage="phase2", program_version="test", params={"shaping": "exact", "range_tol": 1e-10})
+    meta = META["phase2"](
+        stage="phase2", program_version="test", params=Phase2Params(shaping="exact", range_tol=1e-10)
+    )
     return Group(meta=meta, arrays={"psi": psi, "singular_values": np.ones(p)})
 
 
@@ -80,7 +82,7 @@ def test_shape_and_dtype_checks(tmp_path):
 def test_bad_params_are_refused(tmp_path):
     path = tmp_path / "a.h5"
     g = phase2_group()
-    meta = g.meta.model_copy(update={"params": {"shaping": "bogus", "range_tol": 1e-10}})
+    meta = GroupMeta(stage="phase2", program_version="t", params={"shaping": "bogus", "range_tol": 1e-10})
     write_artifact(Artifact(groups={"phase2": Group(meta=meta, arrays=g.arrays)}), path)
     with pytest.raises(ArtifactError, match="params.shaping"):
         read_artifact(path)
