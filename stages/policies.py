@@ -14,8 +14,11 @@ Members (SPEC sections 3 and 7):
 - `LinearSigmoid`: terminations `beta_w(s) = sigmoid(phi(s) . vartheta[w])`, `vartheta` of shape
   `(K, f)`; the choice is the termination indicator b in {0, 1}; with one-hot features it is
   tabular (`tabular_sigmoid`).
-State features are held as a padded sparse table (each state's non-zero features), so one-hot
-features cost one entry per state.
+- `LinearGaussian`: `pi_w(a|s) = N(phi(s) . theta[w], sigma^2)` with Gaussian RBF features
+  (car on the hill), `theta` of shape `(K, f)`.
+The `s` argument indexes rows of the member's feature table: a state number in tabular domains,
+a sample number in continuous ones. State features are held as a padded sparse table (each
+state's non-zero features), so one-hot features cost one entry per state.
 """
 
 from __future__ import annotations
@@ -220,6 +223,63 @@ class LinearSigmoid:
         beta = self.beta(params, w, s)
         blocks = -(beta * (1 - beta))[:, None, None] * fval[:, :, None] * fval[:, None, :]
         return HessianBlocks(idx, blocks, self.n_params)
+
+
+@dataclass(frozen=True)
+class LinearGaussian:
+    """pi_w(a|s) = N(a; phi(s) . theta[w], sigma2) for a scalar action; params `theta` (K * f,).
+
+    The Hessian of the log-density is `-phi phi^T / sigma2`, independent of the action (SPEC
+    section 10: the CR-IRL reference multiplied it by (a - mean) / sigma2).
+    """
+
+    features: np.ndarray  # (S, f): feature rows, indexed by the `s` argument
+    n_options: int
+    sigma2: float = 0.01
+
+    @property
+    def n_features(self) -> int:
+        return self.features.shape[1]
+
+    @property
+    def n_params(self) -> int:
+        return self.n_options * self.n_features
+
+    def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f = self.n_features
+        return w[:, None] * f + np.arange(f)[None, :], self.features[s]
+
+    def mean(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        idx, phi = self._support(w, s)
+        return np.einsum("nf,nf->n", phi, params[idx])
+
+    def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+        r = a - self.mean(params, w, s)
+        return -0.5 * r**2 / self.sigma2 - 0.5 * np.log(2 * np.pi * self.sigma2)
+
+    def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> SparseRows:
+        """(a - mean) phi / sigma2."""
+        idx, phi = self._support(w, s)
+        r = a - np.einsum("nf,nf->n", phi, params[idx])
+        return SparseRows(idx, phi * (r / self.sigma2)[:, None], self.n_params)
+
+    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> HessianBlocks:
+        idx, phi = self._support(w, s)
+        return HessianBlocks(idx, -phi[:, :, None] * phi[:, None, :] / self.sigma2, self.n_params)
+
+
+def rbf_features(x: np.ndarray, centres: np.ndarray, width: float, *, bias: bool = True) -> np.ndarray:
+    """exp(-||x - c||^2 / (2 width^2)) for coordinates already scaled per dimension (SPEC
+    section 10), plus a constant column when `bias`: x (n, d), centres (m, d) -> (n, m [+1])."""
+    d2 = ((x[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    phi = np.exp(-d2 / (2 * width**2))
+    return np.hstack([phi, np.ones((len(x), 1))]) if bias else phi
+
+
+def uniform_grid(per_dim: int, dims: int = 2, low: float = -1.0, high: float = 1.0) -> np.ndarray:
+    """(per_dim**dims, dims) centres on a uniform grid over [low, high]^dims."""
+    axes = [np.linspace(low, high, per_dim)] * dims
+    return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
 
 
 def tabular_boltzmann(n_states: int, n_options: int, n_actions: int, temperature: float) -> LinearBoltzmann:

@@ -10,11 +10,14 @@ from numpy.testing import assert_allclose
 from stages.policies import (
     HessianBlocks,
     LinearBoltzmann,
+    LinearGaussian,
     LinearSigmoid,
     boltzmann_over_q,
     padded_sparse_features,
+    rbf_features,
     tabular_boltzmann,
     tabular_sigmoid,
+    uniform_grid,
 )
 from tests.exact import finite_difference_gradient, finite_difference_hessian
 
@@ -28,16 +31,20 @@ MEMBERS = {
     "tabular-boltzmann": tabular_boltzmann(S, K, A, 0.5),
     "boltzmann-over-q": boltzmann_over_q(S, K, 0.3),
     "linear-sigmoid": LinearSigmoid(rng0.normal(size=(S, 3)), K),
+    "linear-gaussian": LinearGaussian(
+        rbf_features(rng0.uniform(-1, 1, (S, 2)), uniform_grid(2), 0.7), K, 0.3
+    ),
     "tabular-sigmoid": tabular_sigmoid(S, K),
 }
 
 
 def samples(model, rng, n=4):
-    is_sigmoid = isinstance(model, LinearSigmoid)
     n_opt = model.n_options
     w = rng.integers(n_opt, size=n)
     s = rng.integers(S, size=n)
-    c = rng.integers(2 if is_sigmoid else model.n_actions, size=n)
+    if isinstance(model, LinearGaussian):
+        return w, s, rng.normal(size=n) * 2
+    c = rng.integers(2 if isinstance(model, LinearSigmoid) else model.n_actions, size=n)
     return w, s, c
 
 
@@ -111,3 +118,23 @@ def test_hessian_blocks_against_naive_loops():
     assert_allclose(hb.weighted_sum(d), naive, atol=1e-12)
     assert_allclose(hb.matvec(d, v), naive @ v, atol=1e-12)
     assert_allclose(hb.traces(), [np.trace(hb.dense(i)) for i in range(n)], atol=1e-12)
+
+
+def test_gaussian_hessian_does_not_depend_on_the_action():
+    model = MEMBERS["linear-gaussian"]
+    x = np.random.default_rng(7).normal(size=model.n_params)
+    w, s = np.array([1, 1]), np.array([2, 2])
+    H = model.hess_log_prob(x, w, s, np.array([-3.0, 5.0]))
+    assert_allclose(H.dense(0), H.dense(1))
+    phi = model.features[2]
+    assert_allclose(H.blocks[0], -np.outer(phi, phi) / model.sigma2)
+
+
+def test_rbf_features_against_naive_loop():
+    rng = np.random.default_rng(8)
+    x, c = rng.uniform(-1, 1, (5, 2)), uniform_grid(3)
+    phi = rbf_features(x, c, 0.4)
+    for i in range(5):
+        for j in range(len(c)):
+            assert_allclose(phi[i, j], np.exp(-np.sum((x[i] - c[j]) ** 2) / (2 * 0.4**2)))
+    assert_allclose(phi[:, -1], 1.0)
