@@ -5,7 +5,8 @@ State (p, v), p in [-1, 1], v in [-3, 3]; action u in {-4, +4}; `Hill(p) = p^2 +
 `dp/dt = v`, `dv/dt = u / (m (1 + H'^2)) - g H' / (1 + H'^2) - v^2 H' H'' / (1 + H'^2)`, m = 1,
 g = 9.81. Each control step integrates 0.1 s with an adaptive Runge-Kutta method (Dormand-Prince
 5(4), a step size per trajectory, vectorised over the batch); the new state is not clipped.
-Then, in this order: reward -1 if p < -1 or |v| > 3, else +1 if p > 1 (both absorbing), else 0. Discount 0.95, start (-0.5, 0), horizon 100.
+Then, in this order: reward -1 if p < -1 or |v| > 3, else +1 if p > 1 (both absorbing), else 0.
+Discount 0.95, start (-0.5, 0), horizon 100.
 States are arrays (B, 2); actions (B,) of -4.0 or +4.0.
 """
 
