@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -66,10 +66,10 @@ def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 def make_params(stage: str, **values: Any) -> BaseModel:
     """Validate a stage's parameters with its pydantic model; a bad value is a usage error."""
     try:
-        return PARAMS[stage](**values)
+        return TypeAdapter(PARAMS[stage]).validate_python(values)
     except ValidationError as exc:
         first = exc.errors()[0]
-        name = "--" + str(first["loc"][0]).replace("_", "-")
+        name = "--" + str(first["loc"][-1]).replace("_", "-")
         raise typer.BadParameter(f"{name}: {first['msg']}") from None
 
 
@@ -126,7 +126,8 @@ def run_stage(
         info=info,
     )
     group = Group(meta=meta, arrays=arrays)
-    validate_datasets(group, stage, f"new /{stage}")
+    domain = artifact["demos"].params["domain"] if "demos" in artifact else group.params["domain"]
+    validate_datasets(group, stage, f"new /{stage}", domain)
     result = artifact.with_group(stage, group)
     write_artifact(result, out, force=force)
     return result

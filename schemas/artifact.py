@@ -26,7 +26,7 @@ import h5py
 import numpy as np
 from pydantic import ValidationError
 
-from schemas.models import DATASETS, META, NEEDS, DatasetSpec, GroupMeta
+from schemas.models import META, NEEDS, DatasetSpec, GroupMeta, dataset_specs
 from stages.errors import UserError
 
 SCHEMA = "ocrirl"
@@ -164,14 +164,19 @@ def _read_open_file(f: h5py.File, name: str) -> Artifact:
     if unknown:
         raise ArtifactError(f"'{name}' holds unknown groups {unknown}; expected some of {STAGES}")
     groups: dict[str, Group] = {}
+    domain = ""
     for stage in STAGES:
         if stage not in f:
             continue
-        groups[stage] = _read_group(f[stage], stage, name)
+        if stage != "demos" and not domain:
+            raise ArtifactError(f"'{name}' holds /{stage} but no /demos: it was not written by ocrirl")
+        groups[stage] = _read_group(f[stage], stage, name, domain)
+        if stage == "demos":
+            domain = groups[stage].params["domain"]
     return Artifact(groups=groups, source=name)
 
 
-def _read_group(g: h5py.Group, stage: str, name: str) -> Group:
+def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     where = f"'{name}' /{stage}"
     raw = g.attrs.get("meta")
     if raw is None:
@@ -187,14 +192,15 @@ def _read_group(g: h5py.Group, stage: str, name: str) -> Group:
     arrays: dict[str, np.ndarray] = {}
     g.visititems(lambda key, obj: arrays.__setitem__(key, obj[()]) if isinstance(obj, h5py.Dataset) else None)
     group = Group(meta=meta, arrays=arrays)
-    validate_datasets(group, stage, where)
+    validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
     return group
 
 
-def validate_datasets(group: Group, stage: str, where: str) -> None:
-    """Check every dataset of `DATASETS[stage]`: present, dtype kind, consistent shape, finite."""
+def validate_datasets(group: Group, stage: str, where: str, domain: str) -> None:
+    """Check every dataset the stage and domain require: present, dtype kind, consistent shape,
+    finite."""
     bound: dict[str, int] = {}
-    for key, spec in DATASETS[stage].items():
+    for key, spec in dataset_specs(stage, domain).items():
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
         _check_dataset(np.asarray(group.arrays[key]), spec, bound, f"{where}/{key}")
@@ -203,9 +209,14 @@ def validate_datasets(group: Group, stage: str, where: str) -> None:
 def _check_dataset(arr: np.ndarray, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:
     if arr.dtype.kind not in spec.kinds:
         raise ArtifactError(f"{where} has dtype {arr.dtype}, expected kind '{spec.kinds}'")
-    if arr.ndim != len(spec.shape):
-        raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected {len(spec.shape)}")
-    for axis, (size, want) in enumerate(zip(arr.shape, spec.shape, strict=True)):
+    shape = spec.shape
+    if shape and shape[-1] is Ellipsis:
+        shape = shape[:-1]
+        if arr.ndim < len(shape):
+            raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected at least {len(shape)}")
+    elif arr.ndim != len(shape):
+        raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected {len(shape)}")
+    for axis, (size, want) in enumerate(zip(arr.shape, shape, strict=False)):
         if want is None:
             continue
         if isinstance(want, int):

@@ -5,7 +5,7 @@ version, the parameters it ran with (validated again by the stage's own paramete
 SHA-256 digests of the upstream groups it used, the seed, the wall time, and `info`: diagnostics
 and descriptions that are not arrays (ranks, tolerances, the domain and policy specifications).
 
-`DATASETS[stage]` lists the datasets a group must hold: dtype kind, symbolic shape and whether the
+`dataset_specs(stage, domain)` lists the datasets a group must hold: dtype kind, symbolic shape and whether the
 values must be finite. Symbolic dimensions bind once per group, so `("n", "p")` and `("n",)` must
 agree on `n`; an integer is a fixed size; `None` is free.
 """
@@ -13,7 +13,7 @@ agree on `n`; an integer is a fixed size; `None` is free.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
@@ -37,7 +37,7 @@ class GroupMeta(Frozen):
 # --- parameters of each stage -------------------------------------------------------------------
 
 
-class DemosParams(Frozen):
+class FourRoomsDemosParams(Frozen):
     domain: Literal["four-rooms"]
     episodes: int = Field(gt=0)
     max_steps: int = Field(gt=0)
@@ -45,11 +45,29 @@ class DemosParams(Frozen):
     oc_episodes: int = Field(gt=0)
 
 
+class CarDemosParams(Frozen):
+    domain: Literal["car-on-hill"]
+    episodes: int = Field(gt=0)
+    max_steps: int = Field(gt=0, le=10_000)
+    noise: float = Field(ge=0, le=1)
+    spread_p: float = Field(ge=0)
+    spread_v: float = Field(ge=0)
+    learn_experts: bool
+    rbf_per_dim: int = Field(ge=2)
+    rbf_width: float = Field(gt=0)
+    ridge: float = Field(gt=0)
+    l2: float = Field(ge=0)
+
+
+DemosParams = Annotated[FourRoomsDemosParams | CarDemosParams, Field(discriminator="domain")]
+
+
 class Phase1Params(Frozen):
     rank_tol: float = Field(gt=0, lt=1)
     fit_expert: bool
-    policy_features: Literal["tabular", "rooms", "rooms-xy"]
+    policy_features: Literal["tabular", "rooms", "rooms-xy", "rbf"]
     l2: float = Field(ge=0)
+    knn: int = Field(gt=0)
 
 
 class Phase2Params(Frozen):
@@ -73,7 +91,8 @@ class ExtendParams(Frozen):
     sigma_a: float = Field(gt=0)
 
 
-class EvaluateParams(Frozen):
+class FourRoomsEvaluateParams(Frozen):
+    domain: Literal["four-rooms"]
     runs: int = Field(gt=0)
     episodes: int = Field(gt=0)
     alpha: float = Field(gt=0, le=1)
@@ -82,7 +101,19 @@ class EvaluateParams(Frozen):
     max_steps: int = Field(gt=0)
 
 
-PARAMS: dict[str, type[Frozen]] = {
+class CarEvaluateParams(Frozen):
+    domain: Literal["car-on-hill"]
+    runs: int = Field(gt=0)
+    iterations: int = Field(gt=0)
+    samples: int = Field(gt=0)
+    grid: int = Field(gt=0)
+    n_jobs: int = Field(gt=0)
+
+
+EvaluateParams = Annotated[FourRoomsEvaluateParams | CarEvaluateParams, Field(discriminator="domain")]
+
+
+PARAMS: dict[str, Any] = {
     "demos": DemosParams,
     "phase1": Phase1Params,
     "phase2": Phase2Params,
@@ -92,7 +123,7 @@ PARAMS: dict[str, type[Frozen]] = {
 }
 
 
-def _stage_meta(name: str, params: type[Frozen]) -> type[GroupMeta]:
+def _stage_meta(name: str, params: Any) -> type[GroupMeta]:
     """The frozen metadata model of one stage group: GroupMeta with typed parameters."""
     return create_model(f"{name.capitalize()}Meta", __base__=GroupMeta, params=(params, ...))
 
@@ -106,7 +137,7 @@ META: dict[str, type[GroupMeta]] = {stage: _stage_meta(stage, model) for stage, 
 @dataclass(frozen=True)
 class DatasetSpec:
     kinds: str  # numpy dtype kinds accepted: "f" float, "i" signed int, "b" bool
-    shape: tuple[int | str | None, ...]
+    shape: tuple  # int: fixed size; str: symbol bound once per group; None: free; ... last: any trailing axes
     finite: bool = True
 
 
@@ -126,20 +157,17 @@ DATASETS: dict[str, dict[str, DatasetSpec]] = {
     "demos": {
         "offsets": DatasetSpec(INT, ("N1",)),
         "option": DatasetSpec(INT, ("T",)),
-        "state": DatasetSpec(INT, ("T",)),
-        "action": DatasetSpec(INT, ("T",)),
+        "state": DatasetSpec(INT + F, ("T", ...)),
+        "action": DatasetSpec(INT + F, ("T",)),
         "termination": DatasetSpec(B, ("T",)),
         "reward": DatasetSpec(F, ("T",)),
-        "final_state": DatasetSpec(INT, ("N",)),
+        "final_state": DatasetSpec(INT + F, ("N", ...)),
         "absorbed": DatasetSpec(B, ("N",)),
-        "expert/theta": DatasetSpec(F, ("K", "S", "A")),
-        "expert/vartheta": DatasetSpec(F, ("K", "S")),
-        "expert/q_omega": DatasetSpec(F, ("S", "K")),
     },
     "phase1": {
         "points/option": DatasetSpec(INT, ("n",)),
         "points/state": DatasetSpec(INT, ("n",)),
-        "points/action": DatasetSpec(INT, ("n",)),
+        "points/action": DatasetSpec(INT + F, ("n",)),
         "points/mu": DatasetSpec(F, ("n",)),
         "points/beta": DatasetSpec(F, ("n",)),
         "sample_point": DatasetSpec(INT, ("T",)),
@@ -178,19 +206,62 @@ DATASETS: dict[str, dict[str, DatasetSpec]] = {
         "baseline_theta": DatasetSpec(F, ("p2",)),
         "baseline_vartheta": DatasetSpec(F, ("p2",)),
     },
-    "extend": {
+    "extend": {},
+    "evaluate": {},
+}
+
+# Datasets that depend on the domain recorded in /demos.
+DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
+    ("demos", "four-rooms"): {
+        "state": DatasetSpec(INT, ("T",)),
+        "action": DatasetSpec(INT, ("T",)),
+        "expert/theta": DatasetSpec(F, ("K", "S", "A")),
+        "expert/vartheta": DatasetSpec(F, ("K", "S")),
+        "expert/q_omega": DatasetSpec(F, ("S", "K")),
+    },
+    ("demos", "car-on-hill"): {
+        "state": DatasetSpec(F, ("T", 2)),
+        "action": DatasetSpec(F, ("T",)),
+        "final_state": DatasetSpec(F, ("N", 2)),
+        "expert/theta": DatasetSpec(F, ("K", "f")),
+        "expert/vartheta": DatasetSpec(F, ("K", "f")),
+        "expert/centres": DatasetSpec(F, ("m", 2)),
+        "expert/pi_omega": DatasetSpec(F, ("T", "K")),
+        "expert/subgoal": DatasetSpec(B, ("G", "G")),
+        "expert/policy": DatasetSpec(INT, (2, "G", "G")),
+    },
+    ("extend", "four-rooms"): {
         "reward_option": DatasetSpec(F, ("K", "S", "A")),
         "reward": DatasetSpec(F, ("S", "A")),
         "visited": DatasetSpec(B, ("K", "S", "A")),
     },
-    "evaluate": {
+    ("extend", "car-on-hill"): {
+        "support_states": DatasetSpec(F, ("n", 2)),
+        "support_actions": DatasetSpec(F, ("n",)),
+        "values": DatasetSpec(F, ("n",)),
+    },
+    ("evaluate", "four-rooms"): {
         "returns": DatasetSpec(F, ("m", "R", "E")),
         "steps": DatasetSpec(INT, ("m", "R", "E")),
         "mean": DatasetSpec(F, ("m", "E")),
         "std": DatasetSpec(F, ("m", "E")),
         "training_rewards": DatasetSpec(F, ("m", "S", "A")),
     },
+    ("evaluate", "car-on-hill"): {
+        "returns_start": DatasetSpec(F, ("m", "R", "I")),
+        "returns_grid": DatasetSpec(F, ("m", "R", "I")),
+        "reference_start": DatasetSpec(F, ("q",)),
+        "reference_grid": DatasetSpec(F, ("q",)),
+        "trajectories": DatasetSpec(F, ("c", "H", 2)),
+        "trajectory_lengths": DatasetSpec(INT, ("c",)),
+    },
 }
+
+
+def dataset_specs(stage: str, domain: str) -> dict[str, DatasetSpec]:
+    """The datasets a stage group of a domain must hold (domain entries refine common ones)."""
+    return DATASETS[stage] | DOMAIN_DATASETS.get((stage, domain), {})
+
 
 # Which groups each stage reads (its input must hold them) — the pipeline order of SPEC section 1.
 NEEDS: dict[str, tuple[str, ...]] = {

@@ -25,11 +25,14 @@ def kernel_knn(support: np.ndarray, values: np.ndarray, query: np.ndarray, *, k:
     """
     if support.shape[1] != query.shape[1]:
         raise ValueError(f"query has dimension {query.shape[1]}, the model {support.shape[1]}")
-    k = min(k, len(support))
-    dist, idx = cKDTree(support).query(query, k=k)
+    return _kernel_average(cKDTree(support), values, query, k)
+
+
+def _kernel_average(tree: cKDTree, values: np.ndarray, query: np.ndarray, k: int) -> np.ndarray:
+    k = min(k, len(values))
+    dist, idx = tree.query(query, k=k)
     dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
-    logw = -0.5 * (dist**2 - dist[:, :1] ** 2)
-    weight = np.exp(logw)
+    weight = np.exp(-0.5 * (dist**2 - dist[:, :1] ** 2))
     return (weight * values[idx]).sum(axis=1) / weight.sum(axis=1)
 
 
@@ -84,3 +87,40 @@ def extend_tabular(
 def merge_options(table: np.ndarray, pi_omega: np.ndarray) -> np.ndarray:
     """R(s, a) = sum_w pi_Omega(w|s) R_w(s, a): table (K, S, A), pi_omega (S, K) -> (S, A)."""
     return np.einsum("sw,wsa->sa", pi_omega, table)
+
+
+class RewardModel:
+    """The extended continuous reward R(s, a) of `/extend` (car on the hill).
+
+    Support points: states (n, d), actions (n,), values (n,). Coordinates are scaled per dimension
+    by `state_scale` (d,) and `action_scale`, then by 1/sigma_S and 1/sigma_A, so the kernel's
+    order is the k-d tree's Euclidean order. Call it on states (m, d) and actions (m,).
+    """
+
+    def __init__(self, states: np.ndarray, actions: np.ndarray, values: np.ndarray, *, state_scale: np.ndarray,
+                 action_scale: float, sigma_s: float, sigma_a: float, k: int) -> None:
+        self.state_scale = np.asarray(state_scale, float)
+        self.action_scale, self.sigma_s, self.sigma_a, self.k = float(action_scale), sigma_s, sigma_a, k
+        self.values = np.asarray(values, float)
+        self._support = self.coordinates(states, actions)
+        self._tree = cKDTree(self._support)
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_scale)
+
+    def coordinates(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, float)
+        actions = np.asarray(actions, float)
+        if states.ndim != 2 or states.shape[1] != self.state_dim:
+            raise ValueError(
+                f"the reward model takes states of shape (m, {self.state_dim}), got {states.shape}"
+            )
+        if actions.shape != (len(states),):
+            raise ValueError(f"the reward model takes actions of shape ({len(states)},), got {actions.shape}")
+        s = states / self.state_scale / self.sigma_s
+        a = actions[:, None] / self.action_scale / self.sigma_a
+        return np.hstack([s, a])
+
+    def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return _kernel_average(self._tree, self.values, self.coordinates(states, actions), self.k)

@@ -16,12 +16,12 @@ import scipy.sparse as sp
 from stages import phase1 as p1
 from stages import phase2 as p2
 from stages import select as sel
-from stages.expert import OptionModel, fit_expert, tabular_expert, termination_events
+from stages.expert import OptionModel, fit_expert, tabular_expert
 from stages.extend import extend_tabular, merge_options
 from stages.four_rooms import FourRooms
 from stages.option_critic import LearnedOptions
 from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
-from stages.policies import LinearBoltzmann, LinearSigmoid
+from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
 from stages.rollouts import Demonstrations, call_and_return
 from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
 
@@ -213,17 +213,20 @@ def phase1_tabular(
         "pinned": ns.pinned,
         "rank_tol": rank_tol,
         "path": "dense",
+        "aggregation": "tabular",
     }
     return arrays, info
 
 
-def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann, LinearSigmoid]:
+def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann | LinearGaussian, LinearSigmoid]:
+    """The intra-option policy and termination classes phase 1 used, on its feature table."""
     pol = info["policy"]
     features = arrays["policy_features"]
-    return (
-        LinearBoltzmann(features, pol["n_options"], pol["n_actions"], pol["temperature"]),
-        LinearSigmoid(features, pol["n_options"]),
-    )
+    if pol["kind"] == "linear-gaussian":
+        policy: LinearBoltzmann | LinearGaussian = LinearGaussian(features, pol["n_options"], pol["sigma2"])
+    else:
+        policy = LinearBoltzmann(features, pol["n_options"], pol["n_actions"], pol["temperature"])
+    return policy, LinearSigmoid(features, pol["n_options"])
 
 
 # --- phase 2 ------------------------------------------------------------------------------------------
@@ -253,39 +256,26 @@ def phase2_features(phase1: Arrays, *, shaping: str, range_tol: float) -> tuple[
 # --- select -------------------------------------------------------------------------------------------
 
 
-def select_tabular(
-    demos: Demonstrations,
-    phase1: Arrays,
-    phase1_info: dict,
-    psi: np.ndarray,
-    *,
-    gamma: float,
-    baseline: str,
-    rule: str,
-    tol: float,
-    hessian: str,
-    lambda_theta: float | None,
-    lambda_vartheta: float | None,
-    progress: Progress = _noop,
-) -> tuple[Arrays, dict]:
-    """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12)."""
+def select_features(demos: Demonstrations, phase1: Arrays, phase1_info: dict, psi: np.ndarray, *, gamma: float,
+                    baseline: str, rule: str, tol: float, hessian: str, lambda_theta: float | None,
+                    lambda_vartheta: float | None, progress: Progress = _noop) -> tuple[Arrays, dict]:
+    """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12).
+
+    Works for every domain: a step's row in the parametrisations' feature tables is the state
+    index of its point (a state number in tabular domains, the sample itself in continuous ones).
+    """
     policy, term = models_from_phase1(phase1, phase1_info)
     theta, vartheta = phase1["theta"], phase1["vartheta"]
     N, n = demos.n_trajectories, psi.shape[0]
     traj, time, sp_ = demos.trajectory, demos.time, phase1["sample_point"]
     returns = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma) @ psi
     returns_hat = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1) @ psi
-    w, s, a = demos.option, demos.state, demos.action
-    th = sel.trajectory_hessians(
-        policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
-    )
-    ev_traj, _, w_prev, s_ev, b_ev = termination_events(demos)
-    tv = sel.trajectory_hessians(
-        term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
-        term.hess_log_prob(vartheta, w_prev, s_ev, b_ev),
-        ev_traj,
-        N,
-    )
+    w, s, a = demos.option, phase1["points/state"][sp_], phase1["points/action"][sp_]
+    th = sel.trajectory_hessians(policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N)
+    ev = np.flatnonzero(time >= 1)
+    ev_traj, w_prev, s_ev, b_ev = traj[ev], w[ev - 1], s[ev], demos.termination[ev]
+    tv = sel.trajectory_hessians(term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
+                                 term.hess_log_prob(vartheta, w_prev, s_ev, b_ev), ev_traj, N)
     progress(0.1)
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
     progress(0.55)

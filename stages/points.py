@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from stages.rollouts import Demonstrations
 
@@ -138,3 +139,64 @@ def tabular_arrivals(demos: Demonstrations, *, n_states: int, gamma: float) -> A
     uniq, inverse = np.unique(key, return_inverse=True)
     mu1 = np.bincount(inverse, weights=gamma ** demos.time[t_idx].astype(float), minlength=len(uniq))
     return Arrivals(option=uniq // n_states, state=uniq % n_states, mu1=mu1 / demos.n_trajectories)
+
+
+@dataclass(frozen=True)
+class NeighbourAggregation:
+    """Continuous aggregation (SPEC section 2): every sample is a point; `Qhat(x, w)` is the plain
+    mean of q over the `knn` samples of option w nearest to x in scaled state space (the actions
+    were drawn from the policy, so no density weights); `Vhat(x) = sum_w pi_Omega(w|x) Qhat(x, w)`
+    over the options that have samples, pi_Omega renormalised over them."""
+
+    coords: np.ndarray  # (n, d) scaled states of the points
+    option: np.ndarray  # (n,)
+    n_options: int
+    knn: int
+
+    def _trees(self) -> list[tuple[np.ndarray, cKDTree] | None]:
+        out = []
+        for w in range(self.n_options):
+            members = np.flatnonzero(self.option == w)
+            out.append((members, cKDTree(self.coords[members])) if len(members) else None)
+        return out
+
+    def q_rows(self, query: np.ndarray, option: np.ndarray, trees=None) -> sp.csr_matrix:
+        """(m, n) rows giving Qhat(query_j, option_j); a row is empty for an option with no samples."""
+        trees = self._trees() if trees is None else trees
+        m, n = len(query), len(self.option)
+        rows, cols, vals = [], [], []
+        for w in range(self.n_options):
+            ask = np.flatnonzero(option == w)
+            if len(ask) == 0 or trees[w] is None:
+                continue
+            members, tree = trees[w]
+            k = min(self.knn, len(members))
+            _, nn = tree.query(query[ask], k=k)
+            nn = nn.reshape(len(ask), k)
+            rows.append(np.repeat(ask, k))
+            cols.append(members[nn].ravel())
+            vals.append(np.full(len(ask) * k, 1.0 / k))
+        if not rows:
+            return sp.csr_matrix((m, n))
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
+
+    def v_rows(self, query: np.ndarray, pi_omega: np.ndarray, trees=None) -> sp.csr_matrix:
+        """(m, n) rows giving Vhat(query_j) with pi_omega (m, K) at the queries."""
+        trees = self._trees() if trees is None else trees
+        have = np.array([t is not None for t in trees])
+        weights = pi_omega * have[None, :]
+        weights = weights / weights.sum(axis=1, keepdims=True)
+        total = sp.csr_matrix((len(query), len(self.option)))
+        for w in np.flatnonzero(have):
+            total = total + sp.diags(weights[:, w]) @ self.q_rows(query, np.full(len(query), w), trees)
+        return sp.csr_matrix(total)
+
+    def operators(self, pi_omega: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """Pi and PiOmega (n, n) over the points, pi_omega (n, K) at the points."""
+        trees = self._trees()
+        return self.q_rows(self.coords, self.option, trees), self.v_rows(self.coords, pi_omega, trees)
+
+    def advantage_rows(self, query: np.ndarray, option: np.ndarray, pi_omega: np.ndarray) -> sp.csr_matrix:
+        """(m, n) rows `Qhat(x_j, w_j) - Vhat(x_j)`."""
+        trees = self._trees()
+        return sp.csr_matrix(self.q_rows(query, option, trees) - self.v_rows(query, pi_omega, trees))

@@ -1,0 +1,280 @@
+"""The car-on-the-hill pipeline: one function per stage, arrays in, (arrays, info) out.
+
+Continuous domain (SPEC sections 2, 6 and 7): every demonstration step is its own point, the
+parametrisations' "state" index is the sample number (their feature table holds the RBF features
+of every sample), Pi and PiOmega are k-nearest-neighbour means, and the reward is carried to new
+(s, a) by the kernel k-NN model of `/extend`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from stages import car_on_hill as car
+from stages import phase1 as p1
+from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_features, fit_gaussian_expert
+from stages.car_experts import OptionExperts
+from stages.extend import RewardModel
+from stages.fqi import FQIConfig, fitted_q_iteration
+from stages.pipeline import Arrays, Progress, _noop, csr_arrays
+from stages.points import NeighbourAggregation
+from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
+from stages.rollouts import Demonstrations
+
+N_OPTIONS = 2
+STATE_SCALE = np.array([1.0, 3.0])  # per-dimension scaling of (p, v) to [-1, 1]
+ACTION_SCALE = 4.0
+
+
+def spec_from_info(info: dict) -> GaussianExpertSpec:
+    e = info["expert"]
+    return GaussianExpertSpec(rbf_per_dim=e["rbf_per_dim"], rbf_width=e["rbf_width"], sigma2=e["sigma2"],
+                              ridge=e["ridge"], l2=e["l2"])
+
+
+def experts_from_demos(arrays: Arrays) -> OptionExperts:
+    return OptionExperts(subgoal=arrays["expert/subgoal"].astype(bool), policy=arrays["expert/policy"])
+
+
+# --- demos -------------------------------------------------------------------------------------------
+
+
+def demos_car(experts: OptionExperts, spec: GaussianExpertSpec, *, episodes: int, noise: float,
+              spread: np.ndarray, horizon: int, rng: np.random.Generator) -> tuple[Arrays, dict]:
+    """Noisy expert demonstrations and the expert's fitted Gaussian / sigmoid parameters."""
+    demos = car_demonstrations(experts, n_episodes=episodes, noise=noise, spread=spread, horizon=horizon, rng=rng)
+    theta, vartheta = fit_gaussian_expert(demos, spec, n_options=N_OPTIONS)
+    pi_omega = np.eye(N_OPTIONS)[experts.option_choice(demos.state)]
+    arrays = demos.as_arrays() | {
+        "expert/theta": theta, "expert/vartheta": vartheta, "expert/centres": uniform_grid(spec.rbf_per_dim),
+        "expert/pi_omega": pi_omega, "expert/subgoal": experts.subgoal, "expert/policy": experts.policy.astype(np.int64),
+    }
+    last = demos.offsets[1:] - 1
+    info = {
+        "domain": {"name": "car-on-hill", "gamma": car.GAMMA, "horizon": horizon, "dt": car.DT,
+                   "state_dim": 2, "actions": car.ACTIONS.tolist()},
+        "expert": {"policy": "linear-gaussian", "sigma2": spec.sigma2, "rbf_per_dim": spec.rbf_per_dim,
+                   "rbf_width": spec.rbf_width, "ridge": spec.ridge, "l2": spec.l2,
+                   "termination": "linear-sigmoid", "policy_over_options": "deterministic (option 1 in G1)",
+                   "n_options": N_OPTIONS},
+        "noise": noise, "terminations_recorded": True,
+        "n_trajectories": demos.n_trajectories, "n_steps": int(len(demos.action)),
+        "mean_length": float(demos.lengths.mean()), "absorbed": int(demos.absorbed.sum()),
+        "reached_top": int(np.sum(demos.reward[last] > 0)),
+        "steps_per_option": np.bincount(demos.option, minlength=N_OPTIONS).tolist(),
+    }
+    return arrays, info
+
+
+# --- phase 1 ------------------------------------------------------------------------------------------
+
+
+def phase1_continuous(demos: Demonstrations, arrays: Arrays, info: dict, *, rank_tol: float, fit_expert: bool,
+                      knn: int) -> tuple[Arrays, dict]:
+    """Points (every sample), k-NN aggregation and the Q-feature basis Phi."""
+    spec = spec_from_info(info)
+    gamma = info["domain"]["gamma"]
+    theta, vartheta = arrays["expert/theta"], arrays["expert/vartheta"]
+    if fit_expert:
+        theta, vartheta = fit_gaussian_expert(demos, spec, n_options=N_OPTIONS)
+    theta, vartheta = theta.ravel(), vartheta.ravel()
+    features = expert_features(demos.state, spec)
+    policy, term = LinearGaussian(features, N_OPTIONS, spec.sigma2), LinearSigmoid(features, N_OPTIONS)
+    T = len(demos.action)
+    idx = np.arange(T)
+    mu = gamma ** demos.time.astype(float) / demos.n_trajectories
+    pi_omega = arrays["expert/pi_omega"]
+    coords = car.normalise(demos.state)
+    agg = NeighbourAggregation(coords, demos.option, N_OPTIONS, knn)
+    Pi, PiO = agg.operators(pi_omega)
+    X1 = p1.policy_gradient_condition(policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu)
+    has_next = np.ones(T, dtype=bool)
+    has_next[demos.offsets[1:] - 1] = False
+    t_arr = np.flatnonzero(has_next)
+    w_arr, s_arr = demos.option[t_arr], t_arr + 1
+    mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
+    B = agg.advantage_rows(coords[s_arr], w_arr, pi_omega[s_arr])
+    X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B)
+    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    out: Arrays = {
+        "points/option": demos.option, "points/state": idx, "points/action": demos.action, "points/mu": mu,
+        "points/beta": term.beta(vartheta, demos.option, idx), "sample_point": idx,
+        "arrivals/option": w_arr, "arrivals/state": s_arr, "arrivals/mu1": mu1,
+        "arrivals/estimated": np.ones(len(t_arr), dtype=bool),
+        "theta": theta, "vartheta": vartheta, "pi_omega_table": pi_omega, "policy_features": features,
+        "phi": ns.phi, "singular_values": ns.singular_values,
+        "singular_values_x1": ns.singular_values_x1, "singular_values_x2": ns.singular_values_x2,
+        **csr_arrays("pi", Pi), **csr_arrays("pi_omega", PiO),
+    }
+    out_info = {
+        "expert_source": "fitted" if fit_expert else "demos/expert",
+        "policy": {"kind": "linear-gaussian", "sigma2": spec.sigma2, "n_options": N_OPTIONS, "n_actions": 1,
+                   "n_features": policy.n_features},
+        "termination": {"kind": "linear-sigmoid", "n_features": term.n_features},
+        "n_points": T, "n_theta": policy.n_params, "n_vartheta": term.n_params,
+        "n_arrivals": int(len(t_arr)), "arrivals_without_estimate": 0,
+        "rank": ns.rank, "p": int(ns.phi.shape[1]), "nullity_x1": ns.nullity_x1, "nullity_x2": ns.nullity_x2,
+        "pinned": ns.pinned, "rank_tol": rank_tol, "path": "dense", "aggregation": f"knn ({knn})",
+    }
+    return out, out_info
+
+
+# --- extend -------------------------------------------------------------------------------------------
+
+
+def extend_car(demos: Demonstrations, reward: np.ndarray, *, k: int, sigma_s: float, sigma_a: float
+               ) -> tuple[Arrays, dict]:
+    """The kernel k-NN model over the demonstration points; the option term is dropped because the
+    policy over options is deterministic (paper section 7.2)."""
+    arrays = {"support_states": demos.state, "support_actions": demos.action, "values": reward}
+    info = {"k": k, "sigma_s": sigma_s, "sigma_a": sigma_a, "state_scale": STATE_SCALE.tolist(),
+            "action_scale": ACTION_SCALE, "n_support": int(len(reward)), "method": "knn"}
+    return arrays, info
+
+
+def reward_model(arrays: Arrays, info: dict) -> RewardModel:
+    """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,))."""
+    return RewardModel(arrays["support_states"], arrays["support_actions"], arrays["values"],
+                       state_scale=np.asarray(info["state_scale"]), action_scale=info["action_scale"],
+                       sigma_s=info["sigma_s"], sigma_a=info["sigma_a"], k=info["k"])
+
+
+# --- evaluate -----------------------------------------------------------------------------------------
+
+Act = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def rollout(act: Act, starts: np.ndarray, *, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Discounted original-reward returns (B,), trajectories (B, horizon + 1, 2) (the last state
+    repeated after the end) and lengths (B,) of a policy `act(states, ids) -> actions`."""
+    B = len(starts)
+    traj = np.repeat(starts[:, None, :], horizon + 1, axis=1).astype(float)
+    returns = np.zeros(B)
+    lengths = np.full(B, horizon)
+    alive = np.arange(B)
+    s = starts.astype(float).copy()
+    for t in range(horizon):
+        if len(alive) == 0:
+            break
+        s2, r, done = car.step(s[alive], act(s[alive], alive))
+        returns[alive] += car.GAMMA**t * r
+        s[alive] = s2
+        traj[alive, t + 1 :] = s2[:, None, :]
+        lengths[alive[done]] = t + 1
+        alive = alive[~done]
+    return returns, traj, lengths
+
+
+def greedy_act(q) -> Act:
+    return lambda states, _ids: car.ACTIONS[q.greedy(states)]
+
+
+def expert_act(experts: OptionExperts) -> Act:
+    """The noise-free FQI expert in call-and-return (its options switch exactly in G1)."""
+    option: dict[str, np.ndarray] = {}
+
+    def act(states: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        if "w" not in option:
+            option["w"] = np.full(int(ids.max()) + 1 if len(ids) else 0, -1)
+        w = option["w"]
+        fresh = w[ids] < 0
+        w[ids[fresh]] = experts.option_choice(states[fresh])
+        switch = (w[ids] == 0) & experts.in_subgoal(states)
+        w[ids[switch]] = 1
+        return car.ACTIONS[experts.action_index(w[ids], states)]
+
+    return act
+
+
+def bc_act(theta: np.ndarray, vartheta: np.ndarray, spec: GaussianExpertSpec, experts: OptionExperts) -> Act:
+    """Behavioural cloning: the fitted Gaussian means (the nearest admissible action), fitted sigmoid
+    terminations (terminate when beta >= 1/2) and the expert's policy over options."""
+    option: dict[str, np.ndarray] = {}
+    th, vt = theta.reshape(N_OPTIONS, -1), vartheta.reshape(N_OPTIONS, -1)
+
+    def act(states: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        phi = expert_features(states, spec)
+        if "w" not in option:
+            option["w"] = np.full(int(ids.max()) + 1 if len(ids) else 0, -1)
+        w = option["w"]
+        fresh = w[ids] < 0
+        w[ids[fresh]] = experts.option_choice(states[fresh])
+        running = w[ids]
+        stop = np.einsum("nf,nf->n", phi, vt[running]) >= 0
+        stop &= ~fresh
+        w[ids[stop]] = experts.option_choice(states[stop])
+        mean = np.einsum("nf,nf->n", phi, th[w[ids]])
+        return np.where(mean >= 0, 4.0, -4.0)
+
+    return act
+
+
+def start_states(grid: int) -> np.ndarray:
+    """(1 + grid^2, 2): the start state (-0.5, 0), then a grid over p in [-0.9, 0.9], v in [-2.7, 2.7]."""
+    p, v = np.linspace(-0.9, 0.9, grid), np.linspace(-2.7, 2.7, grid)
+    g = np.stack([x.ravel() for x in np.meshgrid(p, v, indexing="ij")], axis=1)
+    return np.vstack([car.START[None, :], g])
+
+
+def evaluate_car(demos_arrays: Arrays, demos_info: dict, model: RewardModel, *, runs: int, iterations: int,
+                 samples: int, grid: int, n_jobs: int, seed: int, progress: Progress = _noop) -> tuple[Arrays, dict]:
+    """FQI with the original and with the extended recovered reward; the expert and BC as references.
+
+    Returns per run and FQI iteration the greedy policy's discounted return (original reward,
+    horizon of the domain) from the start state and its mean over the grid of start states.
+    """
+    horizon = demos_info["domain"]["horizon"]
+    experts = experts_from_demos(demos_arrays)
+    spec = spec_from_info(demos_info)
+    starts = start_states(grid)
+    labels = ["original", "ocr-irl"]
+    ret_start = np.zeros((2, runs, iterations))
+    ret_grid = np.zeros((2, runs, iterations))
+    config = FQIConfig(iterations=iterations, n_jobs=n_jobs, gamma=demos_info["domain"]["gamma"])
+    last_q = None
+    streams = np.random.SeedSequence(seed).spawn(runs)
+    for r in range(runs):
+        rng = np.random.default_rng(streams[r])
+        s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(samples, 2))
+        a = rng.integers(2, size=samples)
+        s2, rew, done = car.step(s, car.ACTIONS[a])
+        recovered = model(s, car.ACTIONS[a])
+        for m, reward in enumerate((rew, recovered)):
+
+            def record(k: int, q, m=m) -> None:
+                returns, _, _ = rollout(greedy_act(q), starts, horizon=horizon)
+                ret_start[m, r, k - 1] = returns[0]
+                ret_grid[m, r, k - 1] = returns[1:].mean()
+
+            q = fitted_q_iteration(s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record)
+            if m == 1:
+                last_q = q
+            progress((2 * r + m + 1) / (2 * runs))
+    references = []
+    trajectories, lengths = [], []
+    for act in (expert_act(experts), bc_act(demos_arrays["expert/theta"], demos_arrays["expert/vartheta"], spec,
+                                             experts)):
+        returns, traj, length = rollout(act, starts, horizon=horizon)
+        references.append((returns[0], returns[1:].mean()))
+        trajectories.append(traj[0])
+        lengths.append(length[0])
+    returns, traj, length = rollout(greedy_act(last_q), starts[:1], horizon=horizon)
+    trajectories.append(traj[0])
+    lengths.append(length[0])
+    arrays = {
+        "returns_start": ret_start, "returns_grid": ret_grid,
+        "reference_start": np.array([x[0] for x in references]), "reference_grid": np.array([x[1] for x in references]),
+        "trajectories": np.stack(trajectories), "trajectory_lengths": np.array(lengths, dtype=np.int64),
+    }
+    info = {
+        "labels": labels, "references": ["expert", "bc"], "trajectory_labels": ["expert", "bc", "ocr-irl"],
+        "noise": demos_info.get("noise"),
+        "final_start_return": {lab: float(ret_start[i, :, -1].mean()) for i, lab in enumerate(labels)},
+        "final_grid_return": {lab: float(ret_grid[i, :, -1].mean()) for i, lab in enumerate(labels)},
+        "first_iteration_start_return": {lab: float(ret_start[i, :, 0].mean()) for i, lab in enumerate(labels)},
+        "expert_start_return": float(references[0][0]), "bc_start_return": float(references[1][0]),
+        "expert_grid_return": float(references[0][1]), "bc_grid_return": float(references[1][1]),
+    }
+    return arrays, info
