@@ -95,6 +95,14 @@ def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
         update(1.0)
 
 
+def load_input(stage: str, source: str | Artifact, *, out: str, force: bool) -> Artifact:
+    """Refuse a bad output first (before any work), then read and validate the input."""
+    check_output(out, force=force)
+    if isinstance(source, Artifact):
+        return source
+    return read_artifact(source, needs=NEEDS[stage], stage=stage)
+
+
 def run_stage(
     stage: str,
     *,

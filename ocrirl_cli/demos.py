@@ -18,10 +18,20 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from schemas.shipped import FOUR_ROOMS_OPTIONS, load_options, save_options
+from schemas.shipped import (
+    CAR_EXPERTS,
+    FOUR_ROOMS_OPTIONS,
+    load_car_experts,
+    load_options,
+    save_car_experts,
+    save_options,
+)
+from stages.car_demos import GaussianExpertSpec
+from stages.car_experts import learn_experts
 from stages.four_rooms import FourRooms
 from stages.option_critic import OptionCriticConfig, learn_options
 from stages.pipeline import demos_four_rooms
+from stages.pipeline_car import demos_car
 
 app = typer.Typer(no_args_is_help=True, help="Expert options and demonstrations of a domain.")
 
@@ -120,6 +130,20 @@ def four_rooms(
 
 def show(art: Artifact, out: str) -> None:
     info = art["demos"].info
+    if info["domain"]["name"] == "car-on-hill":
+        summary_table(
+            f"demos car-on-hill (noise {info['noise']:g})",
+            [
+                ("trajectories", info["n_trajectories"]),
+                ("steps", info["n_steps"]),
+                ("steps per option", info["steps_per_option"]),
+                ("mean length", info["mean_length"]),
+                ("reached the top", info["reached_top"]),
+                ("experts", info["experts"]["source"]),
+                ("written", out),
+            ],
+        )
+        return
     summary_table(
         "demos four-rooms",
         [
@@ -131,3 +155,120 @@ def show(art: Artifact, out: str) -> None:
             ("written", out),
         ],
     )
+
+
+def car_demos(
+    *,
+    out: str,
+    episodes: int,
+    seed: int,
+    max_steps: int,
+    noise: float,
+    spread_p: float,
+    spread_v: float,
+    learn: bool,
+    save_experts_to: str | None,
+    rbf_per_dim: int,
+    rbf_width: float,
+    ridge: float,
+    l2: float,
+    force: bool,
+) -> Artifact:
+    params = make_params(
+        "demos",
+        domain="car-on-hill",
+        episodes=episodes,
+        max_steps=max_steps,
+        noise=noise,
+        spread_p=spread_p,
+        spread_v=spread_v,
+        learn_experts=learn,
+        rbf_per_dim=rbf_per_dim,
+        rbf_width=rbf_width,
+        ridge=ridge,
+        l2=l2,
+    )
+    existing_file(save_experts_to, force=force, what="experts file")
+    experts_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
+    spec = GaussianExpertSpec(rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, ridge=ridge, l2=l2)
+
+    def compute(_: Artifact, progress) -> tuple[dict, dict]:
+        if learn:
+            experts = learn_experts(np.random.default_rng(experts_seed))
+            provenance = {"command": f"ocrirl demos car-on-hill --learn-experts --seed {seed}", "seed": seed}
+        else:
+            experts, provenance = load_car_experts(CAR_EXPERTS)
+        progress(0.5)
+        arrays, info = demos_car(
+            experts,
+            spec,
+            episodes=episodes,
+            noise=noise,
+            spread=np.array([spread_p, spread_v]),
+            horizon=max_steps,
+            rng=np.random.default_rng(demos_seed),
+        )
+        info["experts"] = provenance | {"source": "learned" if learn else "shipped"}
+        if save_experts_to is not None:
+            save_car_experts(experts, save_experts_to, provenance)
+        return arrays, info
+
+    return run_stage("demos", source=None, out=out, force=force, params=params, compute=compute, seed=seed)
+
+
+@app.command("car-on-hill")
+@handles_errors
+def car_on_hill(
+    out: OutPath = "demos.h5",
+    noise: Annotated[
+        float, typer.Option(help="Probability that the expert takes a random action.", min=0, max=1)
+    ] = 0.0,
+    episodes: Annotated[
+        int, typer.Option(help="Demonstrations (each runs option 0, then option 1).", min=1)
+    ] = 20,
+    seed: Seed = 0,
+    max_steps: Annotated[int, typer.Option(help="Horizon of an episode.", min=1)] = 100,
+    spread_p: Annotated[float, typer.Option(help="Start positions uniform in -0.5 +- this.", min=0)] = 0.1,
+    spread_v: Annotated[float, typer.Option(help="Start velocities uniform in 0 +- this.", min=0)] = 0.1,
+    learn_experts_: Annotated[
+        bool,
+        typer.Option(
+            "--learn-experts",
+            help="Learn the options' FQI experts "
+            "afresh instead of using the shipped tables (data/car_on_hill_experts.npz).",
+        ),
+    ] = False,
+    save_experts_to: Annotated[
+        str | None, typer.Option("--save-experts", help="Also write the experts used to this .npz file.")
+    ] = None,
+    rbf_per_dim: Annotated[
+        int, typer.Option(help="RBF centres per state dimension (uniform grid).", min=2)
+    ] = 5,
+    rbf_width: Annotated[float, typer.Option(help="RBF width in per-dimension scaled coordinates.")] = 0.5,
+    ridge: Annotated[float, typer.Option(help="Ridge penalty of the Gaussian policies' fit.")] = 1e-2,
+    l2: Annotated[float, typer.Option(help="L2 penalty of the sigmoid terminations' fit.", min=0)] = 1e-3,
+    force: Force = False,
+) -> None:
+    """Car on the hill (Ernst et al. 2005): two hand-crafted options with FQI experts, noisy demonstrations.
+
+    The shipped experts were made by `ocrirl demos car-on-hill --learn-experts --seed 0
+    --save-experts data/car_on_hill_experts.npz`. The expert's Gaussian RBF policies and sigmoid
+    terminations are fitted to the demonstrations and stored in /demos/expert.
+    """
+    art = car_demos(
+        out=out,
+        episodes=episodes,
+        seed=seed,
+        max_steps=max_steps,
+        noise=noise,
+        spread_p=spread_p,
+        spread_v=spread_v,
+        learn=learn_experts_,
+        save_experts_to=save_experts_to,
+        rbf_per_dim=rbf_per_dim,
+        rbf_width=rbf_width,
+        ridge=ridge,
+        l2=l2,
+        force=force,
+    )
+    show(art, out)

@@ -1,4 +1,8 @@
-"""`ocrirl evaluate`: RL with the recovered reward against the default reward."""
+"""`ocrirl evaluate`: RL with the recovered reward against the default (original) reward.
+
+Four rooms: SARSA learning curves. Car on the hill: FQI learning curves against iterations, with the
+expert and behavioural cloning as references.
+"""
 
 from __future__ import annotations
 
@@ -13,13 +17,15 @@ from ocrirl_cli.common import (
     Seed,
     existing_file,
     handles_errors,
+    load_input,
     make_params,
     run_stage,
     summary_table,
 )
-from ocrirl_cli.plots import learning_curves_png
+from ocrirl_cli.plots import car_returns_png, learning_curves_png
 from schemas.artifact import Artifact
 from stages.pipeline import env_from_demos, evaluate_four_rooms
+from stages.pipeline_car import evaluate_car, reward_model
 from stages.sarsa import SarsaConfig
 
 
@@ -28,60 +34,124 @@ def evaluate_stage(
     *,
     out: str,
     force: bool,
-    runs: int,
-    episodes: int,
-    alpha: float,
-    temperature: float,
-    gamma: float,
-    max_steps: int,
     seed: int,
     plot: str | None,
+    runs: int | None = None,
+    episodes: int = 200,
+    alpha: float = 0.5,
+    temperature: float = 0.1,
+    gamma: float = 0.99,
+    max_steps: int = 1000,
+    iterations: int = 20,
+    samples: int = 10_000,
+    grid: int = 5,
+    jobs: int = 1,
 ) -> Artifact:
-    params = make_params(
-        "evaluate",
-        runs=runs,
-        episodes=episodes,
-        alpha=alpha,
-        temperature=temperature,
-        gamma=gamma,
-        max_steps=max_steps,
-    )
+    artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
-    config = SarsaConfig(
-        runs=runs, episodes=episodes, alpha=alpha, temperature=temperature, gamma=gamma, max_steps=max_steps
-    )
+    domain = artifact["demos"].params["domain"]
+    if domain == "car-on-hill":
+        runs = runs or 10
+        params = make_params(
+            "evaluate",
+            domain=domain,
+            runs=runs,
+            iterations=iterations,
+            samples=samples,
+            grid=grid,
+            n_jobs=jobs,
+        )
 
-    def compute(art: Artifact, progress) -> tuple[dict, dict]:
-        env = env_from_demos(art["demos"].info)
-        return evaluate_four_rooms(env, art["extend"]["reward"], config, seed=seed, progress=progress)
+        def compute(art: Artifact, progress) -> tuple[dict, dict]:
+            model = reward_model(art["extend"].arrays, art["extend"].info)
+            return evaluate_car(
+                art["demos"].arrays,
+                art["demos"].info,
+                model,
+                runs=runs,
+                iterations=iterations,
+                samples=samples,
+                grid=grid,
+                n_jobs=jobs,
+                seed=seed,
+                progress=progress,
+            )
+
+    else:
+        runs = runs or 20
+        params = make_params(
+            "evaluate",
+            domain=domain,
+            runs=runs,
+            episodes=episodes,
+            alpha=alpha,
+            temperature=temperature,
+            gamma=gamma,
+            max_steps=max_steps,
+        )
+        config = SarsaConfig(
+            runs=runs,
+            episodes=episodes,
+            alpha=alpha,
+            temperature=temperature,
+            gamma=gamma,
+            max_steps=max_steps,
+        )
+
+        def compute(art: Artifact, progress) -> tuple[dict, dict]:
+            env = env_from_demos(art["demos"].info)
+            return evaluate_four_rooms(env, art["extend"]["reward"], config, seed=seed, progress=progress)
 
     art = run_stage(
-        "evaluate", source=source, out=out, force=force, params=params, compute=compute, seed=seed
+        "evaluate", source=artifact, out=out, force=force, params=params, compute=compute, seed=seed
     )
     if plot is not None:
         g = art["evaluate"]
-        learning_curves_png(
-            plot,
-            mean=g["mean"],
-            std=g["std"],
-            labels=g.info["labels"],
-            runs=runs,
-            title=f"four rooms: SARSA, {runs} runs",
-        )
+        if domain == "car-on-hill":
+            car_returns_png(plot, [g], titles=[f"noise {art['demos'].info['noise']:g}"])
+        else:
+            learning_curves_png(
+                plot,
+                mean=g["mean"],
+                std=g["std"],
+                labels=g.info["labels"],
+                runs=runs,
+                title=f"four rooms: SARSA, {runs} runs",
+            )
     return art
 
 
 def show(art: Artifact, out: str, plot: str | None) -> None:
     i = art["evaluate"].info
-    rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
-    rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
-    rows += [
-        (
-            "recovered reward rescaled from",
-            f"[{i['rescale']['from_min']:.4g}, {i['rescale']['from_max']:.4g}] to [-1, 0]",
-        ),
-        ("written", out),
-    ]
+    if "final_start_return" in i:
+        rows = [
+            (f"{lab}: return from (-0.5, 0), last iteration", v) for lab, v in i["final_start_return"].items()
+        ]
+        rows += [
+            (f"{lab}: mean over the start grid, last iteration", v)
+            for lab, v in i["final_grid_return"].items()
+        ]
+        rows += [
+            (f"{lab}: return from (-0.5, 0), first iteration", v)
+            for lab, v in i["first_iteration_start_return"].items()
+        ]
+        rows += [
+            (
+                "expert: from (-0.5, 0) / grid mean",
+                f"{i['expert_start_return']:.4g} / {i['expert_grid_return']:.4g}",
+            ),
+            ("BC: from (-0.5, 0) / grid mean", f"{i['bc_start_return']:.4g} / {i['bc_grid_return']:.4g}"),
+        ]
+    else:
+        rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
+        rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
+        rows += [
+            (
+                "recovered reward rescaled from",
+                f"[{i['rescale']['from_min']:.4g}, {i['rescale']['from_max']:.4g}] to [-1, 0]",
+            )
+        ]
+    rows.append(("written", out))
     if plot:
         rows.append(("figure", plot))
     summary_table("evaluate", rows)
@@ -91,20 +161,35 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
 def command(
     source: InPath = "model.h5",
     out: OutPath = "eval.h5",
-    runs: Annotated[int, typer.Option(help="Independent SARSA runs per reward.", min=1)] = 20,
-    episodes: Annotated[int, typer.Option(help="Training episodes per run.", min=1)] = 200,
-    alpha: Annotated[float, typer.Option(help="SARSA step size.")] = 0.5,
-    temperature: Annotated[float, typer.Option(help="Temperature of the Boltzmann policy.")] = 0.1,
-    gamma: Annotated[float, typer.Option(help="Discount of the SARSA agent.")] = 0.99,
-    max_steps: Annotated[int, typer.Option(help="Step cap per episode.", min=1)] = 1000,
+    runs: Annotated[
+        int | None, typer.Option(help="Independent runs per reward (default 20 four rooms, 10 car).", min=1)
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Four rooms: SARSA training episodes per run.", min=1)] = 200,
+    alpha: Annotated[float, typer.Option(help="Four rooms: SARSA step size.")] = 0.5,
+    temperature: Annotated[
+        float, typer.Option(help="Four rooms: temperature of the Boltzmann policy.")
+    ] = 0.1,
+    gamma: Annotated[float, typer.Option(help="Four rooms: discount of the SARSA agent.")] = 0.99,
+    max_steps: Annotated[int, typer.Option(help="Four rooms: step cap per episode.", min=1)] = 1000,
+    iterations: Annotated[int, typer.Option(help="Car: FQI iterations.", min=1)] = 20,
+    samples: Annotated[
+        int, typer.Option(help="Car: FQI transitions (uniform states, random actions).", min=10)
+    ] = 10_000,
+    grid: Annotated[
+        int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
+    ] = 5,
+    jobs: Annotated[int, typer.Option(help="Car: processes of the extra-trees fits (n_jobs).", min=1)] = 1,
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
 ) -> None:
-    """SARSA learning curves with the recovered reward against the default reward.
+    """RL with the recovered reward against the default reward: SARSA (four rooms), FQI (car).
 
-    Trains SARSA agents with the default reward and with the recovered merged reward (rescaled to
-    the default reward's range [-1, 0]) and records their returns under the default reward.
+    Four rooms: SARSA agents trained with the default reward and with the recovered merged reward
+    (rescaled to the default reward's range [-1, 0]); their returns under the default reward.
+    Car on the hill: FQI trained with the original reward and with the extended recovered reward;
+    the greedy policy's discounted return per iteration, from (-0.5, 0) and over a grid of starts;
+    the noise-free expert and behavioural cloning as references.
     """
     art = evaluate_stage(
         source,
@@ -116,6 +201,10 @@ def command(
         temperature=temperature,
         gamma=gamma,
         max_steps=max_steps,
+        iterations=iterations,
+        samples=samples,
+        grid=grid,
+        jobs=jobs,
         seed=seed,
         plot=plot,
     )

@@ -6,11 +6,21 @@ from typing import Annotated, Literal
 
 import typer
 
-from ocrirl_cli.common import Force, InPath, OutPath, handles_errors, make_params, run_stage, summary_table
+from ocrirl_cli.common import (
+    Force,
+    InPath,
+    OutPath,
+    handles_errors,
+    load_input,
+    make_params,
+    run_stage,
+    summary_table,
+)
 from schemas.artifact import Artifact
 from stages.pipeline import demos_from, env_from_demos, expert_from_demos, phase1_tabular
+from stages.pipeline_car import phase1_continuous
 
-Features = Literal["tabular", "rooms", "rooms-xy"]
+Features = Literal["tabular", "rooms", "rooms-xy", "rbf"]
 
 
 def phase1_stage(
@@ -22,14 +32,22 @@ def phase1_stage(
     fit_expert: bool,
     policy_features: str | None,
     l2: float,
+    knn: int = 10,
 ) -> Artifact:
     if policy_features is not None and not fit_expert:
         raise typer.BadParameter("--policy-features chooses the class of a fitted expert: add --fit-expert")
-    features = policy_features or "tabular"
-    params = make_params("phase1", rank_tol=rank_tol, fit_expert=fit_expert, policy_features=features, l2=l2)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         demos = art["demos"]
+        if demos.params["domain"] == "car-on-hill":
+            return phase1_continuous(
+                demos_from(demos.arrays),
+                demos.arrays,
+                demos.info,
+                rank_tol=rank_tol,
+                fit_expert=fit_expert,
+                knn=knn,
+            )
         env = env_from_demos(demos.info)
         feats = env.state_features(features) if fit_expert else None
         return phase1_tabular(
@@ -41,7 +59,15 @@ def phase1_stage(
             l2=l2,
         )
 
-    return run_stage("phase1", source=source, out=out, force=force, params=params, compute=compute)
+    artifact = load_input("phase1", source, out=out, force=force)
+    domain = artifact["demos"].params["domain"]
+    features = policy_features or ("rbf" if domain == "car-on-hill" else "tabular")
+    if (domain == "car-on-hill") != (features == "rbf"):
+        raise typer.BadParameter(f"--policy-features {features} does not apply to {domain}")
+    params = make_params(
+        "phase1", rank_tol=rank_tol, fit_expert=fit_expert, policy_features=features, l2=l2, knn=knn
+    )
+    return run_stage("phase1", source=artifact, out=out, force=force, params=params, compute=compute)
 
 
 def show(art: Artifact, out: str) -> None:
@@ -58,6 +84,7 @@ def show(art: Artifact, out: str) -> None:
         ("Q-features p", i["p"]),
         ("points pinned to zero", i["pinned"]),
         ("path", i["path"]),
+        ("aggregation", i["aggregation"]),
         ("written", out),
     ]
     summary_table("phase1", rows)
@@ -95,6 +122,9 @@ def command(
         ),
     ] = None,
     l2: Annotated[float, typer.Option(help="L2 penalty of --fit-expert.", min=0)] = 1e-3,
+    knn: Annotated[
+        int, typer.Option(help="Neighbours of the k-NN estimate of Q_Omega (continuous domains).", min=1)
+    ] = 10,
     force: Force = False,
 ) -> None:
     """Q-features that make the expert stationary: the null spaces (Algorithm 1, steps 1-7).

@@ -33,3 +33,72 @@ def learning_curves_png(
             fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
+
+
+def car_returns_png(path: str, groups: list, *, titles: list[str]) -> None:
+    """One panel per noise level: FQI return from (-0.5, 0) against iteration for the original and
+    the recovered reward (mean and one standard error over runs), expert and BC as lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), dpi=120, squeeze=False)
+    for ax, g, title in zip(axes[0], groups, titles, strict=True):
+        ret = g["returns_start"]  # (m, runs, iterations)
+        it = np.arange(1, ret.shape[2] + 1)
+        for m, label in enumerate(g.info["labels"]):
+            mean, err = ret[m].mean(axis=0), ret[m].std(axis=0) / np.sqrt(ret.shape[1])
+            ax.plot(it, mean, label=f"FQI, {label} reward", lw=1.4)
+            ax.fill_between(it, mean - err, mean + err, alpha=0.25)
+        ax.axhline(g["reference_start"][0], color="k", ls="--", lw=1, label="expert")
+        ax.axhline(g["reference_start"][1], color="gray", ls=":", lw=1.4, label="BC")
+        ax.set_xlabel("FQI iteration")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("discounted return from (-0.5, 0)")
+    axes[0][-1].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    _save(fig, path, plt)
+
+
+def car_trajectories_png(path: str, groups: list, *, titles: list[str]) -> None:
+    """One panel per noise level: expert, BC and OCR-IRL trajectories from (-0.5, 0) in the (p, v) plane."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), dpi=120, squeeze=False)
+    styles = {"expert": ("k", "-"), "bc": ("tab:gray", ":"), "ocr-irl": ("tab:orange", "--")}
+    for ax, g, title in zip(axes[0], groups, titles, strict=True):
+        for traj, length, label in zip(
+            g["trajectories"], g["trajectory_lengths"], g.info["trajectory_labels"], strict=True
+        ):
+            color, ls = styles.get(label, ("b", "-"))
+            ax.plot(
+                traj[: length + 1, 0],
+                traj[: length + 1, 1],
+                ls=ls,
+                color=color,
+                marker=".",
+                ms=3,
+                label=f"{label} ({length} steps)",
+            )
+        ax.set_xlim(-1.05, 1.05)
+        ax.set_ylim(-3.1, 3.1)
+        ax.set_xlabel("position p")
+        ax.set_title(title)
+        ax.legend(fontsize=7, loc="lower right")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("velocity v")
+    fig.tight_layout()
+    _save(fig, path, plt)
+
+
+def _save(fig, path: str, plt) -> None:
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)

@@ -17,7 +17,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages.pipeline import demos_from, env_from_demos, select_features
+from stages.pipeline import demos_from, select_features
 from stages.select import CLASS_NAMES
 
 
@@ -45,7 +45,7 @@ def select_stage(
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         demos, p1 = art["demos"], art["phase1"]
-        gamma = env_from_demos(demos.info).gamma
+        gamma = demos.info["domain"]["gamma"]
         return select_features(
             demos_from(demos.arrays),
             p1.arrays,

@@ -5,9 +5,9 @@ version, the parameters it ran with (validated again by the stage's own paramete
 SHA-256 digests of the upstream groups it used, the seed, the wall time, and `info`: diagnostics
 and descriptions that are not arrays (ranks, tolerances, the domain and policy specifications).
 
-`dataset_specs(stage, domain)` lists the datasets a group must hold: dtype kind, symbolic shape and whether the
-values must be finite. Symbolic dimensions bind once per group, so `("n", "p")` and `("n",)` must
-agree on `n`; an integer is a fixed size; `None` is free.
+`dataset_specs(stage, domain)` lists the datasets a group must hold: dtype kind, symbolic shape
+and whether the values must be finite. Symbolic dimensions bind once per group, so `("n", "p")`
+and `("n",)` must agree on `n`; an integer is a fixed size; `None` is free.
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.artifact import ArtifactError, atomic_path
+from stages.car_experts import OptionExperts
 from stages.option_critic import LearnedOptions
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
@@ -54,5 +55,37 @@ def save_options(options: LearnedOptions, path: Path, provenance: dict) -> None:
             vartheta=options.vartheta,
             q_omega=options.q_omega,
             episode_lengths=options.episode_lengths,
+            provenance=np.array(json.dumps(provenance)),
+        )
+
+
+CAR_EXPERTS = DATA_DIR / "car_on_hill_experts.npz"
+
+
+def load_car_experts(path: Path = CAR_EXPERTS) -> tuple[OptionExperts, dict]:
+    """Read and check the shipped car-on-the-hill option experts (tabulated FQI greedy policies)."""
+    if not path.exists():
+        raise ArtifactError(
+            f"shipped experts '{path}' are missing: reinstall from a full checkout, or pass --learn-experts"
+        )
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            subgoal, policy, provenance = z["subgoal"], z["policy"], str(z["provenance"])
+    except (OSError, ValueError, KeyError) as exc:
+        raise ArtifactError(f"shipped experts '{path}' cannot be read: {exc}") from exc
+    G = subgoal.shape[0]
+    if subgoal.shape != (G, G) or policy.shape != (2, G, G) or subgoal.dtype != bool:
+        raise ArtifactError(
+            f"shipped experts '{path}' have unexpected shapes {subgoal.shape}, {policy.shape}"
+        )
+    return OptionExperts(subgoal=subgoal, policy=policy.astype(np.int8)), json.loads(provenance)
+
+
+def save_car_experts(experts: OptionExperts, path: Path, provenance: dict) -> None:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(
+            f,
+            subgoal=experts.subgoal,
+            policy=experts.policy.astype(np.int8),
             provenance=np.array(json.dumps(provenance)),
         )

@@ -25,8 +25,15 @@ from stages.policies import LinearSigmoid, rbf_features, uniform_grid
 from stages.rollouts import Demonstrations
 
 
-def car_demonstrations(experts: OptionExperts, *, n_episodes: int, noise: float, spread: np.ndarray,
-                       horizon: int, rng: np.random.Generator) -> Demonstrations:
+def car_demonstrations(
+    experts: OptionExperts,
+    *,
+    n_episodes: int,
+    noise: float,
+    spread: np.ndarray,
+    horizon: int,
+    rng: np.random.Generator,
+) -> Demonstrations:
     """N episodes in lock-step; states (T, 2), actions (T,), final states (N, 2)."""
     ids = np.arange(n_episodes)
     s = car.START + rng.uniform(-1, 1, size=(n_episodes, 2)) * spread
@@ -56,9 +63,16 @@ def car_demonstrations(experts: OptionExperts, *, n_episodes: int, noise: float,
     order = np.lexsort((tt, ep))
     cat = [np.concatenate([x[i] for x in records])[order] for i in range(2, 7)]
     offsets = np.concatenate([[0], np.cumsum(np.bincount(ep, minlength=n_episodes))])
-    return Demonstrations(offsets=offsets.astype(np.int64), option=cat[0].astype(np.int64), state=cat[1],
-                          action=cat[2].astype(float), termination=cat[3].astype(bool), reward=cat[4],
-                          final_state=final, absorbed=absorbed)
+    return Demonstrations(
+        offsets=offsets.astype(np.int64),
+        option=cat[0].astype(np.int64),
+        state=cat[1],
+        action=cat[2].astype(float),
+        termination=cat[3].astype(bool),
+        reward=cat[4],
+        final_state=final,
+        absorbed=absorbed,
+    )
 
 
 @dataclass(frozen=True)
@@ -75,8 +89,9 @@ def expert_features(states: np.ndarray, spec: GaussianExpertSpec) -> np.ndarray:
     return rbf_features(car.normalise(states), uniform_grid(spec.rbf_per_dim), spec.rbf_width)
 
 
-def fit_gaussian_expert(demos: Demonstrations, spec: GaussianExpertSpec, *, n_options: int = 2
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def fit_gaussian_expert(
+    demos: Demonstrations, spec: GaussianExpertSpec, *, n_options: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """theta (K, f) by ridge regression of the actions on the features, option by option;
     vartheta (K, f) by L2-regularised logistic regression of the termination indicators."""
     phi = expert_features(demos.state, spec)

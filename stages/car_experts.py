@@ -63,8 +63,14 @@ class OptionExperts:
         return self.in_subgoal(states).astype(np.int64)
 
 
-def learn_experts(rng: np.random.Generator, *, n_samples: int = 20_000, iterations: int = 30,
-                  size: int = GRID, n_jobs: int = 1) -> OptionExperts:
+def learn_experts(
+    rng: np.random.Generator,
+    *,
+    n_samples: int = 20_000,
+    iterations: int = 30,
+    size: int = GRID,
+    n_jobs: int = 1,
+) -> OptionExperts:
     """Tabulate G1 and learn both options' FQI experts (about a minute on 2 cores)."""
     grid = grid_states(size)
     subgoal = car.full_throttle_reaches_top(grid).reshape(size, size)

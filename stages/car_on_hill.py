@@ -39,9 +39,14 @@ def hill_d2(p: np.ndarray) -> np.ndarray:
 
 
 def acceleration(p: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-    h1, h2 = hill_d1(p), hill_d2(p)
-    denom = 1 + h1**2
-    return u / (MASS * denom) - GRAVITY * h1 / denom - v**2 * h1 * h2 / denom
+    """dv/dt of Ernst et al. (2005)."""
+    neg = p < 0
+    q = 1 + 5 * p * p
+    s = 1 / np.sqrt(q)
+    h1 = np.where(neg, 2 * p + 1, s * s * s)  # H'(p)
+    h2 = np.where(neg, 2.0, -15 * p * s**5)  # H''(p)
+    denom = 1 + h1 * h1
+    return (u / MASS - GRAVITY * h1 - v * v * h1 * h2) / denom
 
 
 # Dormand-Prince 5(4) coefficients (Dormand & Prince 1980; Hairer, Norsett & Wanner, table 5.2).
@@ -57,10 +62,7 @@ _A = [
 ]
 _B5 = np.array([35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0])
 _B4 = np.array([5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
-
-
-def _rhs(y: np.ndarray, u: np.ndarray) -> np.ndarray:
-    return np.stack([y[:, 1], acceleration(y[:, 0], y[:, 1], u)], axis=1)
+_E = _B5 - _B4  # error estimate weights
 
 
 def integrate(
@@ -68,37 +70,48 @@ def integrate(
 ) -> np.ndarray:
     """The state after `dt` seconds of constant action, for a batch (B, 2) -> (B, 2).
 
-    Adaptive Dormand-Prince 5(4) with a step size of its own for every trajectory (a trajectory
-    that crosses the kink of Hill'' at p = 0 does not slow the others down); error control per
-    trajectory on max_i |err_i| / (atol + rtol |y_i|). One numpy iteration per Runge-Kutta step.
+    Adaptive Dormand-Prince 5(4) (first same as last) with a step size of its own for every
+    trajectory, so a trajectory that crosses the kink of Hill'' at p = 0 does not slow the others
+    down; error control per trajectory on max_i |err_i| / (atol + rtol |y_i|). One numpy iteration
+    per Runge-Kutta step of the batch.
     """
-    y = np.array(states, dtype=float, copy=True)
-    u = np.broadcast_to(np.asarray(actions, float), (len(y),)).copy()
-    t = np.zeros(len(y))
-    h = np.full(len(y), dt / 10)
-    active = np.flatnonzero(t < dt)
+    states = np.asarray(states, dtype=float)
+    p, v = states[:, 0].copy(), states[:, 1].copy()
+    u = np.broadcast_to(np.asarray(actions, float), p.shape).copy()
+    t = np.zeros(len(p))
+    h = np.full(len(p), dt / 4)
+    kp1, kv1 = v.copy(), acceleration(p, v, u)  # derivative at the current state (FSAL)
+    active = np.arange(len(p))
     for _ in range(100_000):
         if len(active) == 0:
             break
-        ya, ua = y[active], u[active]
+        pa, va, ua = p[active], v[active], u[active]
         ha = np.minimum(h[active], dt - t[active])
-        k = [_rhs(ya, ua)]
+        kp, kv = [kp1[active]], [kv1[active]]
         for stage in range(1, 7):
-            yi = ya + ha[:, None] * sum(a * kk for a, kk in zip(_A[stage], k, strict=False))
-            k.append(_rhs(yi, ua))
-        y5 = ya + ha[:, None] * sum(b * kk for b, kk in zip(_B5, k, strict=True))
-        y4 = ya + ha[:, None] * sum(b * kk for b, kk in zip(_B4, k, strict=True))
-        scale = atol + rtol * np.maximum(np.abs(ya), np.abs(y5))
-        err = np.max(np.abs(y5 - y4) / scale, axis=1)
+            coef = _A[stage]
+            pi = pa + ha * sum(c * k for c, k in zip(coef, kp, strict=False))
+            vi = va + ha * sum(c * k for c, k in zip(coef, kv, strict=False))
+            kp.append(vi)
+            kv.append(acceleration(pi, vi, ua))
+        p5, v5 = pi, vi  # the 7th stage is evaluated at the 5th-order solution
+        ep = ha * sum(c * k for c, k in zip(_E, kp, strict=True))
+        ev = ha * sum(c * k for c, k in zip(_E, kv, strict=True))
+        err = np.maximum(
+            np.abs(ep) / (atol + rtol * np.maximum(np.abs(pa), np.abs(p5))),
+            np.abs(ev) / (atol + rtol * np.maximum(np.abs(va), np.abs(v5))),
+        )
         ok = err <= 1.0
-        y[active[ok]] = y5[ok]
-        t[active[ok]] += ha[ok]
+        done = active[ok]
+        p[done], v[done] = p5[ok], v5[ok]
+        kp1[done], kv1[done] = kp[6][ok], kv[6][ok]
+        t[done] += ha[ok]
         factor = np.clip(0.9 * np.maximum(err, 1e-10) ** -0.2, 0.2, 5.0)
         h[active] = np.where(ok, np.maximum(ha, h[active]) * factor, ha * np.minimum(factor, 1.0))
         active = active[t[active] < dt * (1 - 1e-12)]
     else:  # pragma: no cover - a safeguard, not a code path
         raise RuntimeError("the ODE integration did not finish")
-    return y
+    return np.stack([p, v], axis=1)
 
 
 def outcome(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

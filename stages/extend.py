@@ -97,8 +97,18 @@ class RewardModel:
     order is the k-d tree's Euclidean order. Call it on states (m, d) and actions (m,).
     """
 
-    def __init__(self, states: np.ndarray, actions: np.ndarray, values: np.ndarray, *, state_scale: np.ndarray,
-                 action_scale: float, sigma_s: float, sigma_a: float, k: int) -> None:
+    def __init__(
+        self,
+        states: np.ndarray,
+        actions: np.ndarray,
+        values: np.ndarray,
+        *,
+        state_scale: np.ndarray,
+        action_scale: float,
+        sigma_s: float,
+        sigma_a: float,
+        k: int,
+    ) -> None:
         self.state_scale = np.asarray(state_scale, float)
         self.action_scale, self.sigma_s, self.sigma_a, self.k = float(action_scale), sigma_s, sigma_a, k
         self.values = np.asarray(values, float)

@@ -25,11 +25,54 @@ class FQIConfig:
     n_jobs: int = 1
 
 
+class FlatForest:
+    """A fitted tree ensemble flattened into arrays and evaluated by vectorised traversal.
+
+    All trees' nodes are concatenated (`left`, `right`, `feature`, `threshold`, `value`, with
+    child indices made global); a prediction walks every (sample, tree) pair down one level per
+    numpy step, so a batch costs O(depth) array operations instead of one Python call per tree.
+    Matches `ExtraTreesRegressor.predict` (mean of the trees' leaf values). Small batches (the
+    greedy rollouts of the evaluation) gain most; batches above `LARGE` go to scikit-learn's own
+    compiled traversal, which is faster there.
+    """
+
+    LARGE = 1000
+
+    def __init__(self, forest: ExtraTreesRegressor) -> None:
+        self.forest = forest
+        trees = [est.tree_ for est in forest.estimators_]
+        sizes = np.array([t.node_count for t in trees])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        left, right = [], []
+        for t, off in zip(trees, starts, strict=True):
+            leaf = t.children_left < 0
+            left.append(np.where(leaf, np.arange(t.node_count) + off, t.children_left + off))
+            right.append(np.where(leaf, np.arange(t.node_count) + off, t.children_right + off))
+        self.left, self.right = np.concatenate(left), np.concatenate(right)
+        self.feature = np.concatenate([np.maximum(t.feature, 0) for t in trees])
+        self.threshold = np.concatenate([t.threshold for t in trees])
+        self.value = np.concatenate([t.value[:, 0, 0] for t in trees])
+        self.is_leaf = self.left == np.arange(len(self.left))
+        self.roots = starts
+        self.depth = max(t.max_depth for t in trees)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """(B,) predictions for x (B, d)."""
+        if len(x) > self.LARGE:
+            return self.forest.predict(x)
+        node = np.broadcast_to(self.roots, (len(x), len(self.roots))).copy()
+        rows = np.arange(len(x))[:, None]
+        for _ in range(self.depth):
+            go_left = x[rows, self.feature[node]] <= self.threshold[node]
+            node = np.where(go_left, self.left[node], self.right[node])
+        return self.value[node].mean(axis=1)
+
+
 @dataclass
 class QFunction:
     """Q(s, a) as one fitted regressor per action (None: Q = 0 for that action)."""
 
-    regressors: list[ExtraTreesRegressor | None]
+    regressors: list[FlatForest | None]
 
     def values(self, states: np.ndarray) -> np.ndarray:
         """(B, A) Q-values."""
@@ -38,7 +81,7 @@ class QFunction:
             return out
         for a, reg in enumerate(self.regressors):
             if reg is not None:
-                out[:, a] = reg.predict(states)
+                out[:, a] = reg.predict(np.asarray(states, float))
         return out
 
     def greedy(self, states: np.ndarray) -> np.ndarray:
@@ -66,7 +109,7 @@ def fitted_q_iteration(
     q = QFunction([None] * n_actions)
     cont = config.gamma * (~absorbing.astype(bool))
     for k in range(1, config.iterations + 1):
-        regs: list[ExtraTreesRegressor | None] = []
+        regs: list[FlatForest | None] = []
         for a in range(n_actions):
             if not masks[a].any():
                 regs.append(None)
@@ -79,7 +122,7 @@ def fitted_q_iteration(
                 random_state=int(rng.integers(2**31 - 1)),
             )
             reg.fit(states[masks[a]], targets[masks[a]])
-            regs.append(reg)
+            regs.append(FlatForest(reg))
         q = QFunction(regs)
         if callback is not None:
             callback(k, q)

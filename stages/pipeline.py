@@ -256,9 +256,21 @@ def phase2_features(phase1: Arrays, *, shaping: str, range_tol: float) -> tuple[
 # --- select -------------------------------------------------------------------------------------------
 
 
-def select_features(demos: Demonstrations, phase1: Arrays, phase1_info: dict, psi: np.ndarray, *, gamma: float,
-                    baseline: str, rule: str, tol: float, hessian: str, lambda_theta: float | None,
-                    lambda_vartheta: float | None, progress: Progress = _noop) -> tuple[Arrays, dict]:
+def select_features(
+    demos: Demonstrations,
+    phase1: Arrays,
+    phase1_info: dict,
+    psi: np.ndarray,
+    *,
+    gamma: float,
+    baseline: str,
+    rule: str,
+    tol: float,
+    hessian: str,
+    lambda_theta: float | None,
+    lambda_vartheta: float | None,
+    progress: Progress = _noop,
+) -> tuple[Arrays, dict]:
     """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12).
 
     Works for every domain: a step's row in the parametrisations' feature tables is the state
@@ -271,11 +283,17 @@ def select_features(demos: Demonstrations, phase1: Arrays, phase1_info: dict, ps
     returns = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma) @ psi
     returns_hat = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1) @ psi
     w, s, a = demos.option, phase1["points/state"][sp_], phase1["points/action"][sp_]
-    th = sel.trajectory_hessians(policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N)
+    th = sel.trajectory_hessians(
+        policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
+    )
     ev = np.flatnonzero(time >= 1)
     ev_traj, w_prev, s_ev, b_ev = traj[ev], w[ev - 1], s[ev], demos.termination[ev]
-    tv = sel.trajectory_hessians(term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
-                                 term.hess_log_prob(vartheta, w_prev, s_ev, b_ev), ev_traj, N)
+    tv = sel.trajectory_hessians(
+        term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
+        term.hess_log_prob(vartheta, w_prev, s_ev, b_ev),
+        ev_traj,
+        N,
+    )
     progress(0.1)
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
     progress(0.55)

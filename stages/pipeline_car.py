@@ -30,8 +30,13 @@ ACTION_SCALE = 4.0
 
 def spec_from_info(info: dict) -> GaussianExpertSpec:
     e = info["expert"]
-    return GaussianExpertSpec(rbf_per_dim=e["rbf_per_dim"], rbf_width=e["rbf_width"], sigma2=e["sigma2"],
-                              ridge=e["ridge"], l2=e["l2"])
+    return GaussianExpertSpec(
+        rbf_per_dim=e["rbf_per_dim"],
+        rbf_width=e["rbf_width"],
+        sigma2=e["sigma2"],
+        ridge=e["ridge"],
+        l2=e["l2"],
+    )
 
 
 def experts_from_demos(arrays: Arrays) -> OptionExperts:
@@ -41,27 +46,57 @@ def experts_from_demos(arrays: Arrays) -> OptionExperts:
 # --- demos -------------------------------------------------------------------------------------------
 
 
-def demos_car(experts: OptionExperts, spec: GaussianExpertSpec, *, episodes: int, noise: float,
-              spread: np.ndarray, horizon: int, rng: np.random.Generator) -> tuple[Arrays, dict]:
+def demos_car(
+    experts: OptionExperts,
+    spec: GaussianExpertSpec,
+    *,
+    episodes: int,
+    noise: float,
+    spread: np.ndarray,
+    horizon: int,
+    rng: np.random.Generator,
+) -> tuple[Arrays, dict]:
     """Noisy expert demonstrations and the expert's fitted Gaussian / sigmoid parameters."""
-    demos = car_demonstrations(experts, n_episodes=episodes, noise=noise, spread=spread, horizon=horizon, rng=rng)
+    demos = car_demonstrations(
+        experts, n_episodes=episodes, noise=noise, spread=spread, horizon=horizon, rng=rng
+    )
     theta, vartheta = fit_gaussian_expert(demos, spec, n_options=N_OPTIONS)
     pi_omega = np.eye(N_OPTIONS)[experts.option_choice(demos.state)]
     arrays = demos.as_arrays() | {
-        "expert/theta": theta, "expert/vartheta": vartheta, "expert/centres": uniform_grid(spec.rbf_per_dim),
-        "expert/pi_omega": pi_omega, "expert/subgoal": experts.subgoal, "expert/policy": experts.policy.astype(np.int64),
+        "expert/theta": theta,
+        "expert/vartheta": vartheta,
+        "expert/centres": uniform_grid(spec.rbf_per_dim),
+        "expert/pi_omega": pi_omega,
+        "expert/subgoal": experts.subgoal,
+        "expert/policy": experts.policy.astype(np.int64),
     }
     last = demos.offsets[1:] - 1
     info = {
-        "domain": {"name": "car-on-hill", "gamma": car.GAMMA, "horizon": horizon, "dt": car.DT,
-                   "state_dim": 2, "actions": car.ACTIONS.tolist()},
-        "expert": {"policy": "linear-gaussian", "sigma2": spec.sigma2, "rbf_per_dim": spec.rbf_per_dim,
-                   "rbf_width": spec.rbf_width, "ridge": spec.ridge, "l2": spec.l2,
-                   "termination": "linear-sigmoid", "policy_over_options": "deterministic (option 1 in G1)",
-                   "n_options": N_OPTIONS},
-        "noise": noise, "terminations_recorded": True,
-        "n_trajectories": demos.n_trajectories, "n_steps": int(len(demos.action)),
-        "mean_length": float(demos.lengths.mean()), "absorbed": int(demos.absorbed.sum()),
+        "domain": {
+            "name": "car-on-hill",
+            "gamma": car.GAMMA,
+            "horizon": horizon,
+            "dt": car.DT,
+            "state_dim": 2,
+            "actions": car.ACTIONS.tolist(),
+        },
+        "expert": {
+            "policy": "linear-gaussian",
+            "sigma2": spec.sigma2,
+            "rbf_per_dim": spec.rbf_per_dim,
+            "rbf_width": spec.rbf_width,
+            "ridge": spec.ridge,
+            "l2": spec.l2,
+            "termination": "linear-sigmoid",
+            "policy_over_options": "deterministic (option 1 in G1)",
+            "n_options": N_OPTIONS,
+        },
+        "noise": noise,
+        "terminations_recorded": True,
+        "n_trajectories": demos.n_trajectories,
+        "n_steps": int(len(demos.action)),
+        "mean_length": float(demos.lengths.mean()),
+        "absorbed": int(demos.absorbed.sum()),
         "reached_top": int(np.sum(demos.reward[last] > 0)),
         "steps_per_option": np.bincount(demos.option, minlength=N_OPTIONS).tolist(),
     }
@@ -71,8 +106,9 @@ def demos_car(experts: OptionExperts, spec: GaussianExpertSpec, *, episodes: int
 # --- phase 1 ------------------------------------------------------------------------------------------
 
 
-def phase1_continuous(demos: Demonstrations, arrays: Arrays, info: dict, *, rank_tol: float, fit_expert: bool,
-                      knn: int) -> tuple[Arrays, dict]:
+def phase1_continuous(
+    demos: Demonstrations, arrays: Arrays, info: dict, *, rank_tol: float, fit_expert: bool, knn: int
+) -> tuple[Arrays, dict]:
     """Points (every sample), k-NN aggregation and the Q-feature basis Phi."""
     spec = spec_from_info(info)
     gamma = info["domain"]["gamma"]
@@ -89,7 +125,9 @@ def phase1_continuous(demos: Demonstrations, arrays: Arrays, info: dict, *, rank
     coords = car.normalise(demos.state)
     agg = NeighbourAggregation(coords, demos.option, N_OPTIONS, knn)
     Pi, PiO = agg.operators(pi_omega)
-    X1 = p1.policy_gradient_condition(policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu)
+    X1 = p1.policy_gradient_condition(
+        policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu
+    )
     has_next = np.ones(T, dtype=bool)
     has_next[demos.offsets[1:] - 1] = False
     t_arr = np.flatnonzero(has_next)
@@ -99,24 +137,50 @@ def phase1_continuous(demos: Demonstrations, arrays: Arrays, info: dict, *, rank
     X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B)
     ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
     out: Arrays = {
-        "points/option": demos.option, "points/state": idx, "points/action": demos.action, "points/mu": mu,
-        "points/beta": term.beta(vartheta, demos.option, idx), "sample_point": idx,
-        "arrivals/option": w_arr, "arrivals/state": s_arr, "arrivals/mu1": mu1,
+        "points/option": demos.option,
+        "points/state": idx,
+        "points/action": demos.action,
+        "points/mu": mu,
+        "points/beta": term.beta(vartheta, demos.option, idx),
+        "sample_point": idx,
+        "arrivals/option": w_arr,
+        "arrivals/state": s_arr,
+        "arrivals/mu1": mu1,
         "arrivals/estimated": np.ones(len(t_arr), dtype=bool),
-        "theta": theta, "vartheta": vartheta, "pi_omega_table": pi_omega, "policy_features": features,
-        "phi": ns.phi, "singular_values": ns.singular_values,
-        "singular_values_x1": ns.singular_values_x1, "singular_values_x2": ns.singular_values_x2,
-        **csr_arrays("pi", Pi), **csr_arrays("pi_omega", PiO),
+        "theta": theta,
+        "vartheta": vartheta,
+        "pi_omega_table": pi_omega,
+        "policy_features": features,
+        "phi": ns.phi,
+        "singular_values": ns.singular_values,
+        "singular_values_x1": ns.singular_values_x1,
+        "singular_values_x2": ns.singular_values_x2,
+        **csr_arrays("pi", Pi),
+        **csr_arrays("pi_omega", PiO),
     }
     out_info = {
         "expert_source": "fitted" if fit_expert else "demos/expert",
-        "policy": {"kind": "linear-gaussian", "sigma2": spec.sigma2, "n_options": N_OPTIONS, "n_actions": 1,
-                   "n_features": policy.n_features},
+        "policy": {
+            "kind": "linear-gaussian",
+            "sigma2": spec.sigma2,
+            "n_options": N_OPTIONS,
+            "n_actions": 1,
+            "n_features": policy.n_features,
+        },
         "termination": {"kind": "linear-sigmoid", "n_features": term.n_features},
-        "n_points": T, "n_theta": policy.n_params, "n_vartheta": term.n_params,
-        "n_arrivals": int(len(t_arr)), "arrivals_without_estimate": 0,
-        "rank": ns.rank, "p": int(ns.phi.shape[1]), "nullity_x1": ns.nullity_x1, "nullity_x2": ns.nullity_x2,
-        "pinned": ns.pinned, "rank_tol": rank_tol, "path": "dense", "aggregation": f"knn ({knn})",
+        "n_points": T,
+        "n_theta": policy.n_params,
+        "n_vartheta": term.n_params,
+        "n_arrivals": int(len(t_arr)),
+        "arrivals_without_estimate": 0,
+        "rank": ns.rank,
+        "p": int(ns.phi.shape[1]),
+        "nullity_x1": ns.nullity_x1,
+        "nullity_x2": ns.nullity_x2,
+        "pinned": ns.pinned,
+        "rank_tol": rank_tol,
+        "path": "dense",
+        "aggregation": f"knn ({knn})",
     }
     return out, out_info
 
@@ -124,21 +188,36 @@ def phase1_continuous(demos: Demonstrations, arrays: Arrays, info: dict, *, rank
 # --- extend -------------------------------------------------------------------------------------------
 
 
-def extend_car(demos: Demonstrations, reward: np.ndarray, *, k: int, sigma_s: float, sigma_a: float
-               ) -> tuple[Arrays, dict]:
+def extend_car(
+    demos: Demonstrations, reward: np.ndarray, *, k: int, sigma_s: float, sigma_a: float
+) -> tuple[Arrays, dict]:
     """The kernel k-NN model over the demonstration points; the option term is dropped because the
     policy over options is deterministic (paper section 7.2)."""
     arrays = {"support_states": demos.state, "support_actions": demos.action, "values": reward}
-    info = {"k": k, "sigma_s": sigma_s, "sigma_a": sigma_a, "state_scale": STATE_SCALE.tolist(),
-            "action_scale": ACTION_SCALE, "n_support": int(len(reward)), "method": "knn"}
+    info = {
+        "k": k,
+        "sigma_s": sigma_s,
+        "sigma_a": sigma_a,
+        "state_scale": STATE_SCALE.tolist(),
+        "action_scale": ACTION_SCALE,
+        "n_support": int(len(reward)),
+        "method": "knn",
+    }
     return arrays, info
 
 
 def reward_model(arrays: Arrays, info: dict) -> RewardModel:
     """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,))."""
-    return RewardModel(arrays["support_states"], arrays["support_actions"], arrays["values"],
-                       state_scale=np.asarray(info["state_scale"]), action_scale=info["action_scale"],
-                       sigma_s=info["sigma_s"], sigma_a=info["sigma_a"], k=info["k"])
+    return RewardModel(
+        arrays["support_states"],
+        arrays["support_actions"],
+        arrays["values"],
+        state_scale=np.asarray(info["state_scale"]),
+        action_scale=info["action_scale"],
+        sigma_s=info["sigma_s"],
+        sigma_a=info["sigma_a"],
+        k=info["k"],
+    )
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
@@ -218,8 +297,19 @@ def start_states(grid: int) -> np.ndarray:
     return np.vstack([car.START[None, :], g])
 
 
-def evaluate_car(demos_arrays: Arrays, demos_info: dict, model: RewardModel, *, runs: int, iterations: int,
-                 samples: int, grid: int, n_jobs: int, seed: int, progress: Progress = _noop) -> tuple[Arrays, dict]:
+def evaluate_car(
+    demos_arrays: Arrays,
+    demos_info: dict,
+    model: RewardModel,
+    *,
+    runs: int,
+    iterations: int,
+    samples: int,
+    grid: int,
+    n_jobs: int,
+    seed: int,
+    progress: Progress = _noop,
+) -> tuple[Arrays, dict]:
     """FQI with the original and with the extended recovered reward; the expert and BC as references.
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
@@ -243,19 +333,23 @@ def evaluate_car(demos_arrays: Arrays, demos_info: dict, model: RewardModel, *, 
         recovered = model(s, car.ACTIONS[a])
         for m, reward in enumerate((rew, recovered)):
 
-            def record(k: int, q, m=m) -> None:
+            def record(k: int, q, m=m, r=r) -> None:
                 returns, _, _ = rollout(greedy_act(q), starts, horizon=horizon)
                 ret_start[m, r, k - 1] = returns[0]
                 ret_grid[m, r, k - 1] = returns[1:].mean()
 
-            q = fitted_q_iteration(s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record)
+            q = fitted_q_iteration(
+                s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record
+            )
             if m == 1:
                 last_q = q
             progress((2 * r + m + 1) / (2 * runs))
     references = []
     trajectories, lengths = [], []
-    for act in (expert_act(experts), bc_act(demos_arrays["expert/theta"], demos_arrays["expert/vartheta"], spec,
-                                             experts)):
+    for act in (
+        expert_act(experts),
+        bc_act(demos_arrays["expert/theta"], demos_arrays["expert/vartheta"], spec, experts),
+    ):
         returns, traj, length = rollout(act, starts, horizon=horizon)
         references.append((returns[0], returns[1:].mean()))
         trajectories.append(traj[0])
@@ -264,17 +358,26 @@ def evaluate_car(demos_arrays: Arrays, demos_info: dict, model: RewardModel, *, 
     trajectories.append(traj[0])
     lengths.append(length[0])
     arrays = {
-        "returns_start": ret_start, "returns_grid": ret_grid,
-        "reference_start": np.array([x[0] for x in references]), "reference_grid": np.array([x[1] for x in references]),
-        "trajectories": np.stack(trajectories), "trajectory_lengths": np.array(lengths, dtype=np.int64),
+        "returns_start": ret_start,
+        "returns_grid": ret_grid,
+        "reference_start": np.array([x[0] for x in references]),
+        "reference_grid": np.array([x[1] for x in references]),
+        "trajectories": np.stack(trajectories),
+        "trajectory_lengths": np.array(lengths, dtype=np.int64),
     }
     info = {
-        "labels": labels, "references": ["expert", "bc"], "trajectory_labels": ["expert", "bc", "ocr-irl"],
+        "labels": labels,
+        "references": ["expert", "bc"],
+        "trajectory_labels": ["expert", "bc", "ocr-irl"],
         "noise": demos_info.get("noise"),
         "final_start_return": {lab: float(ret_start[i, :, -1].mean()) for i, lab in enumerate(labels)},
         "final_grid_return": {lab: float(ret_grid[i, :, -1].mean()) for i, lab in enumerate(labels)},
-        "first_iteration_start_return": {lab: float(ret_start[i, :, 0].mean()) for i, lab in enumerate(labels)},
-        "expert_start_return": float(references[0][0]), "bc_start_return": float(references[1][0]),
-        "expert_grid_return": float(references[0][1]), "bc_grid_return": float(references[1][1]),
+        "first_iteration_start_return": {
+            lab: float(ret_start[i, :, 0].mean()) for i, lab in enumerate(labels)
+        },
+        "expert_start_return": float(references[0][0]),
+        "bc_start_return": float(references[1][0]),
+        "expert_grid_return": float(references[0][1]),
+        "bc_grid_return": float(references[1][1]),
     }
     return arrays, info

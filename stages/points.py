@@ -178,7 +178,9 @@ class NeighbourAggregation:
             vals.append(np.full(len(ask) * k, 1.0 / k))
         if not rows:
             return sp.csr_matrix((m, n))
-        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
+        return sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n)
+        )
 
     def v_rows(self, query: np.ndarray, pi_omega: np.ndarray, trees=None) -> sp.csr_matrix:
         """(m, n) rows giving Vhat(query_j) with pi_omega (m, K) at the queries."""
