@@ -17,7 +17,32 @@ from schemas.artifact import (
     read_artifact,
     write_artifact,
 )
-from schemas.models import META, GroupMeta, Phase2Params
+from schemas.models import META, FourRoomsDemosParams, GroupMeta, Phase2Params
+
+
+def demos_group() -> Group:
+    """A minimal valid four-rooms /demos group: one trajectory of two steps."""
+    params = FourRoomsDemosParams(
+        domain="four-rooms", episodes=1, max_steps=10, learn_options=False, oc_episodes=1
+    )
+    arrays = {
+        "offsets": np.array([0, 2]),
+        "option": np.zeros(2, dtype=np.int64),
+        "state": np.array([0, 1]),
+        "action": np.array([3, 3]),
+        "termination": np.array([True, False]),
+        "reward": np.array([-1.0, 0.0]),
+        "final_state": np.array([2]),
+        "absorbed": np.array([True]),
+        "expert/theta": np.zeros((1, 3, 4)),
+        "expert/vartheta": np.zeros((1, 3)),
+        "expert/q_omega": np.zeros((3, 1)),
+    }
+    return Group(meta=META["demos"](stage="demos", program_version="test", params=params), arrays=arrays)
+
+
+def artifact_with(group: Group) -> Artifact:
+    return Artifact(groups={"demos": demos_group(), "phase2": group})
 
 
 def phase2_group(n=5, p=3, value=None) -> Group:
@@ -29,7 +54,7 @@ def phase2_group(n=5, p=3, value=None) -> Group:
 
 
 def test_round_trip_keeps_arrays_and_meta(tmp_path):
-    art = Artifact(groups={"phase2": phase2_group()})
+    art = artifact_with(phase2_group())
     path = tmp_path / "a.h5"
     write_artifact(art, path)
     back = read_artifact(path)
@@ -41,7 +66,7 @@ def test_round_trip_keeps_arrays_and_meta(tmp_path):
 
 def test_missing_group_names_the_stage_to_run(tmp_path):
     path = tmp_path / "a.h5"
-    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    write_artifact(artifact_with(phase2_group()), path)
     with pytest.raises(ArtifactError, match="needs /select: run `ocrirl select`"):
         read_artifact(path, needs=("phase2", "select"), stage="extend")
 
@@ -59,7 +84,7 @@ def test_missing_group_names_the_stage_to_run(tmp_path):
 )
 def test_invalid_files_are_refused(tmp_path, mutate, message):
     path = tmp_path / "a.h5"
-    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    write_artifact(artifact_with(phase2_group()), path)
     with h5py.File(path, "r+") as f:
         mutate(f)
     with pytest.raises(ArtifactError, match=message):
@@ -70,7 +95,7 @@ def test_shape_and_dtype_checks(tmp_path):
     path = tmp_path / "a.h5"
     bad = phase2_group()
     bad.arrays["singular_values"] = np.ones(7)  # free axis: accepted
-    write_artifact(Artifact(groups={"phase2": bad}), path)
+    write_artifact(artifact_with(bad), path)
     read_artifact(path)
     with h5py.File(path, "r+") as f:
         del f["phase2"]["psi"]
@@ -83,7 +108,7 @@ def test_bad_params_are_refused(tmp_path):
     path = tmp_path / "a.h5"
     g = phase2_group()
     meta = GroupMeta(stage="phase2", program_version="t", params={"shaping": "bogus", "range_tol": 1e-10})
-    write_artifact(Artifact(groups={"phase2": Group(meta=meta, arrays=g.arrays)}), path)
+    write_artifact(artifact_with(Group(meta=meta, arrays=g.arrays)), path)
     with pytest.raises(ArtifactError, match="params.shaping"):
         read_artifact(path)
 
@@ -96,7 +121,7 @@ def test_not_hdf5_truncated_and_missing(tmp_path):
     with pytest.raises(ArtifactError, match="not an HDF5 file"):
         read_artifact(text)
     good = tmp_path / "g.h5"
-    write_artifact(Artifact(groups={"phase2": phase2_group(n=400, p=30)}), good)
+    write_artifact(artifact_with(phase2_group(n=400, p=30)), good)
     cut = tmp_path / "cut.h5"
     cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(ArtifactError, match="truncated or corrupt"):
@@ -105,10 +130,10 @@ def test_not_hdf5_truncated_and_missing(tmp_path):
 
 def test_no_overwrite_without_force_and_nothing_left_on_error(tmp_path):
     path = tmp_path / "a.h5"
-    write_artifact(Artifact(groups={"phase2": phase2_group()}), path)
+    write_artifact(artifact_with(phase2_group()), path)
     before = path.read_bytes()
     with pytest.raises(ArtifactError, match="pass --force"):
-        write_artifact(Artifact(groups={"phase2": phase2_group(value=np.ones((5, 3)))}), path)
+        write_artifact(artifact_with(phase2_group(value=np.ones((5, 3)))), path)
     assert path.read_bytes() == before
 
     class Boom(Artifact):
@@ -131,3 +156,21 @@ def test_with_group_drops_downstream_groups():
     art = Artifact(groups={"demos": Group(demos, {}), "phase2": phase2_group(), "select": Group(demos, {})})
     new = art.with_group("phase1", Group(demos, {}))
     assert list(new.groups) == ["demos", "phase1"]
+
+
+def test_domain_datasets_are_checked(tmp_path):
+    path = tmp_path / "a.h5"
+    write_artifact(artifact_with(phase2_group()), path)
+    with h5py.File(path, "r+") as f:
+        del f["demos"]["expert/q_omega"]
+    with pytest.raises(ArtifactError, match="lacks dataset 'expert/q_omega'"):
+        read_artifact(path)
+
+
+def test_groups_without_demos_are_refused(tmp_path):
+    path = tmp_path / "a.h5"
+    write_artifact(artifact_with(phase2_group()), path)
+    with h5py.File(path, "r+") as f:
+        del f["demos"]
+    with pytest.raises(ArtifactError, match="no /demos"):
+        read_artifact(path)
