@@ -105,3 +105,122 @@ def four_rooms(
     )
     evaluate.show(art, path["eval.h5"], path["eval.png"])
     console.print(f"[bold green]done[/]: artifacts in {directory}/ (inspect with `ocrirl inspect`)")
+
+
+PROFILES = {  # quick: this machine in a few minutes; paper: the paper's sizes (SPEC section 7)
+    "quick": {"noise": "0,0.1,0.2", "runs": 2, "iterations": 20, "samples": 6000, "grid": 4},
+    "paper": {"noise": "0,0.1,0.2,0.3", "runs": 10, "iterations": 20, "samples": 20000, "grid": 5},
+}
+
+
+def noise_levels(text: str) -> list[float]:
+    try:
+        levels = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"--noise: '{text}' is not a comma-separated list of numbers") from None
+    if not levels or any(not 0 <= x <= 1 for x in levels):
+        raise typer.BadParameter("--noise: give probabilities in [0, 1], e.g. 0,0.1,0.2")
+    return levels
+
+
+@app.command("car-on-hill")
+@handles_errors
+def car_on_hill(
+    directory: Annotated[
+        str, typer.Option("--dir", help="Folder for every artifact and figure.")
+    ] = "car-on-hill",
+    profile: Annotated[
+        Literal["quick", "paper"],
+        typer.Option(help="quick: minutes on 2 cores; paper: the paper's sizes (10 runs, 4 noise levels)."),
+    ] = "quick",
+    noise: Annotated[
+        str | None, typer.Option(help="Comma-separated noise levels (default: the profile's).")
+    ] = None,
+    seed: Seed = 0,
+    episodes: Annotated[int, typer.Option(help="Demonstrations per noise level.", min=1)] = 20,
+    jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    force: Force = False,
+) -> None:
+    """The paper's car-on-the-hill experiment: for each noise level demos, phase1, phase2, select,
+    extend and evaluate (FQI), each in DIR/noise-EPS/; then returns.png and trajectories.png in DIR."""
+    from ocrirl_cli.plots import car_returns_png, car_trajectories_png
+
+    settings = PROFILES[profile]
+    levels = noise_levels(noise or settings["noise"])
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise UserError(f"'{directory}' exists and is not a folder")
+    folders = [d / f"noise-{eps:g}" for eps in levels]
+    figures = [d / "returns.png", d / "trajectories.png"]
+    clash = [str(p) for p in figures if p.exists()] + [str(f) for f in folders if (f / "demos.h5").exists()]
+    if clash and not force:
+        raise UserError(f"'{directory}' already holds {', '.join(clash)}; pass --force to overwrite them")
+    groups, titles = [], []
+    for eps, folder in zip(levels, folders, strict=True):
+        folder.mkdir(parents=True, exist_ok=True)
+        path = {name: str(folder / name) for name in FILES}
+        console.print(f"[bold]noise {eps:g}[/] -> {folder}/")
+        art = demos.car_demos(
+            out=path["demos.h5"],
+            episodes=episodes,
+            seed=seed,
+            max_steps=100,
+            noise=eps,
+            spread_p=0.1,
+            spread_v=0.1,
+            learn=False,
+            save_experts_to=None,
+            rbf_per_dim=5,
+            rbf_width=0.5,
+            ridge=1e-2,
+            l2=1e-3,
+            force=force,
+        )
+        demos.show(art, path["demos.h5"])
+        art = phase1.phase1_stage(
+            art,
+            out=path["phase1.h5"],
+            force=force,
+            rank_tol=1e-10,
+            fit_expert=False,
+            policy_features=None,
+            l2=1e-3,
+            knn=10,
+        )
+        phase1.show(art, path["phase1.h5"])
+        art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping="paper", range_tol=1e-10)
+        art = select.select_stage(
+            art,
+            out=path["reward.h5"],
+            force=force,
+            baseline="weighted",
+            definiteness="dominant",
+            hessian="both",
+            definiteness_tol=1e-6,
+            lambda_theta=None,
+            lambda_vartheta=None,
+        )
+        select.show(art, path["reward.h5"], features=0)
+        art = extend.extend_stage(
+            art, out=path["model.h5"], force=force, method=None, k=None, sigma_s=None, sigma_a=None
+        )
+        art = evaluate.evaluate_stage(
+            art,
+            out=path["eval.h5"],
+            force=force,
+            seed=seed,
+            plot=None,
+            runs=settings["runs"],
+            iterations=settings["iterations"],
+            samples=settings["samples"],
+            grid=settings["grid"],
+            jobs=jobs,
+        )
+        evaluate.show(art, path["eval.h5"], None)
+        groups.append(art["evaluate"])
+        titles.append(f"noise {eps:g}")
+    car_returns_png(str(figures[0]), groups, titles=titles)
+    car_trajectories_png(str(figures[1]), groups, titles=titles)
+    console.print(
+        f"[bold green]done[/]: artifacts in {directory}/noise-*/, figures {figures[0]} and {figures[1]}"
+    )

@@ -93,7 +93,8 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
             f"{g['sign'][k]:+.0f}",
             f"{g['weight'][k]:.3g}",
         )
-    console.print(table)
+    if features:
+        console.print(table)
 
 
 @handles_errors

@@ -7,6 +7,7 @@ from schemas.artifact import (
     Artifact,
     ArtifactError,
     Group,
+    load_reward_model,
     read_artifact,
     write_artifact,
 )
@@ -18,6 +19,7 @@ __all__ = [
     "Artifact",
     "ArtifactError",
     "Group",
+    "load_reward_model",
     "read_artifact",
     "write_artifact",
 ]

@@ -306,3 +306,17 @@ def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
 
 def meta_json(meta: GroupMeta) -> str:
     return json.dumps(json.loads(meta.model_dump_json()), indent=2)
+
+
+def load_reward_model(source: str | Path):
+    """The extended reward of a car-on-the-hill artifact (an `ocrirl extend` output or later) as a
+    callable `R(states (m, 2), actions (m,)) -> (m,)`."""
+    from stages.pipeline_car import reward_model
+
+    art = read_artifact(source, needs=("demos", "extend"), stage="load_reward_model")
+    if art["demos"].params["domain"] != "car-on-hill":
+        raise ArtifactError(
+            f"'{source}' is a {art['demos'].params['domain']} artifact: its /extend holds reward tables "
+            "(reward_option, reward), not a continuous model"
+        )
+    return reward_model(art["extend"].arrays, art["extend"].info)

@@ -1,0 +1,97 @@
+"""Car on the hill through the command line: a small pipeline, the reward model, bad input."""
+
+from __future__ import annotations
+
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from schemas import ArtifactError, load_reward_model, read_artifact
+from tests.cli.conftest import invoke
+
+STEPS = [
+    ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
+    ("phase1.h5", ["phase1"]),
+    ("phase2.h5", ["phase2"]),
+    ("reward.h5", ["select"]),
+    ("model.h5", ["extend"]),
+    (
+        "eval.h5",
+        [
+            "evaluate",
+            "--runs",
+            "1",
+            "--iterations",
+            "2",
+            "--samples",
+            "400",
+            "--grid",
+            "2",
+            "--plot",
+            "eval.png",
+        ],
+    ),
+]
+
+
+@pytest.fixture(scope="module")
+def car_pipeline(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("car")
+    previous = None
+    for out, args in STEPS:
+        result = invoke([*args, "--out", out, *(["--in", previous] if previous else [])], folder)
+        assert result.exit_code == 0, (args, result.stderr, result.exception)
+        previous = out
+    return folder
+
+
+def test_car_pipeline_artifacts(car_pipeline):
+    art = read_artifact(car_pipeline / "eval.h5")
+    assert list(art.groups) == ["demos", "phase1", "phase2", "select", "extend", "evaluate"]
+    assert art["demos"]["state"].shape[1] == 2
+    assert art["phase1"].info["aggregation"] == "knn (10)"
+    assert art["evaluate"]["returns_start"].shape == (2, 1, 2)
+    assert (car_pipeline / "eval.png").stat().st_size > 1000
+
+
+def test_reward_model_loads_and_evaluates(car_pipeline):
+    model = load_reward_model(car_pipeline / "model.h5")
+    art = read_artifact(car_pipeline / "model.h5")
+    states, actions = art["demos"]["state"], art["demos"]["action"]
+    info = art["extend"].info
+    assert (model.k, model.sigma_s, model.sigma_a) == (info["k"], info["sigma_s"], info["sigma_a"])
+    # the support is every demonstration step with its selected reward: with one neighbour the
+    # model gives back exactly the reward at the points
+    model.k = 1
+    np.testing.assert_allclose(model(states, actions), art["select"]["reward"], atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(m, 2\)"):
+        model(np.zeros((2, 3)), np.zeros(2))
+    with pytest.raises(ArtifactError, match="needs /extend"):
+        load_reward_model(car_pipeline / "reward.h5")
+
+
+def test_demos_with_another_state_dimension_are_refused(car_pipeline, tmp_path):
+    bad = tmp_path / "bad.h5"
+    shutil.copy(car_pipeline / "demos.h5", bad)
+    with h5py.File(bad, "r+") as f:
+        state = f["demos"]["state"][()]
+        del f["demos"]["state"]
+        f["demos"]["state"] = np.hstack([state, np.zeros((len(state), 1))])
+    result = invoke(["phase1", "--in", str(bad), "--out", str(tmp_path / "p1.h5")], tmp_path)
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "demos/state axis 1 has size 3, expected 2" in lines[0]
+    assert not (tmp_path / "p1.h5").exists()
+
+
+def test_car_usage_errors(car_pipeline, tmp_path):
+    for args in (
+        ["extend", "--in", str(car_pipeline / "reward.h5"), "--method", "zero"],
+        ["phase1", "--in", str(car_pipeline / "demos.h5"), "--fit-expert", "--policy-features", "rooms"],
+        ["run", "car-on-hill", "--noise", "0,abc"],
+    ):
+        result = invoke([*args, "--out", str(tmp_path / "x.h5")] if args[0] != "run" else args, tmp_path)
+        assert result.exit_code == 2, (args, result.output)
+        assert not (tmp_path / "x.h5").exists()
