@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ocrirl_cli import demos, evaluate, extend, inspect, phase1, phase2, run, select
+from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, run, select
 from ocrirl_cli.common import State
 from stages import __version__
 
@@ -47,6 +47,7 @@ app.command("phase2")(phase2.command)
 app.command("select")(select.command)
 app.command("extend")(extend.command)
 app.command("evaluate")(evaluate.command)
+app.command("baseline")(baseline.command)
 app.command("inspect")(inspect.command)
 app.add_typer(run.app, name="run")
 

@@ -6,6 +6,7 @@ expert and behavioural cloning as references.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -23,8 +24,10 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from ocrirl_cli.plots import car_returns_png, learning_curves_png
-from schemas.artifact import Artifact
-from stages.pipeline import env_from_demos, evaluate_four_rooms
+from schemas.artifact import Artifact, read_artifact
+from stages.errors import UserError
+from stages.pipeline import demos_from, env_from_demos, evaluate_four_rooms
+from stages.pipeline_baselines import bc_policy
 from stages.pipeline_car import evaluate_car, reward_model
 from stages.sarsa import SarsaConfig
 
@@ -46,6 +49,9 @@ def evaluate_stage(
     samples: int = 10_000,
     grid: int = 5,
     jobs: int = 1,
+    compare: list[str] | None = None,
+    transfer: bool = False,
+    mix: list[float] | None = None,
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -79,6 +85,16 @@ def evaluate_stage(
 
     else:
         runs = runs or 20
+        mix = (mix or [0.2, 0.5, 0.8]) if transfer else []
+        others = [
+            read_artifact(path, needs=("demos", "extend"), stage="evaluate --compare")
+            for path in compare or []
+        ]
+        for path, other in zip(compare or [], others, strict=True):
+            if other["demos"].params["domain"] != domain:
+                raise UserError(
+                    f"--compare '{path}' is a {other['demos'].params['domain']} reward, not {domain}"
+                )
         params = make_params(
             "evaluate",
             domain=domain,
@@ -88,6 +104,9 @@ def evaluate_stage(
             temperature=temperature,
             gamma=gamma,
             max_steps=max_steps,
+            compare=list(compare or []),
+            transfer=transfer,
+            mix=mix,
         )
         config = SarsaConfig(
             runs=runs,
@@ -100,7 +119,22 @@ def evaluate_stage(
 
         def compute(art: Artifact, progress) -> tuple[dict, dict]:
             env = env_from_demos(art["demos"].info)
-            return evaluate_four_rooms(env, art["extend"]["reward"], config, seed=seed, progress=progress)
+            rewards = [(art["extend"].params.get("source", "ocr-irl"), art["extend"]["reward"])]
+            for path, other in zip(compare or [], others, strict=True):
+                label = other["extend"].params.get("source", "ocr-irl")
+                if label in [lab for lab, _ in rewards]:
+                    label = f"{label} ({Path(path).stem})"
+                rewards.append((label, other["extend"]["reward"]))
+            bc = bc_policy(demos_from(art["demos"].arrays), env)
+            return evaluate_four_rooms(
+                env,
+                rewards,
+                config,
+                seed=seed,
+                bc=bc,
+                transfer_alphas=mix if transfer else None,
+                progress=progress,
+            )
 
     art = run_stage(
         "evaluate", source=artifact, out=out, force=force, params=params, compute=compute, seed=seed
@@ -116,7 +150,8 @@ def evaluate_stage(
                 std=g["std"],
                 labels=g.info["labels"],
                 runs=runs,
-                title=f"four rooms: SARSA, {runs} runs",
+                title=f"four rooms, {'transfer' if transfer else 'original task'}: SARSA, {runs} runs",
+                reference=("BC", g.info["bc_mean_return"]) if "bc_mean_return" in g.info else None,
             )
     return art
 
@@ -146,11 +181,11 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
         rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
         rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
         rows += [
-            (
-                "recovered reward rescaled from",
-                f"[{i['rescale']['from_min']:.4g}, {i['rescale']['from_max']:.4g}] to [-1, 0]",
-            )
+            (f"{lab}: rescaled to [-1, 0] from", f"[{r['from_min']:.4g}, {r['from_max']:.4g}]")
+            for lab, r in i["rescale"].items()
         ]
+        if "bc_mean_return" in i:
+            rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
     rows.append(("written", out))
     if plot:
         rows.append(("figure", plot))
@@ -179,6 +214,25 @@ def command(
         int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
     ] = 5,
     jobs: Annotated[int, typer.Option(help="Car: processes of the extra-trees fits (n_jobs).", min=1)] = 1,
+    compare: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Four rooms: another reward file (`ocrirl baseline` "
+            "or another OCR-IRL run) to train on as well; repeatable."
+        ),
+    ] = None,
+    transfer: Annotated[
+        bool,
+        typer.Option(
+            "--transfer",
+            help="Four rooms: move the goal to a random cell of the "
+            "lower-right room in each run and train on (1 - a) R_default + a R.",
+        ),
+    ] = False,
+    mix: Annotated[
+        str | None,
+        typer.Option(help="Four rooms, --transfer: comma-separated weights a (default 0.2,0.5,0.8)."),
+    ] = None,
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
@@ -191,6 +245,14 @@ def command(
     the greedy policy's discounted return per iteration, from (-0.5, 0) and over a grid of starts;
     the noise-free expert and behavioural cloning as references.
     """
+    weights = None
+    if mix is not None:
+        try:
+            weights = [float(x) for x in mix.split(",") if x.strip()]
+        except ValueError:
+            raise typer.BadParameter(f"--mix: '{mix}' is not a comma-separated list of numbers") from None
+        if not weights or not all(0 < w <= 1 for w in weights):
+            raise typer.BadParameter("--mix: weights must lie in (0, 1]")
     art = evaluate_stage(
         source,
         out=out,
@@ -207,5 +269,8 @@ def command(
         jobs=jobs,
         seed=seed,
         plot=plot,
+        compare=compare,
+        transfer=transfer,
+        mix=weights,
     )
     show(art, out, plot)

@@ -8,7 +8,14 @@ from schemas.artifact import atomic_path
 
 
 def learning_curves_png(
-    path: str, *, mean: np.ndarray, std: np.ndarray, labels: list[str], runs: int, title: str
+    path: str,
+    *,
+    mean: np.ndarray,
+    std: np.ndarray,
+    labels: list[str],
+    runs: int,
+    title: str,
+    reference: tuple[str, float] | None = None,
 ) -> None:
     """Mean return against episode with a band of one standard error (mean +- std / sqrt(runs))."""
     import matplotlib
@@ -22,6 +29,8 @@ def learning_curves_png(
         err = s / np.sqrt(runs)
         ax.plot(episodes, m, label=label, lw=1.4)
         ax.fill_between(episodes, m - err, m + err, alpha=0.25)
+    if reference is not None:
+        ax.axhline(reference[1], color="gray", ls=":", lw=1.4, label=reference[0])
     ax.set_xlabel("episode")
     ax.set_ylabel("return under the default reward")
     ax.set_title(f"{title} (band: mean +- 1 s.e.)")

@@ -73,7 +73,8 @@ class Artifact:
         return group_digest(self.groups[stage])
 
     def upstream_digests(self, stage: str) -> dict[str, str]:
-        return {name: self.digest(name) for name in NEEDS[stage]}
+        """Digests of the upstream groups the stage used (those of NEEDS[stage] it holds)."""
+        return {name: self.digest(name) for name in NEEDS[stage] if name in self.groups}
 
     def with_group(self, stage: str, group: Group) -> Artifact:
         """A new artifact holding the upstream groups of `stage` and `group`; downstream groups

@@ -85,16 +85,24 @@ class SelectParams(Frozen):
 
 
 class ExtendParams(Frozen):
-    method: Literal["zero", "knn"]
-    k: int = Field(gt=0)
-    sigma_s: float = Field(gt=0)
-    sigma_a: float = Field(gt=0)
+    """`source` names the method whose reward this is: OCR-IRL's own pipeline or a baseline
+    (`ocrirl baseline`), whose parameters are in `baseline`."""
+
+    source: Literal["ocr-irl", "me-irl", "lpal", "cr-irl"] = "ocr-irl"
+    method: Literal["zero", "knn", "state-reward"]
+    k: int | None = Field(default=None, gt=0)
+    sigma_s: float | None = Field(default=None, gt=0)
+    sigma_a: float | None = Field(default=None, gt=0)
+    baseline: dict[str, Any] = Field(default_factory=dict)
 
 
 class FourRoomsEvaluateParams(Frozen):
     domain: Literal["four-rooms"]
     runs: int = Field(gt=0)
     episodes: int = Field(gt=0)
+    compare: list[str] = Field(default_factory=list)  # the other reward files, by name
+    transfer: bool = False
+    mix: list[float] = Field(default_factory=list)  # transfer weights alpha of the recovered reward
     alpha: float = Field(gt=0, le=1)
     temperature: float = Field(gt=0)
     gamma: float = Field(gt=0, le=1)
@@ -245,7 +253,7 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "steps": DatasetSpec(INT, ("m", "R", "E")),
         "mean": DatasetSpec(F, ("m", "E")),
         "std": DatasetSpec(F, ("m", "E")),
-        "training_rewards": DatasetSpec(F, ("m", "S", "A")),
+        "training_rewards": DatasetSpec(F, ("rewards", "S", "A")),
     },
     ("evaluate", "car-on-hill"): {
         "returns_start": DatasetSpec(F, ("m", "R", "I")),
@@ -270,5 +278,5 @@ NEEDS: dict[str, tuple[str, ...]] = {
     "phase2": ("demos", "phase1"),
     "select": ("demos", "phase1", "phase2"),
     "extend": ("demos", "phase1", "phase2", "select"),
-    "evaluate": ("demos", "phase1", "phase2", "select", "extend"),
+    "evaluate": ("demos", "extend"),
 }

@@ -30,8 +30,16 @@ from scipy.special import logsumexp, softmax
 from stages.errors import UserError
 
 
-def discounted_counts(state: np.ndarray, action: np.ndarray, time: np.ndarray, n_traj: int, *, gamma: float,
-                      n_states: int, n_actions: int) -> np.ndarray:
+def discounted_counts(
+    state: np.ndarray,
+    action: np.ndarray,
+    time: np.ndarray,
+    n_traj: int,
+    *,
+    gamma: float,
+    n_states: int,
+    n_actions: int,
+) -> np.ndarray:
     """(S, A) c(s, a) = (1/N) sum over demonstration steps of gamma^t."""
     c = np.zeros((n_states, n_actions))
     np.add.at(c, (state, action), gamma ** time.astype(float))
@@ -45,8 +53,15 @@ def start_distribution(first_states: np.ndarray, n_states: int) -> np.ndarray:
 # --- ME-IRL -------------------------------------------------------------------------------------------
 
 
-def soft_policy(P: np.ndarray, r: np.ndarray, *, gamma: float, terminal: np.ndarray, tol: float = 1e-12,
-                max_iter: int = 500) -> tuple[np.ndarray, np.ndarray]:
+def soft_policy(
+    P: np.ndarray,
+    r: np.ndarray,
+    *,
+    gamma: float,
+    terminal: np.ndarray,
+    tol: float = 1e-12,
+    max_iter: int = 500,
+) -> tuple[np.ndarray, np.ndarray]:
     """Soft-optimal Q (S, A) and policy (S, A) for the state reward r (S,), by soft policy iteration
     (each step solves the soft Bellman equation of the current policy exactly), starting from and
     checked against soft value iteration's fixed point condition."""
@@ -69,8 +84,9 @@ def soft_policy(P: np.ndarray, r: np.ndarray, *, gamma: float, terminal: np.ndar
     return Q, softmax(Q, axis=1)
 
 
-def feature_expectations_sa(P: np.ndarray, pi: np.ndarray, features: np.ndarray, *, gamma: float,
-                            terminal: np.ndarray) -> np.ndarray:
+def feature_expectations_sa(
+    P: np.ndarray, pi: np.ndarray, features: np.ndarray, *, gamma: float, terminal: np.ndarray
+) -> np.ndarray:
     """F (S, A, f) = discounted feature expectations from (s, a) under pi: dQ/dw."""
     S, A, _ = P.shape
     Pl = P * (~terminal)[None, None, :]
@@ -80,8 +96,16 @@ def feature_expectations_sa(P: np.ndarray, pi: np.ndarray, features: np.ndarray,
     return F.reshape(S, A, -1)
 
 
-def me_irl_objective(w: np.ndarray, P: np.ndarray, features: np.ndarray, counts: np.ndarray, *, gamma: float,
-                     terminal: np.ndarray, l2: float) -> tuple[float, np.ndarray]:
+def me_irl_objective(
+    w: np.ndarray,
+    P: np.ndarray,
+    features: np.ndarray,
+    counts: np.ndarray,
+    *,
+    gamma: float,
+    terminal: np.ndarray,
+    l2: float,
+) -> tuple[float, np.ndarray]:
     """L(w) and its exact gradient (the module docstring's formulas)."""
     Q, pi = soft_policy(P, features @ w, gamma=gamma, terminal=terminal)
     logpi = Q - logsumexp(Q, axis=1, keepdims=True)
@@ -92,7 +116,9 @@ def me_irl_objective(w: np.ndarray, P: np.ndarray, features: np.ndarray, counts:
     return value, grad
 
 
-def state_visitation(P: np.ndarray, pi: np.ndarray, p0: np.ndarray, *, gamma: float, terminal: np.ndarray) -> np.ndarray:
+def state_visitation(
+    P: np.ndarray, pi: np.ndarray, p0: np.ndarray, *, gamma: float, terminal: np.ndarray
+) -> np.ndarray:
     """(S,) D(s) = sum_t gamma^t P(s_t = s) from p0 under pi, before any terminal arrival (forward
     direction: D = p0 + gamma P_pi^T D)."""
     S = len(p0)
@@ -109,18 +135,37 @@ class MeIrlResult:
     iterations: int
 
 
-def me_irl(P: np.ndarray, features: np.ndarray, counts: np.ndarray, *, gamma: float, terminal: np.ndarray,
-           l2: float = 1e-3, max_iter: int = 200) -> MeIrlResult:
+def me_irl(
+    P: np.ndarray,
+    features: np.ndarray,
+    counts: np.ndarray,
+    *,
+    gamma: float,
+    terminal: np.ndarray,
+    l2: float = 1e-3,
+    max_iter: int = 200,
+) -> MeIrlResult:
     """Maximise the ME-IRL log-likelihood by L-BFGS from w = 0."""
+
     def neg(w: np.ndarray) -> tuple[float, np.ndarray]:
         v, g = me_irl_objective(w, P, features, counts, gamma=gamma, terminal=terminal, l2=l2)
         return -v, -g
 
-    res = minimize(neg, np.zeros(features.shape[1]), jac=True, method="L-BFGS-B",
-                   options={"maxiter": max_iter, "gtol": 1e-8})
+    res = minimize(
+        neg,
+        np.zeros(features.shape[1]),
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": max_iter, "gtol": 1e-8},
+    )
     _, pi = soft_policy(P, features @ res.x, gamma=gamma, terminal=terminal)
-    return MeIrlResult(weights=res.x, reward=features @ res.x, policy=pi, log_likelihood=-float(res.fun),
-                       iterations=int(res.nit))
+    return MeIrlResult(
+        weights=res.x,
+        reward=features @ res.x,
+        policy=pi,
+        log_likelihood=-float(res.fun),
+        iterations=int(res.nit),
+    )
 
 
 # --- LPAL ---------------------------------------------------------------------------------------------
@@ -135,8 +180,15 @@ class LpalResult:
     policy: np.ndarray  # (S, A) x normalised per state (uniform where x = 0)
 
 
-def lpal(P: np.ndarray, features: np.ndarray, mu_expert: np.ndarray, p0: np.ndarray, *, gamma: float,
-         terminal: np.ndarray) -> LpalResult:
+def lpal(
+    P: np.ndarray,
+    features: np.ndarray,
+    mu_expert: np.ndarray,
+    p0: np.ndarray,
+    *,
+    gamma: float,
+    terminal: np.ndarray,
+) -> LpalResult:
     """Solve LPAL's linear program; mu_expert (f,) are the expert's discounted feature expectations
     (sums over time, means over trajectories: the same normalisation as x)."""
     S, A, _ = P.shape
@@ -164,5 +216,6 @@ def lpal(P: np.ndarray, features: np.ndarray, mu_expert: np.ndarray, p0: np.ndar
     weights = -res.ineqlin.marginals  # duals of the <= constraints are non-positive in HiGHS' sign
     totals = x.sum(axis=1, keepdims=True)
     policy = np.where(totals > 0, x / np.where(totals > 0, totals, 1.0), 1.0 / A)
-    return LpalResult(occupancy=x, value=float(res.x[-1]), weights=weights, reward=features @ weights,
-                      policy=policy)
+    return LpalResult(
+        occupancy=x, value=float(res.x[-1]), weights=weights, reward=features @ weights, policy=policy
+    )

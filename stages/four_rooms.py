@@ -124,14 +124,28 @@ class FourRooms:
         return -1.0 + self.transitions[:, :, self.goal_state]
 
     def step(
-        self, s: np.ndarray, a: np.ndarray, rng: np.random.Generator
+        self, s: np.ndarray, a: np.ndarray, rng: np.random.Generator, goals: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised step of many agents: states (B,), actions (B,) ->
-        next states (B,), default rewards (B,), reached-goal flags (B,)."""
+        next states (B,), default rewards (B,), reached-goal flags (B,).
+
+        `goals` (B,) gives each agent its own goal state (the transfer task); by default the
+        domain's goal. No agent ever steps from its goal (episodes end on arrival), so the goal
+        row of the model is never sampled and one model serves every goal.
+        """
         u = rng.random(s.shape)
         s2 = (self.cumulative_transitions[s, a] < u[:, None]).sum(axis=1)
-        done = s2 == self.goal_state
+        done = s2 == (self.goal_state if goals is None else goals)
         return s2, np.where(done, 0.0, -1.0), done
+
+    def default_reward_for(self, goal: int) -> np.ndarray:
+        """(S, A) expected default reward with the goal at state `goal`."""
+        return -1.0 + self.transitions[:, :, goal]
+
+    @cached_property
+    def transfer_goals(self) -> np.ndarray:
+        """The cells of the lower-right room, where the transfer task's goal moves (paper 7.1)."""
+        return np.flatnonzero(self.room == 3)
 
     def sample_start(self, size: int, rng: np.random.Generator) -> np.ndarray:
         return rng.choice(self.start_states, size=size)

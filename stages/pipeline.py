@@ -137,11 +137,13 @@ def phase1_tabular(
     rank_tol: float,
     policy_features: np.ndarray | None = None,
     l2: float = 1e-3,
+    terminations: bool = True,
 ) -> tuple[Arrays, dict]:
     """Points, aggregation and the Q-feature basis Phi (Algorithm 1, steps 1-7).
 
     With `policy_features` (S, f), the expert's parameters are first fitted to the demonstrations
-    (`--fit-expert`); otherwise the expert's own parameters are used.
+    (`--fit-expert`); otherwise the expert's own parameters are used. `terminations=False` drops
+    the termination condition (options with fixed terminations, e.g. CR-IRL's single option).
     """
     S = expert.policy.features.shape[0]
     K, A = expert.policy.n_options, expert.policy.n_actions
@@ -167,6 +169,8 @@ def phase1_tabular(
     B, estimated = agg.advantage_rows(arr.option, arr.state)
     dbeta = term.grad_beta(expert.vartheta, arr.option[estimated], arr.state[estimated]).to_csr()
     X2 = p1.termination_gradient_condition(dbeta, arr.mu1[estimated], B)
+    if not terminations:
+        X2 = sp.csr_matrix((0, pts.n))
     ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
     beta_at = term.beta(expert.vartheta, pts.option, pts.state)
     arrays: Arrays = {
@@ -200,10 +204,10 @@ def phase1_tabular(
             "n_actions": A,
             "n_features": model.n_features,
         },
-        "termination": {"kind": "linear-sigmoid", "n_features": term.n_features},
+        "termination": {"kind": "linear-sigmoid" if terminations else "fixed", "n_features": term.n_features},
         "n_points": pts.n,
         "n_theta": model.n_params,
-        "n_vartheta": term.n_params,
+        "n_vartheta": term.n_params if terminations else 0,
         "n_arrivals": int(len(arr.mu1)),
         "arrivals_without_estimate": int((~estimated).sum()),
         "rank": ns.rank,
@@ -286,7 +290,9 @@ def select_features(
     th = sel.trajectory_hessians(
         policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
     )
-    ev = np.flatnonzero(time >= 1)
+    ev = (
+        np.flatnonzero(time >= 1) if phase1_info["termination"]["kind"] != "fixed" else np.zeros(0, dtype=int)
+    )
     ev_traj, w_prev, s_ev, b_ev = traj[ev], w[ev - 1], s[ev], demos.termination[ev]
     tv = sel.trajectory_hessians(
         term.grad_log_prob(vartheta, w_prev, s_ev, b_ev),
@@ -380,32 +386,83 @@ def extend_four_rooms(
 
 
 def evaluate_four_rooms(
-    env: FourRooms, recovered: np.ndarray, config: SarsaConfig, *, seed: int, progress: Progress = _noop
+    env: FourRooms,
+    rewards: list[tuple[str, np.ndarray]],
+    config: SarsaConfig,
+    *,
+    seed: int,
+    bc: np.ndarray | None = None,
+    transfer_alphas: list[float] | None = None,
+    progress: Progress = _noop,
 ) -> tuple[Arrays, dict]:
-    """SARSA learning curves under the default and the rescaled recovered reward."""
-    rescaled, lo, hi = rescale_to_default(recovered)
-    labels = ["default", "ocr-irl"]
-    tables = [env.default_reward_table(), rescaled]
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(labels))]
+    """SARSA learning curves under the default reward and each (rescaled) recovered reward.
+
+    rewards: (label, (S, A) merged reward) pairs, each mapped onto [-1, 0] before training. With
+    `transfer_alphas` the goal moves to a random cell of the lower-right room in each run (the same
+    cells for every reward) and each reward is trained as `(1 - alpha) R_default + alpha R` for
+    every alpha (paper section 7.1). `bc` (S, A): the empirical expert policy, followed without
+    learning, as a reference. Every condition draws from its own seed stream.
+    """
+    transfer = transfer_alphas is not None
+    goal_seed, condition_seed, bc_seed = np.random.SeedSequence(seed).spawn(3)
+    goals = None
+    if transfer:
+        goals = np.random.default_rng(goal_seed).choice(env.transfer_goals, size=config.runs)
+        default_tables = np.stack([env.default_reward_for(int(g)) for g in goals])  # (R, S, A)
+    conditions: list[tuple[str, np.ndarray | None]] = [("default", None)]
+    rescaled_tables, rescale_info = [], {}
+    for label, table in rewards:
+        rescaled, lo, hi = rescale_to_default(table)
+        rescaled_tables.append(rescaled)
+        rescale_info[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+        if transfer:
+            for alpha in transfer_alphas:
+                conditions.append(
+                    (f"{label} alpha={alpha:g}", (1 - alpha) * default_tables + alpha * rescaled[None])
+                )
+        else:
+            conditions.append((label, rescaled))
     returns, steps = [], []
-    for i, (table, rng) in enumerate(zip([None, rescaled], rngs, strict=True)):
-        r, st = sarsa_learning_curves(env, table, config, rng)
+    for i, ((_, table), stream) in enumerate(
+        zip(conditions, condition_seed.spawn(len(conditions)), strict=True)
+    ):
+        r, st = sarsa_learning_curves(env, table, config, np.random.default_rng(stream), goals=goals)
         returns.append(r)
         steps.append(st)
-        progress((i + 1) / len(labels))
+        progress((i + 1) / (len(conditions) + (bc is not None)))
     ret = np.stack(returns)
+    labels = [label for label, _ in conditions]
     arrays = {
         "returns": ret,
         "steps": np.stack(steps),
         "mean": ret.mean(axis=1),
         "std": ret.std(axis=1),
-        "training_rewards": np.stack(tables),
+        "training_rewards": np.stack([env.default_reward_table(), *rescaled_tables]),
     }
     tail = max(1, config.episodes // 10)
     info = {
         "labels": labels,
-        "rescale": {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0},
+        "rescale": rescale_info,
+        "transfer": transfer,
+        "transfer_alphas": transfer_alphas or [],
+        "goals": [] if goals is None else goals.tolist(),
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
     }
+    if bc is not None:
+        follow = SarsaConfig(
+            runs=config.runs,
+            episodes=config.episodes,
+            alpha=0.0,
+            temperature=1.0,
+            gamma=config.gamma,
+            max_steps=config.max_steps,
+        )
+        q0 = np.log(np.maximum(bc, 1e-300))
+        bc_ret, _ = sarsa_learning_curves(
+            env, None, follow, np.random.default_rng(bc_seed), goals=goals, q0=q0
+        )
+        arrays["bc_returns"] = bc_ret
+        info["bc_mean_return"] = float(bc_ret.mean())
+        progress(1.0)
     return arrays, info

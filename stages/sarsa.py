@@ -34,11 +34,24 @@ def boltzmann_actions(q: np.ndarray, temperature: float, rng: np.random.Generato
 
 
 def sarsa_learning_curves(
-    env: FourRooms, reward_table: np.ndarray | None, config: SarsaConfig, rng: np.random.Generator
+    env: FourRooms,
+    reward_table: np.ndarray | None,
+    config: SarsaConfig,
+    rng: np.random.Generator,
+    *,
+    goals: np.ndarray | None = None,
+    q0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Returns (runs, episodes) default-reward returns and (runs, episodes) episode lengths."""
+    """Returns (runs, episodes) default-reward returns and (runs, episodes) episode lengths.
+
+    reward_table: (S, A) for every run, (runs, S, A) one per run, or None for the default reward;
+    goals (runs,): each run's goal state (transfer), default the domain's; q0 (S, A): initial
+    values (with step size 0 and q0 = T log pi, the runs follow pi without learning).
+    """
     R, S, A = config.runs, env.n_states, env.n_actions
-    q = np.zeros((R, S, A))
+    q = np.zeros((R, S, A)) if q0 is None else np.broadcast_to(q0, (R, S, A)).copy()
+    per_run = reward_table is not None and reward_table.ndim == 3
+    goal = np.full(R, env.goal_state) if goals is None else np.asarray(goals)
     returns = np.zeros((R, config.episodes))
     steps = np.zeros((R, config.episodes), dtype=np.int64)
     episode = np.zeros(R, dtype=np.int64)
@@ -50,8 +63,11 @@ def sarsa_learning_curves(
     active = runs
     while len(active):
         s_act, a_act = s[active], a[active]
-        s2, r_default, done = env.step(s_act, a_act, rng)
-        r = r_default if reward_table is None else reward_table[s_act, a_act]
+        s2, r_default, done = env.step(s_act, a_act, rng, goals=goal[active])
+        if reward_table is None:
+            r = r_default
+        else:
+            r = reward_table[active, s_act, a_act] if per_run else reward_table[s_act, a_act]
         a2 = boltzmann_actions(q[active, s2], config.temperature, rng)
         target = r + config.gamma * np.where(done, 0.0, q[active, s2, a2])
         q[active, s_act, a_act] += config.alpha * (target - q[active, s_act, a_act])

@@ -73,6 +73,8 @@ class TrajectoryHessians:
         N, k = self.g.shape
         gg = np.einsum("tk,tk->t", self.g, self.g)
         idx, blocks = self.hess.idx, self.hess.blocks
+        if len(idx) == 0:
+            return gg**2
         local_g = self.g[self.step_traj[:, None], idx]  # (T', m)
         gHg = np.bincount(
             self.step_traj, weights=np.einsum("im,imn,in->i", local_g, blocks, local_g), minlength=N

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from schemas.artifact import SCHEMA_VERSION, read_artifact
+from schemas.models import NEEDS
 from tests.cli.conftest import STAGE_ARGS, invoke, run_pipeline
 
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
@@ -45,8 +46,8 @@ def test_pipeline_writes_every_artifact_with_its_groups(pipeline):
         assert list(art.groups) == expected
         meta = art[stage].meta
         assert meta.stage == stage and meta.wall_time >= 0
-        assert set(meta.upstream) == set(expected[:-1])
-        for name in expected[:-1]:  # upstream digests are the digests of the groups it holds
+        assert set(meta.upstream) == set(NEEDS[stage])
+        for name in NEEDS[stage]:  # upstream digests are the digests of the groups it used
             assert meta.upstream[name] == art.digest(name)
     assert (pipeline / "eval.png").stat().st_size > 1000
     art = read_artifact(pipeline / "eval.h5")
@@ -221,3 +222,73 @@ def test_shipped_and_learned_options_agree(tmp_path):
         "termination",
     ):
         np.testing.assert_array_equal(s["demos"][key], l_["demos"][key])
+
+
+def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
+    for method in ("me-irl", "lpal", "cr-irl"):
+        result = invoke(
+            ["baseline", method, "--in", str(pipeline / "demos.h5"), "--out", str(tmp_path / f"{method}.h5")],
+            tmp_path,
+        )
+        assert result.exit_code == 0, result.stderr
+        art = read_artifact(tmp_path / f"{method}.h5")
+        assert list(art.groups) == ["demos", "extend"]
+        assert art["extend"].params["source"] == method
+        assert art["extend"]["reward"].shape == (104, 4)
+    result = invoke(
+        [
+            "evaluate",
+            "--in",
+            str(pipeline / "model.h5"),
+            "--out",
+            str(tmp_path / "cmp.h5"),
+            "--runs",
+            "2",
+            "--episodes",
+            "3",
+            "--compare",
+            str(tmp_path / "me-irl.h5"),
+            "--compare",
+            str(tmp_path / "lpal.h5"),
+            "--compare",
+            str(tmp_path / "cr-irl.h5"),
+            "--plot",
+            str(tmp_path / "cmp.png"),
+        ],
+        tmp_path,
+    )
+    assert result.exit_code == 0, result.stderr
+    g = read_artifact(tmp_path / "cmp.h5")["evaluate"]
+    assert g.info["labels"] == ["default", "ocr-irl", "me-irl", "lpal", "cr-irl"]
+    assert g["returns"].shape == (5, 2, 3) and "bc_returns" in g.arrays
+    result = invoke(
+        [
+            "evaluate",
+            "--in",
+            str(pipeline / "model.h5"),
+            "--out",
+            str(tmp_path / "tr.h5"),
+            "--runs",
+            "3",
+            "--episodes",
+            "2",
+            "--transfer",
+            "--mix",
+            "0.5,0.8",
+            "--compare",
+            str(tmp_path / "me-irl.h5"),
+        ],
+        tmp_path,
+    )
+    assert result.exit_code == 0, result.stderr
+    g = read_artifact(tmp_path / "tr.h5")["evaluate"]
+    assert g.info["labels"] == [
+        "default",
+        "ocr-irl alpha=0.5",
+        "ocr-irl alpha=0.8",
+        "me-irl alpha=0.5",
+        "me-irl alpha=0.8",
+    ]
+    from stages.four_rooms import FourRooms
+
+    assert set(g.info["goals"]) <= set(FourRooms().transfer_goals.tolist())

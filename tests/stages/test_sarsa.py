@@ -11,7 +11,7 @@ from stages.four_rooms import FourRooms
 from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
 
 
-def naive_sarsa(env, reward_table, config, rng):
+def naive_sarsa(env, reward_table, config, rng, goal=None):
     """One run, plain Python, the same sequence of generator calls as the vectorised code."""
     q = np.zeros((env.n_states, env.n_actions))
     cum = lambda p: np.minimum((np.cumsum(p) < rng.random(1)[0]).sum(), len(p) - 1)  # noqa: E731
@@ -22,7 +22,7 @@ def naive_sarsa(env, reward_table, config, rng):
     while len(returns) < config.episodes:
         u = rng.random(1)[0]
         s2 = int(np.sum(env.cumulative_transitions[s, a] < u))
-        done = s2 == env.goal_state
+        done = s2 == (env.goal_state if goal is None else goal)
         r_default = 0.0 if done else -1.0
         r = r_default if reward_table is None else reward_table[s, a]
         a2 = int(cum(softmax(q[s2] / config.temperature)))
@@ -49,6 +49,11 @@ def test_vectorised_sarsa_equals_naive_loop():
         r2, s2 = naive_sarsa(env, reward, config, np.random.default_rng(11))
         assert_allclose(r1[0], r2)
         np.testing.assert_array_equal(s1[0], s2)
+    goal = int(env.transfer_goals[3])  # the transfer task: a goal of its own
+    r1, s1 = sarsa_learning_curves(env, table[None], config, np.random.default_rng(5), goals=np.array([goal]))
+    r2, s2 = naive_sarsa(env, table, config, np.random.default_rng(5), goal=goal)
+    assert_allclose(r1[0], r2)
+    np.testing.assert_array_equal(s1[0], s2)
 
 
 def test_returns_are_default_reward_returns_and_learning_helps():
