@@ -46,6 +46,7 @@ def four_rooms_demos(
     oc_episodes: int,
     save_options_to: str | None,
     force: bool,
+    noise: float = 0.0,
 ) -> Artifact:
     params = make_params(
         "demos",
@@ -54,6 +55,7 @@ def four_rooms_demos(
         max_steps=max_steps,
         learn_options=learn,
         oc_episodes=oc_episodes,
+        noise=noise,
     )
     existing_file(save_options_to, force=force, what="options file")
     env = FourRooms()
@@ -76,7 +78,12 @@ def four_rooms_demos(
             )
         progress(0.5)
         arrays, info = demos_four_rooms(
-            env, options, episodes=episodes, max_steps=max_steps, rng=np.random.default_rng(demos_seed)
+            env,
+            options,
+            episodes=episodes,
+            max_steps=max_steps,
+            rng=np.random.default_rng(demos_seed),
+            noise=noise,
         )
         info["options"] = provenance | {"source": "learned" if learn else "shipped"}
         if save_options_to is not None:
@@ -105,6 +112,9 @@ def four_rooms(
     save_options_to: Annotated[
         str | None, typer.Option("--save-options", help="Also write the options used to this .npz file.")
     ] = None,
+    noise: Annotated[
+        float, typer.Option(help="Probability that the expert takes a random action.", min=0, max=1)
+    ] = 0.0,
     force: Force = False,
 ) -> None:
     """Four rooms (Sutton et al. 1999): 4 option-critic options, call-and-return demonstrations.
@@ -123,6 +133,7 @@ def four_rooms(
             oc_episodes=oc_episodes,
             save_options_to=save_options_to,
             force=force,
+            noise=noise,
         ),
         out,
     )

@@ -43,6 +43,7 @@ class FourRoomsDemosParams(Frozen):
     max_steps: int = Field(gt=0)
     learn_options: bool
     oc_episodes: int = Field(gt=0)
+    noise: float = Field(default=0.0, ge=0, le=1)
 
 
 class CarDemosParams(Frozen):

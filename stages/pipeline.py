@@ -59,7 +59,13 @@ def demos_from(arrays: Arrays) -> Demonstrations:
 
 
 def demos_four_rooms(
-    env: FourRooms, options: LearnedOptions, *, episodes: int, max_steps: int, rng: np.random.Generator
+    env: FourRooms,
+    options: LearnedOptions,
+    *,
+    episodes: int,
+    max_steps: int,
+    rng: np.random.Generator,
+    noise: float = 0.0,
 ) -> tuple[Arrays, dict]:
     """Call-and-return demonstrations of the option-critic expert."""
     expert = tabular_expert(
@@ -77,6 +83,7 @@ def demos_four_rooms(
         n_episodes=episodes,
         max_steps=max_steps,
         rng=rng,
+        noise=noise,
     )
     arrays = demos.as_arrays()
     arrays |= {
@@ -102,6 +109,7 @@ def demos_four_rooms(
             "n_options": int(options.theta.shape[0]),
         },
         "terminations_recorded": True,
+        "noise": noise,
         "n_trajectories": demos.n_trajectories,
         "n_steps": int(len(demos.state)),
         "mean_length": float(demos.lengths.mean()),

@@ -65,11 +65,13 @@ def call_and_return(
     n_episodes: int,
     max_steps: int,
     rng: np.random.Generator,
+    noise: float = 0.0,
 ) -> Demonstrations:
     """Roll out N episodes of the option policy in lock-step.
 
     pi (K, S, A) intra-option policies; beta (K, S) terminations; pi_omega (S, K) policy over
-    options. One Python iteration per time step; every episode advances in one numpy operation.
+    options. With probability `noise` a step's action is uniformly random instead (a noisy
+    expert). One Python iteration per time step; every episode advances in one numpy operation.
     """
     cpi, cpo = np.cumsum(pi, axis=2), np.cumsum(pi_omega, axis=1)
     ids = np.arange(n_episodes)
@@ -81,6 +83,8 @@ def call_and_return(
     records = []
     for t in range(max_steps):
         a = sample_rows(cpi[w, s], rng)
+        if noise > 0:
+            a = np.where(rng.random(len(a)) < noise, rng.integers(pi.shape[2], size=len(a)), a)
         s2, r, done = env.step(s, a, rng)
         records.append((ids, np.full(len(ids), t), w, s, a, b, r))
         last = done | (t == max_steps - 1)

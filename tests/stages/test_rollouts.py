@@ -55,3 +55,17 @@ def test_same_seed_same_rollouts():
     )
     for key, value in a.as_arrays().items():
         np.testing.assert_array_equal(value, b.as_arrays()[key])
+
+
+def test_noisy_expert_takes_random_actions():
+    env = FourRooms()
+    pi = np.zeros((1, env.n_states, 4))
+    pi[:, :, 3] = 1.0  # always "right"
+    beta = np.zeros((1, env.n_states))
+    po = np.ones((env.n_states, 1))
+    rng = np.random.default_rng(2)
+    clean = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=20, max_steps=50, rng=rng)
+    assert (clean.action == 3).all()
+    noisy = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=200, max_steps=50, rng=rng, noise=0.4)
+    # a random action is "right" a quarter of the time: P(a != right) = 0.4 * 3/4
+    assert_allclose(np.mean(noisy.action != 3), 0.3, atol=0.02)
