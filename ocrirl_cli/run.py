@@ -9,6 +9,7 @@ import typer
 
 from ocrirl_cli import demos, evaluate, extend, phase1, phase2, select
 from ocrirl_cli.common import Force, Seed, console, handles_errors
+from schemas.artifact import Artifact
 from stages.errors import UserError
 
 app = typer.Typer(no_args_is_help=True, help="Run the whole pipeline of a domain.")
@@ -16,40 +17,19 @@ app = typer.Typer(no_args_is_help=True, help="Run the whole pipeline of a domain
 FILES = ("demos.h5", "phase1.h5", "phase2.h5", "reward.h5", "model.h5", "eval.h5", "eval.png")
 
 
-@app.command("four-rooms")
-@handles_errors
-def four_rooms(
-    directory: Annotated[
-        str, typer.Option("--dir", help="Folder for every artifact and the figure.")
-    ] = "four-rooms",
-    seed: Seed = 0,
-    episodes: Annotated[int, typer.Option(help="Demonstrations.", min=1)] = 50,
-    fit_expert: Annotated[
-        bool,
-        typer.Option(
-            "--fit-expert/--own-expert",
-            help="Phase 1 on a fitted expert "
-            "(linear in --policy-features, k << n: an informative null space) "
-            "or on the expert's own tabular parameters.",
-        ),
-    ] = True,
-    policy_features: Annotated[
-        phase1.Features, typer.Option(help="State features of the fitted expert.")
-    ] = "rooms-xy",
-    rank_tol: Annotated[float, typer.Option(help="Phase 1 rank tolerance.", min=0, max=1)] = 1e-10,
-    shaping: Annotated[Literal["paper", "exact"], typer.Option(help="Phase 2 shaping.")] = "paper",
-    runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
-    eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
-    force: Force = False,
-) -> None:
-    """The paper's four-rooms experiment: demos, phase1, phase2, select, extend, evaluate."""
-    d = Path(directory)
-    if d.exists() and not d.is_dir():
-        raise UserError(f"'{directory}' exists and is not a folder")
-    d.mkdir(parents=True, exist_ok=True)
-    clash = [name for name in FILES if (d / name).exists()]
-    if clash and not force:
-        raise UserError(f"'{directory}' already holds {', '.join(clash)}; pass --force to overwrite them")
+def four_rooms_reward(
+    d: Path,
+    *,
+    seed: int,
+    episodes: int,
+    fit_expert: bool = True,
+    policy_features: str = "rooms-xy",
+    rank_tol: float = 1e-10,
+    shaping: str = "paper",
+    force: bool,
+    noise: float = 0.0,
+) -> Artifact:
+    """demos, phase1, phase2, select and extend of four rooms into folder d; the /extend artifact."""
     path = {name: str(d / name) for name in FILES}
     art = demos.four_rooms_demos(
         out=path["demos.h5"],
@@ -60,6 +40,7 @@ def four_rooms(
         oc_episodes=1000,
         save_options_to=None,
         force=force,
+        noise=noise,
     )
     demos.show(art, path["demos.h5"])
     art = phase1.phase1_stage(
@@ -90,6 +71,109 @@ def four_rooms(
         art, out=path["model.h5"], force=force, method="zero", k=4, sigma_s=1.0, sigma_a=1.0
     )
     extend.show(art, path["model.h5"])
+    return art
+
+
+def car_reward(folder: Path, *, noise: float, seed: int, episodes: int, force: bool) -> Artifact:
+    """demos, phase1, phase2, select and extend of car on the hill into folder; the /extend artifact."""
+    path = {name: str(folder / name) for name in FILES}
+    art = demos.car_demos(
+        out=path["demos.h5"],
+        episodes=episodes,
+        seed=seed,
+        max_steps=100,
+        noise=noise,
+        spread_p=0.1,
+        spread_v=0.1,
+        learn=False,
+        save_experts_to=None,
+        rbf_per_dim=5,
+        rbf_width=0.5,
+        ridge=1e-2,
+        l2=1e-3,
+        force=force,
+    )
+    demos.show(art, path["demos.h5"])
+    art = phase1.phase1_stage(
+        art,
+        out=path["phase1.h5"],
+        force=force,
+        rank_tol=1e-10,
+        fit_expert=False,
+        policy_features=None,
+        l2=1e-3,
+        knn=10,
+    )
+    phase1.show(art, path["phase1.h5"])
+    art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping="paper", range_tol=1e-10)
+    art = select.select_stage(
+        art,
+        out=path["reward.h5"],
+        force=force,
+        baseline="weighted",
+        definiteness="dominant",
+        hessian="both",
+        definiteness_tol=1e-6,
+        lambda_theta=None,
+        lambda_vartheta=None,
+    )
+    select.show(art, path["reward.h5"], features=0)
+    return extend.extend_stage(
+        art, out=path["model.h5"], force=force, method=None, k=None, sigma_s=None, sigma_a=None
+    )
+
+
+def prepare_folder(directory: str, names: list[str], *, force: bool) -> Path:
+    """Create the folder; refuse to overwrite the named files in it without --force."""
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise UserError(f"'{directory}' exists and is not a folder")
+    clash = [name for name in names if (d / name).exists()]
+    if clash and not force:
+        raise UserError(f"'{directory}' already holds {', '.join(clash)}; pass --force to overwrite them")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+@app.command("four-rooms")
+@handles_errors
+def four_rooms(
+    directory: Annotated[
+        str, typer.Option("--dir", help="Folder for every artifact and the figure.")
+    ] = "four-rooms",
+    seed: Seed = 0,
+    episodes: Annotated[int, typer.Option(help="Demonstrations.", min=1)] = 50,
+    fit_expert: Annotated[
+        bool,
+        typer.Option(
+            "--fit-expert/--own-expert",
+            help="Phase 1 on a fitted expert "
+            "(linear in --policy-features, k << n: an informative null space) "
+            "or on the expert's own tabular parameters.",
+        ),
+    ] = True,
+    policy_features: Annotated[
+        phase1.Features, typer.Option(help="State features of the fitted expert.")
+    ] = "rooms-xy",
+    rank_tol: Annotated[float, typer.Option(help="Phase 1 rank tolerance.", min=0, max=1)] = 1e-10,
+    shaping: Annotated[Literal["paper", "exact"], typer.Option(help="Phase 2 shaping.")] = "paper",
+    runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
+    eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
+    force: Force = False,
+) -> None:
+    """The paper's four-rooms experiment: demos, phase1, phase2, select, extend, evaluate."""
+    d = prepare_folder(directory, list(FILES), force=force)
+    path = {name: str(d / name) for name in FILES}
+    art = four_rooms_reward(
+        d,
+        seed=seed,
+        episodes=episodes,
+        fit_expert=fit_expert,
+        policy_features=policy_features,
+        rank_tol=rank_tol,
+        shaping=shaping,
+        force=force,
+    )
     art = evaluate.evaluate_stage(
         art,
         out=path["eval.h5"],
@@ -160,50 +244,7 @@ def car_on_hill(
         folder.mkdir(parents=True, exist_ok=True)
         path = {name: str(folder / name) for name in FILES}
         console.print(f"[bold]noise {eps:g}[/] -> {folder}/")
-        art = demos.car_demos(
-            out=path["demos.h5"],
-            episodes=episodes,
-            seed=seed,
-            max_steps=100,
-            noise=eps,
-            spread_p=0.1,
-            spread_v=0.1,
-            learn=False,
-            save_experts_to=None,
-            rbf_per_dim=5,
-            rbf_width=0.5,
-            ridge=1e-2,
-            l2=1e-3,
-            force=force,
-        )
-        demos.show(art, path["demos.h5"])
-        art = phase1.phase1_stage(
-            art,
-            out=path["phase1.h5"],
-            force=force,
-            rank_tol=1e-10,
-            fit_expert=False,
-            policy_features=None,
-            l2=1e-3,
-            knn=10,
-        )
-        phase1.show(art, path["phase1.h5"])
-        art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping="paper", range_tol=1e-10)
-        art = select.select_stage(
-            art,
-            out=path["reward.h5"],
-            force=force,
-            baseline="weighted",
-            definiteness="dominant",
-            hessian="both",
-            definiteness_tol=1e-6,
-            lambda_theta=None,
-            lambda_vartheta=None,
-        )
-        select.show(art, path["reward.h5"], features=0)
-        art = extend.extend_stage(
-            art, out=path["model.h5"], force=force, method=None, k=None, sigma_s=None, sigma_a=None
-        )
+        art = car_reward(folder, noise=eps, seed=seed, episodes=episodes, force=force)
         art = evaluate.evaluate_stage(
             art,
             out=path["eval.h5"],

@@ -66,6 +66,8 @@ def test_noisy_expert_takes_random_actions():
     rng = np.random.default_rng(2)
     clean = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=20, max_steps=50, rng=rng)
     assert (clean.action == 3).all()
-    noisy = call_and_return(env, pi=pi, beta=beta, pi_omega=po, n_episodes=200, max_steps=50, rng=rng, noise=0.4)
+    noisy = call_and_return(
+        env, pi=pi, beta=beta, pi_omega=po, n_episodes=200, max_steps=50, rng=rng, noise=0.4
+    )
     # a random action is "right" a quarter of the time: P(a != right) = 0.4 * 3/4
     assert_allclose(np.mean(noisy.action != 3), 0.3, atol=0.02)
