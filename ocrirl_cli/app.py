@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, run, select
+from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, reproduce, run, select
 from ocrirl_cli.common import State
 from stages import __version__
 
@@ -50,6 +50,7 @@ app.command("evaluate")(evaluate.command)
 app.command("baseline")(baseline.command)
 app.command("inspect")(inspect.command)
 app.add_typer(run.app, name="run")
+app.add_typer(reproduce.app, name="reproduce")
 
 
 def main() -> None:

@@ -292,3 +292,69 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
     from stages.four_rooms import FourRooms
 
     assert set(g.info["goals"]) <= set(FourRooms().transfer_goals.tolist())
+
+
+def test_reproduce_four_rooms_writes_the_report(tmp_path):
+    result = invoke(
+        [
+            "reproduce",
+            "four-rooms",
+            "--dir",
+            "rep",
+            "--runs",
+            "2",
+            "--episodes",
+            "50",
+            "--eval-episodes",
+            "2",
+            "--noise",
+            "0.1",
+        ],
+        tmp_path,
+    )
+    assert result.exit_code == 0, result.stderr
+    report = (tmp_path / "rep" / "REPORT.md").read_text()
+    assert report.count("| agree |") + report.count("| disagree |") + report.count("| inconclusive |") == 8
+    for figure in ("four_rooms_original.png", "four_rooms_transfer.png", "four_rooms_noise_0.1.png"):
+        assert figure in report and (tmp_path / "rep" / figure).exists()
+    again = invoke(["reproduce", "four-rooms", "--dir", "rep"], tmp_path)
+    assert again.exit_code == 1 and "pass --force" in again.stderr
+
+
+def test_car_report_from_synthetic_curves():
+    from ocrirl_cli.reproduce import car_report
+    from schemas.artifact import Group
+    from schemas.models import META
+
+    def group(ocr_first: int, bc: float) -> Group:
+        it = np.arange(1, 11)
+        original = np.tile(np.where(it >= 8, 0.4, 0.0), (3, 1))
+        ocr = np.tile(np.where(it >= ocr_first, 0.4, 0.0), (3, 1))
+        arrays = {
+            "returns_start": np.stack([original, ocr]),
+            "returns_grid": np.stack([original, ocr]) - 0.1,
+            "reference_start": np.array([0.4, 0.4]),
+            "reference_grid": np.array([0.3, bc]),
+        }
+        meta = META["evaluate"](
+            stage="evaluate",
+            program_version="t",
+            info={"labels": ["original", "ocr-irl"]},
+            params={
+                "domain": "car-on-hill",
+                "runs": 3,
+                "iterations": 10,
+                "samples": 10,
+                "grid": 1,
+                "n_jobs": 1,
+            },
+        )
+        return Group(meta=meta, arrays=arrays)
+
+    report = car_report({0.0: group(1, 0.3), 0.2: group(3, 0.1)}, "d")
+    assert (
+        "| noise 0: FQI with the recovered reward converges faster than with the original "
+        "| car_returns.png | +7 ± 0 iterations | agree |" in report
+    )
+    assert "runs at 90% of the expert after one iteration: 3/3 | agree |" in report
+    assert "0.300 → 0.100 | agree |" in report

@@ -1,0 +1,334 @@
+"""`ocrirl reproduce DOMAIN --dir DIR`: every experiment of the paper's section 7, its figures, and
+REPORT.md: each claim of the paper, our figure, our number, agree or not."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from ocrirl_cli import baseline, evaluate, run
+from ocrirl_cli.common import Force, Seed, console, handles_errors
+from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
+from schemas.artifact import Group, atomic_path
+from stages.report import compare_runs, iterations_to_reach, per_run_mean
+
+app = typer.Typer(no_args_is_help=True, help="Regenerate the paper's experiments and a written comparison.")
+
+
+def _auc(g: Group, label: str) -> np.ndarray:
+    return per_run_mean(g["returns"][g.info["labels"].index(label)])
+
+
+def _row(claim: str, figure: str, number: str, verdict: str) -> str:
+    return f"| {claim} | {figure} | {number} | {verdict} |"
+
+
+def _write(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+
+
+def _curves(path: Path, g: Group, runs: int, title: str) -> None:
+    ref = ("BC", g.info["bc_mean_return"]) if "bc_mean_return" in g.info else None
+    learning_curves_png(
+        str(path),
+        mean=g["mean"],
+        std=g["std"],
+        labels=g.info["labels"],
+        runs=runs,
+        title=title,
+        reference=ref,
+    )
+
+
+@app.command("four-rooms")
+@handles_errors
+def four_rooms(
+    directory: Annotated[
+        str, typer.Option("--dir", help="Folder for the artifacts, figures and REPORT.md.")
+    ] = ("reproduce-four-rooms"),
+    seed: Seed = 0,
+    runs: Annotated[int, typer.Option(help="SARSA repetitions per reward (the paper: 20).", min=2)] = 20,
+    episodes: Annotated[int, typer.Option(help="Demonstrations (the paper: 50).", min=1)] = 50,
+    eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
+    noise: Annotated[str, typer.Option(help="Noise levels of the noisy-expert experiment.")] = "0.1,0.2",
+    force: Force = False,
+) -> None:
+    """Four rooms: the original task against ME-IRL, LPAL, CR-IRL and BC; transfer; noisy experts."""
+    levels = run.noise_levels(noise)
+    d = run.prepare_folder(directory, ["REPORT.md"], force=force)
+    figures: dict[str, str] = {}
+    sarsa = {"episodes": eval_episodes, "alpha": 0.5, "temperature": 0.1, "gamma": 0.99, "max_steps": 1000}
+
+    def rewards_in(folder: Path, eps: float) -> list[str]:
+        folder.mkdir(exist_ok=True)
+        run.four_rooms_reward(folder, seed=seed, episodes=episodes, force=force, noise=eps)
+        names = ["me-irl", "lpal", "cr-irl"] if eps == 0 else ["me-irl"]
+        for name in names:
+            baseline.baseline_stage(
+                name, str(folder / "demos.h5"), out=str(folder / f"{name}.h5"), force=force
+            )
+        return [str(folder / f"{name}.h5") for name in names]
+
+    base = d / "original"
+    console.print("[bold]original task[/]")
+    compare = rewards_in(base, 0.0)
+    original = evaluate.evaluate_stage(
+        str(base / "model.h5"),
+        out=str(base / "eval.h5"),
+        force=force,
+        seed=seed,
+        plot=None,
+        runs=runs,
+        compare=compare,
+        **sarsa,
+    )["evaluate"]
+    figures["original"] = "four_rooms_original.png"
+    _curves(d / figures["original"], original, runs, "four rooms, original task")
+    console.print("[bold]transfer[/]")
+    transfer = evaluate.evaluate_stage(
+        str(base / "model.h5"),
+        out=str(base / "transfer.h5"),
+        force=force,
+        seed=seed,
+        plot=None,
+        runs=runs,
+        compare=compare[:1],
+        transfer=True,
+        mix=[0.2, 0.5, 0.8],
+        **sarsa,
+    )["evaluate"]
+    figures["transfer"] = "four_rooms_transfer.png"
+    _curves(d / figures["transfer"], transfer, runs, "four rooms, transfer (moved goal)")
+    noisy = {}
+    for eps in levels:
+        console.print(f"[bold]noise {eps:g}[/]")
+        folder = d / f"noise-{eps:g}"
+        other = rewards_in(folder, eps)
+        noisy[eps] = evaluate.evaluate_stage(
+            str(folder / "model.h5"),
+            out=str(folder / "eval.h5"),
+            force=force,
+            seed=seed,
+            plot=None,
+            runs=runs,
+            compare=other,
+            **sarsa,
+        )["evaluate"]
+        figures[f"noise {eps:g}"] = f"four_rooms_noise_{eps:g}.png"
+        _curves(d / figures[f"noise {eps:g}"], noisy[eps], runs, f"four rooms, expert noise {eps:g}")
+
+    rows = []
+    c = compare_runs(_auc(original, "ocr-irl"), _auc(original, "default"))
+    rows.append(
+        _row(
+            "OCR-IRL's reward converges faster than the default reward (mean return over the episodes)",
+            figures["original"],
+            c.text(),
+            c.verdict,
+        )
+    )
+    c = compare_runs(_auc(original, "ocr-irl"), _auc(original, "me-irl"))
+    rows.append(_row("... and faster than ME-IRL's", figures["original"], c.text(), c.verdict))
+    for name in ("lpal", "cr-irl"):
+        c = compare_runs(_auc(original, "ocr-irl"), _auc(original, name))
+        claim = (
+            "OCR-IRL beats LPAL (state features)"
+            if name == "lpal"
+            else "the hierarchy helps: OCR-IRL beats CR-IRL, the same method without options "
+            "(not in the paper)"
+        )
+        rows.append(_row(claim, figures["original"], c.text(), c.verdict))
+    best = _auc(transfer, "ocr-irl alpha=0.8")
+    cs = [compare_runs(best, _auc(transfer, f"ocr-irl alpha={a}")) for a in ("0.2", "0.5")]
+    verdict = (
+        "agree"
+        if all(x.verdict == "agree" for x in cs)
+        else ("disagree" if any(x.verdict == "disagree" for x in cs) else "inconclusive")
+    )
+    rows.append(
+        _row(
+            "transfer: alpha = 0.8 outperforms alpha = 0.2 and 0.5",
+            figures["transfer"],
+            " / ".join(x.text() for x in cs),
+            verdict,
+        )
+    )
+    c = compare_runs(_auc(transfer, "ocr-irl alpha=0.8"), _auc(transfer, "default"))
+    rows.append(
+        _row(
+            "transfer: the OCR-IRL mix (alpha = 0.8) learns faster than the default reward",
+            figures["transfer"],
+            c.text(),
+            c.verdict,
+        )
+    )
+    c = compare_runs(_auc(transfer, "me-irl alpha=0.8"), _auc(transfer, "default"))
+    rows.append(
+        _row(
+            "transfer: ME-IRL's reward has no effect (alpha = 0.8 against default)",
+            figures["transfer"],
+            c.text(),
+            "agree" if c.verdict == "inconclusive" else "disagree",
+        )
+    )
+    for eps, g in noisy.items():
+        c = compare_runs(_auc(g, "ocr-irl"), _auc(g, "default"))
+        rows.append(
+            _row(
+                f"noise {eps:g}: OCR-IRL's reward from noisy demonstrations still beats the default",
+                figures[f"noise {eps:g}"],
+                c.text(),
+                c.verdict,
+            )
+        )
+    text = (
+        _report_header("four rooms", directory)
+        + "\n".join(rows)
+        + "\n\n"
+        + _four_rooms_numbers(original, transfer, noisy)
+        + "\n"
+        + "".join(f"![{k}]({v})\n\n" for k, v in figures.items())
+    )
+    _write(d / "REPORT.md", text)
+    console.print(f"[bold green]done[/]: {d / 'REPORT.md'}")
+
+
+def _report_header(domain: str, directory: str) -> str:
+    return (
+        f"# Reproduction report: {domain}\n\nGenerated by `ocrirl reproduce` in `{directory}`. "
+        "A claim agrees when our difference (mean over runs, ± one standard error) exceeds twice "
+        "its standard error, disagrees when it is below minus twice, and is inconclusive in between. "
+        "Nothing was tuned to match the paper.\n\n| claim of the paper | figure | our number | verdict |\n"
+        "| --- | --- | --- | --- |\n"
+    )
+
+
+def _four_rooms_numbers(original: Group, transfer: Group, noisy: dict) -> str:
+    lines = [
+        "| experiment | reward | mean return, all episodes | mean return, last 10% |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name, g in [("original", original), ("transfer", transfer)] + [
+        (f"noise {e:g}", g) for e, g in noisy.items()
+    ]:
+        for label in g.info["labels"]:
+            lines.append(
+                f"| {name} | {label} | {g.info['area_under_curve'][label]:.1f} | "
+                f"{g.info['final_mean_return'][label]:.1f} |"
+            )
+        if "bc_mean_return" in g.info:
+            lines.append(f"| {name} | BC (no learning) | {g.info['bc_mean_return']:.1f} | |")
+    return "\n".join(lines) + "\n"
+
+
+@app.command("car-on-hill")
+@handles_errors
+def car_on_hill(
+    directory: Annotated[
+        str, typer.Option("--dir", help="Folder for the artifacts, figures and REPORT.md.")
+    ] = ("reproduce-car-on-hill"),
+    profile: Annotated[str, typer.Option(help="quick or paper (10 runs, noise 0, 0.1, 0.2, 0.3).")] = "paper",
+    seed: Seed = 0,
+    jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    force: Force = False,
+) -> None:
+    """Car on the hill: FQI with the recovered and the original reward, BC, for several noise levels."""
+    if profile not in run.PROFILES:
+        raise typer.BadParameter("--profile: choose quick or paper")
+    d = run.prepare_folder(directory, ["REPORT.md"], force=force)
+    settings = run.PROFILES[profile]
+    groups = {}
+    for eps in run.noise_levels(settings["noise"]):
+        folder = d / f"noise-{eps:g}"
+        folder.mkdir(exist_ok=True)
+        console.print(f"[bold]noise {eps:g}[/]")
+        art = run.car_reward(folder, noise=eps, seed=seed, episodes=20, force=force)
+        groups[eps] = evaluate.evaluate_stage(
+            art,
+            out=str(folder / "eval.h5"),
+            force=force,
+            seed=seed,
+            plot=None,
+            runs=settings["runs"],
+            iterations=settings["iterations"],
+            samples=settings["samples"],
+            grid=settings["grid"],
+            jobs=jobs,
+        )["evaluate"]
+    titles = [f"noise {e:g}" for e in groups]
+    car_returns_png(str(d / "car_returns.png"), list(groups.values()), titles=titles)
+    car_trajectories_png(str(d / "car_trajectories.png"), list(groups.values()), titles=titles)
+    _write(d / "REPORT.md", car_report(groups, directory))
+    console.print(f"[bold green]done[/]: {d / 'REPORT.md'}")
+
+
+def car_report(groups: dict[float, Group], directory: str) -> str:
+    rows, table = (
+        [],
+        [
+            "| noise | reward | iterations to 90% of the expert (median) | return from (-0.5, 0), last "
+            "iteration | grid mean, last iteration |",
+            "| --- | --- | --- | --- | --- |",
+        ],
+    )
+    for eps, g in groups.items():
+        target = 0.9 * g["reference_start"][0]
+        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(2)]
+        c = compare_runs(its[0], its[1])  # original minus OCR-IRL: positive when OCR-IRL is faster
+        rows.append(
+            _row(
+                f"noise {eps:g}: FQI with the recovered reward converges faster than with the original",
+                "car_returns.png",
+                f"{c.text()} iterations",
+                c.verdict,
+            )
+        )
+        for m, label in enumerate(g.info["labels"]):
+            r = g["returns_start"][m][:, -1].mean()
+            table.append(
+                f"| {eps:g} | FQI, {label} | {np.median(its[m]):g} | {r:.3f} | "
+                f"{g['returns_grid'][m][:, -1].mean():.3f} |"
+            )
+        table.append(
+            f"| {eps:g} | expert / BC | | {g['reference_start'][0]:.3f} / {g['reference_start'][1]:.3f} | "
+            f"{g['reference_grid'][0]:.3f} / {g['reference_grid'][1]:.3f} |"
+        )
+    first = groups[min(groups)]
+    one = iterations_to_reach(first["returns_start"][1], 0.9 * first["reference_start"][0])
+    rows.append(
+        _row(
+            "noise 0: OCR-IRL converges in one iteration",
+            "car_returns.png",
+            f"runs at 90% of the expert after one iteration: {int(np.sum(one == 1))}/{len(one)}",
+            "agree" if np.all(one == 1) else "disagree",
+        )
+    )
+    bc = [g["reference_grid"][1] for g in groups.values()]
+    rows.append(
+        _row(
+            "BC degrades as the noise grows (grid mean return)",
+            "car_returns.png",
+            " → ".join(f"{x:.3f}" for x in bc),
+            "agree" if bc[-1] < bc[0] else "disagree",
+        )
+    )
+    ocr = [g["returns_grid"][1][:, -1].mean() for g in groups.values()]
+    rows.append(
+        _row(
+            "OCR-IRL stays robust to noise (grid mean return of its FQI policy, last iteration)",
+            "car_returns.png",
+            " → ".join(f"{x:.3f}" for x in ocr),
+            "agree" if min(ocr) > 0.9 * max(ocr) > 0 else "disagree",
+        )
+    )
+    return (
+        _report_header("car on the hill", directory)
+        + "\n".join(rows)
+        + "\n\n"
+        + "\n".join(table)
+        + "\n\n![returns](car_returns.png)\n\n![trajectories](car_trajectories.png)\n"
+    )
