@@ -133,6 +133,7 @@ def evaluate_stage(
                 seed=seed,
                 bc=bc,
                 transfer_alphas=mix if transfer else None,
+                jobs=jobs,
                 progress=progress,
             )
 
@@ -213,7 +214,14 @@ def command(
     grid: Annotated[
         int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
     ] = 5,
-    jobs: Annotated[int, typer.Option(help="Car: processes of the extra-trees fits (n_jobs).", min=1)] = 1,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            help="Processes for the independent conditions (four rooms: one per reward) or runs (car); "
+            "the results do not depend on it.",
+            min=1,
+        ),
+    ] = 1,
     compare: Annotated[
         list[str] | None,
         typer.Option(

@@ -20,6 +20,7 @@ from stages.expert import OptionModel, fit_expert, tabular_expert
 from stages.extend import extend_tabular, merge_options
 from stages.four_rooms import FourRooms
 from stages.option_critic import LearnedOptions
+from stages.parallel import parallel_map
 from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
 from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
 from stages.rollouts import Demonstrations, call_and_return
@@ -401,6 +402,7 @@ def evaluate_four_rooms(
     seed: int,
     bc: np.ndarray | None = None,
     transfer_alphas: list[float] | None = None,
+    jobs: int = 1,
     progress: Progress = _noop,
 ) -> tuple[Arrays, dict]:
     """SARSA learning curves under the default reward and each (rescaled) recovered reward.
@@ -409,7 +411,8 @@ def evaluate_four_rooms(
     `transfer_alphas` the goal moves to a random cell of the lower-right room in each run (the same
     cells for every reward) and each reward is trained as `(1 - alpha) R_default + alpha R` for
     every alpha (paper section 7.1). `bc` (S, A): the empirical expert policy, followed without
-    learning, as a reference. Every condition draws from its own seed stream.
+    learning, as a reference. Every condition draws from its own seed stream and the conditions go
+    to `jobs` processes: the results are the same for any number of processes.
     """
     transfer = transfer_alphas is not None
     goal_seed, condition_seed, bc_seed = np.random.SeedSequence(seed).spawn(3)
@@ -430,14 +433,28 @@ def evaluate_four_rooms(
                 )
         else:
             conditions.append((label, rescaled))
+    tasks = [
+        (env, table, config, stream, goals, None)
+        for (_, table), stream in zip(conditions, condition_seed.spawn(len(conditions)), strict=True)
+    ]
+    if bc is not None:
+        follow = SarsaConfig(
+            runs=config.runs,
+            episodes=config.episodes,
+            alpha=0.0,
+            temperature=1.0,
+            gamma=config.gamma,
+            max_steps=config.max_steps,
+        )
+        tasks.append((env, None, follow, bc_seed, goals, np.log(np.maximum(bc, 1e-300))))
     returns, steps = [], []
-    for i, ((_, table), stream) in enumerate(
-        zip(conditions, condition_seed.spawn(len(conditions)), strict=True)
-    ):
-        r, st = sarsa_learning_curves(env, table, config, np.random.default_rng(stream), goals=goals)
+    for i, (r, st) in enumerate(parallel_map(_sarsa_condition, tasks, jobs=jobs)):
         returns.append(r)
         steps.append(st)
-        progress((i + 1) / (len(conditions) + (bc is not None)))
+        progress((i + 1) / len(tasks))
+    bc_ret = returns.pop() if bc is not None else None
+    if bc is not None:
+        steps.pop()
     ret = np.stack(returns)
     labels = [label for label, _ in conditions]
     arrays = {
@@ -457,20 +474,13 @@ def evaluate_four_rooms(
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
     }
-    if bc is not None:
-        follow = SarsaConfig(
-            runs=config.runs,
-            episodes=config.episodes,
-            alpha=0.0,
-            temperature=1.0,
-            gamma=config.gamma,
-            max_steps=config.max_steps,
-        )
-        q0 = np.log(np.maximum(bc, 1e-300))
-        bc_ret, _ = sarsa_learning_curves(
-            env, None, follow, np.random.default_rng(bc_seed), goals=goals, q0=q0
-        )
+    if bc_ret is not None:
         arrays["bc_returns"] = bc_ret
         info["bc_mean_return"] = float(bc_ret.mean())
-        progress(1.0)
     return arrays, info
+
+
+def _sarsa_condition(task: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """One evaluation condition (a training reward, or BC with q0), from its own seed stream."""
+    env, table, config, stream, goals, q0 = task
+    return sarsa_learning_curves(env, table, config, np.random.default_rng(stream), goals=goals, q0=q0)

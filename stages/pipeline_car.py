@@ -18,6 +18,7 @@ from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_feat
 from stages.car_experts import OptionExperts
 from stages.extend import RewardModel
 from stages.fqi import FQIConfig, fitted_q_iteration
+from stages.parallel import parallel_map
 from stages.pipeline import Arrays, Progress, _noop, csr_arrays
 from stages.points import NeighbourAggregation
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
@@ -297,6 +298,31 @@ def start_states(grid: int) -> np.ndarray:
     return np.vstack([car.START[None, :], g])
 
 
+def _car_run(task: tuple) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, int]]:
+    """One evaluation run: its FQI samples, FQI with the original and with the recovered reward,
+    the greedy policy's returns after every iteration (2, I) from the start and over the grid, and
+    the OCR-IRL policy's final trajectory from the start. Depends only on its own seed stream."""
+    stream, samples, model, config, starts, horizon = task
+    rng = np.random.default_rng(stream)
+    s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(samples, 2))
+    a = rng.integers(2, size=samples)
+    s2, rew, done = car.step(s, car.ACTIONS[a])
+    recovered = model(s, car.ACTIONS[a])
+    ret_start = np.zeros((2, config.iterations))
+    ret_grid = np.zeros((2, config.iterations))
+    q = None
+    for m, reward in enumerate((rew, recovered)):
+
+        def record(k: int, qk, m=m) -> None:
+            returns, _, _ = rollout(greedy_act(qk), starts, horizon=horizon)
+            ret_start[m, k - 1] = returns[0]
+            ret_grid[m, k - 1] = returns[1:].mean()
+
+        q = fitted_q_iteration(s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record)
+    _, traj, length = rollout(greedy_act(q), starts[:1], horizon=horizon)
+    return ret_start, ret_grid, (traj[0], int(length[0]))
+
+
 def evaluate_car(
     demos_arrays: Arrays,
     demos_info: dict,
@@ -313,7 +339,9 @@ def evaluate_car(
     """FQI with the original and with the extended recovered reward; the expert and BC as references.
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
-    horizon of the domain) from the start state and its mean over the grid of start states.
+    horizon of the domain) from the start state and its mean over the grid of start states. Runs
+    are independent, each with its own seed stream, and go to `n_jobs` processes: the results are
+    the same for any number of processes.
     """
     horizon = demos_info["domain"]["horizon"]
     experts = experts_from_demos(demos_arrays)
@@ -322,28 +350,15 @@ def evaluate_car(
     labels = ["original", "ocr-irl"]
     ret_start = np.zeros((2, runs, iterations))
     ret_grid = np.zeros((2, runs, iterations))
-    config = FQIConfig(iterations=iterations, n_jobs=n_jobs, gamma=demos_info["domain"]["gamma"])
-    last_q = None
+    config = FQIConfig(iterations=iterations, n_jobs=1, gamma=demos_info["domain"]["gamma"])
     streams = np.random.SeedSequence(seed).spawn(runs)
-    for r in range(runs):
-        rng = np.random.default_rng(streams[r])
-        s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(samples, 2))
-        a = rng.integers(2, size=samples)
-        s2, rew, done = car.step(s, car.ACTIONS[a])
-        recovered = model(s, car.ACTIONS[a])
-        for m, reward in enumerate((rew, recovered)):
-
-            def record(k: int, q, m=m, r=r) -> None:
-                returns, _, _ = rollout(greedy_act(q), starts, horizon=horizon)
-                ret_start[m, r, k - 1] = returns[0]
-                ret_grid[m, r, k - 1] = returns[1:].mean()
-
-            q = fitted_q_iteration(
-                s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record
-            )
-            if m == 1:
-                last_q = q
-            progress((2 * r + m + 1) / (2 * runs))
+    tasks = [(streams[r], samples, model, config, starts, horizon) for r in range(runs)]
+    finals = []
+    for r, (start_r, grid_r, final) in enumerate(parallel_map(_car_run, tasks, jobs=n_jobs)):
+        ret_start[:, r], ret_grid[:, r] = start_r, grid_r
+        finals.append(final)
+        progress((r + 1) / runs)
+    last = finals[-1]
     references = []
     trajectories, lengths = [], []
     for act in (
@@ -354,9 +369,8 @@ def evaluate_car(
         references.append((returns[0], returns[1:].mean()))
         trajectories.append(traj[0])
         lengths.append(length[0])
-    returns, traj, length = rollout(greedy_act(last_q), starts[:1], horizon=horizon)
-    trajectories.append(traj[0])
-    lengths.append(length[0])
+    trajectories.append(last[0])
+    lengths.append(last[1])
     arrays = {
         "returns_start": ret_start,
         "returns_grid": ret_grid,

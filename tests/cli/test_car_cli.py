@@ -95,3 +95,33 @@ def test_car_usage_errors(car_pipeline, tmp_path):
         result = invoke([*args, "--out", str(tmp_path / "x.h5")] if args[0] != "run" else args, tmp_path)
         assert result.exit_code == 2, (args, result.output)
         assert not (tmp_path / "x.h5").exists()
+
+
+def test_car_evaluation_is_the_same_for_any_number_of_processes(car_pipeline, tmp_path):
+    outs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"e{jobs}.h5"
+        result = invoke(
+            [
+                "evaluate",
+                "--in",
+                str(car_pipeline / "model.h5"),
+                "--out",
+                str(out),
+                "--runs",
+                "2",
+                "--iterations",
+                "2",
+                "--samples",
+                "300",
+                "--grid",
+                "1",
+                "--jobs",
+                jobs,
+            ],
+            tmp_path,
+        )
+        assert result.exit_code == 0, result.stderr
+        outs.append(read_artifact(out)["evaluate"])
+    for key in outs[0].arrays:
+        np.testing.assert_array_equal(outs[0][key], outs[1][key])

@@ -358,3 +358,29 @@ def test_car_report_from_synthetic_curves():
     )
     assert "runs at 90% of the expert after one iteration: 3/3 | agree |" in report
     assert "0.300 → 0.100 | agree |" in report
+
+
+def test_four_rooms_evaluation_is_the_same_for_any_number_of_processes(pipeline, tmp_path):
+    outs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"e{jobs}.h5"
+        result = invoke(
+            [
+                "evaluate",
+                "--in",
+                str(pipeline / "model.h5"),
+                "--out",
+                str(out),
+                "--runs",
+                "3",
+                "--episodes",
+                "3",
+                "--jobs",
+                jobs,
+            ],
+            tmp_path,
+        )
+        assert result.exit_code == 0, result.stderr
+        outs.append(read_artifact(out)["evaluate"])
+    for key in outs[0].arrays:
+        np.testing.assert_array_equal(outs[0][key], outs[1][key])
