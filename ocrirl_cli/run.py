@@ -17,6 +17,27 @@ app = typer.Typer(no_args_is_help=True, help="Run the whole pipeline of a domain
 FILES = ("demos.h5", "phase1.h5", "phase2.h5", "reward.h5", "model.h5", "eval.h5", "eval.png")
 
 
+def shape_and_select(
+    art: Artifact, path: dict[str, str], *, force: bool, shaping: str, features_shown: int
+) -> Artifact:
+    """phase2 and select with their defaults, each shown on stderr."""
+    art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping=shaping, range_tol=1e-10)
+    phase2.show(art, path["phase2.h5"])
+    art = select.select_stage(
+        art,
+        out=path["reward.h5"],
+        force=force,
+        baseline="weighted",
+        definiteness="dominant",
+        hessian="both",
+        definiteness_tol=1e-6,
+        lambda_theta=None,
+        lambda_vartheta=None,
+    )
+    select.show(art, path["reward.h5"], features=features_shown)
+    return art
+
+
 def four_rooms_reward(
     d: Path,
     *,
@@ -53,20 +74,7 @@ def four_rooms_reward(
         l2=1e-3,
     )
     phase1.show(art, path["phase1.h5"])
-    art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping=shaping, range_tol=1e-10)
-    phase2.show(art, path["phase2.h5"])
-    art = select.select_stage(
-        art,
-        out=path["reward.h5"],
-        force=force,
-        baseline="weighted",
-        definiteness="dominant",
-        hessian="both",
-        definiteness_tol=1e-6,
-        lambda_theta=None,
-        lambda_vartheta=None,
-    )
-    select.show(art, path["reward.h5"], features=6)
+    art = shape_and_select(art, path, force=force, shaping=shaping, features_shown=6)
     art = extend.extend_stage(
         art, out=path["model.h5"], force=force, method="zero", k=4, sigma_s=1.0, sigma_a=1.0
     )
@@ -105,19 +113,7 @@ def car_reward(folder: Path, *, noise: float, seed: int, episodes: int, force: b
         knn=10,
     )
     phase1.show(art, path["phase1.h5"])
-    art = phase2.phase2_stage(art, out=path["phase2.h5"], force=force, shaping="paper", range_tol=1e-10)
-    art = select.select_stage(
-        art,
-        out=path["reward.h5"],
-        force=force,
-        baseline="weighted",
-        definiteness="dominant",
-        hessian="both",
-        definiteness_tol=1e-6,
-        lambda_theta=None,
-        lambda_vartheta=None,
-    )
-    select.show(art, path["reward.h5"], features=0)
+    art = shape_and_select(art, path, force=force, shaping="paper", features_shown=0)
     return extend.extend_stage(
         art, out=path["model.h5"], force=force, method=None, k=None, sigma_s=None, sigma_a=None
     )

@@ -52,6 +52,31 @@ def csr_from(arrays: Arrays, prefix: str, n: int) -> sp.csr_matrix:
     )
 
 
+def null_space_arrays(ns: p1.NullSpace, pi: sp.spmatrix, pi_omega: sp.spmatrix) -> Arrays:
+    """The datasets of /phase1 that every domain shares: Phi, the spectra, Pi and PiOmega."""
+    return {
+        "phi": ns.phi,
+        "singular_values": ns.singular_values,
+        "singular_values_x1": ns.singular_values_x1,
+        "singular_values_x2": ns.singular_values_x2,
+        **csr_arrays("pi", pi),
+        **csr_arrays("pi_omega", pi_omega),
+    }
+
+
+def null_space_info(ns: p1.NullSpace, rank_tol: float) -> dict:
+    """The diagnostics of /phase1 that every domain shares (SPEC section 3)."""
+    return {
+        "rank": ns.rank,
+        "p": int(ns.phi.shape[1]),
+        "nullity_x1": ns.nullity_x1,
+        "nullity_x2": ns.nullity_x2,
+        "pinned": ns.pinned,
+        "rank_tol": rank_tol,
+        "path": "dense",
+    }
+
+
 def demos_from(arrays: Arrays) -> Demonstrations:
     return Demonstrations(**{name: arrays[name] for name in Demonstrations.__dataclass_fields__})
 
@@ -197,12 +222,7 @@ def phase1_tabular(
         "vartheta": expert.vartheta,
         "pi_omega_table": pi_omega,
         "policy_features": np.asarray(model.features, float),
-        "phi": ns.phi,
-        "singular_values": ns.singular_values,
-        "singular_values_x1": ns.singular_values_x1,
-        "singular_values_x2": ns.singular_values_x2,
-        **csr_arrays("pi", agg.pi),
-        **csr_arrays("pi_omega", agg.pi_omega),
+        **null_space_arrays(ns, agg.pi, agg.pi_omega),
     }
     info = {
         "expert_source": "fitted" if fitted else "demos/expert",
@@ -219,13 +239,7 @@ def phase1_tabular(
         "n_vartheta": term.n_params if terminations else 0,
         "n_arrivals": int(len(arr.mu1)),
         "arrivals_without_estimate": int((~estimated).sum()),
-        "rank": ns.rank,
-        "p": int(ns.phi.shape[1]),
-        "nullity_x1": ns.nullity_x1,
-        "nullity_x2": ns.nullity_x2,
-        "pinned": ns.pinned,
-        "rank_tol": rank_tol,
-        "path": "dense",
+        **null_space_info(ns, rank_tol),
         "aggregation": "tabular",
     }
     return arrays, info

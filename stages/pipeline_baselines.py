@@ -27,7 +27,8 @@ def _state_reward_tables(reward: np.ndarray, demos: Demonstrations, env: FourRoo
     return {"reward_option": table[None], "reward": table, "visited": visited}
 
 
-def me_irl_four_rooms(demos: Demonstrations, env: FourRooms, *, l2: float) -> tuple[Arrays, dict]:
+def _terminal_and_counts(demos: Demonstrations, env: FourRooms) -> tuple[np.ndarray, np.ndarray]:
+    """The goal as the terminal state (S,) and the discounted demonstration counts c(s, a) (S, A)."""
     terminal = np.zeros(env.n_states, dtype=bool)
     terminal[env.goal_state] = True
     counts = bl.discounted_counts(
@@ -39,6 +40,11 @@ def me_irl_four_rooms(demos: Demonstrations, env: FourRooms, *, l2: float) -> tu
         n_states=env.n_states,
         n_actions=env.n_actions,
     )
+    return terminal, counts
+
+
+def me_irl_four_rooms(demos: Demonstrations, env: FourRooms, *, l2: float) -> tuple[Arrays, dict]:
+    terminal, counts = _terminal_and_counts(demos, env)
     res = bl.me_irl(env.transitions, np.eye(env.n_states), counts, gamma=env.gamma, terminal=terminal, l2=l2)
     info = {
         "method": "state-reward",
@@ -54,17 +60,7 @@ def me_irl_four_rooms(demos: Demonstrations, env: FourRooms, *, l2: float) -> tu
 
 
 def lpal_four_rooms(demos: Demonstrations, env: FourRooms) -> tuple[Arrays, dict]:
-    terminal = np.zeros(env.n_states, dtype=bool)
-    terminal[env.goal_state] = True
-    counts = bl.discounted_counts(
-        demos.state,
-        demos.action,
-        demos.time,
-        demos.n_trajectories,
-        gamma=env.gamma,
-        n_states=env.n_states,
-        n_actions=env.n_actions,
-    )
+    terminal, counts = _terminal_and_counts(demos, env)
     p0 = bl.start_distribution(demos.state[demos.offsets[:-1]], env.n_states)
     res = bl.lpal(
         env.transitions, np.eye(env.n_states), counts.sum(axis=1), p0, gamma=env.gamma, terminal=terminal

@@ -19,7 +19,7 @@ from stages.car_experts import OptionExperts
 from stages.extend import RewardModel
 from stages.fqi import FQIConfig, fitted_q_iteration
 from stages.parallel import parallel_map
-from stages.pipeline import Arrays, Progress, _noop, csr_arrays
+from stages.pipeline import Arrays, Progress, _noop, null_space_arrays, null_space_info
 from stages.points import NeighbourAggregation
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
 from stages.rollouts import Demonstrations
@@ -152,12 +152,7 @@ def phase1_continuous(
         "vartheta": vartheta,
         "pi_omega_table": pi_omega,
         "policy_features": features,
-        "phi": ns.phi,
-        "singular_values": ns.singular_values,
-        "singular_values_x1": ns.singular_values_x1,
-        "singular_values_x2": ns.singular_values_x2,
-        **csr_arrays("pi", Pi),
-        **csr_arrays("pi_omega", PiO),
+        **null_space_arrays(ns, Pi, PiO),
     }
     out_info = {
         "expert_source": "fitted" if fit_expert else "demos/expert",
@@ -174,13 +169,7 @@ def phase1_continuous(
         "n_vartheta": term.n_params,
         "n_arrivals": int(len(t_arr)),
         "arrivals_without_estimate": 0,
-        "rank": ns.rank,
-        "p": int(ns.phi.shape[1]),
-        "nullity_x1": ns.nullity_x1,
-        "nullity_x2": ns.nullity_x2,
-        "pinned": ns.pinned,
-        "rank_tol": rank_tol,
-        "path": "dense",
+        **null_space_info(ns, rank_tol),
         "aggregation": f"knn ({knn})",
     }
     return out, out_info

@@ -79,6 +79,11 @@ class HessianBlocks:
         return self.weighted_sum(np.eye(len(self.idx))[i])
 
 
+def every_option_and_state(n_options: int, n_states: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K * S,) option and state indices of every pair, option major."""
+    return np.repeat(np.arange(n_options), n_states), np.tile(np.arange(n_states), n_options)
+
+
 def padded_sparse_features(features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(S, f) features -> (S, m) column indices and values of each state's non-zero entries,
     padded with (0, 0.0) to the largest count m (at least 1)."""
@@ -127,10 +132,8 @@ class LinearBoltzmann:
 
     def table(self, params: np.ndarray) -> np.ndarray:
         """(K, S, A) probabilities at every option and state."""
-        S = self.features.shape[0]
-        w = np.repeat(np.arange(self.n_options), S)
-        s = np.tile(np.arange(S), self.n_options)
-        return self.probs(params, w, s).reshape(self.n_options, S, self.n_actions)
+        w, s = every_option_and_state(self.n_options, self.features.shape[0])
+        return self.probs(params, w, s).reshape(self.n_options, -1, self.n_actions)
 
     def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         logp = log_softmax(self.logits(params, w, s), axis=1)
@@ -196,10 +199,8 @@ class LinearSigmoid:
 
     def table(self, params: np.ndarray) -> np.ndarray:
         """(K, S) termination probabilities."""
-        S = self.features.shape[0]
-        w = np.repeat(np.arange(self.n_options), S)
-        s = np.tile(np.arange(S), self.n_options)
-        return self.beta(params, w, s).reshape(self.n_options, S)
+        w, s = every_option_and_state(self.n_options, self.features.shape[0])
+        return self.beta(params, w, s).reshape(self.n_options, -1)
 
     def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> np.ndarray:
         x = self.logit(params, w, s)
