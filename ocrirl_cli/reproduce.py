@@ -54,6 +54,9 @@ def four_rooms(
     runs: Annotated[int, typer.Option(help="SARSA repetitions per reward (the paper: 20).", min=2)] = 20,
     episodes: Annotated[int, typer.Option(help="Demonstrations (the paper: 50).", min=1)] = 50,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
+    jobs: Annotated[
+        int, typer.Option(help="Processes for the evaluations (same results for any number).", min=1)
+    ] = 1,
     noise: Annotated[str, typer.Option(help="Noise levels of the noisy-expert experiment.")] = "0.1,0.2",
     force: Force = False,
 ) -> None:
@@ -61,7 +64,14 @@ def four_rooms(
     levels = run.noise_levels(noise)
     d = run.prepare_folder(directory, ["REPORT.md"], force=force)
     figures: dict[str, str] = {}
-    sarsa = {"episodes": eval_episodes, "alpha": 0.5, "temperature": 0.1, "gamma": 0.99, "max_steps": 1000}
+    sarsa = {
+        "episodes": eval_episodes,
+        "alpha": 0.5,
+        "temperature": 0.1,
+        "gamma": 0.99,
+        "max_steps": 1000,
+        "jobs": jobs,
+    }
 
     def rewards_in(folder: Path, eps: float) -> list[str]:
         folder.mkdir(exist_ok=True)

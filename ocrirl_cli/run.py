@@ -155,6 +155,9 @@ def four_rooms(
     shaping: Annotated[Literal["paper", "exact"], typer.Option(help="Phase 2 shaping.")] = "paper",
     runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
+    jobs: Annotated[
+        int, typer.Option(help="Processes for the evaluation (same results for any number).", min=1)
+    ] = 1,
     force: Force = False,
 ) -> None:
     """The paper's four-rooms experiment: demos, phase1, phase2, select, extend, evaluate."""
@@ -182,6 +185,7 @@ def four_rooms(
         max_steps=1000,
         seed=seed,
         plot=path["eval.png"],
+        jobs=jobs,
     )
     evaluate.show(art, path["eval.h5"], path["eval.png"])
     console.print(f"[bold green]done[/]: artifacts in {directory}/ (inspect with `ocrirl inspect`)")
