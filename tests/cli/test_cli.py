@@ -384,3 +384,36 @@ def test_four_rooms_evaluation_is_the_same_for_any_number_of_processes(pipeline,
         outs.append(read_artifact(out)["evaluate"])
     for key in outs[0].arrays:
         np.testing.assert_array_equal(outs[0][key], outs[1][key])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["baseline", "me-irl", "--in", "nope.h5"], "does not exist"),
+        (["baseline", "lpal", "--in", "text.h5"], "not an HDF5 file"),
+        (["baseline", "cr-irl", "--in", "PIPE/demos.h5", "--out", "PIPE/demos.h5"], "pass --force"),
+        (["evaluate", "--in", "PIPE/model.h5", "--compare", "nope.h5"], "does not exist"),
+        (["evaluate", "--in", "PIPE/model.h5", "--compare", "PIPE/reward.h5"], "needs /extend"),
+        (["reproduce", "four-rooms", "--dir", "text.h5"], "is not a folder"),
+    ],
+)
+def test_new_commands_refuse_bad_input(pipeline, tmp_path, args, message):
+    (tmp_path / "text.h5").write_text("hello")
+    args = [a.replace("PIPE", str(pipeline)) for a in args]
+    if "--out" not in args and args[0] != "reproduce":
+        args += ["--out", str(tmp_path / "out.h5")]
+    before = {p.name: p.read_bytes() for p in pipeline.iterdir() if p.is_file()}
+    result = invoke(args, tmp_path)
+    assert result.exit_code == 1, (args, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "out.h5").exists()
+    assert {p.name: p.read_bytes() for p in pipeline.iterdir() if p.is_file()} == before
+
+
+def test_baseline_refuses_car_demonstrations(tmp_path):
+    result = invoke(["demos", "car-on-hill", "--episodes", "2", "--out", "c.h5"], tmp_path)
+    assert result.exit_code == 0
+    result = invoke(["baseline", "me-irl", "--in", "c.h5", "--out", "b.h5"], tmp_path)
+    assert result.exit_code == 1 and "four rooms" in result.stderr
+    assert not (tmp_path / "b.h5").exists()
