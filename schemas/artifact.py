@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 import sys
 import tempfile
@@ -303,10 +302,6 @@ def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
             if arr.dtype.kind == "f" and arr.size > COMPRESS_ABOVE:
                 kwargs = {"compression": "gzip", "shuffle": True}
             g.create_dataset(key, data=arr, **kwargs)
-
-
-def meta_json(meta: GroupMeta) -> str:
-    return json.dumps(json.loads(meta.model_dump_json()), indent=2)
 
 
 def load_reward_model(source: str | Path):
