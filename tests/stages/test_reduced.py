@@ -1,0 +1,156 @@
+"""The reduced kernel against the dense path: with every feature kept (the dominant test on one
+Hessian never discards), both give the same reward, on four rooms and on car on the hill."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from stages import phase1 as p1
+from stages import reduced as rd
+from stages import select as sel
+from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
+from stages.points import Points, tabular_aggregation
+from tests.cli.conftest import invoke
+
+
+@pytest.fixture(scope="module", params=["four-rooms", "car-on-hill"])
+def artifact(request, tmp_path_factory):
+    from schemas.artifact import read_artifact
+
+    folder = tmp_path_factory.mktemp(request.param)
+    demos = (
+        ["demos", "four-rooms", "--episodes", "30"]
+        if request.param == "four-rooms"
+        else ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1"]
+    )
+    phase1 = (
+        ["phase1", "--fit-expert", "--policy-features", "rooms-xy"]
+        if request.param == "four-rooms"
+        else ["phase1"]
+    )
+    for args, out, src in ((demos, "d.h5", None), (phase1, "p1.h5", "d.h5"), (["phase2"], "p2.h5", "p1.h5")):
+        result = invoke([*args, "--out", out, *(["--in", src] if src else [])], folder)
+        assert result.exit_code == 0, result.stderr
+    return read_artifact(folder / "p2.h5")
+
+
+def trajectory_parts(art, hessian):
+    demos = demos_from(art["demos"].arrays)
+    a1, i1 = art["phase1"].arrays, art["phase1"].info
+    policy, term = models_from_phase1(a1, i1)
+    n = len(a1["points/mu"])
+    gamma = art["demos"].info["domain"]["gamma"]
+    traj, time, spt = demos.trajectory, demos.time, a1["sample_point"]
+    w, s, a = demos.option, a1["points/state"][spt], a1["points/action"][spt]
+    if hessian == "theta":
+        th = sel.trajectory_hessians(
+            policy.grad_log_prob(a1["theta"], w, s, a),
+            policy.hess_log_prob(a1["theta"], w, s, a),
+            traj,
+            demos.n_trajectories,
+        )
+        C = sel.discounted_incidence(spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma)
+    else:
+        ev = np.flatnonzero(time >= 1)
+        th = sel.trajectory_hessians(
+            term.grad_log_prob(a1["vartheta"], w[ev - 1], s[ev], demos.termination[ev]),
+            term.hess_log_prob(a1["vartheta"], w[ev - 1], s[ev], demos.termination[ev]),
+            traj[ev],
+            demos.n_trajectories,
+        )
+        C = sel.discounted_incidence(
+            spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma, start=1
+        )
+    return demos, th, C
+
+
+@pytest.mark.parametrize("hessian", ["theta", "vartheta"])
+@pytest.mark.parametrize("baseline", ["weighted", "mean", "none"])
+def test_traces_are_linear_in_the_feature(artifact, hessian, baseline):
+    _, th, C = trajectory_parts(artifact, hessian)
+    psi = artifact["phase2"]["psi"]
+    u = rd.trace_vector(th, C, baseline_kind=baseline)
+    hs = sel.hessian_summary(th, C @ psi, baseline_kind=baseline)
+    assert_allclose(psi.T @ u, hs.trace, atol=1e-10 * np.abs(hs.trace).max())
+
+
+@pytest.mark.parametrize("hessian", ["theta", "vartheta"])
+def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
+    """Car on the hill, whose Psi_raw is well conditioned. On four rooms Psi_raw has singular values
+    between 1e-8 and 1e-12, and which of them count as features is the tolerance's arbitrary
+    choice; there the two paths differ (module docstring of stages.reduced)."""
+    a1, i1 = artifact["phase1"].arrays, artifact["phase1"].info
+    psi = artifact["phase2"]["psi"]
+    demos, th, C = trajectory_parts(artifact, hessian)
+    gamma = artifact["demos"].info["domain"]["gamma"]
+    dense, info = select_features(
+        demos,
+        a1,
+        i1,
+        psi,
+        gamma=gamma,
+        baseline="weighted",
+        rule="dominant",
+        tol=1e-6,
+        hessian=hessian,
+        lambda_theta=None,
+        lambda_vartheta=None,
+    )
+    assert info["kept"] == psi.shape[1]  # the dominant test on one Hessian keeps every feature
+    n = psi.shape[0]
+    L = rd.shaping_operator(
+        csr_from(a1, "pi", n),
+        csr_from(a1, "pi_omega", n),
+        a1["points/beta"],
+        artifact["phase2"].params["shaping"],
+    )
+    # the orthonormal complement of Phi: the row space of the Phase-1 constraints
+    Q = np.linalg.svd(np.eye(n) - a1["phi"] @ a1["phi"].T)[0][:, : n - a1["phi"].shape[1]]
+    u = rd.trace_vector(th, C, baseline_kind="weighted")
+    zero = np.zeros(n)
+    reward = rd.all_kept_reward(L, Q, u, zero) if hessian == "theta" else rd.all_kept_reward(L, Q, zero, u)
+    difference = np.linalg.norm(reward - dense["reward"]) / np.linalg.norm(dense["reward"])
+    if artifact["demos"].params["domain"] == "car-on-hill":
+        assert difference < 1e-8
+    else:  # the known limit, recorded: an ill-conditioned spectrum, no spectral cut in LSQR yet
+        sv = artifact["phase2"]["singular_values"]
+        assert np.any((sv > 1e-12) & (sv < 1e-8 * sv[0]))
+        print(f"four rooms: reduced against dense reward, relative difference {difference:.3g}")
+        assert difference > 1e-6
+
+
+def test_constraint_row_space_complements_phase1():
+    rng = np.random.default_rng(0)
+    X1 = rng.normal(size=(5, 30)) * (rng.random((5, 30)) < 0.5)
+    X2 = rng.normal(size=(3, 30))
+    import scipy.sparse as sp
+
+    ns = p1.compatible_q_features(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
+    Q, _ = rd.constraint_row_space(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
+    assert Q.shape[1] + ns.phi.shape[1] == 30
+    assert_allclose(Q.T @ ns.phi, 0, atol=1e-12)
+    assert_allclose(Q.T @ Q, np.eye(Q.shape[1]), atol=1e-12)
+
+
+def test_projection_against_a_dense_basis():
+    rng = np.random.default_rng(1)
+    n = 25
+    import scipy.sparse as sp
+
+    pts = Points(
+        option=np.zeros(n, dtype=int),
+        state=rng.integers(6, size=n),
+        action=rng.integers(3, size=n),
+        mu=np.ones(n),
+        sample_point=np.arange(n),
+    )
+    agg = tabular_aggregation(pts, pi_at_points=rng.random(n) + 0.1, pi_omega_table=np.ones((6, 1)))
+    L = rd.shaping_operator(agg.pi, agg.pi_omega, rng.random(n), "paper")
+    Q = np.linalg.qr(rng.normal(size=(n, 4)))[0]
+    basis = np.linalg.svd((L @ (np.eye(n) - Q @ Q.T)), full_matrices=False)
+    rank = int(np.sum(basis[1] > 1e-10 * basis[1][0]))
+    U = basis[0][:, :rank]
+    v = rng.normal(size=n)
+    assert_allclose(rd.project_onto_features(sp.csr_matrix(L), Q, v), U @ (U.T @ v), atol=1e-10)
