@@ -12,18 +12,9 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from schemas.artifact import read_artifact  # noqa: E402
-
-FILES = {
-    "demos": "demos.h5",
-    "phase1": "phase1.h5",
-    "phase2": "phase2.h5",
-    "select": "reward.h5",
-    "extend": "model.h5",
-    "evaluate": "eval.h5",
-}
+from _stages import CLI, FILES, stage_times  # noqa: E402
 
 
 def main() -> None:
@@ -34,28 +25,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         start = time.perf_counter()
         subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "ocrirl_cli.app",
-                "--no-progress",
-                "run",
-                "car-on-hill",
-                "--dir",
-                d,
-                "--profile",
-                args.profile,
-                "--jobs",
-                args.jobs,
-            ],
+            [*CLI, "run", "car-on-hill", "--dir", d, "--profile", args.profile, "--jobs", args.jobs],
             check=True,
             capture_output=True,
         )
         total = time.perf_counter() - start
         shares = {name: 0.0 for name in FILES}
         for folder in sorted(Path(d).glob("noise-*")):
-            for name, file in FILES.items():
-                shares[name] += read_artifact(folder / file)[name].meta.wall_time
+            for name, t in stage_times(folder).items():
+                shares[name] += t
     print(f"ocrirl run car-on-hill --profile {args.profile} --jobs {args.jobs}: {total:.1f} s")
     for name, t in shares.items():
         print(f"  {name:<9} {t:7.2f} s  {100 * t / total:5.1f} %")

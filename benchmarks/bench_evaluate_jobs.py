@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _stages import CLI  # noqa: E402
 
 from schemas.artifact import read_artifact  # noqa: E402
-
-CLI = [sys.executable, "-m", "ocrirl_cli.app", "--no-progress"]
 
 
 def main() -> None:

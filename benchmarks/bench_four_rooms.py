@@ -15,18 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from schemas.artifact import read_artifact  # noqa: E402
-
-FILES = {
-    "demos": "demos.h5",
-    "phase1": "phase1.h5",
-    "phase2": "phase2.h5",
-    "select": "reward.h5",
-    "extend": "model.h5",
-    "evaluate": "eval.h5",
-}
+from _stages import CLI, FILES, stage_times  # noqa: E402
 
 
 def main() -> None:
@@ -37,24 +28,10 @@ def main() -> None:
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory() as d:
             start = time.perf_counter()
-            subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "ocrirl_cli.app",
-                    "--no-progress",
-                    "run",
-                    "four-rooms",
-                    "--dir",
-                    d,
-                    *extra,
-                ],
-                check=True,
-                capture_output=True,
-            )
+            subprocess.run([*CLI, "run", "four-rooms", "--dir", d, *extra], check=True, capture_output=True)
             totals.append(time.perf_counter() - start)
-            for name, file in FILES.items():
-                stages[name].append(read_artifact(Path(d) / file)[name].meta.wall_time)
+            for name, t in stage_times(Path(d)).items():
+                stages[name].append(t)
     best = min(totals)
     print(
         f"ocrirl run four-rooms {' '.join(extra)}: best of {args.repeats}: {best:.2f} s "

@@ -44,3 +44,20 @@ def run_pipeline(folder: Path) -> Path:
 @pytest.fixture(scope="session")
 def pipeline(tmp_path_factory) -> Path:
     return run_pipeline(tmp_path_factory.mktemp("pipeline"))
+
+
+def assert_same_for_any_jobs(model: Path, folder: Path, options: list[str]) -> None:
+    """`evaluate` with --jobs 1 and --jobs 2 writes identical arrays."""
+    import numpy as np
+
+    from schemas.artifact import read_artifact
+
+    outs = []
+    for jobs in ("1", "2"):
+        out = folder / f"e{jobs}.h5"
+        result = invoke(["evaluate", "--in", str(model), "--out", str(out), *options, "--jobs", jobs], folder)
+        assert result.exit_code == 0, result.stderr
+        outs.append(read_artifact(out)["evaluate"])
+    assert outs[0].arrays.keys() == outs[1].arrays.keys()
+    for key in outs[0].arrays:
+        np.testing.assert_array_equal(outs[0][key], outs[1][key])

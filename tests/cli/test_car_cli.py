@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from schemas import ArtifactError, load_reward_model, read_artifact
-from tests.cli.conftest import invoke
+from tests.cli.conftest import assert_same_for_any_jobs, invoke
 
 STEPS = [
     ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
@@ -98,30 +98,5 @@ def test_car_usage_errors(car_pipeline, tmp_path):
 
 
 def test_car_evaluation_is_the_same_for_any_number_of_processes(car_pipeline, tmp_path):
-    outs = []
-    for jobs in ("1", "2"):
-        out = tmp_path / f"e{jobs}.h5"
-        result = invoke(
-            [
-                "evaluate",
-                "--in",
-                str(car_pipeline / "model.h5"),
-                "--out",
-                str(out),
-                "--runs",
-                "2",
-                "--iterations",
-                "2",
-                "--samples",
-                "300",
-                "--grid",
-                "1",
-                "--jobs",
-                jobs,
-            ],
-            tmp_path,
-        )
-        assert result.exit_code == 0, result.stderr
-        outs.append(read_artifact(out)["evaluate"])
-    for key in outs[0].arrays:
-        np.testing.assert_array_equal(outs[0][key], outs[1][key])
+    options = ["--runs", "2", "--iterations", "2", "--samples", "300", "--grid", "1"]
+    assert_same_for_any_jobs(car_pipeline / "model.h5", tmp_path, options)

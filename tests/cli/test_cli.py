@@ -12,7 +12,7 @@ import pytest
 
 from schemas.artifact import SCHEMA_VERSION, read_artifact
 from schemas.models import NEEDS
-from tests.cli.conftest import STAGE_ARGS, invoke, run_pipeline
+from tests.cli.conftest import STAGE_ARGS, assert_same_for_any_jobs, invoke, run_pipeline
 
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
 
@@ -361,29 +361,7 @@ def test_car_report_from_synthetic_curves():
 
 
 def test_four_rooms_evaluation_is_the_same_for_any_number_of_processes(pipeline, tmp_path):
-    outs = []
-    for jobs in ("1", "2"):
-        out = tmp_path / f"e{jobs}.h5"
-        result = invoke(
-            [
-                "evaluate",
-                "--in",
-                str(pipeline / "model.h5"),
-                "--out",
-                str(out),
-                "--runs",
-                "3",
-                "--episodes",
-                "3",
-                "--jobs",
-                jobs,
-            ],
-            tmp_path,
-        )
-        assert result.exit_code == 0, result.stderr
-        outs.append(read_artifact(out)["evaluate"])
-    for key in outs[0].arrays:
-        np.testing.assert_array_equal(outs[0][key], outs[1][key])
+    assert_same_for_any_jobs(pipeline / "model.h5", tmp_path, ["--runs", "3", "--episodes", "3"])
 
 
 @pytest.mark.parametrize(
