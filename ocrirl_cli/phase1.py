@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated, Literal
 
 import typer
@@ -23,6 +24,14 @@ from stages.pipeline_car import phase1_continuous
 Features = Literal["tabular", "rooms", "rooms-xy", "rbf"]
 
 
+def default_memory_limit() -> float:
+    """60% of this machine's physical memory, in bytes (the dense path's default budget)."""
+    try:
+        return 0.6 * os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 8.0 * 2**30
+
+
 def phase1_stage(
     source: str | Artifact,
     *,
@@ -33,7 +42,9 @@ def phase1_stage(
     policy_features: str | None,
     l2: float,
     knn: int = 10,
+    max_memory: float | None = None,
 ) -> Artifact:
+    max_bytes = (max_memory * 2**30) if max_memory is not None else default_memory_limit()
     if policy_features is not None and not fit_expert:
         raise typer.BadParameter("--policy-features chooses the class of a fitted expert: add --fit-expert")
 
@@ -47,6 +58,7 @@ def phase1_stage(
                 rank_tol=rank_tol,
                 fit_expert=fit_expert,
                 knn=knn,
+                max_bytes=max_bytes,
             )
         env = env_from_demos(demos.info)
         feats = env.state_features(features) if fit_expert else None
@@ -57,6 +69,7 @@ def phase1_stage(
             rank_tol=rank_tol,
             policy_features=feats,
             l2=l2,
+            max_bytes=max_bytes,
         )
 
     artifact = load_input("phase1", source, out=out, force=force)
@@ -125,6 +138,14 @@ def command(
     knn: Annotated[
         int, typer.Option(help="Neighbours of the k-NN estimate of Q_Omega (continuous domains).", min=1)
     ] = 10,
+    max_memory: Annotated[
+        float | None,
+        typer.Option(
+            help="Memory budget of the dense path in GiB (default: 60% of this machine's); a "
+            "larger problem is refused before any large allocation.",
+            min=0,
+        ),
+    ] = None,
     force: Force = False,
 ) -> None:
     """Q-features that make the expert stationary: the null spaces (Algorithm 1, steps 1-7).
@@ -141,6 +162,8 @@ def command(
             fit_expert=fit_expert,
             policy_features=policy_features,
             l2=l2,
+            knn=knn,
+            max_memory=max_memory,
         ),
         out,
     )

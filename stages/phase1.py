@@ -19,6 +19,8 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from stages.errors import UserError
+
 
 def policy_gradient_condition(G: sp.spmatrix, mu: np.ndarray) -> sp.csr_matrix:
     """X1 = G^T diag(mu), (k, n)."""
@@ -61,6 +63,23 @@ class NullSpace:
     nullity_x1: int
     nullity_x2: int
     pinned: int  # points every compatible Q-feature is zero at
+
+
+def dense_path_bytes(n: int) -> int:
+    """Peak memory of the dense path for n points: the n x n right singular vectors of Phase 1 and
+    the n x p bases of Phase 1 and 2 (about three n x n float64 arrays)."""
+    return 3 * 8 * n * n
+
+
+def check_dense_path(n: int, max_bytes: float) -> None:
+    """Refuse, before any large allocation, a dense path that would not fit in `max_bytes`."""
+    need = dense_path_bytes(n)
+    if need > max_bytes:
+        raise UserError(
+            f"the dense path keeps n x n matrices: about {need / 2**30:.2g} GiB for n = {n} points, more "
+            f"than --max-memory {max_bytes / 2**30:.2g} GiB; use fewer demonstrations or raise --max-memory "
+            "(the scalable reduced path of SPEC section 8 is not in this version yet)"
+        )
 
 
 def compatible_q_features(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> NullSpace:

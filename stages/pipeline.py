@@ -172,6 +172,7 @@ def phase1_tabular(
     policy_features: np.ndarray | None = None,
     l2: float = 1e-3,
     terminations: bool = True,
+    max_bytes: float = float("inf"),
 ) -> tuple[Arrays, dict]:
     """Points, aggregation and the Q-feature basis Phi (Algorithm 1, steps 1-7).
 
@@ -193,6 +194,7 @@ def phase1_tabular(
         )
     model, term = expert.policy, expert.termination
     pts = tabular_points(demos, n_states=S, n_actions=A, gamma=gamma)
+    p1.check_dense_path(pts.n, max_bytes)
     pi_at = np.exp(model.log_prob(expert.theta, pts.option, pts.state, pts.action))
     pi_omega = expert.pi_omega
     agg = tabular_aggregation(pts, pi_at_points=pi_at, pi_omega_table=pi_omega)

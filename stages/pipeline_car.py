@@ -108,9 +108,17 @@ def demos_car(
 
 
 def phase1_continuous(
-    demos: Demonstrations, arrays: Arrays, info: dict, *, rank_tol: float, fit_expert: bool, knn: int
+    demos: Demonstrations,
+    arrays: Arrays,
+    info: dict,
+    *,
+    rank_tol: float,
+    fit_expert: bool,
+    knn: int,
+    max_bytes: float = float("inf"),
 ) -> tuple[Arrays, dict]:
     """Points (every sample), k-NN aggregation and the Q-feature basis Phi."""
+    p1.check_dense_path(len(demos.action), max_bytes)
     spec = spec_from_info(info)
     gamma = info["domain"]["gamma"]
     theta, vartheta = arrays["expert/theta"], arrays["expert/vartheta"]

@@ -100,3 +100,33 @@ def test_car_usage_errors(car_pipeline, tmp_path):
 def test_car_evaluation_is_the_same_for_any_number_of_processes(car_pipeline, tmp_path):
     options = ["--runs", "2", "--iterations", "2", "--samples", "300", "--grid", "1"]
     assert_same_for_any_jobs(car_pipeline / "model.h5", tmp_path, options)
+
+
+def test_phase1_options_reach_the_computation(car_pipeline, tmp_path):
+    result = invoke(
+        ["phase1", "--in", str(car_pipeline / "demos.h5"), "--out", str(tmp_path / "p.h5"), "--knn", "4"],
+        tmp_path,
+    )
+    assert result.exit_code == 0, result.stderr
+    art = read_artifact(tmp_path / "p.h5")
+    assert art["phase1"].info["aggregation"] == "knn (4)" and art["phase1"].params["knn"] == 4
+    assert np.diff(art["phase1"]["pi/indptr"]).max() == 4  # four neighbours in every row of Pi
+
+
+def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
+    result = invoke(
+        [
+            "phase1",
+            "--in",
+            str(car_pipeline / "demos.h5"),
+            "--out",
+            str(tmp_path / "p.h5"),
+            "--max-memory",
+            "0.00001",
+        ],
+        tmp_path,
+    )
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "dense path keeps n x n matrices" in lines[0] and "--max-memory" in lines[0]
+    assert not (tmp_path / "p.h5").exists()
