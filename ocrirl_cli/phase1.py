@@ -107,7 +107,7 @@ def show(art: Artifact, out: str) -> None:
         console.print(
             "[yellow]warning:[/] no compatible Q-feature: every point is pinned to zero. With the "
             "expert's own tabular Boltzmann policy every action has positive probability; try "
-            "--fit-expert --policy-features rooms-xy (k << n) or a larger --rank-tol."
+            "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol."
         )
 
 

@@ -144,7 +144,7 @@ def four_rooms(
         typer.Option(
             "--fit-expert/--own-expert",
             help="Phase 1 on a fitted expert "
-            "(linear in --policy-features, k << n: an informative null space) "
+            "(linear in --policy-features: a smaller class, an informative null space) "
             "or on the expert's own tabular parameters.",
         ),
     ] = True,

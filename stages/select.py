@@ -250,7 +250,7 @@ def select_reward(
     if psi.shape[1] == 0:
         raise UserError(
             "there are no reward features to select from (phase2 kept none): rerun phase1 with "
-            "--fit-expert --policy-features rooms-xy (k << n) or a larger --rank-tol"
+            "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol"
         )
     ct = classify(theta.eig_min, theta.eig_max, rule=rule, tol=tol)
     cv = classify(vartheta.eig_min, vartheta.eig_max, rule=rule, tol=tol)
