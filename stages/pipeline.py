@@ -2,8 +2,9 @@
 
 These glue the pure kernels of `phase1`, `phase2`, `select`, `extend` and `sarsa` into the
 four-rooms pipeline; `phase2_features` and `select_features` serve every domain
-(`stages.pipeline_car` holds car on the hill's, `stages.pipeline_baselines` the baselines'). Each returns `(arrays, info)`: the datasets of the stage's artifact group
-(flat keys, "points/mu") and a JSON-able dict of diagnostics. The command line turns artifacts into
+(`stages.pipeline_car` holds car on the hill's, `stages.pipeline_baselines` the baselines').
+Each returns `(arrays, info)`: the datasets of the stage's artifact group (flat keys,
+"points/mu") and a JSON-able dict of diagnostics. The command line turns artifacts into
 these inputs and the outputs back into artifact groups; nothing here reads or writes files.
 """
 
