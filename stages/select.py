@@ -86,6 +86,35 @@ class TrajectoryHessians:
         hh = np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
         return gg**2 + 2 * gHg + hh
 
+    def stack(self) -> np.ndarray:
+        """(N, k_a, k_a) the per-trajectory matrices M_tau themselves (for small k_a only)."""
+        N, k = self.g.shape
+        idx, blocks = self.hess.idx, self.hess.blocks
+        flat = (self.step_traj[:, None, None] * k * k + idx[:, :, None] * k + idx[:, None, :]).ravel()
+        H = np.bincount(flat, weights=blocks.ravel(), minlength=N * k * k).reshape(N, k, k)
+        return H + self.g[:, :, None] * self.g[:, None, :]
+
+    def extreme_eigenvalues_many(self, coef: np.ndarray, *, chunk: int = 64) -> np.ndarray:
+        """(p, 2) (lambda_min, lambda_max) of sum_tau coef[tau, i] M_tau for every column i of
+        coef (N, p). For k_a <= DENSE_EIG_MAX the N matrices are stacked once and the combinations
+        formed and diagonalised `chunk` features at a time (never a p x k x k tensor); otherwise
+        Lanczos per feature on the implicit operator."""
+        N, p = coef.shape
+        k = self.n_params
+        out = np.zeros((p, 2))
+        if k == 0 or p == 0:
+            return out
+        if k > DENSE_EIG_MAX:
+            return np.array([self.extreme_eigenvalues(coef[:, i]) for i in range(p)]).reshape(p, 2)
+        M = self.stack().reshape(N, k * k)
+        for start in range(0, p, chunk):
+            c = coef[:, start : start + chunk]
+            combos = (c.T @ M).reshape(-1, k, k)
+            ev = np.linalg.eigvalsh(combos)
+            out[start : start + chunk] = ev[:, [0, -1]]
+        out[~np.any(coef, axis=0)] = 0.0
+        return out
+
     def combination_dense(self, c: np.ndarray) -> np.ndarray:
         """sum_tau c[tau] M_tau as a dense (k_a, k_a) matrix."""
         return (self.g.T * c) @ self.g + self.hess.weighted_sum(c[self.step_traj])
@@ -160,7 +189,7 @@ def hessian_summary(th: TrajectoryHessians, returns: np.ndarray, *, baseline_kin
     b = baseline(returns, th.frobenius_sq() if baseline_kind == "weighted" else np.zeros(N), baseline_kind)
     coef = (returns - b) / N  # (N, p)
     trace = th.traces() @ coef
-    eig = np.array([th.extreme_eigenvalues(coef[:, i]) for i in range(p)]).reshape(p, 2)
+    eig = th.extreme_eigenvalues_many(coef)
     return HessianSummary(trace=trace, eig_min=eig[:, 0], eig_max=eig[:, 1], baseline=b)
 
 

@@ -143,3 +143,22 @@ def test_select_reward_signs_weights_and_no_survivor():
     )
     with pytest.raises(UserError, match="no reward feature survived"):
         sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
+
+
+def test_stacked_matrices_and_chunked_eigenvalues_against_naive():
+    rng = np.random.default_rng(3)
+    model = LinearBoltzmann(rng.normal(size=(5, 2)), 2, 3)
+    N, T = 6, 40
+    traj = np.sort(np.concatenate([np.arange(N), rng.integers(N, size=T - N)]))
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    assert_allclose(th.stack(), Ms, atol=1e-12)
+    coef = rng.normal(size=(N, 11))
+    coef[:, 4] = 0.0
+    many = th.extreme_eigenvalues_many(coef, chunk=3)  # chunks that do not divide p
+    for i in range(11):
+        ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", coef[:, i], Ms))
+        expected = [0.0, 0.0] if i == 4 else [ev[0], ev[-1]]
+        assert_allclose(many[i], expected, atol=1e-9)
