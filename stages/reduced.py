@@ -14,12 +14,16 @@ onto the Phase-1 null space (Q: orthonormal basis of the constraints' row space,
 is applied by LSQR on the operator `x -> L P x`: O(nnz(L) + n r) an iteration, and neither Phi
 (n x p) nor Psi is ever formed. Shapes: n points, N trajectories.
 
-Known limit (measured): the projection agrees with the dense path's to 1e-12 when the singular
-values of Psi_raw are well separated from rounding noise (car on the hill, 497 points: 6e-15). On
-four rooms Psi_raw has singular values from 5e-9 down to 1e-12: the dense path keeps what passes
-its range tolerance, LSQR resolves every direction it reaches, and the two rewards differ by 7% to
-25% (relative, by LSQR's condition limit). Matching them needs an explicit spectral cut in the
-reduced path (e.g. a truncated SVD of L P on a Krylov basis), not yet written.
+Two ways to apply P_Psi (measured on the tests' artifacts):
+- `project_onto_features`, LSQR: cheap an iteration, and it resolves every singular direction it
+  reaches. Where Psi_raw's spectrum is well separated from rounding noise (car on the hill) the
+  reward equals the dense path's to 4e-15; on four rooms Psi_raw has singular values from 5e-9
+  down to 1e-12, the dense path keeps only those above its range tolerance, and the two differ by
+  7% to 17%.
+- `project_truncated`, Golub-Kahan bidiagonalisation with full reorthogonalisation and phase 2's
+  own cut: equal to the dense path to eps * kappa of the kept spectrum (four rooms 2.4e-8 with
+  kappa = 1.2e8; car 3e-15), at O(n m^2) for m bidiagonalisation steps, so for moderate n only.
+A scalable cut (a bounded number of steps, or a restarted bidiagonalisation) is not written yet.
 """
 
 from __future__ import annotations
@@ -93,13 +97,93 @@ def project_onto_features(L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, tol: 
     return op.matvec(x)
 
 
-def all_kept_reward(L: sp.spmatrix, Q: np.ndarray, u_theta: np.ndarray, u_vartheta: np.ndarray) -> np.ndarray:
-    """The reward select gives when every feature is kept, R = -P_Psi z / ||P_Psi z||."""
+def project_truncated(
+    L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, range_tol: float, floor: float
+) -> np.ndarray:
+    """P_tau v: the projection of v onto the left singular directions of A = L P whose singular
+    values exceed tau = max(range_tol * sigma_max(A), floor), the cut phase 2 applies to Psi_raw
+    (whose singular values are A's, P = Phi Phi^T).
+
+    Golub-Kahan bidiagonalisation started at v, with full reorthogonalisation, until the Krylov
+    space is invariant: it then holds exactly the components of v along each distinct singular
+    subspace, and the small bidiagonal's SVD gives them with their singular values. O(n m^2) for
+    m steps (m <= the number of distinct singular values v touches): exact at moderate n.
+    """
+    n = L.shape[0]
+
+    def apply(x: np.ndarray) -> np.ndarray:
+        return L @ (x - Q @ (Q.T @ x))
+
+    def apply_t(y: np.ndarray) -> np.ndarray:
+        x = L.T @ y
+        return x - Q @ (Q.T @ x)
+
+    norm_v = np.linalg.norm(v)
+    if norm_v == 0:
+        return np.zeros(n)
+    U, V, alphas, betas = [v / norm_v], [], [], []
+    operator = spla.LinearOperator((n, n), matvec=apply, rmatvec=apply_t, dtype=float)
+    if n > 2:  # sigma_max(A), the scale of phase 2's relative tolerance
+        v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same arrays on every run
+        scale = float(spla.svds(operator, k=1, v0=v0, return_singular_vectors=False)[0])
+    else:
+        scale = float(np.linalg.norm(np.column_stack([apply(e) for e in np.eye(n)]), 2))
+    eps = 1e-13 * max(scale, 1e-300)
+    for _ in range(n):
+        w = apply_t(U[-1]) - (betas[-1] * V[-1] if V else 0.0)
+        for x in V:  # full reorthogonalisation
+            w -= (x @ w) * x
+        alpha = np.linalg.norm(w)
+        if alpha <= eps:
+            break
+        V.append(w / alpha)
+        alphas.append(alpha)
+        u = apply(V[-1]) - alpha * U[-1]
+        for y in U:
+            u -= (y @ u) * y
+        beta = np.linalg.norm(u)
+        if beta <= eps:
+            betas.append(0.0)
+            break
+        U.append(u / beta)
+        betas.append(beta)
+    m = len(alphas)
+    if m == 0:
+        return np.zeros(n)
+    B = np.zeros((len(U), m))  # A V = U B: alphas on the diagonal, betas below it
+    B[np.arange(m), np.arange(m)] = alphas
+    below = np.arange(min(m, len(U) - 1))
+    B[below + 1, below] = np.asarray(betas)[below]
+    Ub, sb, _ = np.linalg.svd(B, full_matrices=False)
+    keep = sb > max(range_tol * scale, floor)
+    # v = norm_v U e_1, so its coordinates on the kept left singular vectors are norm_v Ub[0, keep]
+    return np.column_stack(U) @ (Ub[:, keep] @ (norm_v * Ub[0, keep]))
+
+
+def all_kept_reward(
+    L: sp.spmatrix,
+    Q: np.ndarray,
+    u_theta: np.ndarray,
+    u_vartheta: np.ndarray,
+    *,
+    range_tol: float | None = None,
+    floor: float = 0.0,
+) -> np.ndarray:
+    """The reward select gives when every feature is kept, R = -P_Psi z / ||P_Psi z||.
+
+    With `range_tol` the projection applies phase 2's spectral cut exactly (`project_truncated`);
+    without, LSQR resolves every direction it reaches (`project_onto_features`)."""
+
+    def project(v: np.ndarray) -> np.ndarray:
+        if range_tol is None:
+            return project_onto_features(L, Q, v)
+        return project_truncated(L, Q, v, range_tol=range_tol, floor=floor)
+
     z = np.zeros(L.shape[0])
     for u in (u_theta, u_vartheta):
-        pu = project_onto_features(L, Q, u) if np.any(u) else np.zeros_like(u)
+        pu = project(u) if np.any(u) else np.zeros_like(u)
         norm = np.linalg.norm(pu)
         if norm > 0:
             z += u / norm
-    pz = project_onto_features(L, Q, z)
+    pz = project(z)
     return -pz / np.linalg.norm(pz)

@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 from stages import phase1 as p1
 from stages import reduced as rd
 from stages import select as sel
+from stages.phase2 import ABSOLUTE_FLOOR
 from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
 from stages.points import Points, tabular_aggregation
 from tests.cli.conftest import invoke
@@ -110,14 +111,25 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     Q = np.linalg.svd(np.eye(n) - a1["phi"] @ a1["phi"].T)[0][:, : n - a1["phi"].shape[1]]
     u = rd.trace_vector(th, C, baseline_kind="weighted")
     zero = np.zeros(n)
-    reward = rd.all_kept_reward(L, Q, u, zero) if hessian == "theta" else rd.all_kept_reward(L, Q, zero, u)
-    difference = np.linalg.norm(reward - dense["reward"]) / np.linalg.norm(dense["reward"])
+    pair = (u, zero) if hessian == "theta" else (zero, u)
+    # phase 2's own cut (range tolerance and absolute floor), applied exactly by bidiagonalisation
+    cut = {"range_tol": artifact["phase2"].params["range_tol"], "floor": ABSOLUTE_FLOOR}
+    exact = rd.all_kept_reward(L, Q, *pair, **cut)
+    difference = np.linalg.norm(exact - dense["reward"]) / np.linalg.norm(dense["reward"])
+    # both paths resolve the kept direction of smallest singular value only to eps * kappa
+    sv = artifact["phase2"]["singular_values"]
+    kept = sv[sv > max(cut["range_tol"] * sv[0], ABSOLUTE_FLOOR)]
+    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])
+    print(f"{artifact['demos'].params['domain']}: cut against dense {difference:.2g} (bound {bound:.2g})")
+    assert difference < bound
+    # LSQR without the cut: equal where the spectrum is well separated, not on four rooms
+    lsqr = rd.all_kept_reward(L, Q, *pair)
+    difference = np.linalg.norm(lsqr - dense["reward"]) / np.linalg.norm(dense["reward"])
     if artifact["demos"].params["domain"] == "car-on-hill":
         assert difference < 1e-8
-    else:  # the known limit, recorded: an ill-conditioned spectrum, no spectral cut in LSQR yet
+    else:
         sv = artifact["phase2"]["singular_values"]
         assert np.any((sv > 1e-12) & (sv < 1e-8 * sv[0]))
-        print(f"four rooms: reduced against dense reward, relative difference {difference:.3g}")
         assert difference > 1e-6
 
 
@@ -154,3 +166,8 @@ def test_projection_against_a_dense_basis():
     U = basis[0][:, :rank]
     v = rng.normal(size=n)
     assert_allclose(rd.project_onto_features(sp.csr_matrix(L), Q, v), U @ (U.T @ v), atol=1e-10)
+    # the exact cut: keep only singular directions above tau = 0.3 * sigma_max
+    s = basis[1]
+    Ut = basis[0][:, s > 0.3 * s[0]]
+    got = rd.project_truncated(sp.csr_matrix(L), Q, v, range_tol=0.3, floor=0.0)
+    assert_allclose(got, Ut @ (Ut.T @ v), atol=1e-10)
