@@ -63,6 +63,7 @@ def command(
             table.add_row(f"--{key.replace('_', '-')}", str(value))
         for key, value in d["headline"].items():
             table.add_row(key, json.dumps(value) if isinstance(value, dict | list) else str(value))
+        table.add_section()
         for key, (dtype, shape) in d["datasets"].items():
             table.add_row(key, f"{dtype} {tuple(shape)}")
         console.print(table)
