@@ -15,6 +15,7 @@ demonstration step touches), k'_a active termination parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -24,6 +25,7 @@ from stages.errors import UserError
 from stages.policies import HessianBlocks, SparseRows
 
 DENSE_EIG_MAX = 400  # active parameters up to which H_i is formed densely for its eigenvalues
+STEP_CHUNK = 20_000  # steps summed at once into the per-trajectory matrices
 
 ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
 CLASS_NAMES = {ZERO: "zero", NSD: "nsd", PSD: "psd", INDEFINITE: "indefinite"}
@@ -69,8 +71,11 @@ class TrajectoryHessians:
         return np.einsum("tk,tk->t", self.g, self.g) + trh
 
     def frobenius_sq(self) -> np.ndarray:
-        """(N,) ||M_tau||_F^2 = ||g||^4 + 2 g^T H g + ||H||_F^2."""
+        """(N,) ||M_tau||_F^2: from the stacked matrices when k_a is small, else as
+        ||g||^4 + 2 g^T H g + ||H||_F^2 with H_tau summed sparsely."""
         N, k = self.g.shape
+        if 0 < k <= DENSE_EIG_MAX:
+            return np.einsum("tij,tij->t", self.stack, self.stack)
         gg = np.einsum("tk,tk->t", self.g, self.g)
         idx, blocks = self.hess.idx, self.hess.blocks
         if len(idx) == 0:
@@ -86,13 +91,18 @@ class TrajectoryHessians:
         hh = np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
         return gg**2 + 2 * gHg + hh
 
+    @cached_property
     def stack(self) -> np.ndarray:
-        """(N, k_a, k_a) the per-trajectory matrices M_tau themselves (for small k_a only)."""
+        """(N, k_a, k_a) the per-trajectory matrices M_tau themselves (for small k_a only), summed
+        over the steps in chunks so that no (T, m, m)-sized index array is built at once."""
         N, k = self.g.shape
         idx, blocks = self.hess.idx, self.hess.blocks
-        flat = (self.step_traj[:, None, None] * k * k + idx[:, :, None] * k + idx[:, None, :]).ravel()
-        H = np.bincount(flat, weights=blocks.ravel(), minlength=N * k * k).reshape(N, k, k)
-        return H + self.g[:, :, None] * self.g[:, None, :]
+        H = np.zeros(N * k * k)
+        for start in range(0, len(idx), STEP_CHUNK):
+            sl = slice(start, start + STEP_CHUNK)
+            flat = (self.step_traj[sl, None, None] * k * k + idx[sl, :, None] * k + idx[sl, None, :]).ravel()
+            H += np.bincount(flat, weights=blocks[sl].ravel(), minlength=N * k * k)
+        return H.reshape(N, k, k) + self.g[:, :, None] * self.g[:, None, :]
 
     def extreme_eigenvalues_many(self, coef: np.ndarray, *, chunk: int = 64) -> np.ndarray:
         """(p, 2) (lambda_min, lambda_max) of sum_tau coef[tau, i] M_tau for every column i of
@@ -106,7 +116,7 @@ class TrajectoryHessians:
             return out
         if k > DENSE_EIG_MAX:
             return np.array([self.extreme_eigenvalues(coef[:, i]) for i in range(p)]).reshape(p, 2)
-        M = self.stack().reshape(N, k * k)
+        M = self.stack.reshape(N, k * k)
         for start in range(0, p, chunk):
             c = coef[:, start : start + chunk]
             combos = (c.T @ M).reshape(-1, k, k)

@@ -145,7 +145,8 @@ def test_select_reward_signs_weights_and_no_survivor():
         sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
 
 
-def test_stacked_matrices_and_chunked_eigenvalues_against_naive():
+def test_stacked_matrices_and_chunked_eigenvalues_against_naive(monkeypatch):
+    monkeypatch.setattr(sel, "STEP_CHUNK", 7)  # steps summed in chunks that do not divide T
     rng = np.random.default_rng(3)
     model = LinearBoltzmann(rng.normal(size=(5, 2)), 2, 3)
     N, T = 6, 40
@@ -154,7 +155,7 @@ def test_stacked_matrices_and_chunked_eigenvalues_against_naive():
     x = rng.normal(size=model.n_params)
     th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
     Ms = naive_matrices(model, x, w, s, a, traj, N)
-    assert_allclose(th.stack(), Ms, atol=1e-12)
+    assert_allclose(th.stack, Ms, atol=1e-12)
     coef = rng.normal(size=(N, 11))
     coef[:, 4] = 0.0
     many = th.extreme_eigenvalues_many(coef, chunk=3)  # chunks that do not divide p
