@@ -43,6 +43,7 @@ def phase1_stage(
     l2: float,
     knn: int = 10,
     max_memory: float | None = None,
+    path: str = "dense",
 ) -> Artifact:
     max_bytes = (max_memory * 2**30) if max_memory is not None else default_memory_limit()
     if policy_features is not None and not fit_expert:
@@ -59,6 +60,7 @@ def phase1_stage(
                 fit_expert=fit_expert,
                 knn=knn,
                 max_bytes=max_bytes,
+                path=path,
             )
         env = env_from_demos(demos.info)
         feats = env.state_features(features) if fit_expert else None
@@ -70,6 +72,7 @@ def phase1_stage(
             policy_features=feats,
             l2=l2,
             max_bytes=max_bytes,
+            path=path,
         )
 
     artifact = load_input("phase1", source, out=out, force=force)
@@ -78,7 +81,13 @@ def phase1_stage(
     if (domain == "car-on-hill") != (features == "rbf"):
         raise typer.BadParameter(f"--policy-features {features} does not apply to {domain}")
     params = make_params(
-        "phase1", rank_tol=rank_tol, fit_expert=fit_expert, policy_features=features, l2=l2, knn=knn
+        "phase1",
+        rank_tol=rank_tol,
+        fit_expert=fit_expert,
+        policy_features=features,
+        l2=l2,
+        knn=knn,
+        path=path,
     )
     return run_stage("phase1", source=artifact, out=out, force=force, params=params, compute=compute)
 
@@ -138,6 +147,14 @@ def command(
     knn: Annotated[
         int, typer.Option(help="Neighbours of the k-NN estimate of Q_Omega (continuous domains).", min=1)
     ] = 10,
+    path: Annotated[
+        Literal["dense", "reduced"],
+        typer.Option(
+            help="dense: the Q-feature basis Phi (the reference path); reduced: only the "
+            "constraints' row space, phase 2 forms no Psi and select keeps every feature "
+            "(SPEC section 8)."
+        ),
+    ] = "dense",
     max_memory: Annotated[
         float | None,
         typer.Option(
@@ -164,6 +181,7 @@ def command(
             l2=l2,
             knn=knn,
             max_memory=max_memory,
+            path=path,
         ),
         out,
     )

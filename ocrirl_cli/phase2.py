@@ -17,7 +17,8 @@ def phase2_stage(
     params = make_params("phase2", shaping=shaping, range_tol=range_tol)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
-        return phase2_features(art["phase1"].arrays, shaping=shaping, range_tol=range_tol)
+        path = art["phase1"].info.get("path", "dense")
+        return phase2_features(art["phase1"].arrays, shaping=shaping, range_tol=range_tol, path=path)
 
     return run_stage("phase2", source=source, out=out, force=force, params=params, compute=compute)
 
@@ -29,8 +30,8 @@ def show(art: Artifact, out: str) -> None:
         [
             ("shaping", i["shaping"]),
             ("Q-features p", i["p"]),
-            ("reward features", i["p2"]),
-            ("numerically zero, dropped", i["dropped"]),
+            ("reward features", i["p2"] if i["p2"] is not None else "not formed (reduced path)"),
+            ("numerically zero, dropped", i["dropped"] if i["dropped"] is not None else "-"),
             ("written", out),
         ],
     )

@@ -50,7 +50,7 @@ def select_stage(
             demos_from(demos.arrays),
             p1.arrays,
             p1.info,
-            art["phase2"]["psi"],
+            art["phase2"]["psi"] if "psi" in art["phase2"].arrays else None,
             gamma=gamma,
             baseline=baseline,
             rule=definiteness,
@@ -59,12 +59,26 @@ def select_stage(
             lambda_theta=lambda_theta,
             lambda_vartheta=lambda_vartheta,
             progress=progress,
+            shaping=art["phase2"].params["shaping"],
+            range_tol=art["phase2"].params["range_tol"],
         )
 
     return run_stage("select", source=source, out=out, force=force, params=params, compute=compute)
 
 
 def show(art: Artifact, out: str, *, features: int = 12) -> None:
+    if art["select"].info.get("path") == "reduced":
+        i = art["select"].info
+        summary_table(
+            "select (reduced path)",
+            [
+                ("Hessian test", i["hessian_test"]),
+                ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
+                ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
+                ("written", out),
+            ],
+        )
+        return
     g = art["select"]
     i = g.info
     summary_table(

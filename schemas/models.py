@@ -69,6 +69,7 @@ class Phase1Params(Frozen):
     policy_features: Literal["tabular", "rooms", "rooms-xy", "rbf"]
     l2: float = Field(ge=0)
     knn: int = Field(gt=0)
+    path: Literal["dense", "reduced"] = "dense"
 
 
 class Phase2Params(Frozen):
@@ -267,9 +268,31 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
 }
 
 
-def dataset_specs(stage: str, domain: str) -> dict[str, DatasetSpec]:
-    """The datasets a stage group of a domain must hold (domain entries refine common ones)."""
-    return DATASETS[stage] | DOMAIN_DATASETS.get((stage, domain), {})
+# The reduced path (SPEC section 8) keeps no feature basis: phase 1 stores the constraints' row
+# space instead of Phi, phase 2 no Psi, select the reward and its two trace vectors.
+REDUCED_DATASETS: dict[str, dict[str, DatasetSpec]] = {
+    "phase1": {"row_space": DatasetSpec(F, ("n", "rank"))},
+    "phase2": {},
+    "select": {
+        "reward": DatasetSpec(F, ("n",)),
+        "trace_vector_theta": DatasetSpec(F, ("n",)),
+        "trace_vector_vartheta": DatasetSpec(F, ("n",)),
+    },
+}
+DENSE_ONLY = {
+    "phase1": {"phi"},
+    "phase2": {"psi", "singular_values"},
+    "select": set(DATASETS["select"]) - {"reward"},
+}
+
+
+def dataset_specs(stage: str, domain: str, path: str = "dense") -> dict[str, DatasetSpec]:
+    """The datasets a stage group of a domain must hold (domain entries refine common ones); on
+    the reduced path the feature bases give way to REDUCED_DATASETS."""
+    specs = DATASETS[stage] | DOMAIN_DATASETS.get((stage, domain), {})
+    if path == "reduced" and stage in REDUCED_DATASETS:
+        specs = {k: v for k, v in specs.items() if k not in DENSE_ONLY[stage]} | REDUCED_DATASETS[stage]
+    return specs
 
 
 # Which groups each stage reads (its input must hold them) — the pipeline order of SPEC section 1.

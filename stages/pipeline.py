@@ -17,7 +17,9 @@ import scipy.sparse as sp
 
 from stages import phase1 as p1
 from stages import phase2 as p2
+from stages import reduced
 from stages import select as sel
+from stages.errors import UserError
 from stages.expert import OptionModel, fit_expert, tabular_expert
 from stages.extend import extend_tabular, merge_options
 from stages.four_rooms import FourRooms
@@ -77,6 +79,44 @@ def null_space_info(ns: p1.NullSpace, rank_tol: float) -> dict:
         "rank_tol": rank_tol,
         "path": "dense",
     }
+
+
+def phase1_basis(
+    X1: sp.spmatrix,
+    X2: sp.spmatrix,
+    pi: sp.spmatrix,
+    pi_omega: sp.spmatrix,
+    *,
+    rank_tol: float,
+    path: str,
+    max_bytes: float,
+) -> tuple[Arrays, dict]:
+    """Phase 1's basis: Phi (dense path, refused beyond max_bytes) or the constraints' row space
+    (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics."""
+    if path == "reduced":
+        rs = reduced.constraint_row_space(X1, X2, rank_tol=rank_tol)
+        n = X1.shape[1]
+        arrays = {
+            "row_space": rs.q,
+            "singular_values": rs.singular_values,
+            "singular_values_x1": rs.singular_values_x1,
+            "singular_values_x2": rs.singular_values_x2,
+            **csr_arrays("pi", pi),
+            **csr_arrays("pi_omega", pi_omega),
+        }
+        info = {
+            "rank": rs.rank,
+            "p": n - rs.rank,
+            "nullity_x1": rs.nullity_x1,
+            "nullity_x2": rs.nullity_x2,
+            "pinned": rs.pinned,
+            "rank_tol": rank_tol,
+            "path": "reduced",
+        }
+        return arrays, info
+    p1.check_dense_path(X1.shape[1], max_bytes)
+    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    return null_space_arrays(ns, pi, pi_omega), null_space_info(ns, rank_tol)
 
 
 def demos_from(arrays: Arrays) -> Demonstrations:
@@ -175,6 +215,7 @@ def phase1_tabular(
     l2: float = 1e-3,
     terminations: bool = True,
     max_bytes: float = float("inf"),
+    path: str = "dense",
 ) -> tuple[Arrays, dict]:
     """Points, aggregation and the Q-feature basis Phi (Algorithm 1, steps 1-7).
 
@@ -196,7 +237,6 @@ def phase1_tabular(
         )
     model, term = expert.policy, expert.termination
     pts = tabular_points(demos, n_states=S, n_actions=A, gamma=gamma)
-    p1.check_dense_path(pts.n, max_bytes)
     pi_at = np.exp(model.log_prob(expert.theta, pts.option, pts.state, pts.action))
     pi_omega = expert.pi_omega
     agg = tabular_aggregation(pts, pi_at_points=pi_at, pi_omega_table=pi_omega)
@@ -209,7 +249,9 @@ def phase1_tabular(
     X2 = p1.termination_gradient_condition(dbeta, arr.mu1[estimated], B)
     if not terminations:
         X2 = sp.csr_matrix((0, pts.n))
-    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    basis, basis_info = phase1_basis(
+        X1, X2, agg.pi, agg.pi_omega, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+    )
     beta_at = term.beta(expert.vartheta, pts.option, pts.state)
     arrays: Arrays = {
         "points/option": pts.option,
@@ -226,7 +268,7 @@ def phase1_tabular(
         "vartheta": expert.vartheta,
         "pi_omega_table": pi_omega,
         "policy_features": np.asarray(model.features, float),
-        **null_space_arrays(ns, agg.pi, agg.pi_omega),
+        **basis,
     }
     info = {
         "expert_source": "fitted" if fitted else "demos/expert",
@@ -243,7 +285,7 @@ def phase1_tabular(
         "n_vartheta": term.n_params if terminations else 0,
         "n_arrivals": int(len(arr.mu1)),
         "arrivals_without_estimate": int((~estimated).sum()),
-        **null_space_info(ns, rank_tol),
+        **basis_info,
         "aggregation": "tabular",
     }
     return arrays, info
@@ -263,9 +305,21 @@ def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann | Li
 # --- phase 2 ------------------------------------------------------------------------------------------
 
 
-def phase2_features(phase1: Arrays, *, shaping: str, range_tol: float) -> tuple[Arrays, dict]:
-    """Reward features Psi by option reward shaping (Algorithm 1, steps 8-9)."""
+def phase2_features(
+    phase1: Arrays, *, shaping: str, range_tol: float, path: str = "dense"
+) -> tuple[Arrays, dict]:
+    """Reward features Psi by option reward shaping (Algorithm 1, steps 8-9). On the reduced
+    path nothing is formed: select applies the shaping operator L itself (`stages.reduced`)."""
     n = len(phase1["points/mu"])
+    if path == "reduced":
+        return {}, {
+            "shaping": shaping,
+            "p": n - phase1["row_space"].shape[1],
+            "p2": None,
+            "dropped": None,
+            "range_tol": range_tol,
+            "path": "reduced",
+        }
     raw = p2.shaped_reward_features(
         phase1["phi"],
         pi=csr_from(phase1, "pi", n),
@@ -280,11 +334,53 @@ def phase2_features(phase1: Arrays, *, shaping: str, range_tol: float) -> tuple[
         "p2": int(rf.psi.shape[1]),
         "dropped": rf.dropped,
         "range_tol": range_tol,
+        "path": "dense",
     }
     return {"psi": rf.psi, "singular_values": rf.singular_values}, info
 
 
 # --- select -------------------------------------------------------------------------------------------
+
+
+def reduced_selection(
+    phase1: Arrays,
+    th: sel.TrajectoryHessians,
+    tv: sel.TrajectoryHessians,
+    C0: sp.spmatrix,
+    C1: sp.spmatrix,
+    *,
+    n: int,
+    baseline: str,
+    hessian: str,
+    shaping: str,
+    range_tol: float,
+) -> tuple[Arrays, dict]:
+    """The all-kept reward of the reduced path: R = -P_Psi z / ||P_Psi z|| with phase 2's cut."""
+    u_t = (
+        reduced.trace_vector(th, C0, baseline_kind=baseline) if hessian in ("theta", "both") else np.zeros(n)
+    )
+    u_v = (
+        reduced.trace_vector(tv, C1, baseline_kind=baseline)
+        if hessian in ("vartheta", "both")
+        else np.zeros(n)
+    )
+    if not (np.any(u_t) or np.any(u_v)):
+        raise UserError("every trace vector is zero: no reward feature carries any Hessian trace")
+    L = reduced.shaping_operator(
+        csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
+    )
+    reward = reduced.all_kept_reward(
+        L, phase1["row_space"], u_t, u_v, range_tol=range_tol, floor=p2.ABSOLUTE_FLOOR
+    )
+    info = {
+        "path": "reduced",
+        "hessian_test": "not applied: the reduced path keeps every feature",
+        "active_theta": th.n_params,
+        "active_vartheta": tv.n_params,
+        "reward_min": float(reward.min()),
+        "reward_max": float(reward.max()),
+    }
+    return {"reward": reward, "trace_vector_theta": u_t, "trace_vector_vartheta": u_v}, info
 
 
 def select_features(
@@ -301,18 +397,23 @@ def select_features(
     lambda_theta: float | None,
     lambda_vartheta: float | None,
     progress: Progress = _noop,
+    shaping: str = "paper",
+    range_tol: float = 1e-10,
 ) -> tuple[Arrays, dict]:
     """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12).
+
+    `psi=None` is the reduced path: no feature basis, every feature kept, the reward computed
+    from the trace vectors and phase 2's shaping (`shaping`, `range_tol`) by `stages.reduced`.
 
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).
     """
     policy, term = models_from_phase1(phase1, phase1_info)
     theta, vartheta = phase1["theta"], phase1["vartheta"]
-    N, n = demos.n_trajectories, psi.shape[0]
+    N, n = demos.n_trajectories, len(phase1["points/mu"])
     traj, time, sp_ = demos.trajectory, demos.time, phase1["sample_point"]
-    returns = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma) @ psi
-    returns_hat = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1) @ psi
+    C0 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma)
+    C1 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1)
     w, s, a = demos.option, phase1["points/state"][sp_], phase1["points/action"][sp_]
     th = sel.trajectory_hessians(
         policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
@@ -328,6 +429,20 @@ def select_features(
         N,
     )
     progress(0.1)
+    if psi is None:  # the reduced path: every feature kept, no basis formed (SPEC section 8)
+        return reduced_selection(
+            phase1,
+            th,
+            tv,
+            C0,
+            C1,
+            n=n,
+            baseline=baseline,
+            hessian=hessian,
+            shaping=shaping,
+            range_tol=range_tol,
+        )
+    returns, returns_hat = C0 @ psi, C1 @ psi
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
     progress(0.55)
     hs_v = sel.hessian_summary(tv, returns_hat, baseline_kind=baseline)

@@ -19,7 +19,7 @@ from stages.car_experts import OptionExperts
 from stages.extend import RewardModel
 from stages.fqi import FQIConfig, fitted_q_iteration
 from stages.parallel import parallel_map
-from stages.pipeline import Arrays, Progress, _noop, null_space_arrays, null_space_info
+from stages.pipeline import Arrays, Progress, _noop, phase1_basis
 from stages.points import NeighbourAggregation
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
 from stages.rollouts import Demonstrations
@@ -116,9 +116,9 @@ def phase1_continuous(
     fit_expert: bool,
     knn: int,
     max_bytes: float = float("inf"),
+    path: str = "dense",
 ) -> tuple[Arrays, dict]:
     """Points (every sample), k-NN aggregation and the Q-feature basis Phi."""
-    p1.check_dense_path(len(demos.action), max_bytes)
     spec = spec_from_info(info)
     gamma = info["domain"]["gamma"]
     theta, vartheta = arrays["expert/theta"], arrays["expert/vartheta"]
@@ -144,7 +144,7 @@ def phase1_continuous(
     mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
     B = agg.advantage_rows(coords[s_arr], w_arr, pi_omega[s_arr])
     X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B)
-    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    basis, basis_info = phase1_basis(X1, X2, Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes)
     out: Arrays = {
         "points/option": demos.option,
         "points/state": idx,
@@ -160,7 +160,7 @@ def phase1_continuous(
         "vartheta": vartheta,
         "pi_omega_table": pi_omega,
         "policy_features": features,
-        **null_space_arrays(ns, Pi, PiO),
+        **basis,
     }
     out_info = {
         "expert_source": "fitted" if fit_expert else "demos/expert",
@@ -177,7 +177,7 @@ def phase1_continuous(
         "n_vartheta": term.n_params,
         "n_arrivals": int(len(t_arr)),
         "arrivals_without_estimate": 0,
-        **null_space_info(ns, rank_tol),
+        **basis_info,
         "aggregation": f"knn ({knn})",
     }
     return out, out_info

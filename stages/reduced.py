@@ -28,6 +28,8 @@ A scalable cut (a bounded number of steps, or a restarted bidiagonalisation) is 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
@@ -37,22 +39,44 @@ from stages.phase1 import nonzero_rows_dense, numerical_rank, singular_values
 from stages.select import TrajectoryHessians
 
 
-def constraint_row_space(
-    X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Q (n, r): orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2], and the singular
-    values, by a thin SVD (the complement of Phase 1's Phi, with the same rank rule)."""
+@dataclass(frozen=True)
+class RowSpace:
+    """Phase 1 on the reduced path: the complement of Phi, without Phi."""
+
+    q: np.ndarray  # (n, r) orthonormal basis of the constraints' row space
+    singular_values: np.ndarray
+    singular_values_x1: np.ndarray
+    singular_values_x2: np.ndarray
+    rank: int
+    nullity_x1: int
+    nullity_x2: int
+    pinned: int  # points every compatible Q-feature is zero at: ||(I - Q Q^T) e_i|| ~ 0
+
+
+def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
+    """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2] by a thin SVD, with the
+    rank rule of Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement)."""
     n = X1.shape[1]
-    blocks = []
-    for X in (X1, X2):
-        d = nonzero_rows_dense(X)
-        sv = singular_values(d)
-        if len(sv) and sv[0] > 0:
-            blocks.append(d / sv[0])
-    if not blocks:
-        return np.zeros((n, 0)), np.zeros(0)
-    _, sv, Vt = scipy.linalg.svd(np.vstack(blocks), full_matrices=False)
-    return Vt[: numerical_rank(sv, rank_tol)].T.copy(), sv
+    d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
+    sv1, sv2 = singular_values(d1), singular_values(d2)
+    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
+    if blocks:
+        _, sv, Vt = scipy.linalg.svd(np.vstack(blocks), full_matrices=False)
+    else:
+        sv, Vt = np.zeros(0), np.zeros((0, n))
+    rank = numerical_rank(sv, rank_tol)
+    q = Vt[:rank].T.copy()
+    leftover = 1.0 - np.einsum("ij,ij->i", q, q)  # ||(I - Q Q^T) e_i||^2
+    return RowSpace(
+        q=q,
+        singular_values=sv,
+        singular_values_x1=sv1,
+        singular_values_x2=sv2,
+        rank=rank,
+        nullity_x1=n - numerical_rank(sv1, rank_tol),
+        nullity_x2=n - numerical_rank(sv2, rank_tol),
+        pinned=int(np.sum(leftover < 1e-16)),
+    )
 
 
 def shaping_operator(pi: sp.spmatrix, pi_omega: sp.spmatrix, beta: np.ndarray, shaping: str) -> sp.csr_matrix:

@@ -395,3 +395,32 @@ def test_baseline_refuses_car_demonstrations(tmp_path):
     result = invoke(["baseline", "me-irl", "--in", "c.h5", "--out", "b.h5"], tmp_path)
     assert result.exit_code == 1 and "four rooms" in result.stderr
     assert not (tmp_path / "b.h5").exists()
+
+
+@pytest.mark.parametrize("domain", ["four-rooms", "car-on-hill"])
+def test_reduced_path_on_the_command_line_matches_the_dense_path(tmp_path, domain):
+    demos = (
+        ["demos", "four-rooms", "--episodes", "30"]
+        if domain == "four-rooms"
+        else ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1"]
+    )
+    fit = ["--fit-expert", "--policy-features", "rooms-xy"] if domain == "four-rooms" else []
+    assert invoke([*demos, "--out", "d.h5"], tmp_path).exit_code == 0
+    rewards = {}
+    for path in ("dense", "reduced"):
+        for args in (
+            ["phase1", "--in", "d.h5", "--out", f"p1{path}.h5", "--path", path, *fit],
+            ["phase2", "--in", f"p1{path}.h5", "--out", f"p2{path}.h5"],
+            ["select", "--in", f"p2{path}.h5", "--out", f"r{path}.h5", "--hessian", "theta"],
+        ):
+            result = invoke(args, tmp_path)
+            assert result.exit_code == 0, (args, result.stderr)
+        rewards[path] = read_artifact(tmp_path / f"r{path}.h5")
+    reduced = rewards["reduced"]
+    assert "phi" not in reduced["phase1"].arrays and "psi" not in reduced["phase2"].arrays
+    assert reduced["phase1"]["row_space"].shape[1] == rewards["dense"]["phase1"].info["rank"]
+    a, b = rewards["dense"]["select"]["reward"], reduced["select"]["reward"]
+    sv = rewards["dense"]["phase2"]["singular_values"]
+    kept = sv[sv > 1e-10 * sv[0]]
+    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see tests/stages/test_reduced.py
+    assert np.linalg.norm(a - b) / np.linalg.norm(a) < bound

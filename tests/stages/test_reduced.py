@@ -140,8 +140,15 @@ def test_constraint_row_space_complements_phase1():
     import scipy.sparse as sp
 
     ns = p1.compatible_q_features(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
-    Q, _ = rd.constraint_row_space(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
+    rs = rd.constraint_row_space(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
+    Q = rs.q
     assert Q.shape[1] + ns.phi.shape[1] == 30
+    assert (rs.rank, rs.nullity_x1, rs.nullity_x2, rs.pinned) == (
+        ns.rank,
+        ns.nullity_x1,
+        ns.nullity_x2,
+        ns.pinned,
+    )
     assert_allclose(Q.T @ ns.phi, 0, atol=1e-12)
     assert_allclose(Q.T @ Q, np.eye(Q.shape[1]), atol=1e-12)
 
