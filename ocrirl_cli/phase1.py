@@ -148,11 +148,11 @@ def command(
         int, typer.Option(help="Neighbours of the k-NN estimate of Q_Omega (continuous domains).", min=1)
     ] = 10,
     path: Annotated[
-        Literal["dense", "reduced"],
+        Literal["dense", "reduced", "auto"],
         typer.Option(
             help="dense: the Q-feature basis Phi (the reference path); reduced: only the "
             "constraints' row space, phase 2 forms no Psi and select keeps every feature "
-            "(SPEC section 8)."
+            "(SPEC section 8); auto: dense up to 3,000 points, else reduced (recorded in the artifact)."
         ),
     ] = "dense",
     max_memory: Annotated[

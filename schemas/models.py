@@ -69,7 +69,7 @@ class Phase1Params(Frozen):
     policy_features: Literal["tabular", "rooms", "rooms-xy", "rbf"]
     l2: float = Field(ge=0)
     knn: int = Field(gt=0)
-    path: Literal["dense", "reduced"] = "dense"
+    path: Literal["dense", "reduced", "auto"] = "dense"
 
 
 class Phase2Params(Frozen):

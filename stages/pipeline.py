@@ -81,6 +81,9 @@ def null_space_info(ns: p1.NullSpace, rank_tol: float) -> dict:
     }
 
 
+AUTO_DENSE_MAX = 3000  # points up to which --path auto keeps the dense reference path
+
+
 def phase1_basis(
     X1: sp.spmatrix,
     X2: sp.spmatrix,
@@ -92,7 +95,11 @@ def phase1_basis(
     max_bytes: float,
 ) -> tuple[Arrays, dict]:
     """Phase 1's basis: Phi (dense path, refused beyond max_bytes) or the constraints' row space
-    (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics."""
+    (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics.
+    `auto` takes the dense path up to AUTO_DENSE_MAX points (and within max_bytes), else reduced."""
+    if path == "auto":
+        n = X1.shape[1]
+        path = "dense" if n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes else "reduced"
     if path == "reduced":
         rs = reduced.constraint_row_space(X1, X2, rank_tol=rank_tol)
         n = X1.shape[1]
