@@ -82,16 +82,23 @@ def check_dense_path(n: int, max_bytes: float) -> None:
         )
 
 
+def scaled_constraints(X1: sp.spmatrix, X2: sp.spmatrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """M = [X1/||X1||_2 ; X2/||X2||_2] over the non-zero rows (dense, (rows, n)) and the singular
+    values of X1 and X2; each block is scaled by its largest singular value so that one relative
+    tolerance serves both (a zero block is left out)."""
+    d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
+    sv1, sv2 = singular_values(d1), singular_values(d2)
+    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
+    return (np.vstack(blocks) if blocks else np.zeros((0, X1.shape[1]))), sv1, sv2
+
+
 def compatible_q_features(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> NullSpace:
     """Orthonormal basis of null([X1/||X1||_2 ; X2/||X2||_2]) by SVD (Algorithm 1, step 7).
 
     Each block is scaled by its largest singular value so that one relative tolerance serves both.
     """
     n = X1.shape[1]
-    d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
-    sv1, sv2 = singular_values(d1), singular_values(d2)
-    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
-    M = np.vstack(blocks) if blocks else np.zeros((0, n))
+    M, sv1, sv2 = scaled_constraints(X1, X2)
     if M.shape[0] == 0:
         sv, Vt = np.zeros(0), np.eye(n)
     else:

@@ -35,7 +35,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from stages.phase1 import nonzero_rows_dense, numerical_rank, singular_values
+from stages.phase1 import numerical_rank, scaled_constraints
 from stages.select import TrajectoryHessians
 
 
@@ -57,11 +57,9 @@ def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -
     """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2] by a thin SVD, with the
     rank rule of Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement)."""
     n = X1.shape[1]
-    d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
-    sv1, sv2 = singular_values(d1), singular_values(d2)
-    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
-    if blocks:
-        _, sv, Vt = scipy.linalg.svd(np.vstack(blocks), full_matrices=False)
+    M, sv1, sv2 = scaled_constraints(X1, X2)
+    if M.shape[0]:
+        _, sv, Vt = scipy.linalg.svd(M, full_matrices=False)
     else:
         sv, Vt = np.zeros(0), np.zeros((0, n))
     rank = numerical_rank(sv, rank_tol)

@@ -426,47 +426,26 @@ def test_reduced_path_on_the_command_line_matches_the_dense_path(tmp_path, domai
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < bound
 
 
-def test_auto_path_keeps_the_dense_path_for_small_problems(pipeline, tmp_path):
-    result = invoke(
-        [
-            "phase1",
-            "--in",
-            str(pipeline / "demos.h5"),
-            "--out",
-            str(tmp_path / "p.h5"),
-            "--fit-expert",
-            "--policy-features",
-            "rooms-xy",
-            "--path",
-            "auto",
-        ],
-        tmp_path,
-    )
-    assert result.exit_code == 0, result.stderr
-    art = read_artifact(tmp_path / "p.h5")
-    assert art["phase1"].params["path"] == "auto" and art["phase1"].info["path"] == "dense"
-    assert "phi" in art["phase1"].arrays
-
-
-def test_auto_path_takes_the_reduced_path_beyond_its_threshold(pipeline, tmp_path, monkeypatch):
+@pytest.mark.parametrize("threshold, chosen, dataset", [(None, "dense", "phi"), (10, "reduced", "row_space")])
+def test_auto_path_chooses_by_size(pipeline, tmp_path, monkeypatch, threshold, chosen, dataset):
     import stages.pipeline
 
-    monkeypatch.setattr(stages.pipeline, "AUTO_DENSE_MAX", 10)
-    result = invoke(
-        [
-            "phase1",
-            "--in",
-            str(pipeline / "demos.h5"),
-            "--out",
-            str(tmp_path / "p.h5"),
-            "--fit-expert",
-            "--policy-features",
-            "rooms-xy",
-            "--path",
-            "auto",
-        ],
-        tmp_path,
-    )
+    if threshold is not None:  # 10 points: the fixture's problem is beyond it
+        monkeypatch.setattr(stages.pipeline, "AUTO_DENSE_MAX", threshold)
+    args = [
+        "phase1",
+        "--in",
+        str(pipeline / "demos.h5"),
+        "--out",
+        str(tmp_path / "p.h5"),
+        "--fit-expert",
+        "--policy-features",
+        "rooms-xy",
+        "--path",
+        "auto",
+    ]
+    result = invoke(args, tmp_path)
     assert result.exit_code == 0, result.stderr
     art = read_artifact(tmp_path / "p.h5")
-    assert art["phase1"].info["path"] == "reduced" and "row_space" in art["phase1"].arrays
+    assert art["phase1"].params["path"] == "auto" and art["phase1"].info["path"] == chosen
+    assert dataset in art["phase1"].arrays
