@@ -3,8 +3,10 @@
 Every member answers for a batch of samples `(w, s, a)` (option, state, choice), each `(n,)`:
 - `log_prob(params, w, s, a) -> (n,)`;
 - `grad_log_prob(params, w, s, a) -> SparseRows`: row i is grad_params log p(a_i | w_i, s_i);
-- `hess_log_prob(params, w, s, a) -> HessianBlocks`: sample i's Hessian, supported on the same
-  small index set as its gradient (a `(m, m)` block at `idx[i]`), so no `(n, k, k)` tensor exists.
+- `hess_log_prob(params, w, s, a) -> HessianBlocks | RankOneHessians`: sample i's Hessian,
+  supported on the same small index set as its gradient (a `(m, m)` block at `idx[i]`, or for the
+  linear Gaussian and sigmoid classes the rank-one `coef_i v_i v_i^T`), so no `(n, k, k)` tensor
+  exists and the linear classes keep O(n m) numbers.
 
 Members (SPEC sections 3 and 7):
 - `LinearBoltzmann`: intra-option policies `pi_w(a|s) = softmax_a(phi(s) . theta[w, :, a] / T)`,
@@ -59,6 +61,17 @@ class HessianBlocks:
     blocks: np.ndarray
     n_params: int
 
+    def block_slice(self, sl: slice) -> np.ndarray:
+        """(len, m, m) the dense blocks of the samples in `sl`."""
+        return self.blocks[sl]
+
+    def touched(self) -> np.ndarray:
+        """(n, m) bool: the entries of idx a non-zero Hessian entry sits on."""
+        return np.any(self.blocks != 0, axis=2)
+
+    def remapped(self, remap: np.ndarray, n_params: int) -> HessianBlocks:
+        return HessianBlocks(remap[self.idx], self.blocks, n_params)
+
     def weighted_sum(self, d: np.ndarray) -> np.ndarray:
         """sum_i d[i] * H_i as a dense (k, k) matrix; d (n,)."""
         k = self.n_params
@@ -70,10 +83,64 @@ class HessianBlocks:
         """(n,) trace of each sample's Hessian (repeated indices inside a block are not used)."""
         return np.einsum("ijj->i", self.blocks)
 
+    def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
+        """(n,) x_i^T H_i x_i for local vectors x (n, m) on each sample's idx."""
+        return np.einsum("im,imn,in->i", x, self.blocks, x)
+
     def matvec(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(sum_i d[i] H_i) v for v (k,) -> (k,)."""
         local = np.einsum("imn,in->im", self.blocks, v[self.idx]) * d[:, None]
         return np.bincount(self.idx.ravel(), weights=local.ravel(), minlength=self.n_params)
+
+    def dense(self, i: int) -> np.ndarray:
+        return self.weighted_sum(np.eye(len(self.idx))[i])
+
+
+@dataclass(frozen=True)
+class RankOneHessians:
+    """Sample i's Hessian is `coef[i] * v_i v_i^T`, with v_i holding `vecs[i]` (m,) at `idx[i]`
+    of a k-vector (duplicates add): the Hessians of the linear Gaussian and sigmoid classes,
+    stored in O(n m) instead of the O(n m^2) of dense blocks. Shapes: idx, vecs (n, m); coef (n,)."""
+
+    idx: np.ndarray
+    vecs: np.ndarray
+    coef: np.ndarray
+    n_params: int
+
+    def block_slice(self, sl: slice) -> np.ndarray:
+        v = self.vecs[sl]
+        return self.coef[sl, None, None] * v[:, :, None] * v[:, None, :]
+
+    def touched(self) -> np.ndarray:
+        return (self.vecs != 0) & (self.coef != 0)[:, None]
+
+    def remapped(self, remap: np.ndarray, n_params: int) -> RankOneHessians:
+        return RankOneHessians(remap[self.idx], self.vecs, self.coef, n_params)
+
+    def weighted_sum(self, d: np.ndarray) -> np.ndarray:
+        """sum_i d[i] H_i = V^T diag(d coef) V as a dense (k, k) matrix; d (n,)."""
+        V = SparseRows(self.idx, self.vecs, self.n_params).to_csr()
+        return np.asarray((V.T @ sp.diags(d * self.coef) @ V).todense())
+
+    def traces(self) -> np.ndarray:
+        """(n,) coef_i ||v_i||^2 (with duplicate indices summed first, as in v_i itself)."""
+        return self.coef * self.quadratic_forms_unit()
+
+    def quadratic_forms_unit(self) -> np.ndarray:
+        """(n,) ||v_i||^2 of the k-vectors v_i."""
+        V = SparseRows(self.idx, self.vecs, self.n_params).to_csr()
+        return np.asarray(V.multiply(V).sum(axis=1)).ravel()
+
+    def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
+        """(n,) x_i^T H_i x_i = coef_i (vecs_i . x_i)^2 for local vectors x (n, m) on idx."""
+        return self.coef * np.einsum("im,im->i", self.vecs, x) ** 2
+
+    def matvec(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(sum_i d[i] H_i) v for v (k,) -> (k,): O(n m)."""
+        proj = np.einsum("im,im->i", self.vecs, v[self.idx]) * d * self.coef
+        return np.bincount(
+            self.idx.ravel(), weights=(self.vecs * proj[:, None]).ravel(), minlength=self.n_params
+        )
 
     def dense(self, i: int) -> np.ndarray:
         return self.weighted_sum(np.eye(len(self.idx))[i])
@@ -218,12 +285,13 @@ class LinearSigmoid:
         beta = self.beta(params, w, s)
         return SparseRows(idx, fval * (beta * (1 - beta))[:, None], self.n_params)
 
-    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> HessianBlocks:
-        """-phi phi^T beta (1 - beta), the same for b = 0 and b = 1."""
+    def hess_log_prob(
+        self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray
+    ) -> RankOneHessians:
+        """-phi phi^T beta (1 - beta), the same for b = 0 and b = 1: rank one."""
         idx, fval = self._support(w, s)
         beta = self.beta(params, w, s)
-        blocks = -(beta * (1 - beta))[:, None, None] * fval[:, :, None] * fval[:, None, :]
-        return HessianBlocks(idx, blocks, self.n_params)
+        return RankOneHessians(idx, fval, -beta * (1 - beta), self.n_params)
 
 
 @dataclass(frozen=True)
@@ -264,9 +332,12 @@ class LinearGaussian:
         r = a - np.einsum("nf,nf->n", phi, params[idx])
         return SparseRows(idx, phi * (r / self.sigma2)[:, None], self.n_params)
 
-    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> HessianBlocks:
+    def hess_log_prob(
+        self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> RankOneHessians:
+        """-phi phi^T / sigma2, rank one."""
         idx, phi = self._support(w, s)
-        return HessianBlocks(idx, -phi[:, :, None] * phi[:, None, :] / self.sigma2, self.n_params)
+        return RankOneHessians(idx, phi, np.full(len(w), -1.0 / self.sigma2), self.n_params)
 
 
 def rbf_features(x: np.ndarray, centres: np.ndarray, width: float, *, bias: bool = True) -> np.ndarray:

@@ -22,10 +22,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
-from stages.policies import HessianBlocks, SparseRows
+from stages.policies import HessianBlocks, RankOneHessians, SparseRows
 
 DENSE_EIG_MAX = 400  # active parameters up to which H_i is formed densely for its eigenvalues
-STEP_CHUNK = 20_000  # steps summed at once into the per-trajectory matrices
+CHUNK_ENTRIES = 4_000_000  # block entries (steps x m x m, or steps x k_a) materialised at once
 
 ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
 CLASS_NAMES = {ZERO: "zero", NSD: "nsd", PSD: "psd", INDEFINITE: "indefinite"}
@@ -54,7 +54,7 @@ class TrajectoryHessians:
     """The N per-trajectory matrices M_tau = g_tau g_tau^T + H_tau over the active parameters."""
 
     g: np.ndarray  # (N, k_a)
-    hess: HessianBlocks  # per step, indices into the k_a active parameters
+    hess: HessianBlocks | RankOneHessians  # per step, indices into the k_a active parameters
     step_traj: np.ndarray  # (T',) trajectory of each step
 
     @property
@@ -72,36 +72,65 @@ class TrajectoryHessians:
 
     def frobenius_sq(self) -> np.ndarray:
         """(N,) ||M_tau||_F^2: from the stacked matrices when k_a is small, else as
-        ||g||^4 + 2 g^T H g + ||H||_F^2 with H_tau summed sparsely."""
+        ||g||^4 + 2 g^T H g + ||H||_F^2 (H_tau = sum_t H_t, ||H_tau||_F^2 by `hessian_frobenius_sq`)."""
         N, k = self.g.shape
         if 0 < k <= DENSE_EIG_MAX:
             return np.einsum("tij,tij->t", self.stack, self.stack)
         gg = np.einsum("tk,tk->t", self.g, self.g)
-        idx, blocks = self.hess.idx, self.hess.blocks
-        if len(idx) == 0:
+        if len(self.hess.idx) == 0:
             return gg**2
-        local_g = self.g[self.step_traj[:, None], idx]  # (T', m)
-        gHg = np.bincount(
-            self.step_traj, weights=np.einsum("im,imn,in->i", local_g, blocks, local_g), minlength=N
-        )
-        cols = (idx[:, :, None] * k + idx[:, None, :]).reshape(len(idx), -1)
-        rows = np.repeat(self.step_traj, cols.shape[1])
-        Hs = sp.csr_matrix((blocks.ravel(), (rows, cols.ravel())), shape=(N, k * k))
-        Hs.sum_duplicates()
-        hh = np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
-        return gg**2 + 2 * gHg + hh
+        local_g = self.g[self.step_traj[:, None], self.hess.idx]  # (T', m)
+        gHg = np.bincount(self.step_traj, weights=self.hess.quadratic_forms(local_g), minlength=N)
+        return gg**2 + 2 * gHg + self.hessian_frobenius_sq()
+
+    def hessian_frobenius_sq(self) -> np.ndarray:
+        """(N,) ||H_tau||_F^2. Dense blocks: summed sparsely into an (N, k_a^2) matrix. Rank-one
+        Hessians (H_tau = V^T diag(c) V over the steps' vectors V): sum_{t,t'} c_t c_t' (v_t.v_t')^2
+        from the steps' Gram matrices, trajectories of similar length batched and padded, in
+        O(sum_tau T_tau^2 k_a) with no k_a x k_a matrix per trajectory."""
+        N, k = self.g.shape
+        h = self.hess
+        if isinstance(h, HessianBlocks):
+            idx, blocks = h.idx, h.blocks
+            cols = (idx[:, :, None] * k + idx[:, None, :]).reshape(len(idx), -1)
+            rows = np.repeat(self.step_traj, cols.shape[1])
+            Hs = sp.csr_matrix((blocks.ravel(), (rows, cols.ravel())), shape=(N, k * k))
+            Hs.sum_duplicates()
+            return np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
+        lengths = np.bincount(self.step_traj, minlength=N)
+        first = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        by_traj = np.argsort(self.step_traj, kind="stable")
+        pos = np.empty(len(by_traj), dtype=np.int64)  # each step's place in its trajectory
+        pos[by_traj] = np.arange(len(by_traj)) - first[self.step_traj[by_traj]]
+        out = np.zeros(N)
+        for batch in length_batches(lengths, k):
+            t_max = max(int(lengths[batch].max()), 1)
+            local = np.full(N, -1)
+            local[batch] = np.arange(len(batch))
+            mine = np.flatnonzero(local[self.step_traj] >= 0)
+            b, t = local[self.step_traj[mine]], pos[mine]
+            flat = ((b * t_max + t)[:, None] * k + h.idx[mine]).ravel()
+            D = np.bincount(flat, weights=h.vecs[mine].ravel(), minlength=len(batch) * t_max * k)
+            D = D.reshape(len(batch), t_max, k)  # the steps' vectors, padded with zero rows
+            c = np.zeros((len(batch), t_max))
+            c[b, t] = h.coef[mine]
+            gram = np.matmul(D, D.transpose(0, 2, 1))
+            out[batch] = np.einsum("bs,bst,bt->b", c, gram**2, c)
+        return out
 
     @cached_property
     def stack(self) -> np.ndarray:
         """(N, k_a, k_a) the per-trajectory matrices M_tau themselves (for small k_a only), summed
         over the steps in chunks so that no (T, m, m)-sized index array is built at once."""
         N, k = self.g.shape
-        idx, blocks = self.hess.idx, self.hess.blocks
+        idx = self.hess.idx
+        m = max(idx.shape[1], 1)
+        chunk = max(CHUNK_ENTRIES // (m * m), 1)
         H = np.zeros(N * k * k)
-        for start in range(0, len(idx), STEP_CHUNK):
-            sl = slice(start, start + STEP_CHUNK)
+        for start in range(0, len(idx), chunk):
+            sl = slice(start, start + chunk)
             flat = (self.step_traj[sl, None, None] * k * k + idx[sl, :, None] * k + idx[sl, None, :]).ravel()
-            H += np.bincount(flat, weights=blocks[sl].ravel(), minlength=N * k * k)
+            H += np.bincount(flat, weights=self.hess.block_slice(sl).ravel(), minlength=N * k * k)
         return H.reshape(N, k, k) + self.g[:, :, None] * self.g[:, None, :]
 
     def extreme_eigenvalues_many(self, coef: np.ndarray, *, chunk: int = 64) -> np.ndarray:
@@ -154,11 +183,27 @@ class TrajectoryHessians:
         return float(lmin), float(lmax)
 
 
+def length_batches(lengths: np.ndarray, width: int) -> list[np.ndarray]:
+    """Trajectories sorted by length and cut into batches whose padded size (count x longest x
+    width) stays within CHUNK_ENTRIES (one trajectory at least per batch)."""
+    order = np.argsort(lengths, kind="stable")
+    padded = np.maximum(lengths[order], 1) * width
+    batches, start = [], 0
+    while start < len(order):
+        # sorted lengths: a batch [start, stop) costs (stop - start) * padded[stop - 1]
+        count = np.arange(1, len(order) - start + 1)
+        fits = np.flatnonzero(count * padded[start:] <= CHUNK_ENTRIES)
+        stop = start + (int(fits[-1]) + 1 if len(fits) else 1)
+        batches.append(order[start:stop])
+        start = stop
+    return batches
+
+
 def trajectory_hessians(
-    grads: SparseRows, hess: HessianBlocks, step_traj: np.ndarray, n_traj: int
+    grads: SparseRows, hess: HessianBlocks | RankOneHessians, step_traj: np.ndarray, n_traj: int
 ) -> TrajectoryHessians:
     """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
-    touched = np.concatenate([grads.idx[grads.vals != 0], hess.idx[np.any(hess.blocks != 0, axis=2)]])
+    touched = np.concatenate([grads.idx[grads.vals != 0], hess.idx[hess.touched()]])
     active = np.unique(touched)
     remap = np.zeros(grads.n_cols, dtype=np.int64)
     remap[active] = np.arange(len(active))
@@ -168,7 +213,7 @@ def trajectory_hessians(
         (np.ones(len(step_traj)), (step_traj, np.arange(len(step_traj)))), shape=(n_traj, len(step_traj))
     )
     g = np.asarray((incidence @ G).todense()).reshape(n_traj, k_a)
-    return TrajectoryHessians(g=g, hess=HessianBlocks(remap[hess.idx], hess.blocks, k_a), step_traj=step_traj)
+    return TrajectoryHessians(g=g, hess=hess.remapped(remap, k_a), step_traj=step_traj)
 
 
 def baseline(returns: np.ndarray, frob_sq: np.ndarray, kind: str) -> np.ndarray:

@@ -12,6 +12,7 @@ from stages.policies import (
     LinearBoltzmann,
     LinearGaussian,
     LinearSigmoid,
+    RankOneHessians,
     boltzmann_over_q,
     padded_sparse_features,
     rbf_features,
@@ -120,6 +121,37 @@ def test_hessian_blocks_against_naive_loops():
     assert_allclose(hb.traces(), [np.trace(hb.dense(i)) for i in range(n)], atol=1e-12)
 
 
+def test_rank_one_hessians_against_naive_loops():
+    """coef_i v_i v_i^T with duplicate indices (which add, as in the padded feature tables)."""
+    rng = np.random.default_rng(12)
+    n, m, k = 9, 4, 7
+    idx = rng.integers(k, size=(n, m))
+    idx[0, 1] = idx[0, 0]  # a duplicate index
+    vecs, coef = rng.normal(size=(n, m)), rng.normal(size=n)
+    H1 = RankOneHessians(idx, vecs, coef, k)
+    dense = []
+    for i in range(n):
+        v = np.zeros(k)
+        for j in range(m):
+            v[idx[i, j]] += vecs[i, j]
+        dense.append(coef[i] * np.outer(v, v))
+    dense = np.array(dense)
+    d, v = rng.normal(size=n), rng.normal(size=k)
+    assert_allclose(H1.weighted_sum(d), np.einsum("i,ijk->jk", d, dense), atol=1e-12)
+    assert_allclose(H1.matvec(d, v), np.einsum("i,ijk->jk", d, dense) @ v, atol=1e-12)
+    assert_allclose(H1.traces(), np.trace(dense, axis1=1, axis2=2), atol=1e-12)
+    assert_allclose(H1.dense(3), dense[3], atol=1e-12)
+    # quadratic forms take each sample's full vector gathered on its indices
+    x_full = rng.normal(size=(n, k))
+    gathered = np.take_along_axis(x_full, idx, axis=1)
+    assert_allclose(
+        H1.quadratic_forms(gathered), np.einsum("ij,ijk,ik->i", x_full, dense, x_full), atol=1e-10
+    )
+    blocks = H1.block_slice(slice(2, 5))
+    for j, i in enumerate(range(2, 5)):
+        assert_allclose(HessianBlocks(idx[i : i + 1], blocks[j : j + 1], k).dense(0), dense[i], atol=1e-12)
+
+
 def test_gaussian_hessian_does_not_depend_on_the_action():
     model = MEMBERS["linear-gaussian"]
     x = np.random.default_rng(7).normal(size=model.n_params)
@@ -127,7 +159,8 @@ def test_gaussian_hessian_does_not_depend_on_the_action():
     H = model.hess_log_prob(x, w, s, np.array([-3.0, 5.0]))
     assert_allclose(H.dense(0), H.dense(1))
     phi = model.features[2]
-    assert_allclose(H.blocks[0], -np.outer(phi, phi) / model.sigma2)
+    f = model.n_features
+    assert_allclose(H.dense(0)[f : 2 * f, f : 2 * f], -np.outer(phi, phi) / model.sigma2)
 
 
 def test_rbf_features_against_naive_loop():

@@ -10,7 +10,14 @@ from scipy.optimize import minimize
 
 from stages import select as sel
 from stages.errors import UserError
-from stages.policies import LinearBoltzmann, tabular_boltzmann
+from stages.policies import (
+    LinearBoltzmann,
+    LinearGaussian,
+    LinearSigmoid,
+    rbf_features,
+    tabular_boltzmann,
+    uniform_grid,
+)
 
 
 def naive_matrices(model, x, w, s, a, traj, N):
@@ -27,17 +34,44 @@ def naive_matrices(model, x, w, s, a, traj, N):
     return np.array(Ms)
 
 
-@pytest.mark.parametrize(
-    "model",
-    [LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3), tabular_boltzmann(5, 2, 3, 0.5)],
-)
+MODELS = {
+    "linear-boltzmann": LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3),
+    "tabular-boltzmann": tabular_boltzmann(5, 2, 3, 0.5),
+    # rank-one Hessians, with a zero feature so that some parameters stay inactive
+    "linear-gaussian": LinearGaussian(
+        np.hstack(
+            [
+                rbf_features(np.random.default_rng(10).uniform(-1, 1, (5, 2)), uniform_grid(2), 0.6),
+                np.zeros((5, 1)),
+            ]
+        ),
+        2,
+        0.2,
+    ),
+    "linear-sigmoid": LinearSigmoid(np.random.default_rng(11).normal(size=(5, 3)), 2),
+}
+
+
+def choices(model, rng, T):
+    if isinstance(model, LinearGaussian):
+        return rng.normal(size=T)
+    return rng.integers(2 if isinstance(model, LinearSigmoid) else model.n_actions, size=T)
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
 @pytest.mark.parametrize("dense_max", [10_000, 0])
-def test_trajectory_hessians_against_dense_loop(model, dense_max, monkeypatch):
+@pytest.mark.parametrize("chunk_entries", [4_000_000, 40])
+def test_trajectory_hessians_against_dense_loop(name, dense_max, chunk_entries, monkeypatch):
+    """Traces, Frobenius norms and extreme eigenvalues of the per-trajectory matrices against
+    dense matrices summed by loops; small chunks force several padded length batches, and one
+    trajectory has no step at all."""
     monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)  # 0 forces the Lanczos path
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", chunk_entries)
+    model = MODELS[name]
     rng = np.random.default_rng(0)
-    N, T = 4, 23
-    traj = np.sort(rng.integers(N, size=T))
-    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), rng.integers(3, size=T)
+    N, T = 5, 23
+    traj = np.sort(rng.integers(N - 1, size=T))  # trajectory N - 1 has no step
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), choices(model, rng, T)
     x = rng.normal(size=model.n_params)
     th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
     Ms = naive_matrices(model, x, w, s, a, traj, N)
@@ -51,6 +85,15 @@ def test_trajectory_hessians_against_dense_loop(model, dense_max, monkeypatch):
     lo, hi = th.extreme_eigenvalues(c)
     # the inactive parameters add exact zero eigenvalues, which the active restriction drops
     assert_allclose([lo, hi], [min(ev[0], 0) if th.n_params > len(active) else ev[0], ev[-1]], atol=1e-7)
+
+
+def test_length_batches_cover_every_trajectory_once_within_the_budget(monkeypatch):
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 30)
+    lengths = np.array([5, 0, 3, 9, 1, 3, 2, 40])
+    batches = sel.length_batches(lengths, 2)
+    assert sorted(np.concatenate(batches).tolist()) == list(range(8))
+    for b in batches:
+        assert len(b) == 1 or len(b) * max(lengths[b].max(), 1) * 2 <= 30
 
 
 def test_hessian_summary_and_baselines_against_naive():
@@ -146,7 +189,7 @@ def test_select_reward_signs_weights_and_no_survivor():
 
 
 def test_stacked_matrices_and_chunked_eigenvalues_against_naive(monkeypatch):
-    monkeypatch.setattr(sel, "STEP_CHUNK", 7)  # steps summed in chunks that do not divide T
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 7 * 36)  # steps summed in chunks that do not divide T
     rng = np.random.default_rng(3)
     model = LinearBoltzmann(rng.normal(size=(5, 2)), 2, 3)
     N, T = 6, 40
