@@ -135,7 +135,9 @@ def run_stage(
     )
     group = Group(meta=meta, arrays=arrays)
     domain = artifact["demos"].params["domain"] if "demos" in artifact else group.params["domain"]
-    validate_datasets(group, stage, f"new /{stage}", domain, group.info.get("path", "dense"))
+    validate_datasets(
+        group, stage, f"new /{stage}", domain, group.info.get("path", "dense"), group.info.get("projection")
+    )
     result = artifact.with_group(stage, group)
     write_artifact(result, out, force=force)
     return result

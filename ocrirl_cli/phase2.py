@@ -12,13 +12,21 @@ from stages.pipeline import phase2_features
 
 
 def phase2_stage(
-    source: str | Artifact, *, out: str, force: bool, shaping: str, range_tol: float
+    source: str | Artifact,
+    *,
+    out: str,
+    force: bool,
+    shaping: str,
+    range_tol: float,
+    projection: str = "auto",
 ) -> Artifact:
-    params = make_params("phase2", shaping=shaping, range_tol=range_tol)
+    params = make_params("phase2", shaping=shaping, range_tol=range_tol, projection=projection)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         path = art["phase1"].info.get("path", "dense")
-        return phase2_features(art["phase1"].arrays, shaping=shaping, range_tol=range_tol, path=path)
+        return phase2_features(
+            art["phase1"].arrays, shaping=shaping, range_tol=range_tol, path=path, projection=projection
+        )
 
     return run_stage("phase2", source=source, out=out, force=force, params=params, compute=compute)
 
@@ -32,6 +40,17 @@ def show(art: Artifact, out: str) -> None:
             ("Q-features p", i["p"]),
             ("reward features", i["p2"] if i["p2"] is not None else "not formed (reduced path)"),
             ("numerically zero, dropped", i["dropped"] if i["dropped"] is not None else "-"),
+            *(
+                [
+                    (
+                        "projection (reduced path)",
+                        i["projection"]
+                        + (f", {i['complement_dim']} complement vectors" if i.get("complement_dim") else ""),
+                    )
+                ]
+                if i.get("path") == "reduced"
+                else []
+            ),
             ("written", out),
         ],
     )
@@ -50,7 +69,22 @@ def command(
         ),
     ] = "paper",
     range_tol: Annotated[float, typer.Option(help="Relative tolerance of the range basis.")] = 1e-10,
+    projection: Annotated[
+        Literal["auto", "truncated", "complement"],
+        typer.Option(
+            help="Reduced path only: how select projects onto the features' span. truncated: "
+            "the range tolerance's cut, exactly (O(n^2) and more); complement: the exact range "
+            "through its orthogonal complement (a sparse LU, linear in n; needs a shaping "
+            "operator whose only null vector is the constant); auto: truncated up to 1,000 "
+            "points or where complement refuses."
+        ),
+    ] = "auto",
     force: Force = False,
 ) -> None:
     """Reward features from the Q-features by option reward shaping (Algorithm 1, steps 8-9)."""
-    show(phase2_stage(source, out=out, force=force, shaping=shaping, range_tol=range_tol), out)
+    show(
+        phase2_stage(
+            source, out=out, force=force, shaping=shaping, range_tol=range_tol, projection=projection
+        ),
+        out,
+    )

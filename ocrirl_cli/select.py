@@ -61,6 +61,7 @@ def select_stage(
             progress=progress,
             shaping=art["phase2"].params["shaping"],
             range_tol=art["phase2"].params["range_tol"],
+            complement=art["phase2"].arrays.get("range_complement"),
         )
 
     return run_stage("select", source=source, out=out, force=force, params=params, compute=compute)

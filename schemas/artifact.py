@@ -193,16 +193,23 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     g.visititems(lambda key, obj: arrays.__setitem__(key, obj[()]) if isinstance(obj, h5py.Dataset) else None)
     group = Group(meta=meta, arrays=arrays)
     validate_datasets(
-        group, stage, where, domain or group.params.get("domain", ""), group.info.get("path", "dense")
+        group,
+        stage,
+        where,
+        domain or group.params.get("domain", ""),
+        group.info.get("path", "dense"),
+        group.info.get("projection"),
     )
     return group
 
 
-def validate_datasets(group: Group, stage: str, where: str, domain: str, path: str = "dense") -> None:
+def validate_datasets(
+    group: Group, stage: str, where: str, domain: str, path: str = "dense", projection: str | None = None
+) -> None:
     """Check every dataset the stage and domain require: present, dtype kind, consistent shape,
     finite."""
     bound: dict[str, int] = {}
-    for key, spec in dataset_specs(stage, domain, path).items():
+    for key, spec in dataset_specs(stage, domain, path, projection).items():
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
         _check_dataset(np.asarray(group.arrays[key]), spec, bound, f"{where}/{key}")

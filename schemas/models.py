@@ -75,6 +75,7 @@ class Phase1Params(Frozen):
 class Phase2Params(Frozen):
     shaping: Literal["paper", "exact"]
     range_tol: float = Field(gt=0, lt=1)
+    projection: Literal["auto", "truncated", "complement"] = "auto"  # the reduced path's P_Psi
 
 
 class SelectParams(Frozen):
@@ -279,6 +280,8 @@ REDUCED_DATASETS: dict[str, dict[str, DatasetSpec]] = {
         "trace_vector_vartheta": DatasetSpec(F, ("n",)),
     },
 }
+# phase 2 on the reduced path with the complement projection stores range(Psi)'s complement
+PROJECTION_DATASETS = {("phase2", "complement"): {"range_complement": DatasetSpec(F, ("n", "c"))}}
 DENSE_ONLY = {
     "phase1": {"phi"},
     "phase2": {"psi", "singular_values"},
@@ -286,12 +289,15 @@ DENSE_ONLY = {
 }
 
 
-def dataset_specs(stage: str, domain: str, path: str = "dense") -> dict[str, DatasetSpec]:
+def dataset_specs(
+    stage: str, domain: str, path: str = "dense", projection: str | None = None
+) -> dict[str, DatasetSpec]:
     """The datasets a stage group of a domain must hold (domain entries refine common ones); on
-    the reduced path the feature bases give way to REDUCED_DATASETS."""
+    the reduced path the feature bases give way to REDUCED_DATASETS (and PROJECTION_DATASETS)."""
     specs = DATASETS[stage] | DOMAIN_DATASETS.get((stage, domain), {})
     if path == "reduced" and stage in REDUCED_DATASETS:
         specs = {k: v for k, v in specs.items() if k not in DENSE_ONLY[stage]} | REDUCED_DATASETS[stage]
+        specs |= PROJECTION_DATASETS.get((stage, projection), {})
     return specs
 
 

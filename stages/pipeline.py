@@ -312,20 +312,50 @@ def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann | Li
 # --- phase 2 ------------------------------------------------------------------------------------------
 
 
+TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's cut exactly
+
+
+def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
+    """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
+    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.reduced.range_complement`);
+    with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
+    takes truncated up to TRUNCATED_MAX points and where the complement refuses (a shaping
+    operator with several null directions, as in tabular domains), else complement."""
+    n = len(phase1["points/mu"])
+    note = None
+    chosen = projection
+    if projection == "auto":
+        chosen = "truncated" if n <= TRUNCATED_MAX else "complement"
+    if chosen == "complement":
+        L = reduced.shaping_operator(
+            csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
+        )
+        try:
+            W = reduced.range_complement(L, phase1["row_space"])
+            return {"range_complement": W}, {"projection": "complement", "complement_dim": int(W.shape[1])}
+        except UserError as err:
+            if projection != "auto":
+                raise
+            note = f"auto fell back to truncated: {err}"
+    return {}, {"projection": "truncated", "complement_dim": None, "projection_note": note}
+
+
 def phase2_features(
-    phase1: Arrays, *, shaping: str, range_tol: float, path: str = "dense"
+    phase1: Arrays, *, shaping: str, range_tol: float, path: str = "dense", projection: str = "auto"
 ) -> tuple[Arrays, dict]:
     """Reward features Psi by option reward shaping (Algorithm 1, steps 8-9). On the reduced
-    path nothing is formed: select applies the shaping operator L itself (`stages.reduced`)."""
+    path no Psi is formed: select projects onto its span (`reduced_projection`)."""
     n = len(phase1["points/mu"])
     if path == "reduced":
-        return {}, {
+        arrays, proj = reduced_projection(phase1, shaping=shaping, projection=projection)
+        return arrays, {
             "shaping": shaping,
             "p": n - phase1["row_space"].shape[1],
             "p2": None,
             "dropped": None,
             "range_tol": range_tol,
             "path": "reduced",
+            **proj,
         }
     raw = p2.shaped_reward_features(
         phase1["phi"],
@@ -361,8 +391,10 @@ def reduced_selection(
     hessian: str,
     shaping: str,
     range_tol: float,
+    complement: np.ndarray | None,
 ) -> tuple[Arrays, dict]:
-    """The all-kept reward of the reduced path: R = -P_Psi z / ||P_Psi z|| with phase 2's cut."""
+    """The all-kept reward of the reduced path, R = -P_Psi z / ||P_Psi z||: P_Psi from phase 2's
+    complement of range(Psi) when it stored one, else phase 2's cut applied exactly."""
     u_t = (
         reduced.trace_vector(th, C0, baseline_kind=baseline) if hessian in ("theta", "both") else np.zeros(n)
     )
@@ -373,14 +405,19 @@ def reduced_selection(
     )
     if not (np.any(u_t) or np.any(u_v)):
         raise UserError("every trace vector is zero: no reward feature carries any Hessian trace")
-    L = reduced.shaping_operator(
-        csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
-    )
-    reward = reduced.all_kept_reward(
-        L, phase1["row_space"], u_t, u_v, range_tol=range_tol, floor=p2.ABSOLUTE_FLOOR
-    )
+    if complement is not None:
+        project = reduced.complement_projection(complement)
+    else:
+        L = reduced.shaping_operator(
+            csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
+        )
+        project = reduced.truncated_projection(
+            L, phase1["row_space"], range_tol=range_tol, floor=p2.ABSOLUTE_FLOOR
+        )
+    reward = reduced.all_kept_reward(project, u_t, u_v)
     info = {
         "path": "reduced",
+        "projection": "complement" if complement is not None else "truncated",
         "hessian_test": "not applied: the reduced path keeps every feature",
         "active_theta": th.n_params,
         "active_vartheta": tv.n_params,
@@ -406,11 +443,13 @@ def select_features(
     progress: Progress = _noop,
     shaping: str = "paper",
     range_tol: float = 1e-10,
+    complement: np.ndarray | None = None,
 ) -> tuple[Arrays, dict]:
     """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12).
 
     `psi=None` is the reduced path: no feature basis, every feature kept, the reward computed
-    from the trace vectors and phase 2's shaping (`shaping`, `range_tol`) by `stages.reduced`.
+    from the trace vectors and phase 2's complement of range(Psi) (`complement`) or its shaping
+    and cut (`shaping`, `range_tol`) by `stages.reduced`.
 
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).
@@ -448,6 +487,7 @@ def select_features(
             hessian=hessian,
             shaping=shaping,
             range_tol=range_tol,
+            complement=complement,
         )
     returns, returns_hat = C0 @ psi, C1 @ psi
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)

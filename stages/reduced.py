@@ -28,6 +28,7 @@ A scalable cut (a bounded number of steps, or a restarted bidiagonalisation) is 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from stages.errors import UserError
 from stages.phase1 import numerical_rank, scaled_constraints
 from stages.select import TrajectoryHessians
 
@@ -182,26 +184,106 @@ def project_truncated(
     return np.column_stack(U) @ (Ub[:, keep] @ (norm_v * Ub[0, keep]))
 
 
+NULL_BLOCK = 16  # random vectors of the inverse iteration that finds the null spaces of L
+NULL_TOL = 1e-12  # ||L x|| <= NULL_TOL * ||L||_1 ||x||: x is a null direction of L
+
+
+def null_directions(lu: spla.SuperLU, L: sp.spmatrix, *, transpose: bool, scale: float) -> np.ndarray:
+    """(n, d) orthonormal basis of null(L) (or null(L^T)) from a factorisation `lu` of
+    L^T + eps I: block inverse iteration (3 steps from NULL_BLOCK fixed random vectors) then
+    Rayleigh-Ritz, keeping the directions with ||L x|| <= NULL_TOL * scale."""
+    n = L.shape[0]
+    X = np.random.default_rng(0).normal(size=(n, min(NULL_BLOCK, n)))
+    for _ in range(3):  # lu solves (L^T + eps I) x = b; trans="T" solves (L + eps I) x = b
+        X = np.linalg.qr(lu.solve(X, trans="N" if transpose else "T"))[0]
+    M = (L.T if transpose else L) @ X
+    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    null = sv <= NULL_TOL * scale
+    if null.all() and X.shape[1] < n:
+        raise UserError(
+            f"the shaping operator has {NULL_BLOCK} or more null directions: "
+            "use phase2 --projection truncated"
+        )
+    return np.linalg.qr(X @ Vt[null].T)[0] if null.any() else np.zeros((n, 0))
+
+
+def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) -> np.ndarray:
+    """W (n, c): an orthonormal basis of range(L P)^perp = null(P L^T), the orthogonal complement
+    of the span of the reward features (P = I - Q Q^T), so that P_Psi v = v - W W^T v.
+
+    y is in null(P L^T) exactly when L^T y lies in range(Q). L is singular (L 1 = 0, and in
+    general more: per-option constants, separate neighbour graphs), so:
+    1. A (n, d) and B (n, d), orthonormal bases of null(L) and null(L^T), by inverse iteration on
+       one sparse LU of L^T + eps I (`null_directions`);
+    2. the bordered matrix K = [[L^T, A], [B^T, 0]] is then non-singular, and one sparse LU of it
+       gives Y, Lambda with L^T Y + A Lambda = Q, B^T Y = 0; Lambda = A^T Q, and the combinations
+       C with Lambda C = 0 are those with Q C in range(L^T) = null(L)^perp, so L^T (Y C) = Q C;
+    3. null(P L^T) = span([Y C, B]), orthonormalised by QR.
+    Cost: two sparse LUs, about r + 50 sparse solves and O(n r^2); no n x n dense matrix.
+
+    This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
+    of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
+    posteriori, ||P L^T W||_F <= check_tol ||L||_1 sqrt(c), else a UserError names
+    `--projection truncated`.
+    """
+    n, r = Q.shape
+    L = sp.csr_matrix(L)
+    scale = float(spla.norm(L, 1))
+    eps = 1e-10 * scale
+    try:
+        lu_shift = spla.splu(sp.csc_matrix(L.T + eps * sp.eye(n)))
+        A = null_directions(lu_shift, L, transpose=False, scale=scale)
+        B = null_directions(lu_shift, L, transpose=True, scale=scale)
+        if A.shape[1] != B.shape[1]:
+            raise RuntimeError("null spaces of L and L^T of different dimensions")
+        K = sp.bmat([[L.T, sp.csr_matrix(A)], [sp.csr_matrix(B.T), None]], format="csc")
+        lu = spla.splu(K)
+    except RuntimeError as err:
+        raise UserError(
+            f"the shaping operator could not be factorised ({err}): use phase2 --projection truncated"
+        ) from None
+    d = A.shape[1]
+    rhs = np.zeros((n + d, r))
+    rhs[:n] = Q
+    sol = lu.solve(rhs)
+    Y, lam = sol[:n], sol[n:]  # (n, r), (d, r)
+    if r and d and np.linalg.norm(lam) > 1e-12:
+        _, sv, Vt = np.linalg.svd(lam)
+        Y = Y @ Vt[int(np.sum(sv > 1e-12)) :].T  # the combinations C with Lambda C = 0
+    W = np.linalg.qr(np.column_stack([Y, B]))[0]
+    LtW = L.T @ W
+    residual = np.linalg.norm(LtW - Q @ (Q.T @ LtW))
+    bound = scale * np.sqrt(max(W.shape[1], 1))
+    if not residual <= check_tol * bound:
+        raise UserError(
+            f"the complement of the reward features is not resolved (residual {residual / bound:.2g}): "
+            "the shaping operator is too close to singular; use phase2 --projection truncated"
+        )
+    return W
+
+
+def complement_projection(W: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """v -> P_Psi v = v - W W^T v for W from `range_complement`."""
+    return lambda v: v - W @ (W.T @ v)
+
+
+def lsqr_projection(L: sp.spmatrix, Q: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda v: project_onto_features(L, Q, v)
+
+
+def truncated_projection(
+    L: sp.spmatrix, Q: np.ndarray, *, range_tol: float, floor: float
+) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda v: project_truncated(L, Q, v, range_tol=range_tol, floor=floor)
+
+
 def all_kept_reward(
-    L: sp.spmatrix,
-    Q: np.ndarray,
-    u_theta: np.ndarray,
-    u_vartheta: np.ndarray,
-    *,
-    range_tol: float | None = None,
-    floor: float = 0.0,
+    project: Callable[[np.ndarray], np.ndarray], u_theta: np.ndarray, u_vartheta: np.ndarray
 ) -> np.ndarray:
-    """The reward select gives when every feature is kept, R = -P_Psi z / ||P_Psi z||.
-
-    With `range_tol` the projection applies phase 2's spectral cut exactly (`project_truncated`);
-    without, LSQR resolves every direction it reaches (`project_onto_features`)."""
-
-    def project(v: np.ndarray) -> np.ndarray:
-        if range_tol is None:
-            return project_onto_features(L, Q, v)
-        return project_truncated(L, Q, v, range_tol=range_tol, floor=floor)
-
-    z = np.zeros(L.shape[0])
+    """The reward select gives when every feature is kept, R = -P_Psi z / ||P_Psi z||, for a
+    projection onto the features' span: `truncated_projection` (phase 2's cut, exact),
+    `complement_projection` (the exact range, scalable) or `lsqr_projection`."""
+    z = np.zeros(len(u_theta))
     for u in (u_theta, u_vartheta):
         pu = project(u) if np.any(u) else np.zeros_like(u)
         norm = np.linalg.norm(pu)

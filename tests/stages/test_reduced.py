@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 from stages import phase1 as p1
 from stages import reduced as rd
 from stages import select as sel
+from stages.errors import UserError
 from stages.phase2 import ABSOLUTE_FLOOR
 from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
 from stages.points import Points, tabular_aggregation
@@ -114,7 +115,7 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     pair = (u, zero) if hessian == "theta" else (zero, u)
     # phase 2's own cut (range tolerance and absolute floor), applied exactly by bidiagonalisation
     cut = {"range_tol": artifact["phase2"].params["range_tol"], "floor": ABSOLUTE_FLOOR}
-    exact = rd.all_kept_reward(L, Q, *pair, **cut)
+    exact = rd.all_kept_reward(rd.truncated_projection(L, Q, **cut), *pair)
     difference = np.linalg.norm(exact - dense["reward"]) / np.linalg.norm(dense["reward"])
     # both paths resolve the kept direction of smallest singular value only to eps * kappa
     sv = artifact["phase2"]["singular_values"]
@@ -122,15 +123,22 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])
     print(f"{artifact['demos'].params['domain']}: cut against dense {difference:.2g} (bound {bound:.2g})")
     assert difference < bound
-    # LSQR without the cut: equal where the spectrum is well separated, not on four rooms
-    lsqr = rd.all_kept_reward(L, Q, *pair)
+    # the exact range, without the cut: equal where the spectrum is well separated (car), not on
+    # four rooms, whose tabular operator L has many null directions (the complement refuses)
+    lsqr = rd.all_kept_reward(rd.lsqr_projection(L, Q), *pair)
     difference = np.linalg.norm(lsqr - dense["reward"]) / np.linalg.norm(dense["reward"])
     if artifact["demos"].params["domain"] == "car-on-hill":
+        assert difference < 1e-8
+        complement = rd.all_kept_reward(rd.complement_projection(rd.range_complement(L, Q)), *pair)
+        difference = np.linalg.norm(complement - dense["reward"]) / np.linalg.norm(dense["reward"])
+        print(f"complement against dense {difference:.2g}")
         assert difference < 1e-8
     else:
         sv = artifact["phase2"]["singular_values"]
         assert np.any((sv > 1e-12) & (sv < 1e-8 * sv[0]))
         assert difference > 1e-6
+        with pytest.raises(UserError, match="--projection truncated"):
+            rd.range_complement(L, Q)
 
 
 def test_constraint_row_space_complements_phase1():
@@ -178,3 +186,50 @@ def test_projection_against_a_dense_basis():
     Ut = basis[0][:, s > 0.3 * s[0]]
     got = rd.project_truncated(sp.csr_matrix(L), Q, v, range_tol=0.3, floor=0.0)
     assert_allclose(got, Ut @ (Ut.T @ v), atol=1e-10)
+
+
+def random_stochastic(rng, n, width):
+    """(n, n) sparse row-stochastic matrix: each row averages itself and width - 1 random points."""
+    cols = np.column_stack([np.arange(n), rng.integers(n, size=(n, width - 1))])
+    vals = rng.random((n, width)) + 0.1
+    import scipy.sparse as sp
+
+    M = sp.csr_matrix((vals.ravel(), (np.repeat(np.arange(n), width), cols.ravel())), shape=(n, n))
+    return sp.diags(1 / np.asarray(M.sum(axis=1)).ravel()) @ M
+
+
+def operator_with_blocks(rng, n, blocks):
+    """L = I - Pi + diag(beta)(Pi - PiOmega) with Pi, PiOmega averaging inside `blocks` separate
+    groups of points: L then has `blocks` null directions (the groups' indicators)."""
+    import scipy.sparse as sp
+
+    size = n // blocks
+    pi = sp.block_diag([random_stochastic(rng, size, 4) for _ in range(blocks)], format="csr")
+    pi_omega = sp.block_diag([random_stochastic(rng, size, 3) for _ in range(blocks)], format="csr")
+    return rd.shaping_operator(pi, pi_omega, rng.random(n), "paper")
+
+
+@pytest.mark.parametrize("r", [0, 1, 4])
+@pytest.mark.parametrize("blocks", [1, 3])
+def test_range_complement_against_a_dense_left_null_space(r, blocks):
+    """W spans the left null space of L P, computed densely by SVD, for a shaping operator with
+    one and with three null directions."""
+    rng = np.random.default_rng(2)
+    n = 48
+    L = operator_with_blocks(rng, n, blocks)
+    assert np.sum(np.linalg.svd(L.toarray(), compute_uv=False) < 1e-12) == blocks
+    Q = np.linalg.qr(rng.normal(size=(n, r)))[0] if r else np.zeros((n, 0))
+    U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
+    rank = int(np.sum(sv > 1e-10 * sv[0]))
+    W = rd.range_complement(L, Q)
+    assert W.shape[1] == n - rank
+    assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
+    assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
+    v = rng.normal(size=n)
+    assert_allclose(rd.complement_projection(W)(v), U[:, :rank] @ (U[:, :rank].T @ v), atol=1e-9)
+
+
+def test_range_complement_refuses_an_operator_with_too_many_null_directions():
+    L = operator_with_blocks(np.random.default_rng(3), 80, rd.NULL_BLOCK + 4)
+    with pytest.raises(UserError, match="--projection truncated"):
+        rd.range_complement(L, np.zeros((80, 0)))
