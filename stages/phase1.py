@@ -77,8 +77,8 @@ def check_dense_path(n: int, max_bytes: float) -> None:
     if need > max_bytes:
         raise UserError(
             f"the dense path keeps n x n matrices: about {need / 2**30:.2g} GiB for n = {n} points, more "
-            f"than --max-memory {max_bytes / 2**30:.2g} GiB; use fewer demonstrations or raise --max-memory "
-            "(the scalable reduced path of SPEC section 8 is not in this version yet)"
+            f"than --max-memory {max_bytes / 2**30:.2g} GiB; use --path reduced (linear in n), fewer "
+            "demonstrations or a larger --max-memory"
         )
 
 

@@ -1,5 +1,5 @@
-"""The return-relevant reward without a feature basis (SPEC section 8; the kernel of the reduced
-path, not yet wired into the command line).
+"""The return-relevant reward without a feature basis (SPEC section 8): the kernel of the
+reduced path (`phase1 --path reduced`).
 
 With every feature kept, select's reward does not depend on the basis of range(Psi):
 each feature's Hessian trace is linear in the feature, `tr_i = psi_i . u` with
@@ -8,22 +8,24 @@ tr(g g^T + H)_tau), and the trace weights give
 
     R = -P_Psi z / ||P_Psi z||,   z = u_theta / ||P_Psi u_theta|| + u_vartheta / ||P_Psi u_vartheta||
 
-(a zero vector contributes nothing). P_Psi, the orthogonal projector onto range(Psi) =
+(a zero vector contributes nothing). P_Psi is the orthogonal projector onto range(Psi) =
 range(L P) with `L = I - Pi + diag(beta) (Pi - PiOmega)` (sparse) and `P = I - Q Q^T` the projector
-onto the Phase-1 null space (Q: orthonormal basis of the constraints' row space, n x r, r <= k + k'),
-is applied by LSQR on the operator `x -> L P x`: O(nnz(L) + n r) an iteration, and neither Phi
-(n x p) nor Psi is ever formed. Shapes: n points, N trajectories.
+onto the Phase-1 null space (Q: orthonormal basis of the constraints' row space, n x r, r <= k + k').
+Neither Phi (n x p) nor Psi is ever formed. Shapes: n points, N trajectories.
 
-Two ways to apply P_Psi (measured on the tests' artifacts):
-- `project_onto_features`, LSQR: cheap an iteration, and it resolves every singular direction it
-  reaches. Where Psi_raw's spectrum is well separated from rounding noise (car on the hill) the
-  reward equals the dense path's to 4e-15; on four rooms Psi_raw has singular values from 5e-9
-  down to 1e-12, the dense path keeps only those above its range tolerance, and the two differ by
-  7% to 17%.
-- `project_truncated`, Golub-Kahan bidiagonalisation with full reorthogonalisation and phase 2's
-  own cut: equal to the dense path to eps * kappa of the kept spectrum (four rooms 2.4e-8 with
-  kappa = 1.2e8; car 3e-15), at O(n m^2) for m bidiagonalisation steps, so for moderate n only.
-A scalable cut (a bounded number of steps, or a restarted bidiagonalisation) is not written yet.
+Three ways to apply P_Psi (`phase2 --projection`, measured on the tests' artifacts):
+- `truncated_projection`: Golub-Kahan bidiagonalisation with full reorthogonalisation and phase 2's
+  own cut, equal to the dense path to eps * kappa of the kept spectrum (four rooms 2.4e-8 with
+  kappa = 1.2e8; car 3e-15), at O(n m^2) for m bidiagonalisation steps (m grows with n): for
+  moderate n only.
+- `complement_projection`: P_Psi v = v - W W^T v with W an orthonormal basis of range(L P)^perp
+  (dimension about r) from sparse LUs of L (`range_complement`), linear-ish in n. It projects onto
+  the exact range, which is phase 2's cut when no singular value of Psi_raw lies between
+  rounding level and the cut: car on the hill 2e-12 (n = 300) and 1.4e-9 (n = 2,174) from the
+  dense path. On four rooms L has more null directions than the inverse iteration looks for and
+  Psi_raw singular values between 1e-8 and 1e-12: there it refuses.
+- `lsqr_projection`: LSQR on x -> L P x, exact range too; slow to converge at large n (kept for
+  the tests).
 """
 
 from __future__ import annotations

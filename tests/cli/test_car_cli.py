@@ -128,5 +128,10 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
     )
     assert result.exit_code == 1
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "dense path keeps n x n matrices" in lines[0] and "--max-memory" in lines[0]
+    assert (
+        len(lines) == 1
+        and "dense path keeps n x n matrices" in lines[0]
+        and "--max-memory" in lines[0]
+        and "--path reduced" in lines[0]
+    )
     assert not (tmp_path / "p.h5").exists()

@@ -1,0 +1,103 @@
+"""Time and peak memory of phase1, phase2 and select on the reduced path against the number of
+points, on car-on-the-hill demonstrations with many trajectories (run by hand), with the
+exponent of a power law fitted to the total time, and a figure.
+
+    python3 benchmarks/bench_reduced.py [--episodes 370,1100,3700,11000,37000] [--rbf-per-dim 5]
+        [--figure docs/performance-reduced.png]
+
+Each stage runs in its own process (`phase2 --projection complement`, `select --hessian
+theta`); its peak memory is that process's maximum resident set size. k = k' = 2 (per_dim^2 + 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _stages import CLI  # noqa: E402
+from bench_scale import timed  # noqa: E402
+
+from schemas.artifact import read_artifact  # noqa: E402
+
+STAGES = ("phase1", "phase2", "select")
+
+
+def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[tuple[float, float]]]:
+    """(n, k, [(seconds, peak MiB) per stage]) for one demonstration set."""
+    subprocess.run(
+        [
+            *CLI,
+            "demos",
+            "car-on-hill",
+            "--episodes",
+            str(episodes),
+            "--noise",
+            "0.1",
+            "--rbf-per-dim",
+            str(per_dim),
+            "--out",
+            str(folder / "d.h5"),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    steps = [
+        ["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"],
+        ["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"],
+        ["select", "--in", "p2.h5", "--out", "r.h5", "--hessian", "theta"],
+    ]
+    results = [timed([a if not a.endswith(".h5") else str(folder / a) for a in s]) for s in steps]
+    art = read_artifact(folder / "p1.h5")
+    return len(art["phase1"]["points/mu"]), art["phase1"].info["n_theta"], results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--episodes", default="370,1100,3700,11000,37000")
+    parser.add_argument("--rbf-per-dim", type=int, default=5)
+    parser.add_argument("--figure", default=None)
+    args = parser.parse_args()
+    rows = []
+    print(f"{'n':>8} {'k':>4} " + " ".join(f"{s + ' s':>10} {'MiB':>6}" for s in STAGES) + f" {'total s':>8}")
+    for episodes in (int(e) for e in args.episodes.split(",")):
+        with tempfile.TemporaryDirectory() as d:
+            n, k, results = run_size(Path(d), episodes, args.rbf_per_dim)
+        total = sum(r[0] for r in results)
+        rows.append((n, total, max(r[1] for r in results), results))
+        cells = " ".join(f"{t:>10.2f} {m:>6.0f}" for t, m in results)
+        print(f"{n:>8} {k:>4} {cells} {total:>8.2f}", flush=True)
+    n = np.array([r[0] for r in rows], float)
+    total = np.array([r[1] for r in rows])
+    if len(rows) > 1:
+        slope = np.polyfit(np.log(n), np.log(total), 1)[0]
+        print(f"fitted exponent of the total time: {slope:.2f} (time ~ n^{slope:.2f})")
+    if args.figure:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(9, 3.6))
+        for i, stage in enumerate(STAGES):
+            ax_t.loglog(n, [r[3][i][0] for r in rows], "o-", label=stage)
+            ax_m.loglog(n, [r[3][i][1] for r in rows], "o-", label=stage)
+        ax_t.loglog(n, total, "k--", label="total")
+        ax_t.loglog(n, total[0] * n / n[0], ":", color="grey", label="linear")
+        ax_t.set(xlabel="points n", ylabel="seconds", title=f"reduced path, k = {k}")
+        ax_m.set(xlabel="points n", ylabel="peak resident MiB", title="memory per stage process")
+        ax_t.legend(fontsize=8)
+        ax_m.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(args.figure, dpi=120)
+        print(f"figure: {args.figure}")
+
+
+if __name__ == "__main__":
+    main()
