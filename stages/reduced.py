@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
@@ -186,42 +187,36 @@ def project_truncated(
     return np.column_stack(U) @ (Ub[:, keep] @ (norm_v * Ub[0, keep]))
 
 
-NULL_BLOCK = 16  # random vectors of the inverse iteration that finds the null spaces of L
-NULL_TOL = 1e-12  # ||L x|| <= NULL_TOL * ||L||_1 ||x||: x is a null direction of L
-
-
-def null_directions(lu: spla.SuperLU, L: sp.spmatrix, *, transpose: bool, scale: float) -> np.ndarray:
-    """(n, d) orthonormal basis of null(L) (or null(L^T)) from a factorisation `lu` of
-    L^T + eps I: block inverse iteration (3 steps from NULL_BLOCK fixed random vectors) then
-    Rayleigh-Ritz, keeping the directions with ||L x|| <= NULL_TOL * scale."""
-    n = L.shape[0]
-    X = np.random.default_rng(0).normal(size=(n, min(NULL_BLOCK, n)))
-    for _ in range(3):  # lu solves (L^T + eps I) x = b; trans="T" solves (L + eps I) x = b
-        X = np.linalg.qr(lu.solve(X, trans="N" if transpose else "T"))[0]
-    M = (L.T if transpose else L) @ X
-    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
-    null = sv <= NULL_TOL * scale
-    if null.all() and X.shape[1] < n:
-        raise UserError(
-            f"the shaping operator has {NULL_BLOCK} or more null directions: "
-            "use phase2 --projection truncated"
-        )
-    return np.linalg.qr(X @ Vt[null].T)[0] if null.any() else np.zeros((n, 0))
+def closed_classes(P: sp.spmatrix) -> sp.csc_matrix:
+    """(n, d) indicators of the closed classes of the Markov chain with transition matrix P:
+    the strongly connected components of its graph that no edge leaves (O(nnz))."""
+    P = sp.csr_matrix(P)
+    n = P.shape[0]
+    _, labels = csgraph.connected_components(P, directed=True, connection="strong")
+    rows = np.repeat(np.arange(n), np.diff(P.indptr))
+    leaving = (labels[rows] != labels[P.indices]) & (P.data != 0)
+    closed = np.setdiff1d(np.unique(labels), np.unique(labels[rows[leaving]]))
+    column = np.full(labels.max() + 1, -1)
+    column[closed] = np.arange(len(closed))
+    member = np.flatnonzero(column[labels] >= 0)
+    return sp.csc_matrix((np.ones(len(member)), (member, column[labels[member]])), shape=(n, len(closed)))
 
 
 def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) -> np.ndarray:
     """W (n, c): an orthonormal basis of range(L P)^perp = null(P L^T), the orthogonal complement
     of the span of the reward features (P = I - Q Q^T), so that P_Psi v = v - W W^T v.
 
-    y is in null(P L^T) exactly when L^T y lies in range(Q). L is singular (L 1 = 0, and in
-    general more: per-option constants, separate neighbour graphs), so:
-    1. A (n, d) and B (n, d), orthonormal bases of null(L) and null(L^T), by inverse iteration on
-       one sparse LU of L^T + eps I (`null_directions`);
-    2. the bordered matrix K = [[L^T, A], [B^T, 0]] is then non-singular, and one sparse LU of it
-       gives Y, Lambda with L^T Y + A Lambda = Q, B^T Y = 0; Lambda = A^T Q, and the combinations
-       C with Lambda C = 0 are those with Q C in range(L^T) = null(L)^perp, so L^T (Y C) = Q C;
-    3. null(P L^T) = span([Y C, B]), orthonormalised by QR.
-    Cost: two sparse LUs, about r + 50 sparse solves and O(n r^2); no n x n dense matrix.
+    y is in null(P L^T) exactly when L^T y lies in range(Q). L = I - P_eff with
+    P_eff = (I - diag(beta)) Pi + diag(beta) PiOmega (or Pi) a stochastic matrix, so L is singular
+    with one null direction per closed class of that chain: null(L) holds the absorption
+    probabilities, null(L^T) the classes' stationary distributions. With E (n, d) the classes'
+    indicators (`closed_classes`, sparse), the bordered matrix K = [[L^T, E], [E^T, 0]] is
+    non-singular, and one sparse LU of it gives
+    - Y, Lambda with L^T Y + E Lambda = Q, E^T Y = 0: Lambda C = 0 exactly for the combinations
+      C with Q C orthogonal to null(L) = range(L^T)^perp, and then L^T (Y C) = Q C;
+    - S, the stationary distributions: K [S; 0] = [0; I].
+    null(P L^T) = span([Y C, S]), orthonormalised by QR. Cost: one sparse LU (with the fill of
+    L^T's), r + d sparse solves and O(n (r + d)^2); no n x n dense matrix.
 
     This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
     of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
@@ -230,32 +225,36 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     """
     n, r = Q.shape
     L = sp.csr_matrix(L)
-    scale = float(spla.norm(L, 1))
-    eps = 1e-10 * scale
+    P_eff = sp.eye(n, format="csr") - L
+    P_eff.eliminate_zeros()
+    if P_eff.nnz and P_eff.data.min() < -1e-12:
+        raise UserError(
+            "the shaping operator is not I minus a stochastic matrix (a termination probability "
+            "outside [0, 1]?): use phase2 --projection truncated"
+        )
+    E = closed_classes(P_eff)
+    d = E.shape[1]
+    K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
     try:
-        lu_shift = spla.splu(sp.csc_matrix(L.T + eps * sp.eye(n)))
-        A = null_directions(lu_shift, L, transpose=False, scale=scale)
-        B = null_directions(lu_shift, L, transpose=True, scale=scale)
-        if A.shape[1] != B.shape[1]:
-            raise RuntimeError("null spaces of L and L^T of different dimensions")
-        K = sp.bmat([[L.T, sp.csr_matrix(A)], [sp.csr_matrix(B.T), None]], format="csc")
-        lu = spla.splu(K)
+        # a symmetric minimum-degree ordering of K + K^T: half the fill of COLAMD on car points
+        lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True})
     except RuntimeError as err:
         raise UserError(
-            f"the shaping operator could not be factorised ({err}): use phase2 --projection truncated"
+            f"the bordered shaping operator is singular ({err}): use phase2 --projection truncated"
         ) from None
-    d = A.shape[1]
-    rhs = np.zeros((n + d, r))
-    rhs[:n] = Q
+    rhs = np.zeros((n + d, r + d))
+    rhs[:n, :r] = Q
+    rhs[n + np.arange(d), r + np.arange(d)] = 1.0
     sol = lu.solve(rhs)
-    Y, lam = sol[:n], sol[n:]  # (n, r), (d, r)
-    if r and d and np.linalg.norm(lam) > 1e-12:
+    Y, lam, S = sol[:n, :r], sol[n:, :r], sol[:n, r:]
+    if r and d:
         _, sv, Vt = np.linalg.svd(lam)
-        Y = Y @ Vt[int(np.sum(sv > 1e-12)) :].T  # the combinations C with Lambda C = 0
-    W = np.linalg.qr(np.column_stack([Y, B]))[0]
+        tol = 1e-12 * max(1.0, sv[0] if len(sv) else 0.0)
+        Y = Y @ Vt[int(np.sum(sv > tol)) :].T  # the combinations C with Lambda C = 0
+    W = np.linalg.qr(np.column_stack([Y, S]))[0]
     LtW = L.T @ W
     residual = np.linalg.norm(LtW - Q @ (Q.T @ LtW))
-    bound = scale * np.sqrt(max(W.shape[1], 1))
+    bound = float(spla.norm(L, 1)) * np.sqrt(max(W.shape[1], 1))
     if not residual <= check_tol * bound:
         raise UserError(
             f"the complement of the reward features is not resolved (residual {residual / bound:.2g}): "

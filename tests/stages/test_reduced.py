@@ -137,8 +137,12 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
         sv = artifact["phase2"]["singular_values"]
         assert np.any((sv > 1e-12) & (sv < 1e-8 * sv[0]))
         assert difference > 1e-6
-        with pytest.raises(UserError, match="--projection truncated"):
-            rd.range_complement(L, Q)
+        # Psi_raw's spectrum decays without a gap from 1e-8 to 1e-16 here, so its "exact range"
+        # is not defined in double precision; the complement found is still orthogonal to every
+        # feature the dense cut keeps, and holds the directions the cut drops but a few
+        W = rd.range_complement(L, Q)
+        assert np.abs(W.T @ psi).max() < 1e-6
+        assert W.shape[1] + psi.shape[1] <= n
 
 
 def test_constraint_row_space_complements_phase1():
@@ -229,7 +233,34 @@ def test_range_complement_against_a_dense_left_null_space(r, blocks):
     assert_allclose(rd.complement_projection(W)(v), U[:, :rank] @ (U[:, :rank].T @ v), atol=1e-9)
 
 
-def test_range_complement_refuses_an_operator_with_too_many_null_directions():
-    L = operator_with_blocks(np.random.default_rng(3), 80, rd.NULL_BLOCK + 4)
-    with pytest.raises(UserError, match="--projection truncated"):
-        rd.range_complement(L, np.zeros((80, 0)))
+def test_range_complement_refuses_a_shaping_operator_that_is_not_markov():
+    rng = np.random.default_rng(3)
+    n = 30
+    pi, pi_omega = random_stochastic(rng, n, 4), random_stochastic(rng, n, 3)
+    L = rd.shaping_operator(pi, pi_omega, np.full(n, 3.0), "paper")  # "beta" = 3: negative entries
+    with pytest.raises(UserError, match="not I minus a stochastic matrix"):
+        rd.range_complement(L, np.zeros((n, 0)))
+
+
+def test_closed_classes_against_reachability():
+    """A class is closed when every state it reaches reaches it back: brute force on the
+    transitive closure of a small random chain with absorbing pockets."""
+    rng = np.random.default_rng(4)
+    n = 25
+    import scipy.sparse as sp
+
+    P = (rng.random((n, n)) < 0.08).astype(float) + np.eye(n) * 0.1
+    P[:5] = 0
+    P[:5, :5] = rng.random((5, 5)) + 0.1  # a closed pocket
+    P[7] = 0
+    P[7, 7] = 1.0  # an absorbing state
+    P /= P.sum(axis=1, keepdims=True)
+    reach = (P > 0).astype(int)
+    for _ in range(n):
+        reach = ((reach + reach @ reach) > 0).astype(int)
+    closed = [i for i in range(n) if all(reach[j, i] for j in range(n) if reach[i, j])]
+    classes = {frozenset(j for j in range(n) if reach[i, j]) for i in closed}
+    E = rd.closed_classes(sp.csr_matrix(P)).toarray()
+    got = {frozenset(np.flatnonzero(E[:, c])) for c in range(E.shape[1])}
+    assert got == classes
+    assert frozenset(range(5)) in got and frozenset([7]) in got
