@@ -40,10 +40,20 @@ def nonzero_rows_dense(X: sp.spmatrix) -> np.ndarray:
     return X[rows].toarray()
 
 
+EXACT_SPECTRUM_MAX = 4_000_000  # entries of a constraint block up to which its spectrum is an SVD's
+
+
 def singular_values(X: np.ndarray) -> np.ndarray:
+    """Singular values of a (k, n) constraint block, largest first: by SVD up to
+    EXACT_SPECTRUM_MAX entries, beyond from the k x k Gram matrix (k^2 n flops by BLAS instead of
+    an SVD's, no copy of X), which resolves them only above about 1e-8 of the largest: the block's
+    scale is exact to rounding either way, the nullity diagnostics of large blocks are not."""
     if X.size == 0:
         return np.zeros(0)
-    return scipy.linalg.svd(X, compute_uv=False)
+    if X.size <= EXACT_SPECTRUM_MAX:
+        return scipy.linalg.svd(X, compute_uv=False)
+    ev = np.linalg.eigvalsh(X @ X.T)[::-1]
+    return np.sqrt(np.clip(ev, 0.0, None))
 
 
 def numerical_rank(sv: np.ndarray, rank_tol: float) -> int:
@@ -88,8 +98,13 @@ def scaled_constraints(X1: sp.spmatrix, X2: sp.spmatrix) -> tuple[np.ndarray, np
     tolerance serves both (a zero block is left out)."""
     d1, d2 = nonzero_rows_dense(X1), nonzero_rows_dense(X2)
     sv1, sv2 = singular_values(d1), singular_values(d2)
-    blocks = [d / sv[0] for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
-    return (np.vstack(blocks) if blocks else np.zeros((0, X1.shape[1]))), sv1, sv2
+    keep = [(d, sv[0]) for d, sv in ((d1, sv1), (d2, sv2)) if len(sv) and sv[0] > 0]
+    M = np.empty((sum(d.shape[0] for d, _ in keep), X1.shape[1]))
+    start = 0
+    for d, top in keep:  # scaled into one array (no list of scaled copies)
+        np.divide(d, top, out=M[start : start + d.shape[0]])
+        start += d.shape[0]
+    return M, sv1, sv2
 
 
 def compatible_q_features(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> NullSpace:

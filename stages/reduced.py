@@ -64,9 +64,10 @@ def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -
     n = X1.shape[1]
     M, sv1, sv2 = scaled_constraints(X1, X2)
     if M.shape[0]:
-        _, sv, Vt = scipy.linalg.svd(M, full_matrices=False)
+        _, sv, Vt = scipy.linalg.svd(M, full_matrices=False, overwrite_a=True)
     else:
         sv, Vt = np.zeros(0), np.zeros((0, n))
+    del M
     rank = numerical_rank(sv, rank_tol)
     q = Vt[:rank].T.copy()
     leftover = 1.0 - np.einsum("ij,ij->i", q, q)  # ||(I - Q Q^T) e_i||^2
@@ -246,6 +247,7 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
     sol = lu.solve(rhs)
+    sol += lu.solve(rhs - K @ sol)  # one step of iterative refinement
     Y, lam, S = sol[:n, :r], sol[n:, :r], sol[:n, r:]
     if r and d:
         _, sv, Vt = np.linalg.svd(lam)
