@@ -6,7 +6,9 @@ exponent of a power law fitted to the total time, and a figure.
         [--figure docs/performance-reduced.png]
 
 Each stage runs in its own process (`phase2 --projection complement`, `select --hessian
-theta`); its peak memory is that process's maximum resident set size. k = k' = 2 (per_dim^2 + 1).
+theta`); its peak memory is that process's maximum resident set size, its time the process's wall
+time (start-up, reading and writing included); `compute` is the stages' own recorded computation
+time (`meta.wall_time`), to which the exponent is fitted. k = k' = 2 (per_dim^2 + 1).
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ from schemas.artifact import read_artifact  # noqa: E402
 STAGES = ("phase1", "phase2", "select")
 
 
-def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[tuple[float, float]]]:
-    """(n, k, [(seconds, peak MiB) per stage]) for one demonstration set."""
+def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[tuple[float, float]], float]:
+    """(n, k, [(seconds, peak MiB) per stage], recorded compute seconds) for one demonstration set."""
     subprocess.run(
         [
             *CLI,
@@ -54,8 +56,9 @@ def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[
         ["select", "--in", "p2.h5", "--out", "r.h5", "--hessian", "theta"],
     ]
     results = [timed([a if not a.endswith(".h5") else str(folder / a) for a in s]) for s in steps]
-    art = read_artifact(folder / "p1.h5")
-    return len(art["phase1"]["points/mu"]), art["phase1"].info["n_theta"], results
+    art = read_artifact(folder / "r.h5")
+    compute = sum(art[stage].meta.wall_time for stage in STAGES)
+    return len(art["phase1"]["points/mu"]), art["phase1"].info["n_theta"], results, compute
 
 
 def main() -> None:
@@ -65,19 +68,22 @@ def main() -> None:
     parser.add_argument("--figure", default=None)
     args = parser.parse_args()
     rows = []
-    print(f"{'n':>8} {'k':>4} " + " ".join(f"{s + ' s':>10} {'MiB':>6}" for s in STAGES) + f" {'total s':>8}")
+    header = " ".join(f"{s + ' s':>10} {'MiB':>6}" for s in STAGES)
+    print(f"{'n':>8} {'k':>4} {header} {'total s':>8} {'compute s':>9}")
     for episodes in (int(e) for e in args.episodes.split(",")):
         with tempfile.TemporaryDirectory() as d:
-            n, k, results = run_size(Path(d), episodes, args.rbf_per_dim)
+            n, k, results, compute = run_size(Path(d), episodes, args.rbf_per_dim)
         total = sum(r[0] for r in results)
-        rows.append((n, total, max(r[1] for r in results), results))
+        rows.append((n, total, max(r[1] for r in results), results, compute))
         cells = " ".join(f"{t:>10.2f} {m:>6.0f}" for t, m in results)
-        print(f"{n:>8} {k:>4} {cells} {total:>8.2f}", flush=True)
+        print(f"{n:>8} {k:>4} {cells} {total:>8.2f} {compute:>9.2f}", flush=True)
     n = np.array([r[0] for r in rows], float)
     total = np.array([r[1] for r in rows])
+    compute = np.array([r[4] for r in rows])
     if len(rows) > 1:
-        slope = np.polyfit(np.log(n), np.log(total), 1)[0]
-        print(f"fitted exponent of the total time: {slope:.2f} (time ~ n^{slope:.2f})")
+        for name, t in (("compute", compute), ("process", total)):
+            slope = np.polyfit(np.log(n), np.log(t), 1)[0]
+            print(f"fitted exponent of the {name} time: {slope:.2f} (time ~ n^{slope:.2f})")
     if args.figure:
         import matplotlib
 
@@ -88,8 +94,9 @@ def main() -> None:
         for i, stage in enumerate(STAGES):
             ax_t.loglog(n, [r[3][i][0] for r in rows], "o-", label=stage)
             ax_m.loglog(n, [r[3][i][1] for r in rows], "o-", label=stage)
-        ax_t.loglog(n, total, "k--", label="total")
-        ax_t.loglog(n, total[0] * n / n[0], ":", color="grey", label="linear")
+        ax_t.loglog(n, total, "k--", label="total (processes)")
+        ax_t.loglog(n, compute, "k-", label="total (computation)")
+        ax_t.loglog(n, compute[0] * n / n[0], ":", color="grey", label="linear")
         ax_t.set(xlabel="points n", ylabel="seconds", title=f"reduced path, k = {k}")
         ax_m.set(xlabel="points n", ylabel="peak resident MiB", title="memory per stage process")
         ax_t.legend(fontsize=8)

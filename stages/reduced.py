@@ -19,11 +19,12 @@ Three ways to apply P_Psi (`phase2 --projection`, measured on the tests' artifac
   kappa = 1.2e8; car 3e-15), at O(n m^2) for m bidiagonalisation steps (m grows with n): for
   moderate n only.
 - `complement_projection`: P_Psi v = v - W W^T v with W an orthonormal basis of range(L P)^perp
-  (dimension about r) from sparse LUs of L (`range_complement`), linear-ish in n. It projects onto
-  the exact range, which is phase 2's cut when no singular value of Psi_raw lies between
-  rounding level and the cut: car on the hill 2e-12 (n = 300) and 1.4e-9 (n = 2,174) from the
-  dense path. On four rooms L has more null directions than the inverse iteration looks for and
-  Psi_raw singular values between 1e-8 and 1e-12: there it refuses.
+  (dimension about r) from one sparse LU of L bordered by its closed classes (`range_complement`),
+  close to linear in n. It projects onto the exact range, which is phase 2's cut when no singular
+  value of Psi_raw lies between rounding level and the cut: car on the hill 3e-12 (n = 300) and
+  1.3e-9 (n = 2,174) from the dense path. On four rooms Psi_raw's spectrum decays without a gap
+  from 1e-8 to 1e-16, the exact range is not defined in double precision and the complement is
+  not the cut's (it stays orthogonal to every feature the cut keeps).
 - `lsqr_projection`: LSQR on x -> L P x, exact range too; slow to converge at large n (kept for
   the tests).
 """
