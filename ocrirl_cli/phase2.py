@@ -51,6 +51,7 @@ def show(art: Artifact, out: str) -> None:
                 if i.get("path") == "reduced"
                 else []
             ),
+            *([("note", i["projection_note"])] if i.get("projection_note") else []),
             ("written", out),
         ],
     )

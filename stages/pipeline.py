@@ -319,8 +319,8 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
     """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
     of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.reduced.range_complement`);
     with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
-    takes truncated up to TRUNCATED_MAX points and where the complement refuses (a shaping
-    operator with several null directions, as in tabular domains), else complement."""
+    takes truncated up to TRUNCATED_MAX points and where the complement refuses (its residual
+    check fails, or I - L is not stochastic), else complement; the fallback is noted."""
     n = len(phase1["points/mu"])
     note = None
     chosen = projection

@@ -424,6 +424,48 @@ def test_reduced_path_on_the_command_line_matches_the_dense_path(tmp_path, domai
     kept = sv[sv > 1e-10 * sv[0]]
     bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see tests/stages/test_reduced.py
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < bound
+    assert reduced["phase2"].info["projection"] == "truncated"  # auto, at this size
+
+
+def test_complement_projection_on_the_command_line_matches_the_dense_path(tmp_path):
+    """Car on the hill: phase2 --projection complement stores range(Psi)'s complement, select
+    projects with it, and the reward is the dense path's."""
+    assert (
+        invoke(
+            ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1", "--out", "d.h5"], tmp_path
+        ).exit_code
+        == 0
+    )
+    for path, extra in (("dense", []), ("reduced", ["--projection", "complement"])):
+        for args in (
+            ["phase1", "--in", "d.h5", "--out", f"p1{path}.h5", "--path", path],
+            ["phase2", "--in", f"p1{path}.h5", "--out", f"p2{path}.h5", *extra],
+            ["select", "--in", f"p2{path}.h5", "--out", f"r{path}.h5", "--hessian", "theta"],
+        ):
+            result = invoke(args, tmp_path)
+            assert result.exit_code == 0, (args, result.stderr)
+    dense, reduced = read_artifact(tmp_path / "rdense.h5"), read_artifact(tmp_path / "rreduced.h5")
+    W = reduced["phase2"]["range_complement"]
+    n = len(dense["select"]["reward"])
+    assert W.shape[1] + dense["phase2"].info["p2"] == n  # complement and features fill the space
+    assert reduced["select"].info["projection"] == "complement"
+    a, b = dense["select"]["reward"], reduced["select"]["reward"]
+    assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
+
+
+def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
+    """A complement that does not resolve (here: an impossible residual tolerance) is a one-line
+    error naming the truncated projection, and no file is written."""
+    import stages.reduced
+
+    monkeypatch.setattr(stages.reduced.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    assert invoke(["demos", "car-on-hill", "--episodes", "4", "--out", "d.h5"], tmp_path).exit_code == 0
+    assert invoke(["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"], tmp_path).exit_code == 0
+    result = invoke(["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"], tmp_path)
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--projection truncated" in lines[0]
+    assert not (tmp_path / "p2.h5").exists()
 
 
 @pytest.mark.parametrize("threshold, chosen, dataset", [(None, "dense", "phi"), (10, "reduced", "row_space")])
