@@ -155,8 +155,10 @@ def padded_sparse_features(features: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """(S, f) features -> (S, m) column indices and values of each state's non-zero entries,
     padded with (0, 0.0) to the largest count m (at least 1)."""
     nz = features != 0
-    m = max(int(nz.sum(axis=1).max(initial=0)), 1)
     S = features.shape[0]
+    if features.shape[1] and nz.all():  # dense features (RBF): every column, no sorting
+        return np.broadcast_to(np.arange(features.shape[1]), features.shape).copy(), features.copy()
+    m = max(int(nz.sum(axis=1).max(initial=0)), 1)
     idx = np.zeros((S, m), dtype=np.int64)
     val = np.zeros((S, m))
     order = np.argsort(~nz, axis=1, kind="stable")[:, :m]

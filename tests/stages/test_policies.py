@@ -93,9 +93,10 @@ def test_tabular_boltzmann_is_softmax_of_theta_over_temperature():
     assert_allclose(model.table(theta.ravel()), expected, rtol=1e-12)
 
 
-def test_padded_sparse_features_reconstruct_the_matrix():
+@pytest.mark.parametrize("density", [0.5, 1.0])  # 1.0: dense features take the no-sorting path
+def test_padded_sparse_features_reconstruct_the_matrix(density):
     rng = np.random.default_rng(5)
-    F = np.where(rng.random((8, 6)) < 0.5, rng.normal(size=(8, 6)), 0.0)
+    F = np.where(rng.random((8, 6)) < density, rng.normal(size=(8, 6)), 0.0)
     idx, val = padded_sparse_features(F)
     back = np.zeros_like(F)
     for s in range(8):
