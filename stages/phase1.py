@@ -46,14 +46,27 @@ EXACT_SPECTRUM_MAX = 4_000_000  # entries of a constraint block up to which its 
 def singular_values(X: np.ndarray) -> np.ndarray:
     """Singular values of a (k, n) constraint block, largest first: by SVD up to
     EXACT_SPECTRUM_MAX entries, beyond from the k x k Gram matrix (k^2 n flops by BLAS instead of
-    an SVD's, no copy of X), which resolves them only above about 1e-8 of the largest: the block's
-    scale is exact to rounding either way, the nullity diagnostics of large blocks are not."""
+    an SVD's), which resolves them only above GRAM_RESOLUTION of the largest (smaller ones are
+    reported as 0): the block's scale is exact to rounding either way, the nullity diagnostics
+    of large blocks count the values below that resolution as null."""
     if X.size == 0:
         return np.zeros(0)
     if X.size <= EXACT_SPECTRUM_MAX:
         return scipy.linalg.svd(X, compute_uv=False)
-    ev = np.linalg.eigvalsh(X @ X.T)[::-1]
-    return np.sqrt(np.clip(ev, 0.0, None))
+    return unresolved_to_zero(np.linalg.eigvalsh(X @ X.T)[::-1])
+
+
+GRAM_RESOLUTION = 1e-7  # singular values from a Gram matrix below this fraction of the largest are 0
+
+
+def unresolved_to_zero(eigenvalues: np.ndarray) -> np.ndarray:
+    """Singular values from Gram eigenvalues (largest first), those below GRAM_RESOLUTION of the
+    largest set to 0: rounding in the Gram matrix leaves them undetermined, and a spurious small
+    value would count as rank."""
+    sv = np.sqrt(np.clip(eigenvalues, 0.0, None))
+    if len(sv) and sv[0] > 0:
+        sv[sv < GRAM_RESOLUTION * sv[0]] = 0.0
+    return sv
 
 
 def numerical_rank(sv: np.ndarray, rank_tol: float) -> int:

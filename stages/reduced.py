@@ -39,9 +39,10 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
+from scipy.linalg import lapack
 
 from stages.errors import UserError
-from stages.phase1 import numerical_rank, scaled_constraints
+from stages.phase1 import numerical_rank, scaled_constraints, unresolved_to_zero
 from stages.select import TrajectoryHessians
 
 
@@ -59,18 +60,85 @@ class RowSpace:
     pinned: int  # points every compatible Q-feature is zero at: ||(I - Q Q^T) e_i|| ~ 0
 
 
-def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
-    """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2] by a thin SVD, with the
-    rank rule of Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement)."""
+QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from a Householder QR of M^T
+
+
+def gram_spectrum(X: sp.csr_matrix) -> np.ndarray:
+    """Singular values of a sparse (k, n) block from its k x k Gram matrix, largest first
+    (resolved above about 1e-8 of the largest; see `stages.phase1.singular_values`)."""
+    if X.shape[0] == 0 or X.nnz == 0:
+        return np.zeros(0)
+    return unresolved_to_zero(np.linalg.eigvalsh((X @ X.T).toarray())[::-1])
+
+
+def row_space_by_qr(
+    X1: sp.spmatrix, X2: sp.spmatrix
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(qr, tau, sv, U_R, spectra) for M^T = [X1^T/||X1||, X2^T/||X2||] (n, m), n >= m: M^T is
+    written once into a Fortran array from the sparse blocks and overwritten by its Householder
+    QR (LAPACK geqrf); the SVD of the m x m factor R = U_R S V^T gives M's singular values, and
+    the row space of M is Q0 U_R (Q0 the QR's orthogonal factor, applied by `dormqr`). The same
+    backward stability as an SVD of M, in one n x m array and about half its flops."""
     n = X1.shape[1]
-    M, sv1, sv2 = scaled_constraints(X1, X2)
-    if M.shape[0]:
-        _, sv, Vt = scipy.linalg.svd(M, full_matrices=False, overwrite_a=True)
+    blocks, spectra = [], []
+    for X in (X1, X2):
+        X = sp.csr_matrix(X)
+        X.eliminate_zeros()
+        X = X[np.flatnonzero(np.diff(X.indptr) > 0)]
+        sv = gram_spectrum(X)
+        spectra.append(sv)
+        if len(sv) and sv[0] > 0:
+            blocks.append((X, sv[0]))
+    m = sum(X.shape[0] for X, _ in blocks)
+    MT = np.empty((n, m), order="F")
+    col = 0
+    for X, top in blocks:
+        (X.T / top).toarray(out=MT[:, col : col + X.shape[0]])
+        col += X.shape[0]
+    lwork = int(lapack.dgeqrf(MT, lwork=-1)[2][0])
+    qr, tau, _, info = lapack.dgeqrf(MT, lwork=max(lwork, 1), overwrite_a=1)
+    if info != 0:
+        raise RuntimeError(f"dgeqrf failed ({info})")
+    U, sv, _ = scipy.linalg.svd(np.triu(qr[:m, :m]))
+    return qr, tau, sv, U, spectra
+
+
+def apply_householder(qr: np.ndarray, tau: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Q0 [C; 0] (n, c) for C (m, c), Q0 the orthogonal factor of `row_space_by_qr`."""
+    n, m = qr.shape
+    full = np.zeros((n, C.shape[1]), order="F")
+    full[:m] = C
+    if C.shape[1] == 0:
+        return full
+    lwork = int(lapack.dormqr("L", "N", qr, tau, full, -1)[1][0])
+    out, _, info = lapack.dormqr("L", "N", qr, tau, full, max(lwork, 1), overwrite_c=1)
+    if info != 0:
+        raise RuntimeError(f"dormqr failed ({info})")
+    return np.ascontiguousarray(out)
+
+
+def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
+    """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2], with the rank rule of
+    Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement): by the same thin
+    SVD as the dense path up to QR_ROW_SPACE_MIN points, beyond by a Householder QR of M^T
+    (`row_space_by_qr`: one n x m array instead of three, the blocks' spectra from their Gram
+    matrices)."""
+    n = X1.shape[1]
+    m_max = sum(X.shape[0] for X in (X1, X2))
+    if n >= QR_ROW_SPACE_MIN and n >= m_max:
+        qr, tau, sv, U, (sv1, sv2) = row_space_by_qr(X1, X2)
+        rank = numerical_rank(sv, rank_tol)
+        q = apply_householder(qr, tau, U[:, :rank])
+        del qr
     else:
-        sv, Vt = np.zeros(0), np.zeros((0, n))
-    del M
-    rank = numerical_rank(sv, rank_tol)
-    q = Vt[:rank].T.copy()
+        M, sv1, sv2 = scaled_constraints(X1, X2)
+        if M.shape[0]:
+            _, sv, Vt = scipy.linalg.svd(M, full_matrices=False, overwrite_a=True)
+        else:
+            sv, Vt = np.zeros(0), np.zeros((0, n))
+        del M
+        rank = numerical_rank(sv, rank_tol)
+        q = Vt[:rank].T.copy()
     leftover = 1.0 - np.einsum("ij,ij->i", q, q)  # ||(I - Q Q^T) e_i||^2
     return RowSpace(
         q=q,

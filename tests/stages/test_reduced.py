@@ -264,3 +264,31 @@ def test_closed_classes_against_reachability():
     got = {frozenset(np.flatnonzero(E[:, c])) for c in range(E.shape[1])}
     assert got == classes
     assert frozenset(range(5)) in got and frozenset([7]) in got
+
+
+def test_row_space_by_qr_equals_the_svd_route(monkeypatch):
+    """Beyond QR_ROW_SPACE_MIN points the row space comes from a Householder QR of M^T: same rank,
+    same singular values and the same projector as the SVD route, on car-like sparse blocks."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(5)
+    n = 400
+    X1 = sp.csr_matrix(rng.normal(size=(12, n)) * (rng.random((12, n)) < 0.3))
+    low_rank = rng.normal(size=(9, 4)) @ rng.normal(size=(4, n))  # rank 4 in 9 rows
+    X2 = sp.csr_matrix(np.vstack([low_rank, np.zeros((2, n))]))  # and two zero rows
+    svd_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
+    monkeypatch.setattr(rd, "QR_ROW_SPACE_MIN", 10)
+    qr_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
+    assert qr_route.rank == svd_route.rank == 16
+    assert_allclose(
+        qr_route.singular_values,
+        svd_route.singular_values[: len(qr_route.singular_values)],
+        rtol=1e-12,
+        atol=1e-14,
+    )
+    assert_allclose(qr_route.q @ qr_route.q.T, svd_route.q @ svd_route.q.T, atol=1e-12)
+    assert_allclose(qr_route.q.T @ qr_route.q, np.eye(16), atol=1e-12)
+    # the blocks' spectra from their Gram matrices: equal above 1e-7 of the largest, zero below
+    big = svd_route.singular_values_x1 > 1e-7 * svd_route.singular_values_x1[0]
+    assert_allclose(qr_route.singular_values_x1[big], svd_route.singular_values_x1[big], rtol=1e-8)
+    assert (qr_route.nullity_x1, qr_route.nullity_x2) == (svd_route.nullity_x1, svd_route.nullity_x2)
