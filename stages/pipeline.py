@@ -461,11 +461,20 @@ def select_features(
     C0 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma)
     C1 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1)
     w, s, a = demos.option, phase1["points/state"][sp_], phase1["points/action"][sp_]
+    # the reduced path needs only the Hessians its test uses; the dense path reports both
+    use_theta = psi is not None or hessian in ("theta", "both")
+    use_vartheta = psi is not None or hessian in ("vartheta", "both")
+    steps = slice(None) if use_theta else slice(0, 0)
     th = sel.trajectory_hessians(
-        policy.grad_log_prob(theta, w, s, a), policy.hess_log_prob(theta, w, s, a), traj, N
+        policy.grad_log_prob(theta, w[steps], s[steps], a[steps]),
+        policy.hess_log_prob(theta, w[steps], s[steps], a[steps]),
+        traj[steps],
+        N,
     )
     ev = (
-        np.flatnonzero(time >= 1) if phase1_info["termination"]["kind"] != "fixed" else np.zeros(0, dtype=int)
+        np.flatnonzero(time >= 1)
+        if phase1_info["termination"]["kind"] != "fixed" and use_vartheta
+        else np.zeros(0, dtype=int)
     )
     ev_traj, w_prev, s_ev, b_ev = traj[ev], w[ev - 1], s[ev], demos.termination[ev]
     tv = sel.trajectory_hessians(

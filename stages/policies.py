@@ -157,7 +157,7 @@ def padded_sparse_features(features: np.ndarray) -> tuple[np.ndarray, np.ndarray
     nz = features != 0
     S = features.shape[0]
     if features.shape[1] and nz.all():  # dense features (RBF): every column, no sorting
-        return np.broadcast_to(np.arange(features.shape[1]), features.shape).copy(), features.copy()
+        return np.broadcast_to(np.arange(features.shape[1]), features.shape), features
     m = max(int(nz.sum(axis=1).max(initial=0)), 1)
     idx = np.zeros((S, m), dtype=np.int64)
     val = np.zeros((S, m))

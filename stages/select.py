@@ -203,8 +203,10 @@ def trajectory_hessians(
     grads: SparseRows, hess: HessianBlocks | RankOneHessians, step_traj: np.ndarray, n_traj: int
 ) -> TrajectoryHessians:
     """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
-    touched = np.concatenate([grads.idx[grads.vals != 0], hess.idx[hess.touched()]])
-    active = np.unique(touched)
+    mask = np.zeros(grads.n_cols, dtype=bool)  # a mask, not a sort of n m indices
+    mask[grads.idx[grads.vals != 0]] = True
+    mask[hess.idx[hess.touched()]] = True
+    active = np.flatnonzero(mask)
     remap = np.zeros(grads.n_cols, dtype=np.int64)
     remap[active] = np.arange(len(active))
     k_a = len(active)
