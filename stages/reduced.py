@@ -316,15 +316,28 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
     sol = lu.solve(rhs)
-    sol += lu.solve(rhs - K @ sol)  # one step of iterative refinement
-    Y, lam, S = sol[:n, :r], sol[n:, :r], sol[:n, r:]
+    rhs -= K @ sol  # the residual, in place: one step of iterative refinement
+    sol += lu.solve(rhs)
+    del rhs
+    lam = sol[n:, :r]
     if r and d:
         _, sv, Vt = np.linalg.svd(lam)
         tol = 1e-12 * max(1.0, sv[0] if len(sv) else 0.0)
-        Y = Y @ Vt[int(np.sum(sv > tol)) :].T  # the combinations C with Lambda C = 0
-    W = np.linalg.qr(np.column_stack([Y, S]))[0]
-    LtW = L.T @ W
-    residual = np.linalg.norm(LtW - Q @ (Q.T @ LtW))
+        C = Vt[int(np.sum(sv > tol)) :].T  # the combinations with Lambda C = 0
+        basis = np.empty((n, C.shape[1] + d))
+        np.matmul(sol[:n, :r], C, out=basis[:, : C.shape[1]])
+        basis[:, C.shape[1] :] = sol[:n, r:]
+    else:
+        basis = sol[:n]
+    del sol
+    W = np.linalg.qr(basis)[0]
+    del basis
+    residual = 0.0  # ||P L^T W||_F, by column blocks
+    for start in range(0, W.shape[1], 64):
+        LtW = L.T @ W[:, start : start + 64]
+        LtW -= Q @ (Q.T @ LtW)
+        residual += float(np.sum(LtW**2))
+    residual = np.sqrt(residual)
     bound = float(spla.norm(L, 1)) * np.sqrt(max(W.shape[1], 1))
     if not residual <= check_tol * bound:
         raise UserError(
