@@ -31,7 +31,9 @@ from stages.errors import UserError
 SCHEMA = "ocrirl"
 SCHEMA_VERSION = 1
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
-COMPRESS_ABOVE = 4096  # elements; larger float arrays are stored with gzip + shuffle
+COMPRESS_ABOVE = 4096  # elements; larger float arrays are stored with gzip (level 1) + shuffle,
+COMPRESS_BELOW = 4_000_000  # up to this size: dense bases and feature tables beyond it hardly
+# compress (to 0.9 of their size) and gzip would cost about 4 s per 200 MB
 
 
 class ArtifactError(UserError):
@@ -308,8 +310,8 @@ def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
         for key in sorted(group.arrays):
             arr = np.asarray(group.arrays[key])
             kwargs = {}
-            if arr.dtype.kind == "f" and arr.size > COMPRESS_ABOVE:
-                kwargs = {"compression": "gzip", "shuffle": True}
+            if arr.dtype.kind == "f" and COMPRESS_ABOVE < arr.size <= COMPRESS_BELOW:
+                kwargs = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
             g.create_dataset(key, data=arr, **kwargs)
 
 

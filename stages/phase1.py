@@ -27,13 +27,27 @@ def policy_gradient_condition(G: sp.spmatrix, mu: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix(sp.csr_matrix(G).T @ sp.diags(mu))
 
 
-def termination_gradient_condition(dbeta: sp.spmatrix, mu1: np.ndarray, B: sp.spmatrix) -> sp.csr_matrix:
-    """X2 = dbeta^T diag(mu1) B, (k', n)."""
-    return sp.csr_matrix(sp.csr_matrix(dbeta).T @ sp.diags(mu1) @ sp.csr_matrix(B))
+DENSE_PRODUCT_DENSITY = 0.05  # dbeta denser than this: X2 is formed densely
 
 
-def nonzero_rows_dense(X: sp.spmatrix) -> np.ndarray:
+def termination_gradient_condition(
+    dbeta: sp.spmatrix, mu1: np.ndarray, B: sp.spmatrix
+) -> sp.csr_matrix | np.ndarray:
+    """X2 = dbeta^T diag(mu1) B, (k', n): sparse for sparse dbeta (tabular features); for dense
+    features (RBF) X2 is dense anyway and is formed as (B^T (diag(mu1) dbeta))^T, one sparse-dense
+    product, instead of a sparse-sparse product with as many entries."""
+    dbeta = sp.csr_matrix(dbeta)
+    density = dbeta.nnz / max(dbeta.shape[0] * dbeta.shape[1], 1)
+    if density > DENSE_PRODUCT_DENSITY:
+        weighted = dbeta.multiply(mu1[:, None]).toarray()
+        return np.asarray(sp.csr_matrix(B).T @ weighted).T
+    return sp.csr_matrix(dbeta.T @ sp.diags(mu1) @ sp.csr_matrix(B))
+
+
+def nonzero_rows_dense(X: sp.spmatrix | np.ndarray) -> np.ndarray:
     """The rows of X that hold a non-zero, as a dense array (zero rows change no null space)."""
+    if isinstance(X, np.ndarray):
+        return X[np.any(X != 0, axis=1)]
     X = sp.csr_matrix(X)
     X.eliminate_zeros()
     rows = np.flatnonzero(np.diff(X.indptr) > 0)

@@ -63,38 +63,42 @@ class RowSpace:
 QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from a Householder QR of M^T
 
 
-def gram_spectrum(X: sp.csr_matrix) -> np.ndarray:
-    """Singular values of a sparse (k, n) block from its k x k Gram matrix, largest first
-    (resolved above about 1e-8 of the largest; see `stages.phase1.singular_values`)."""
-    if X.shape[0] == 0 or X.nnz == 0:
-        return np.zeros(0)
-    return unresolved_to_zero(np.linalg.eigvalsh((X @ X.T).toarray())[::-1])
+def nonzero_rows(X: sp.spmatrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
+    """The rows of a sparse or dense constraint block that hold a non-zero."""
+    if isinstance(X, np.ndarray):
+        return X[np.any(X != 0, axis=1)]
+    X = sp.csr_matrix(X)
+    X.eliminate_zeros()
+    return X[np.flatnonzero(np.diff(X.indptr) > 0)]
 
 
 def row_space_by_qr(
-    X1: sp.spmatrix, X2: sp.spmatrix
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(qr, tau, sv, U_R, spectra) for M^T = [X1^T/||X1||, X2^T/||X2||] (n, m), n >= m: M^T is
-    written once into a Fortran array from the sparse blocks and overwritten by its Householder
-    QR (LAPACK geqrf); the SVD of the m x m factor R = U_R S V^T gives M's singular values, and
-    the row space of M is Q0 U_R (Q0 the QR's orthogonal factor, applied by `dormqr`). The same
-    backward stability as an SVD of M, in one n x m array and about half its flops."""
+    X1: sp.spmatrix | np.ndarray, X2: sp.spmatrix | np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """(qr, tau, sv, U_R, spectra) for M^T = [X1^T/||X1||, X2^T/||X2||] (n, m), n >= m: each block
+    is written once into one Fortran array, its spectrum taken from its Gram matrix (a BLAS
+    product of the block with itself) and scaled in place; M^T is then overwritten by its
+    Householder QR (LAPACK geqrf); the SVD of the m x m factor R = U_R S V^T gives M's singular
+    values, and the row space of M is Q0 U_R (Q0 the QR's orthogonal factor, applied by
+    `apply_householder`). The same backward stability as an SVD of M, in one n x m array and
+    about half its flops."""
     n = X1.shape[1]
-    blocks, spectra = [], []
-    for X in (X1, X2):
-        X = sp.csr_matrix(X)
-        X.eliminate_zeros()
-        X = X[np.flatnonzero(np.diff(X.indptr) > 0)]
-        sv = gram_spectrum(X)
+    blocks = [nonzero_rows(X) for X in (X1, X2)]
+    MT = np.empty((n, sum(X.shape[0] for X in blocks)), order="F")
+    col, spectra = 0, []
+    for X in blocks:
+        part = MT[:, col : col + X.shape[0]]
+        if isinstance(X, np.ndarray):
+            part[:] = X.T
+        else:
+            X.T.toarray(out=part)
+        sv = unresolved_to_zero(np.linalg.eigvalsh(part.T @ part)[::-1]) if X.shape[0] else np.zeros(0)
         spectra.append(sv)
         if len(sv) and sv[0] > 0:
-            blocks.append((X, sv[0]))
-    m = sum(X.shape[0] for X, _ in blocks)
-    MT = np.empty((n, m), order="F")
-    col = 0
-    for X, top in blocks:
-        (X.T / top).toarray(out=MT[:, col : col + X.shape[0]])
-        col += X.shape[0]
+            part /= sv[0]
+            col += X.shape[0]
+    MT = MT[:, :col]  # a zero block is left out (a view: still Fortran-contiguous)
+    m = col
     lwork = int(lapack.dgeqrf(MT, lwork=-1)[2][0])
     qr, tau, _, info = lapack.dgeqrf(MT, lwork=max(lwork, 1), overwrite_a=1)
     if info != 0:

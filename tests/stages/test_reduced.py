@@ -279,6 +279,8 @@ def test_row_space_by_qr_equals_the_svd_route(monkeypatch):
     svd_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
     monkeypatch.setattr(rd, "QR_ROW_SPACE_MIN", 10)
     qr_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
+    dense_block = rd.constraint_row_space(X1, X2.toarray(), rank_tol=1e-10)  # X2 as a dense array
+    assert_allclose(dense_block.q @ dense_block.q.T, qr_route.q @ qr_route.q.T, atol=1e-12)
     assert qr_route.rank == svd_route.rank == 16
     assert_allclose(
         qr_route.singular_values,
@@ -292,3 +294,20 @@ def test_row_space_by_qr_equals_the_svd_route(monkeypatch):
     big = svd_route.singular_values_x1 > 1e-7 * svd_route.singular_values_x1[0]
     assert_allclose(qr_route.singular_values_x1[big], svd_route.singular_values_x1[big], rtol=1e-8)
     assert (qr_route.nullity_x1, qr_route.nullity_x2) == (svd_route.nullity_x1, svd_route.nullity_x2)
+
+
+@pytest.mark.parametrize("density", [0.02, 0.6])  # the sparse and the dense product
+def test_termination_gradient_condition_against_a_naive_product(density):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(6)
+    r, k, n = 30, 10, 25
+    dbeta = sp.csr_matrix(rng.normal(size=(r, k)) * (rng.random((r, k)) < density))
+    mu1, B = rng.random(r), sp.csr_matrix(rng.normal(size=(r, n)) * (rng.random((r, n)) < 0.2))
+    X2 = p1.termination_gradient_condition(dbeta, mu1, B)
+    assert isinstance(X2, np.ndarray) == (density > p1.DENSE_PRODUCT_DENSITY)
+    X2 = X2 if isinstance(X2, np.ndarray) else X2.toarray()
+    naive = np.zeros((k, n))
+    for row in range(r):
+        naive += mu1[row] * np.outer(dbeta.toarray()[row], B.toarray()[row])
+    assert_allclose(X2, naive, atol=1e-12)
