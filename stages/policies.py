@@ -345,9 +345,19 @@ class LinearGaussian:
 def rbf_features(x: np.ndarray, centres: np.ndarray, width: float, *, bias: bool = True) -> np.ndarray:
     """exp(-||x - c||^2 / (2 width^2)) for coordinates already scaled per dimension (SPEC
     section 10), plus a constant column when `bias`: x (n, d), centres (m, d) -> (n, m [+1])."""
-    d2 = ((x[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
-    phi = np.exp(-d2 / (2 * width**2))
-    return np.hstack([phi, np.ones((len(x), 1))]) if bias else phi
+    m = len(centres)
+    out = np.empty((len(x), m + 1 if bias else m))
+    d2 = out[:, :m]  # squared distances summed one dimension at a time, in place
+    np.subtract(x[:, :1], centres[None, :, 0], out=d2)
+    np.square(d2, out=d2)
+    for j in range(1, x.shape[1]):
+        diff = x[:, j : j + 1] - centres[None, :, j]
+        d2 += diff * diff
+    d2 *= -1.0 / (2 * width**2)
+    np.exp(d2, out=d2)
+    if bias:
+        out[:, m] = 1.0
+    return out
 
 
 def uniform_grid(per_dim: int, dims: int = 2, low: float = -1.0, high: float = 1.0) -> np.ndarray:
