@@ -25,6 +25,7 @@ from stages.errors import UserError
 from stages.policies import HessianBlocks, RankOneHessians, SparseRows
 
 DENSE_EIG_MAX = 400  # active parameters up to which H_i is formed densely for its eigenvalues
+STACK_MAX = 50_000_000  # entries of the (N, k_a, k_a) stack formed just for Frobenius norms
 CHUNK_ENTRIES = 4_000_000  # block entries (steps x m x m, or steps x k_a) materialised at once
 
 ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
@@ -71,10 +72,11 @@ class TrajectoryHessians:
         return np.einsum("tk,tk->t", self.g, self.g) + trh
 
     def frobenius_sq(self) -> np.ndarray:
-        """(N,) ||M_tau||_F^2: from the stacked matrices when k_a is small, else as
+        """(N,) ||M_tau||_F^2: from the stacked matrices when k_a is small and they are stacked
+        already or fit in STACK_MAX entries (the reduced path never needs them), else as
         ||g||^4 + 2 g^T H g + ||H||_F^2 (H_tau = sum_t H_t, ||H_tau||_F^2 by `hessian_frobenius_sq`)."""
         N, k = self.g.shape
-        if 0 < k <= DENSE_EIG_MAX:
+        if 0 < k <= DENSE_EIG_MAX and ("stack" in self.__dict__ or N * k * k <= STACK_MAX):
             return np.einsum("tij,tij->t", self.stack, self.stack)
         gg = np.einsum("tk,tk->t", self.g, self.g)
         if len(self.hess.idx) == 0:

@@ -61,12 +61,14 @@ def choices(model, rng, T):
 @pytest.mark.parametrize("name", sorted(MODELS))
 @pytest.mark.parametrize("dense_max", [10_000, 0])
 @pytest.mark.parametrize("chunk_entries", [4_000_000, 40])
-def test_trajectory_hessians_against_dense_loop(name, dense_max, chunk_entries, monkeypatch):
+@pytest.mark.parametrize("stack_max", [50_000_000, 0])  # 0: Frobenius norms without the stack
+def test_trajectory_hessians_against_dense_loop(name, dense_max, chunk_entries, stack_max, monkeypatch):
     """Traces, Frobenius norms and extreme eigenvalues of the per-trajectory matrices against
     dense matrices summed by loops; small chunks force several padded length batches, and one
     trajectory has no step at all."""
     monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)  # 0 forces the Lanczos path
     monkeypatch.setattr(sel, "CHUNK_ENTRIES", chunk_entries)
+    monkeypatch.setattr(sel, "STACK_MAX", stack_max)
     model = MODELS[name]
     rng = np.random.default_rng(0)
     N, T = 5, 23
