@@ -123,7 +123,9 @@ class TrajectoryHessians:
     @cached_property
     def stack(self) -> np.ndarray:
         """(N, k_a, k_a) the per-trajectory matrices M_tau themselves (for small k_a only), summed
-        over the steps in chunks so that no (T, m, m)-sized index array is built at once."""
+        over the steps in chunks so that no (T, m, m)-sized index array is built at once; each
+        chunk's sum covers only the trajectories it touches (one range when steps are ordered by
+        trajectory, as demonstrations are)."""
         N, k = self.g.shape
         idx = self.hess.idx
         m = max(idx.shape[1], 1)
@@ -131,8 +133,11 @@ class TrajectoryHessians:
         H = np.zeros(N * k * k)
         for start in range(0, len(idx), chunk):
             sl = slice(start, start + chunk)
-            flat = (self.step_traj[sl, None, None] * k * k + idx[sl, :, None] * k + idx[sl, None, :]).ravel()
-            H += np.bincount(flat, weights=self.hess.block_slice(sl).ravel(), minlength=N * k * k)
+            traj = self.step_traj[sl]
+            lo, hi = int(traj.min()), int(traj.max()) + 1  # only the trajectories this chunk touches
+            flat = ((traj - lo)[:, None, None] * k * k + idx[sl, :, None] * k + idx[sl, None, :]).ravel()
+            part = np.bincount(flat, weights=self.hess.block_slice(sl).ravel(), minlength=(hi - lo) * k * k)
+            H[lo * k * k : hi * k * k] += part
         return H.reshape(N, k, k) + self.g[:, :, None] * self.g[:, None, :]
 
     def extreme_eigenvalues_many(self, coef: np.ndarray, *, chunk: int = 64) -> np.ndarray:
