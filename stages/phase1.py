@@ -23,8 +23,8 @@ from stages.errors import UserError
 
 
 def policy_gradient_condition(G: sp.spmatrix, mu: np.ndarray) -> sp.csr_matrix:
-    """X1 = G^T diag(mu), (k, n)."""
-    return sp.csr_matrix(sp.csr_matrix(G).T @ sp.diags(mu))
+    """X1 = G^T diag(mu), (k, n): the rows of G scaled, then one transposition."""
+    return (sp.diags(mu) @ sp.csr_matrix(G)).T.tocsr()
 
 
 DENSE_PRODUCT_DENSITY = 0.05  # dbeta denser than this: X2 is formed densely

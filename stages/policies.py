@@ -42,6 +42,12 @@ class SparseRows:
 
     def to_csr(self) -> sp.csr_matrix:
         n, m = self.idx.shape
+        if m and np.all(np.diff(self.idx, axis=1) > 0):  # sorted, no duplicates: CSR as it is
+            index = np.int32 if self.n_cols < 2**31 else np.int64
+            return sp.csr_matrix(
+                (self.vals.ravel(), self.idx.ravel().astype(index), np.arange(0, n * m + 1, m, dtype=index)),
+                shape=(n, self.n_cols),
+            )
         rows = np.repeat(np.arange(n), m)
         return sp.csr_matrix((self.vals.ravel(), (rows, self.idx.ravel())), shape=(n, self.n_cols))
 

@@ -66,10 +66,12 @@ QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from a Househol
 def nonzero_rows(X: sp.spmatrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
     """The rows of a sparse or dense constraint block that hold a non-zero."""
     if isinstance(X, np.ndarray):
-        return X[np.any(X != 0, axis=1)]
+        keep = np.any(X != 0, axis=1)
+        return X if keep.all() else X[keep]  # no copy when every row counts
     X = sp.csr_matrix(X)
     X.eliminate_zeros()
-    return X[np.flatnonzero(np.diff(X.indptr) > 0)]
+    rows = np.flatnonzero(np.diff(X.indptr) > 0)
+    return X if len(rows) == X.shape[0] else X[rows]
 
 
 def row_space_by_qr(
@@ -118,7 +120,7 @@ def apply_householder(qr: np.ndarray, tau: np.ndarray, C: np.ndarray) -> np.ndar
     out, _, info = lapack.dormqr("L", "N", qr, tau, full, max(lwork, 1), overwrite_c=1)
     if info != 0:
         raise RuntimeError(f"dormqr failed ({info})")
-    return np.ascontiguousarray(out)
+    return out  # Fortran order, written in place
 
 
 def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
