@@ -10,9 +10,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from sklearn.ensemble import ExtraTreesRegressor
+
+if TYPE_CHECKING:
+    from sklearn.ensemble import ExtraTreesRegressor
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,8 @@ def fitted_q_iteration(
     """Run `config.iterations` iterations; `callback(k, Q_k)` after each (k = 1..iterations)."""
     if not (len(states) == len(action_index) == len(rewards) == len(next_states) == len(absorbing)):
         raise ValueError("FQI samples must all have the same length")
+    from sklearn.ensemble import ExtraTreesRegressor  # imported where used: 50 MB less in every other stage
+
     masks = [action_index == a for a in range(n_actions)]
     targets = rewards.astype(float).copy()
     q = QFunction([None] * n_actions)
