@@ -85,8 +85,7 @@ AUTO_DENSE_MAX = 3000  # points up to which --path auto keeps the dense referenc
 
 
 def phase1_basis(
-    X1: sp.spmatrix,
-    X2: sp.spmatrix,
+    constraints: list,
     pi: sp.spmatrix,
     pi_omega: sp.spmatrix,
     *,
@@ -96,13 +95,15 @@ def phase1_basis(
 ) -> tuple[Arrays, dict]:
     """Phase 1's basis: Phi (dense path, refused beyond max_bytes) or the constraints' row space
     (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics.
-    `auto` takes the dense path up to AUTO_DENSE_MAX points (and within max_bytes), else reduced."""
+    `auto` takes the dense path up to AUTO_DENSE_MAX points (and within max_bytes), else reduced.
+
+    `constraints` is the list [X1, X2]; the reduced path empties it as it copies the blocks into
+    its factorisation, so that they are freed early when the caller keeps no other reference."""
+    n = constraints[0].shape[1]
     if path == "auto":
-        n = X1.shape[1]
         path = "dense" if n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes else "reduced"
     if path == "reduced":
-        rs = reduced.constraint_row_space(X1, X2, rank_tol=rank_tol)
-        n = X1.shape[1]
+        rs = reduced.row_space_of(constraints, rank_tol=rank_tol)
         arrays = {
             "row_space": rs.q,
             "singular_values": rs.singular_values,
@@ -121,8 +122,8 @@ def phase1_basis(
             "path": "reduced",
         }
         return arrays, info
-    p1.check_dense_path(X1.shape[1], max_bytes)
-    ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
+    p1.check_dense_path(n, max_bytes)
+    ns = p1.compatible_q_features(*constraints, rank_tol=rank_tol)
     return null_space_arrays(ns, pi, pi_omega), null_space_info(ns, rank_tol)
 
 
@@ -257,7 +258,7 @@ def phase1_tabular(
     if not terminations:
         X2 = sp.csr_matrix((0, pts.n))
     basis, basis_info = phase1_basis(
-        X1, X2, agg.pi, agg.pi_omega, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+        [X1, X2], agg.pi, agg.pi_omega, rank_tol=rank_tol, path=path, max_bytes=max_bytes
     )
     beta_at = term.beta(expert.vartheta, pts.option, pts.state)
     arrays: Arrays = {

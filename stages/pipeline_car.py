@@ -144,7 +144,9 @@ def phase1_continuous(
     mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
     B = agg.advantage_rows(coords[s_arr], w_arr, pi_omega[s_arr])
     X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B)
-    basis, basis_info = phase1_basis(X1, X2, Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes)
+    constraints = [X1, X2]
+    del X1, X2  # the reduced path frees each block once copied into its factorisation
+    basis, basis_info = phase1_basis(constraints, Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes)
     out: Arrays = {
         "points/option": demos.option,
         "points/state": idx,

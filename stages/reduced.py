@@ -74,21 +74,19 @@ def nonzero_rows(X: sp.spmatrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
     return X if len(rows) == X.shape[0] else X[rows]
 
 
-def row_space_by_qr(
-    X1: sp.spmatrix | np.ndarray, X2: sp.spmatrix | np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+def row_space_by_qr(blocks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
     """(qr, tau, sv, U_R, spectra) for M^T = [X1^T/||X1||, X2^T/||X2||] (n, m), n >= m: each block
     is written once into one Fortran array, its spectrum taken from its Gram matrix (a BLAS
     product of the block with itself) and scaled in place; M^T is then overwritten by its
     Householder QR (LAPACK geqrf); the SVD of the m x m factor R = U_R S V^T gives M's singular
     values, and the row space of M is Q0 U_R (Q0 the QR's orthogonal factor, applied by
     `apply_householder`). The same backward stability as an SVD of M, in one n x m array and
-    about half its flops."""
-    n = X1.shape[1]
-    blocks = [nonzero_rows(X) for X in (X1, X2)]
+    about half its flops. `blocks` ([X1, X2]) is emptied as the blocks are copied."""
+    n = blocks[0].shape[1]
     MT = np.empty((n, sum(X.shape[0] for X in blocks)), order="F")
     col, spectra = 0, []
-    for X in blocks:
+    while blocks:
+        X = nonzero_rows(blocks.pop(0))
         part = MT[:, col : col + X.shape[0]]
         if isinstance(X, np.ndarray):
             part[:] = X.T
@@ -99,6 +97,7 @@ def row_space_by_qr(
         if len(sv) and sv[0] > 0:
             part /= sv[0]
             col += X.shape[0]
+        del X, part
     MT = MT[:, :col]  # a zero block is left out (a view: still Fortran-contiguous)
     m = col
     lwork = int(lapack.dgeqrf(MT, lwork=-1)[2][0])
@@ -124,20 +123,25 @@ def apply_householder(qr: np.ndarray, tau: np.ndarray, C: np.ndarray) -> np.ndar
 
 
 def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
+    """`row_space_of([X1, X2])`."""
+    return row_space_of([X1, X2], rank_tol=rank_tol)
+
+
+def row_space_of(constraints: list, *, rank_tol: float) -> RowSpace:
     """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2], with the rank rule of
     Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement): by the same thin
     SVD as the dense path up to QR_ROW_SPACE_MIN points, beyond by a Householder QR of M^T
     (`row_space_by_qr`: one n x m array instead of three, the blocks' spectra from their Gram
     matrices)."""
-    n = X1.shape[1]
-    m_max = sum(X.shape[0] for X in (X1, X2))
+    n = constraints[0].shape[1]
+    m_max = sum(X.shape[0] for X in constraints)
     if n >= QR_ROW_SPACE_MIN and n >= m_max:
-        qr, tau, sv, U, (sv1, sv2) = row_space_by_qr(X1, X2)
+        qr, tau, sv, U, (sv1, sv2) = row_space_by_qr(constraints)
         rank = numerical_rank(sv, rank_tol)
         q = apply_householder(qr, tau, U[:, :rank])
         del qr
     else:
-        M, sv1, sv2 = scaled_constraints(X1, X2)
+        M, sv1, sv2 = scaled_constraints(*constraints)
         if M.shape[0]:
             _, sv, Vt = scipy.linalg.svd(M, full_matrices=False, overwrite_a=True)
         else:
