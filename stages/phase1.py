@@ -44,14 +44,22 @@ def termination_gradient_condition(
     return sp.csr_matrix(dbeta.T @ sp.diags(mu1) @ sp.csr_matrix(B))
 
 
-def nonzero_rows_dense(X: sp.spmatrix | np.ndarray) -> np.ndarray:
-    """The rows of X that hold a non-zero, as a dense array (zero rows change no null space)."""
+def nonzero_rows(X: sp.spmatrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
+    """The rows of a sparse or dense constraint block that hold a non-zero (zero rows change no
+    null space), in the block's own kind; no copy when every row counts."""
     if isinstance(X, np.ndarray):
-        return X[np.any(X != 0, axis=1)]
+        keep = np.any(X != 0, axis=1)
+        return X if keep.all() else X[keep]
     X = sp.csr_matrix(X)
     X.eliminate_zeros()
     rows = np.flatnonzero(np.diff(X.indptr) > 0)
-    return X[rows].toarray()
+    return X if len(rows) == X.shape[0] else X[rows]
+
+
+def nonzero_rows_dense(X: sp.spmatrix | np.ndarray) -> np.ndarray:
+    """`nonzero_rows` as a dense array."""
+    rows = nonzero_rows(X)
+    return rows if isinstance(rows, np.ndarray) else rows.toarray()
 
 
 EXACT_SPECTRUM_MAX = 4_000_000  # entries of a constraint block up to which its spectrum is an SVD's

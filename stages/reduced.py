@@ -42,7 +42,7 @@ import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
 
 from stages.errors import UserError
-from stages.phase1 import numerical_rank, scaled_constraints, unresolved_to_zero
+from stages.phase1 import nonzero_rows, numerical_rank, scaled_constraints, unresolved_to_zero
 from stages.select import TrajectoryHessians
 
 
@@ -61,17 +61,6 @@ class RowSpace:
 
 
 QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from a Householder QR of M^T
-
-
-def nonzero_rows(X: sp.spmatrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
-    """The rows of a sparse or dense constraint block that hold a non-zero."""
-    if isinstance(X, np.ndarray):
-        keep = np.any(X != 0, axis=1)
-        return X if keep.all() else X[keep]  # no copy when every row counts
-    X = sp.csr_matrix(X)
-    X.eliminate_zeros()
-    rows = np.flatnonzero(np.diff(X.indptr) > 0)
-    return X if len(rows) == X.shape[0] else X[rows]
 
 
 def row_space_by_qr(blocks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
