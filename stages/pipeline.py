@@ -313,6 +313,13 @@ def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann | Li
 # --- phase 2 ------------------------------------------------------------------------------------------
 
 
+def shaping_operator_of(phase1: Arrays, shaping: str) -> sp.csr_matrix:
+    """Phase 2's L (n, n) from the Phase-1 arrays (Pi, PiOmega, beta at the points)."""
+    n = len(phase1["points/mu"])
+    pi, pi_omega = csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n)
+    return reduced.shaping_operator(pi, pi_omega, phase1["points/beta"], shaping)
+
+
 TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's cut exactly
 
 
@@ -328,9 +335,7 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
     if projection == "auto":
         chosen = "truncated" if n <= TRUNCATED_MAX else "complement"
     if chosen == "complement":
-        L = reduced.shaping_operator(
-            csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
-        )
+        L = shaping_operator_of(phase1, shaping)
         try:
             W = reduced.range_complement(L, phase1["row_space"])
             return {"range_complement": W}, {"projection": "complement", "complement_dim": int(W.shape[1])}
@@ -409,9 +414,7 @@ def reduced_selection(
     if complement is not None:
         project = reduced.complement_projection(complement)
     else:
-        L = reduced.shaping_operator(
-            csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n), phase1["points/beta"], shaping
-        )
+        L = shaping_operator_of(phase1, shaping)
         project = reduced.truncated_projection(
             L, phase1["row_space"], range_tol=range_tol, floor=p2.ABSOLUTE_FLOOR
         )
