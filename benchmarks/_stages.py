@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -23,3 +26,35 @@ CLI = [sys.executable, "-m", "ocrirl_cli.app", "--no-progress"]
 def stage_times(folder: Path) -> dict[str, float]:
     """Each stage's recorded computation time (`meta.wall_time`) in a run folder."""
     return {name: read_artifact(folder / file)[name].meta.wall_time for name, file in FILES.items()}
+
+
+def timed(args: list[str]) -> tuple[float, float]:
+    """Wall time (s) and peak RSS (MiB) of one child process running `ocrirl args`."""
+    start = time.perf_counter()
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"{' '.join(args)} failed: {proc.stderr.read().decode()}")
+    return time.perf_counter() - start, usage.ru_maxrss / 1024
+
+
+def car_demos(out: Path, *, episodes: int, noise: float = 0.1, rbf_per_dim: int = 5) -> int:
+    """Write noisy car-on-the-hill demonstrations to `out`; the number of points n."""
+    subprocess.run(
+        [
+            *CLI,
+            "demos",
+            "car-on-hill",
+            "--episodes",
+            str(episodes),
+            "--noise",
+            str(noise),
+            "--rbf-per-dim",
+            str(rbf_per_dim),
+            "--out",
+            str(out),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return len(read_artifact(out)["demos"]["action"])

@@ -11,7 +11,6 @@ two rewards must agree.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -20,8 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _stages import CLI  # noqa: E402
-from bench_scale import timed  # noqa: E402
+from _stages import car_demos, timed  # noqa: E402
 
 from schemas.artifact import read_artifact  # noqa: E402
 
@@ -34,24 +32,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as d:
         p = Path(d)
-        subprocess.run(
-            [
-                *CLI,
-                "demos",
-                "car-on-hill",
-                "--episodes",
-                str(args.episodes),
-                "--noise",
-                "0.1",
-                "--rbf-per-dim",
-                str(args.rbf_per_dim),
-                "--out",
-                str(p / "d.h5"),
-            ],
-            check=True,
-            capture_output=True,
-        )
-        n = len(read_artifact(p / "d.h5")["demos"]["action"])
+        n = car_demos(p / "d.h5", episodes=args.episodes, rbf_per_dim=args.rbf_per_dim)
         totals, rewards = {}, {}
         for path in args.paths.split(","):
             steps = [

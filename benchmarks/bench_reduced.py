@@ -14,7 +14,6 @@ time (`meta.wall_time`), to which the exponent is fitted. k = k' = 2 (per_dim^2 
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,8 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _stages import CLI  # noqa: E402
-from bench_scale import timed  # noqa: E402
+from _stages import car_demos, timed  # noqa: E402
 
 from schemas.artifact import read_artifact  # noqa: E402
 
@@ -33,23 +31,7 @@ STAGES = ("phase1", "phase2", "select")
 
 def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[tuple[float, float]], float]:
     """(n, k, [(seconds, peak MiB) per stage], recorded compute seconds) for one demonstration set."""
-    subprocess.run(
-        [
-            *CLI,
-            "demos",
-            "car-on-hill",
-            "--episodes",
-            str(episodes),
-            "--noise",
-            "0.1",
-            "--rbf-per-dim",
-            str(per_dim),
-            "--out",
-            str(folder / "d.h5"),
-        ],
-        check=True,
-        capture_output=True,
-    )
+    car_demos(folder / "d.h5", episodes=episodes, rbf_per_dim=per_dim)
     steps = [
         ["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"],
         ["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"],

@@ -11,35 +11,13 @@ section 8 is for.
 from __future__ import annotations
 
 import argparse
-import resource
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _stages import CLI  # noqa: E402
-
-from schemas.artifact import read_artifact  # noqa: E402
-
-
-def timed(args: list[str]) -> tuple[float, float]:
-    """Wall time (s) and peak RSS (MiB) of one child process."""
-    start = time.perf_counter()
-    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os_wait(proc)
-    if status != 0:
-        raise SystemExit(f"{' '.join(args)} failed: {proc.stderr.read().decode()}")
-    return time.perf_counter() - start, usage.ru_maxrss / 1024
-
-
-def os_wait(proc: subprocess.Popen) -> tuple[int, int, resource.struct_rusage]:
-    import os
-
-    pid, status, usage = os.wait4(proc.pid, 0)
-    return pid, os.waitstatus_to_exitcode(status), usage
+from _stages import car_demos, timed  # noqa: E402
 
 
 def main() -> None:
@@ -51,22 +29,7 @@ def main() -> None:
     for episodes in (int(e) for e in args.episodes.split(",")):
         with tempfile.TemporaryDirectory() as d:
             p = Path(d)
-            subprocess.run(
-                [
-                    *CLI,
-                    "demos",
-                    "car-on-hill",
-                    "--episodes",
-                    str(episodes),
-                    "--noise",
-                    args.noise,
-                    "--out",
-                    str(p / "d.h5"),
-                ],
-                check=True,
-                capture_output=True,
-            )
-            n = len(read_artifact(p / "d.h5")["demos"]["action"])
+            n = car_demos(p / "d.h5", episodes=episodes, noise=float(args.noise))
             row = []
             for stage, src, out in (
                 ("phase1", "d.h5", "p1.h5"),
