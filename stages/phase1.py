@@ -75,17 +75,17 @@ def singular_values(X: np.ndarray) -> np.ndarray:
         return np.zeros(0)
     if X.size <= EXACT_SPECTRUM_MAX:
         return scipy.linalg.svd(X, compute_uv=False)
-    return unresolved_to_zero(np.linalg.eigvalsh(X @ X.T)[::-1])
+    return singular_values_from_gram(X @ X.T)
 
 
 GRAM_RESOLUTION = 1e-7  # singular values from a Gram matrix below this fraction of the largest are 0
 
 
-def unresolved_to_zero(eigenvalues: np.ndarray) -> np.ndarray:
-    """Singular values from Gram eigenvalues (largest first), those below GRAM_RESOLUTION of the
-    largest set to 0: rounding in the Gram matrix leaves them undetermined, and a spurious small
-    value would count as rank."""
-    sv = np.sqrt(np.clip(eigenvalues, 0.0, None))
+def singular_values_from_gram(gram: np.ndarray) -> np.ndarray:
+    """Singular values of X from its Gram matrix (X X^T or X^T X), largest first, those below
+    GRAM_RESOLUTION of the largest set to 0: rounding in the Gram matrix leaves them
+    undetermined, and a spurious small value would count as rank."""
+    sv = np.sqrt(np.clip(np.linalg.eigvalsh(gram)[::-1], 0.0, None))
     if len(sv) and sv[0] > 0:
         sv[sv < GRAM_RESOLUTION * sv[0]] = 0.0
     return sv

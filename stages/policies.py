@@ -130,9 +130,9 @@ class RankOneHessians:
 
     def traces(self) -> np.ndarray:
         """(n,) coef_i ||v_i||^2 (with duplicate indices summed first, as in v_i itself)."""
-        return self.coef * self.quadratic_forms_unit()
+        return self.coef * self.squared_norms()
 
-    def quadratic_forms_unit(self) -> np.ndarray:
+    def squared_norms(self) -> np.ndarray:
         """(n,) ||v_i||^2 of the k-vectors v_i."""
         V = SparseRows(self.idx, self.vecs, self.n_params).to_csr()
         return np.asarray(V.multiply(V).sum(axis=1)).ravel()

@@ -42,7 +42,7 @@ import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
 
 from stages.errors import UserError
-from stages.phase1 import nonzero_rows, numerical_rank, scaled_constraints, unresolved_to_zero
+from stages.phase1 import nonzero_rows, numerical_rank, scaled_constraints, singular_values_from_gram
 from stages.select import TrajectoryHessians
 
 
@@ -81,7 +81,7 @@ def row_space_by_qr(blocks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
             part[:] = X.T
         else:
             X.T.toarray(out=part)
-        sv = unresolved_to_zero(np.linalg.eigvalsh(part.T @ part)[::-1]) if X.shape[0] else np.zeros(0)
+        sv = singular_values_from_gram(part.T @ part) if X.shape[0] else np.zeros(0)
         spectra.append(sv)
         if len(sv) and sv[0] > 0:
             part /= sv[0]
