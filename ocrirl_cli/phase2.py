@@ -75,8 +75,8 @@ def command(
         typer.Option(
             help="Reduced path only: how select projects onto the features' span. truncated: "
             "the range tolerance's cut, exactly (O(n^2) and more); complement: the exact range "
-            "through its orthogonal complement (a sparse LU, linear in n; needs a shaping "
-            "operator whose only null vector is the constant); auto: truncated up to 1,000 "
+            "through its orthogonal complement (one sparse LU, close to linear in n; refuses "
+            "when its residual check fails); auto: truncated up to 1,000 "
             "points or where complement refuses."
         ),
     ] = "auto",
