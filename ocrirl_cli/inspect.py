@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ocrirl_cli.common import handles_errors
-from schemas.artifact import Artifact, read_artifact
+from schemas.artifact import Artifact, dtype_and_shape, read_artifact
 
 HEADLINES = {
     "demos": ("n_trajectories", "n_steps", "mean_length", "absorbed"),
@@ -32,7 +32,11 @@ def describe(art: Artifact) -> dict:
             "wall_time": round(g.meta.wall_time, 3),
             "params": g.params,
             "headline": {key: g.info.get(key) for key in HEADLINES[stage] if key in g.info},
-            "datasets": {key: [str(a.dtype), list(a.shape)] for key, a in sorted(g.arrays.items())},
+            "datasets": {
+                key: [str(dtype), list(shape)]
+                for key in sorted(g.arrays)
+                for dtype, shape in [dtype_and_shape(g.arrays, key)]
+            },
             "upstream": g.meta.upstream,
         }
     return out

@@ -2,11 +2,17 @@
 
 An artifact is an HDF5 file with root attributes `schema = "ocrirl"` and `schema_version`, and one
 group per stage that has run. In memory it is an `Artifact`: an ordered mapping from stage name to
-`Group` (its `GroupMeta` and a flat dict of numpy arrays keyed by their path inside the group,
+`Group` (its `GroupMeta` and a flat mapping of numpy arrays keyed by their path inside the group,
 e.g. "expert/theta"). Reading validates everything a stage relies on before any computation:
 root attributes, each group's metadata and parameters, dataset dtype, shape and finiteness.
 Writing goes to a temporary file in the target folder that is renamed into place only when
 complete; `-` means standard input / standard output.
+
+A group read from a file holds its datasets in the open file (`StoredArrays`) and reads each one
+into memory when a stage first asks for it: the checks stream through the data in slabs, the
+groups a stage only passes on are copied to its output slab by slab, and each group's digest is
+stored with it when written, so a stage holds only the arrays it uses (at 10^5 points a Phase-1
+row space is 1.2 GB that select never reads).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import io
 import os
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,14 +42,89 @@ COMPRESS_BELOW = 4_000_000  # up to this size: dense bases and feature tables be
 # compress (to 0.9 of their size) and gzip would cost about 4 s per 200 MB
 
 
+SLAB_BYTES = 64 * 2**20  # datasets are checked, hashed and copied in slabs of about this size
+
+
 class ArtifactError(UserError):
     """A file that is not an ocrirl artifact this stage can use."""
+
+
+class StoredArrays(Mapping):
+    """The datasets of one group of an open HDF5 file as a read-only mapping key -> array: each
+    dataset is read into memory on first access and kept; one not read yet is `unread(key)`."""
+
+    def __init__(self, datasets: dict[str, h5py.Dataset]) -> None:
+        self._datasets = datasets
+        self._loaded: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._loaded:
+            self._loaded[key] = self._datasets[key][()]
+        return self._loaded[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._datasets)
+
+    def __len__(self) -> int:
+        return len(self._datasets)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._datasets
+
+    def unread(self, key: str) -> h5py.Dataset | None:
+        """The dataset itself while it has not been read, else None."""
+        return None if key in self._loaded else self._datasets[key]
+
+    def __reduce__(self):  # to another process (evaluate --jobs) as a plain dict
+        return (dict, (dict(self.items()),))
+
+
+def unread_dataset(arrays: Mapping, key: str) -> h5py.Dataset | None:
+    """The stored dataset behind arrays[key] if it has not been read into memory, else None."""
+    return arrays.unread(key) if isinstance(arrays, StoredArrays) else None
+
+
+def dtype_and_shape(arrays: Mapping, key: str) -> tuple[np.dtype, tuple[int, ...]]:
+    """dtype and shape of arrays[key] without reading a stored dataset."""
+    ds = unread_dataset(arrays, key)
+    arr = ds if ds is not None else np.asarray(arrays[key])
+    return arr.dtype, tuple(arr.shape)
+
+
+def slabs(shape: tuple[int, ...], itemsize: int) -> Iterator[slice]:
+    """Slices of the first axis covering an array of `shape` in pieces of about SLAB_BYTES."""
+    if not shape:
+        yield slice(None)
+        return
+    row = max(itemsize * int(np.prod(shape[1:], dtype=np.int64)), 1)
+    step = max(SLAB_BYTES // row, 1)
+    for start in range(0, max(shape[0], 1), step):
+        yield slice(start, start + step)
+
+
+def array_slabs(arrays: Mapping, key: str) -> Iterator[np.ndarray]:
+    """arrays[key] as C-contiguous slabs of its first axis (read from the file one at a time when
+    it is an unread stored dataset): their bytes in order are the array's C-order bytes."""
+    ds = unread_dataset(arrays, key)
+    arr = ds if ds is not None else np.asarray(arrays[key])
+    if not arr.shape:
+        yield np.asarray(arr[()])
+        return
+    for sl in slabs(tuple(arr.shape), arr.dtype.itemsize):
+        yield np.ascontiguousarray(arr[sl])
+
+
+def array_value(arrays: Mapping, key: str) -> np.ndarray:
+    """arrays[key] in memory, without keeping an unread stored dataset in its mapping's cache."""
+    ds = unread_dataset(arrays, key)
+    return ds[()] if ds is not None else np.asarray(arrays[key])
 
 
 @dataclass(frozen=True)
 class Group:
     meta: GroupMeta
-    arrays: dict[str, np.ndarray]
+    arrays: Mapping[str, np.ndarray]
+    stored_digest: str | None = None  # the digest written with the group, when read from a file
 
     @property
     def params(self) -> dict:
@@ -71,7 +152,8 @@ class Artifact:
         return stage in self.groups
 
     def digest(self, stage: str) -> str:
-        return group_digest(self.groups[stage])
+        group = self.groups[stage]
+        return group.stored_digest or group_digest(group)
 
     def upstream_digests(self, stage: str) -> dict[str, str]:
         """Digests of the upstream groups the stage used (those of NEEDS[stage] it holds)."""
@@ -87,13 +169,15 @@ class Artifact:
 
 
 def group_digest(group: Group) -> str:
-    """SHA-256 over the group's metadata JSON and every dataset's name, dtype, shape and bytes."""
+    """SHA-256 over the group's metadata JSON and every dataset's name, dtype, shape and C-order
+    bytes (hashed slab by slab: no copy of a whole array)."""
     h = hashlib.sha256()
     h.update(group.meta.model_dump_json().encode())
     for key in sorted(group.arrays):
-        arr = np.ascontiguousarray(group.arrays[key])
-        h.update(f"{key}|{arr.dtype.str}|{arr.shape}".encode())
-        h.update(arr.tobytes())
+        dtype, shape = dtype_and_shape(group.arrays, key)
+        h.update(f"{key}|{dtype.str}|{shape}".encode())
+        for slab in array_slabs(group.arrays, key):
+            h.update(slab.tobytes() if slab.ndim == 0 else slab.data)
     return h.hexdigest()
 
 
@@ -126,12 +210,17 @@ def read_artifact(source: str | Path, *, needs: tuple[str, ...] = (), stage: str
                 "and the stages after it"
             )
         handle = str(path)
-    try:
-        with h5py.File(handle, "r") as f:
-            artifact = _read_open_file(f, name)
+    f = None
+    try:  # the file stays open (read-only) for the datasets the stage reads later
+        f = h5py.File(handle, "r")
+        artifact = _read_open_file(f, name)
     except ArtifactError:
+        if f is not None:
+            f.close()
         raise
     except (OSError, KeyError, ValueError) as exc:
+        if f is not None:
+            f.close()
         raise ArtifactError(
             f"'{name}' could not be read as HDF5 (truncated or corrupt?): {_first_line(exc)}"
         ) from exc
@@ -191,9 +280,11 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
         raise ArtifactError(f"{where} metadata is invalid at '{loc}': {first['msg']}") from exc
     if meta.stage != stage:
         raise ArtifactError(f"{where} says it was written by stage '{meta.stage}'")
-    arrays: dict[str, np.ndarray] = {}
-    g.visititems(lambda key, obj: arrays.__setitem__(key, obj[()]) if isinstance(obj, h5py.Dataset) else None)
-    group = Group(meta=meta, arrays=arrays)
+    datasets: dict[str, h5py.Dataset] = {}
+    g.visititems(lambda key, obj: datasets.__setitem__(key, obj) if isinstance(obj, h5py.Dataset) else None)
+    stored = g.attrs.get("digest")
+    stored = stored.decode() if isinstance(stored, bytes) else stored
+    group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored)
     validate_datasets(
         group,
         stage,
@@ -214,20 +305,22 @@ def validate_datasets(
     for key, spec in dataset_specs(stage, domain, path, projection).items():
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
-        _check_dataset(np.asarray(group.arrays[key]), spec, bound, f"{where}/{key}")
+        _check_dataset(group.arrays, key, spec, bound, f"{where}/{key}")
 
 
-def _check_dataset(arr: np.ndarray, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:
-    if arr.dtype.kind not in spec.kinds:
-        raise ArtifactError(f"{where} has dtype {arr.dtype}, expected kind '{spec.kinds}'")
+def _check_dataset(arrays: Mapping, key: str, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:
+    dtype, arr_shape = dtype_and_shape(arrays, key)
+    ndim = len(arr_shape)
+    if dtype.kind not in spec.kinds:
+        raise ArtifactError(f"{where} has dtype {dtype}, expected kind '{spec.kinds}'")
     shape = spec.shape
     if shape and shape[-1] is Ellipsis:
         shape = shape[:-1]
-        if arr.ndim < len(shape):
-            raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected at least {len(shape)}")
-    elif arr.ndim != len(shape):
-        raise ArtifactError(f"{where} has {arr.ndim} dimensions, expected {len(shape)}")
-    for axis, (size, want) in enumerate(zip(arr.shape, shape, strict=False)):
+        if ndim < len(shape):
+            raise ArtifactError(f"{where} has {ndim} dimensions, expected at least {len(shape)}")
+    elif ndim != len(shape):
+        raise ArtifactError(f"{where} has {ndim} dimensions, expected {len(shape)}")
+    for axis, (size, want) in enumerate(zip(arr_shape, shape, strict=False)):
         if want is None:
             continue
         if isinstance(want, int):
@@ -238,7 +331,7 @@ def _check_dataset(arr: np.ndarray, spec: DatasetSpec, bound: dict[str, int], wh
             raise ArtifactError(
                 f"{where} axis {axis} has size {size}, but '{want}' is {bound[want]} elsewhere"
             )
-    if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+    if spec.finite and dtype.kind == "f" and not all(np.isfinite(s).all() for s in array_slabs(arrays, key)):
         raise ArtifactError(f"{where} holds NaN or Inf; the file is corrupt or was edited")
 
 
@@ -307,12 +400,28 @@ def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
         g.attrs["meta"] = group.meta.model_dump_json()
         g.attrs["stage"] = stage
         g.attrs["program_version"] = group.meta.program_version
+        g.attrs["digest"] = group.stored_digest or group_digest(group)
         for key in sorted(group.arrays):
-            arr = np.asarray(group.arrays[key])
-            kwargs = {}
-            if arr.dtype.kind == "f" and COMPRESS_ABOVE < arr.size <= COMPRESS_BELOW:
-                kwargs = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
-            g.create_dataset(key, data=arr, **kwargs)
+            _write_dataset(g, key, group.arrays)
+
+
+def _write_dataset(g: h5py.Group, key: str, arrays: Mapping) -> None:
+    """One dataset: small float arrays with gzip (level 1) + shuffle, large ones and unread
+    stored ones written slab by slab (no whole copy in memory, whatever the array's order)."""
+    dtype, shape = dtype_and_shape(arrays, key)
+    size = int(np.prod(shape, dtype=np.int64))
+    if dtype.kind == "f" and COMPRESS_ABOVE < size <= COMPRESS_BELOW:
+        g.create_dataset(
+            key, data=array_value(arrays, key), compression="gzip", compression_opts=1, shuffle=True
+        )
+    elif size <= COMPRESS_ABOVE or not shape:
+        g.create_dataset(key, data=array_value(arrays, key))
+    else:
+        ds = g.create_dataset(key, shape=shape, dtype=dtype)
+        start = 0
+        for slab in array_slabs(arrays, key):
+            ds[start : start + len(slab)] = slab
+            start += len(slab)
 
 
 def load_reward_model(source: str | Path):

@@ -174,3 +174,43 @@ def test_groups_without_demos_are_refused(tmp_path):
         del f["demos"]
     with pytest.raises(ArtifactError, match="no /demos"):
         read_artifact(path)
+
+
+def test_stored_groups_are_read_on_demand_and_copied_unread(tmp_path, monkeypatch):
+    """A group read from a file keeps its datasets in the file until a stage asks for one; the
+    groups a stage only passes on are copied slab by slab, byte for byte, with their digest."""
+    import schemas.artifact as artifact
+
+    monkeypatch.setattr(artifact, "SLAB_BYTES", 64)  # several slabs even for small arrays
+    monkeypatch.setattr(artifact, "COMPRESS_BELOW", 1000)  # psi is then written slab by slab
+    psi = np.asfortranarray(np.random.default_rng(0).standard_normal((700, 9)))  # not C-ordered
+    art = artifact_with(phase2_group(n=700, p=9, value=psi))
+    first, second = tmp_path / "a.h5", tmp_path / "b.h5"
+    write_artifact(art, first)
+    back = read_artifact(first)
+    stored = back["phase2"].arrays
+    assert isinstance(stored, artifact.StoredArrays) and stored.unread("psi") is not None
+    write_artifact(back, second)
+    assert stored.unread("psi") is not None  # copied without being read into memory
+    again = read_artifact(second)
+    np.testing.assert_array_equal(again["phase2"]["psi"], psi)
+    assert stored.unread("psi") is not None
+    # the digest: the same from the in-memory arrays, slab by slab from the file, and stored
+    in_memory = group_digest(art["phase2"])
+    assert group_digest(back["phase2"]) == in_memory == again.digest("phase2")
+    c_ordered = Group(art["phase2"].meta, {**art["phase2"].arrays, "psi": np.ascontiguousarray(psi)})
+    assert group_digest(c_ordered) == in_memory
+    with h5py.File(second) as f:
+        assert f["phase2"].attrs["digest"] == in_memory
+
+
+def test_a_nan_in_a_late_slab_is_found(tmp_path, monkeypatch):
+    import schemas.artifact as artifact
+
+    monkeypatch.setattr(artifact, "SLAB_BYTES", 80)
+    path = tmp_path / "a.h5"
+    write_artifact(artifact_with(phase2_group(n=500, p=4)), path)
+    with h5py.File(path, "r+") as f:
+        f["phase2"]["psi"][498, 3] = np.inf
+    with pytest.raises(ArtifactError, match="NaN or Inf"):
+        read_artifact(path)
