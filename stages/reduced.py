@@ -271,6 +271,21 @@ def closed_classes(P: sp.spmatrix) -> sp.csc_matrix:
     return sp.csc_matrix((np.ones(len(member)), (member, column[labels[member]])), shape=(n, len(closed)))
 
 
+REFINE_ABOVE = 4 * np.finfo(float).eps  # backward error of the solves beyond which they are refined
+
+
+def backward_error(k_norm: float, x: np.ndarray, residual: np.ndarray, b_norm: np.ndarray) -> float:
+    """Largest normwise backward error over the columns of K x = b (Rigal-Gaches):
+    ||r||_inf / (||K||_inf ||x||_inf + ||b||_inf), r = b - K x; x, residual (m, c), b_norm (c,).
+    At rounding level a step of iterative refinement in the same precision cannot improve the
+    solution (LAPACK's refinement stops there too)."""
+    if x.size == 0:
+        return 0.0
+    scale = k_norm * np.abs(x).max(axis=0) + b_norm
+    err = np.abs(residual).max(axis=0) / np.where(scale > 0, scale, 1.0)
+    return float(err.max())
+
+
 def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) -> np.ndarray:
     """W (n, c): an orthonormal basis of range(L P)^perp = null(P L^T), the orthogonal complement
     of the span of the reward features (P = I - Q Q^T), so that P_Psi v = v - W W^T v.
@@ -285,7 +300,8 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
       C with Q C orthogonal to null(L) = range(L^T)^perp, and then L^T (Y C) = Q C;
     - S, the stationary distributions: K [S; 0] = [0; I].
     null(P L^T) = span([Y C, S]), orthonormalised by QR. Cost: one sparse LU (with the fill of
-    L^T's), r + d sparse solves and O(n (r + d)^2); no n x n dense matrix.
+    L^T's), r + d sparse solves (refined once if their backward error is above rounding level)
+    and O(n (r + d)^2); no n x n dense matrix.
 
     This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
     of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
@@ -311,25 +327,27 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
         raise UserError(
             f"the bordered shaping operator is singular ({err}): use phase2 --projection truncated"
         ) from None
-    rhs = np.zeros((n + d, r + d))
+    rhs = np.zeros((n + d, r + d), order="F")
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
+    b_norm = np.abs(rhs).max(axis=0)
     sol = lu.solve(rhs)
-    rhs -= K @ sol  # the residual, in place: one step of iterative refinement
-    sol += lu.solve(rhs)
+    rhs -= K @ sol  # the residual, in place
+    if backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm) > REFINE_ABOVE:
+        sol += lu.solve(rhs)  # one step of iterative refinement
     del rhs
     lam = sol[n:, :r]
     if r and d:
         _, sv, Vt = np.linalg.svd(lam)
         tol = 1e-12 * max(1.0, sv[0] if len(sv) else 0.0)
         C = Vt[int(np.sum(sv > tol)) :].T  # the combinations with Lambda C = 0
-        basis = np.empty((n, C.shape[1] + d))
+        basis = np.empty((n, C.shape[1] + d), order="F")
         np.matmul(sol[:n, :r], C, out=basis[:, : C.shape[1]])
         basis[:, C.shape[1] :] = sol[:n, r:]
     else:
-        basis = sol[:n]
+        basis = np.asfortranarray(sol[:n])
     del sol
-    W = np.linalg.qr(basis)[0]
+    W = scipy.linalg.qr(basis, mode="economic", overwrite_a=True, check_finite=False)[0]
     del basis
     residual = 0.0  # ||P L^T W||_F, by column blocks
     for start in range(0, W.shape[1], 64):

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from numpy.testing import assert_allclose
 
 from stages import phase1 as p1
@@ -311,3 +313,22 @@ def test_termination_gradient_condition_against_a_naive_product(density):
     for row in range(r):
         naive += mu1[row] * np.outer(dbeta.toarray()[row], B.toarray()[row])
     assert_allclose(X2, naive, atol=1e-12)
+
+
+def test_backward_error_is_the_normwise_formula_column_by_column():
+
+    rng = np.random.default_rng(3)
+    K = sp.random(30, 30, density=0.3, random_state=4, format="csr") + sp.eye(30)
+    b = rng.standard_normal((30, 4))
+    x = np.linalg.solve(K.toarray(), b) + 1e-6 * rng.standard_normal((30, 4))
+    r = b - K @ x
+    k_norm = max(np.abs(K.toarray()).sum(axis=1))
+    naive = max(
+        np.max(np.abs(r[:, j])) / (k_norm * np.max(np.abs(x[:, j])) + np.max(np.abs(b[:, j])))
+        for j in range(4)
+    )
+    got = rd.backward_error(float(spla.norm(K, np.inf)), x, r, np.abs(b).max(axis=0))
+    assert got == pytest.approx(naive, rel=1e-12)
+    assert got > rd.REFINE_ABOVE  # a perturbed solution is refined
+    exact = np.linalg.solve(K.toarray(), b)
+    assert rd.backward_error(k_norm, exact, b - K @ exact, np.abs(b).max(axis=0)) < rd.REFINE_ABOVE
