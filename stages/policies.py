@@ -32,6 +32,40 @@ import scipy.sparse as sp
 from scipy.special import expit, log_expit, log_softmax, softmax
 
 
+def increasing_rows(idx: np.ndarray) -> bool:
+    """Whether every row of an (n, m) index table is strictly increasing (sorted, no duplicates),
+    with a boolean temporary only."""
+    return bool(np.all(idx[:, 1:] > idx[:, :-1]))
+
+
+def index_dtype(n_cols: int) -> type:
+    """int32 for column indices below 2^31 (half the memory of int64), else int64."""
+    return np.int32 if n_cols < 2**31 else np.int64
+
+
+def rows_of(table: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """table[s], without a copy when s is 0, 1, ..., len(table) - 1 (continuous domains: a
+    point per sample, so the feature rows are the table itself). The result is read only."""
+    n = len(table)
+    if len(s) == n and n and s[0] == 0 and s[-1] == n - 1 and np.all(np.diff(s) == 1):
+        return table
+    return table[s]
+
+
+def block_support(w: np.ndarray, n_features: int) -> np.ndarray:
+    """(n, f) parameter indices w_i * f + j of every feature j of sample i's option (dense
+    features: every column), int32 while the parameters fit."""
+    index = index_dtype((int(w.max(initial=0)) + 1) * n_features)
+    return w.astype(index)[:, None] * index(n_features) + np.arange(n_features, dtype=index)
+
+
+def option_dot(rows: np.ndarray, params: np.ndarray, n_options: int, w: np.ndarray) -> np.ndarray:
+    """(n,) rows[i] . params[w_i] for dense feature rows (n, f) and params (K * f,): one product
+    with every option's parameters (n K f flops, no (n, f) gather of parameters)."""
+    scores = rows @ params.reshape(n_options, -1).T
+    return scores[np.arange(len(w)), w]
+
+
 @dataclass(frozen=True)
 class SparseRows:
     """Row i has values `vals[i]` at columns `idx[i]` (duplicates add). Shapes (n, m)."""
@@ -42,10 +76,14 @@ class SparseRows:
 
     def to_csr(self) -> sp.csr_matrix:
         n, m = self.idx.shape
-        if m and np.all(np.diff(self.idx, axis=1) > 0):  # sorted, no duplicates: CSR as it is
+        if m and increasing_rows(self.idx):  # sorted, no duplicates: CSR as it is
             index = np.int32 if self.n_cols < 2**31 else np.int64
             return sp.csr_matrix(
-                (self.vals.ravel(), self.idx.ravel().astype(index), np.arange(0, n * m + 1, m, dtype=index)),
+                (
+                    self.vals.ravel(),
+                    self.idx.ravel().astype(index, copy=False),
+                    np.arange(0, n * m + 1, m, dtype=index),
+                ),
                 shape=(n, self.n_cols),
             )
         rows = np.repeat(np.arange(n), m)
@@ -134,6 +172,8 @@ class RankOneHessians:
 
     def squared_norms(self) -> np.ndarray:
         """(n,) ||v_i||^2 of the k-vectors v_i."""
+        if self.idx.shape[1] and increasing_rows(self.idx):  # no duplicate index: the local norms
+            return np.einsum("im,im->i", self.vecs, self.vecs)
         V = SparseRows(self.idx, self.vecs, self.n_params).to_csr()
         return np.asarray(V.multiply(V).sum(axis=1)).ravel()
 
@@ -262,10 +302,14 @@ class LinearSigmoid:
         return self.n_options * self.n_features
 
     def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fidx, fval = self._sparse[0][s], self._sparse[1][s]
-        return w[:, None] * self.n_features + fidx, fval
+        fidx, fval = self._sparse
+        if fidx.strides[0] == 0:  # dense features: every column of the option's block
+            return block_support(w, self.n_features), rows_of(fval, s)
+        return w[:, None] * self.n_features + fidx[s], fval[s]
 
     def logit(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        if self._sparse[0].strides[0] == 0:  # dense features
+            return option_dot(rows_of(self._sparse[1], s), params, self.n_options, w)
         idx, fval = self._support(w, s)
         return np.einsum("nm,nm->n", fval, params[idx])
 
@@ -323,12 +367,10 @@ class LinearGaussian:
         return self.n_options * self.n_features
 
     def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = self.n_features
-        return w[:, None] * f + np.arange(f)[None, :], self.features[s]
+        return block_support(w, self.n_features), rows_of(self.features, s)
 
     def mean(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
-        idx, phi = self._support(w, s)
-        return np.einsum("nf,nf->n", phi, params[idx])
+        return option_dot(rows_of(self.features, s), params, self.n_options, w)
 
     def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         r = a - self.mean(params, w, s)
@@ -337,7 +379,7 @@ class LinearGaussian:
     def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> SparseRows:
         """(a - mean) phi / sigma2."""
         idx, phi = self._support(w, s)
-        r = a - np.einsum("nf,nf->n", phi, params[idx])
+        r = a - option_dot(phi, params, self.n_options, w)
         return SparseRows(idx, phi * (r / self.sigma2)[:, None], self.n_params)
 
     def hess_log_prob(

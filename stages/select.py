@@ -211,18 +211,28 @@ def trajectory_hessians(
 ) -> TrajectoryHessians:
     """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
     mask = np.zeros(grads.n_cols, dtype=bool)  # a mask, not a sort of n m indices
-    mask[grads.idx[grads.vals != 0]] = True
-    mask[hess.idx[hess.touched()]] = True
+    step = max(CHUNK_ENTRIES // max(grads.idx.shape[1], 1), 1)
+    for start in range(0, len(grads.idx), step):  # in row chunks: no (n, m) index temporaries
+        rows = slice(start, start + step)
+        mask[grads.idx[rows][grads.vals[rows] != 0]] = True
+    touched = hess.touched()
+    step = max(CHUNK_ENTRIES // max(hess.idx.shape[1], 1), 1)
+    for start in range(0, len(hess.idx), step):
+        rows = slice(start, start + step)
+        mask[hess.idx[rows][touched[rows]]] = True
+    del touched
     active = np.flatnonzero(mask)
-    remap = np.zeros(grads.n_cols, dtype=np.int64)
-    remap[active] = np.arange(len(active))
     k_a = len(active)
-    G = SparseRows(remap[grads.idx], grads.vals, k_a).to_csr()
+    if k_a < grads.n_cols:
+        remap = np.zeros(grads.n_cols, dtype=np.int64)
+        remap[active] = np.arange(k_a)
+        grads, hess = SparseRows(remap[grads.idx], grads.vals, k_a), hess.remapped(remap, k_a)
+    G = grads.to_csr()
     incidence = sp.csr_matrix(
         (np.ones(len(step_traj)), (step_traj, np.arange(len(step_traj)))), shape=(n_traj, len(step_traj))
     )
     g = np.asarray((incidence @ G).todense()).reshape(n_traj, k_a)
-    return TrajectoryHessians(g=g, hess=hess.remapped(remap, k_a), step_traj=step_traj)
+    return TrajectoryHessians(g=g, hess=hess, step_traj=step_traj)
 
 
 def baseline(returns: np.ndarray, frob_sq: np.ndarray, kind: str) -> np.ndarray:

@@ -172,3 +172,23 @@ def test_rbf_features_against_naive_loop():
         for j in range(len(c)):
             assert_allclose(phi[i, j], np.exp(-np.sum((x[i] - c[j]) ** 2) / (2 * 0.4**2)))
     assert_allclose(phi[:, -1], 1.0)
+
+
+def test_option_dot_against_a_loop():
+    from stages.policies import option_dot
+
+    rng = np.random.default_rng(7)
+    rows, params, w = rng.normal(size=(20, 6)), rng.normal(size=3 * 6), rng.integers(0, 3, 20)
+    naive = [rows[i] @ params[6 * w[i] : 6 * w[i] + 6] for i in range(20)]
+    np.testing.assert_allclose(option_dot(rows, params, 3, w), naive, rtol=1e-13)
+
+
+def test_rows_of_and_block_support():
+    from stages.policies import block_support, rows_of
+
+    table = np.arange(12.0).reshape(4, 3)
+    assert rows_of(table, np.arange(4)) is table  # the identity: no copy
+    np.testing.assert_array_equal(rows_of(table, np.array([2, 0])), table[[2, 0]])
+    idx = block_support(np.array([1, 0]), 3)
+    assert idx.dtype == np.int32
+    np.testing.assert_array_equal(idx, [[3, 4, 5], [0, 1, 2]])
