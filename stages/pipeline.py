@@ -28,6 +28,7 @@ from stages.parallel import parallel_map
 from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
 from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
 from stages.rollouts import Demonstrations, call_and_return
+from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
 
 Arrays = dict[str, np.ndarray]
@@ -85,7 +86,7 @@ AUTO_DENSE_MAX = 3000  # points up to which --path auto keeps the dense referenc
 
 
 def phase1_basis(
-    constraints: list,
+    constraints: FactoredConstraints,
     pi: sp.spmatrix,
     pi_omega: sp.spmatrix,
     *,
@@ -97,9 +98,10 @@ def phase1_basis(
     (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics.
     `auto` takes the dense path up to AUTO_DENSE_MAX points (and within max_bytes), else reduced.
 
-    `constraints` is the list [X1, X2]; the reduced path empties it as it copies the blocks into
-    its factorisation, so that they are freed early when the caller keeps no other reference."""
-    n = constraints[0].shape[1]
+    `constraints` holds X1 and X2 by their factors; the reduced path empties it as it copies them
+    into its factorisation, so that they are freed early when the caller keeps no other
+    reference."""
+    n = constraints.a1.shape[0]
     if path == "auto":
         path = "dense" if n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes else "reduced"
     if path == "reduced":
@@ -123,7 +125,7 @@ def phase1_basis(
         }
         return arrays, info
     p1.check_dense_path(n, max_bytes)
-    ns = p1.compatible_q_features(*constraints, rank_tol=rank_tol)
+    ns = p1.compatible_q_features(*constraints.materialised(), rank_tol=rank_tol)
     return null_space_arrays(ns, pi, pi_omega), null_space_info(ns, rank_tol)
 
 
@@ -248,17 +250,17 @@ def phase1_tabular(
     pi_at = np.exp(model.log_prob(expert.theta, pts.option, pts.state, pts.action))
     pi_omega = expert.pi_omega
     agg = tabular_aggregation(pts, pi_at_points=pi_at, pi_omega_table=pi_omega)
-    X1 = p1.policy_gradient_condition(
-        model.grad_log_prob(expert.theta, pts.option, pts.state, pts.action).to_csr(), pts.mu
-    )
+    a1 = scaled_rows(model.grad_log_prob(expert.theta, pts.option, pts.state, pts.action).to_csr(), pts.mu)
     arr = tabular_arrivals(demos, n_states=S, gamma=gamma)
     B, estimated = agg.advantage_rows(arr.option, arr.state)
-    dbeta = term.grad_beta(expert.vartheta, arr.option[estimated], arr.state[estimated]).to_csr()
-    X2 = p1.termination_gradient_condition(dbeta, arr.mu1[estimated], B)
-    if not terminations:
-        X2 = sp.csr_matrix((0, pts.n))
+
+    def x2_factors() -> X2Factors:
+        dbeta = term.grad_beta(expert.vartheta, arr.option[estimated], arr.state[estimated]).to_csr()
+        return dbeta, arr.mu1[estimated], B
+
+    constraints = FactoredConstraints(a1, x2_factors if terminations else None)
     basis, basis_info = phase1_basis(
-        [X1, X2], agg.pi, agg.pi_omega, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+        constraints, agg.pi, agg.pi_omega, rank_tol=rank_tol, path=path, max_bytes=max_bytes
     )
     beta_at = term.beta(expert.vartheta, pts.option, pts.state)
     arrays: Arrays = {

@@ -13,7 +13,6 @@ from collections.abc import Callable
 import numpy as np
 
 from stages import car_on_hill as car
-from stages import phase1 as p1
 from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_features, fit_gaussian_expert
 from stages.car_experts import OptionExperts
 from stages.extend import RewardModel
@@ -23,6 +22,7 @@ from stages.pipeline import Arrays, Progress, _noop, phase1_basis
 from stages.points import NeighbourAggregation
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
 from stages.rollouts import Demonstrations
+from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 
 N_OPTIONS = 2
 STATE_SCALE = np.array([1.0, 3.0])  # per-dimension scaling of (p, v) to [-1, 1]
@@ -126,7 +126,8 @@ def phase1_continuous(
         theta, vartheta = fit_gaussian_expert(demos, spec, n_options=N_OPTIONS)
     theta, vartheta = theta.ravel(), vartheta.ravel()
     features = expert_features(demos.state, spec)
-    policy, term = LinearGaussian(features, N_OPTIONS, spec.sigma2), LinearSigmoid(features, N_OPTIONS)
+    policy = LinearGaussian(features, N_OPTIONS, spec.sigma2)
+    n_features, n_theta = policy.n_features, policy.n_params
     T = len(demos.action)
     idx = np.arange(T)
     mu = gamma ** demos.time.astype(float) / demos.n_trajectories
@@ -134,25 +135,31 @@ def phase1_continuous(
     coords = car.normalise(demos.state)
     agg = NeighbourAggregation(coords, demos.option, N_OPTIONS, knn)
     Pi, PiO = agg.operators(pi_omega)
-    X1 = p1.policy_gradient_condition(
-        policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu
-    )
+    a1 = scaled_rows(policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu)  # X1^T
+    beta_at_points = LinearSigmoid(features, N_OPTIONS).beta(vartheta, demos.option, idx)
+    # the (n, f) feature table is not held through the factorisation (0.3 GB at 10^5 points and
+    # 401 features): the termination gradients and the output recompute it (0.7 s each)
+    del policy, features
     has_next = np.ones(T, dtype=bool)
     has_next[demos.offsets[1:] - 1] = False
     t_arr = np.flatnonzero(has_next)
     w_arr, s_arr = demos.option[t_arr], t_arr + 1
     mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
     B = agg.advantage_rows(coords[s_arr], w_arr, pi_omega[s_arr])
-    X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B)
-    constraints = [X1, X2]
-    del X1, X2  # the reduced path frees each block once copied into its factorisation
+
+    def x2_factors() -> X2Factors:  # formed once the policy gradients are copied (row_space.py)
+        term = LinearSigmoid(expert_features(demos.state, spec), N_OPTIONS)
+        return term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B
+
+    constraints = FactoredConstraints(a1, x2_factors)
+    del a1  # the reduced path frees the policy gradients once copied into its factorisation
     basis, basis_info = phase1_basis(constraints, Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes)
     out: Arrays = {
         "points/option": demos.option,
         "points/state": idx,
         "points/action": demos.action,
         "points/mu": mu,
-        "points/beta": term.beta(vartheta, demos.option, idx),
+        "points/beta": beta_at_points,
         "sample_point": idx,
         "arrivals/option": w_arr,
         "arrivals/state": s_arr,
@@ -161,7 +168,7 @@ def phase1_continuous(
         "theta": theta,
         "vartheta": vartheta,
         "pi_omega_table": pi_omega,
-        "policy_features": features,
+        "policy_features": expert_features(demos.state, spec),
         **basis,
     }
     out_info = {
@@ -171,12 +178,12 @@ def phase1_continuous(
             "sigma2": spec.sigma2,
             "n_options": N_OPTIONS,
             "n_actions": 1,
-            "n_features": policy.n_features,
+            "n_features": n_features,
         },
-        "termination": {"kind": "linear-sigmoid", "n_features": term.n_features},
+        "termination": {"kind": "linear-sigmoid", "n_features": n_features},
         "n_points": T,
-        "n_theta": policy.n_params,
-        "n_vartheta": term.n_params,
+        "n_theta": n_theta,
+        "n_vartheta": N_OPTIONS * n_features,
         "n_arrivals": int(len(t_arr)),
         "arrivals_without_estimate": 0,
         **basis_info,

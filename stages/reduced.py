@@ -39,10 +39,10 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
-from scipy.linalg import lapack
 
 from stages.errors import UserError
-from stages.phase1 import nonzero_rows, numerical_rank, scaled_constraints, singular_values_from_gram
+from stages.phase1 import numerical_rank, scaled_constraints
+from stages.row_space import FactoredConstraints, row_space_by_blocks
 from stages.select import TrajectoryHessians
 
 
@@ -60,77 +60,25 @@ class RowSpace:
     pinned: int  # points every compatible Q-feature is zero at: ||(I - Q Q^T) e_i|| ~ 0
 
 
-QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from a Householder QR of M^T
+QR_ROW_SPACE_MIN = 3000  # points from which the row space comes from the block QR (row_space.py)
+# ||(I - Q Q^T) e_i||^2 = 1 - ||q_i||^2 below which point i is pinned: the dense path's ||phi_i|| < 1e-8,
+# widened to the rounding of 1 - ||q_i||^2 (a few 1e-16)
+PINNED_LEFTOVER = 1e-14
 
 
-def row_space_by_qr(blocks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
-    """(qr, tau, sv, U_R, spectra) for M^T = [X1^T/||X1||, X2^T/||X2||] (n, m), n >= m: each block
-    is written once into one Fortran array, its spectrum taken from its Gram matrix (a BLAS
-    product of the block with itself) and scaled in place; M^T is then overwritten by its
-    Householder QR (LAPACK geqrf); the SVD of the m x m factor R = U_R S V^T gives M's singular
-    values, and the row space of M is Q0 U_R (Q0 the QR's orthogonal factor, applied by
-    `apply_householder`). The same backward stability as an SVD of M, in one n x m array and
-    about half its flops. `blocks` ([X1, X2]) is emptied as the blocks are copied."""
-    n = blocks[0].shape[1]
-    MT = np.empty((n, sum(X.shape[0] for X in blocks)), order="F")
-    col, spectra = 0, []
-    while blocks:
-        X = nonzero_rows(blocks.pop(0))
-        part = MT[:, col : col + X.shape[0]]
-        if isinstance(X, np.ndarray):
-            part[:] = X.T
-        else:
-            X.T.toarray(out=part)
-        sv = singular_values_from_gram(part.T @ part) if X.shape[0] else np.zeros(0)
-        spectra.append(sv)
-        if len(sv) and sv[0] > 0:
-            part /= sv[0]
-            col += X.shape[0]
-        del X, part
-    MT = MT[:, :col]  # a zero block is left out (a view: still Fortran-contiguous)
-    m = col
-    lwork = int(lapack.dgeqrf(MT, lwork=-1)[2][0])
-    qr, tau, _, info = lapack.dgeqrf(MT, lwork=max(lwork, 1), overwrite_a=1)
-    if info != 0:
-        raise RuntimeError(f"dgeqrf failed ({info})")
-    U, sv, _ = scipy.linalg.svd(np.triu(qr[:m, :m]))
-    return qr, tau, sv, U, spectra
-
-
-def apply_householder(qr: np.ndarray, tau: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Q0 [C; 0] (n, c) for C (m, c), Q0 the orthogonal factor of `row_space_by_qr`."""
-    n, m = qr.shape
-    full = np.zeros((n, C.shape[1]), order="F")
-    full[:m] = C
-    if C.shape[1] == 0:
-        return full
-    lwork = int(lapack.dormqr("L", "N", qr, tau, full, -1)[1][0])
-    out, _, info = lapack.dormqr("L", "N", qr, tau, full, max(lwork, 1), overwrite_c=1)
-    if info != 0:
-        raise RuntimeError(f"dormqr failed ({info})")
-    return out  # Fortran order, written in place
-
-
-def constraint_row_space(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) -> RowSpace:
-    """`row_space_of([X1, X2])`."""
-    return row_space_of([X1, X2], rank_tol=rank_tol)
-
-
-def row_space_of(constraints: list, *, rank_tol: float) -> RowSpace:
+def row_space_of(constraints: FactoredConstraints, *, rank_tol: float) -> RowSpace:
     """Orthonormal basis of the row space of [X1/||X1||_2 ; X2/||X2||_2], with the rank rule of
     Phase 1's `compatible_q_features` (whose Phi is its orthogonal complement): by the same thin
-    SVD as the dense path up to QR_ROW_SPACE_MIN points, beyond by a Householder QR of M^T
-    (`row_space_by_qr`: one n x m array instead of three, the blocks' spectra from their Gram
-    matrices)."""
-    n = constraints[0].shape[1]
-    m_max = sum(X.shape[0] for X in constraints)
-    if n >= QR_ROW_SPACE_MIN and n >= m_max:
-        qr, tau, sv, U, (sv1, sv2) = row_space_by_qr(constraints)
-        rank = numerical_rank(sv, rank_tol)
-        q = apply_householder(qr, tau, U[:, :rank])
-        del qr
+    SVD as the dense path up to QR_ROW_SPACE_MIN points, beyond by Householder QRs that use the
+    option blocks of X1 (`row_space.row_space_by_blocks`: n (k_c + k') numbers instead of the
+    dense path's three n x n arrays). Empties `constraints` as it goes."""
+    n = constraints.a1.shape[0]
+    if n >= QR_ROW_SPACE_MIN:
+        q, sv, sv1, sv2 = row_space_by_blocks(constraints, rank_of=lambda sv: numerical_rank(sv, rank_tol))
+        rank = q.shape[1]
     else:
-        M, sv1, sv2 = scaled_constraints(*constraints)
+        M, sv1, sv2 = scaled_constraints(*constraints.materialised())
+        constraints.a1 = constraints.x2_factors = None
         if M.shape[0]:
             _, sv, Vt = scipy.linalg.svd(M, full_matrices=False, overwrite_a=True)
         else:
@@ -147,7 +95,7 @@ def row_space_of(constraints: list, *, rank_tol: float) -> RowSpace:
         rank=rank,
         nullity_x1=n - numerical_rank(sv1, rank_tol),
         nullity_x2=n - numerical_rank(sv2, rank_tol),
-        pinned=int(np.sum(leftover < 1e-16)),
+        pinned=int(np.sum(leftover < PINNED_LEFTOVER)),
     )
 
 

@@ -16,6 +16,7 @@ from stages.errors import UserError
 from stages.phase2 import ABSOLUTE_FLOOR
 from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
 from stages.points import Points, tabular_aggregation
+from stages.row_space import FactoredConstraints, column_blocks, scaled_rows
 from tests.cli.conftest import invoke
 
 
@@ -147,14 +148,19 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
         assert W.shape[1] + psi.shape[1] <= n
 
 
+def direct(X1: np.ndarray, X2: np.ndarray) -> FactoredConstraints:
+    """Constraints given as X1 (k, n) and X2 (k', n): X2 = dbeta^T diag(1) I with dbeta = X2^T."""
+    n = X1.shape[1]
+    dbeta = sp.csr_matrix(X2.T)
+    return FactoredConstraints(sp.csr_matrix(X1.T), lambda: (dbeta, np.ones(n), sp.eye(n, format="csr")))
+
+
 def test_constraint_row_space_complements_phase1():
     rng = np.random.default_rng(0)
     X1 = rng.normal(size=(5, 30)) * (rng.random((5, 30)) < 0.5)
     X2 = rng.normal(size=(3, 30))
-    import scipy.sparse as sp
-
     ns = p1.compatible_q_features(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
-    rs = rd.constraint_row_space(sp.csr_matrix(X1), sp.csr_matrix(X2), rank_tol=1e-10)
+    rs = rd.row_space_of(direct(X1, X2), rank_tol=1e-10)
     Q = rs.q
     assert Q.shape[1] + ns.phi.shape[1] == 30
     assert (rs.rank, rs.nullity_x1, rs.nullity_x2, rs.pinned) == (
@@ -268,34 +274,106 @@ def test_closed_classes_against_reachability():
     assert frozenset(range(5)) in got and frozenset([7]) in got
 
 
-def test_row_space_by_qr_equals_the_svd_route(monkeypatch):
-    """Beyond QR_ROW_SPACE_MIN points the row space comes from a Householder QR of M^T: same rank,
-    same singular values and the same projector as the SVD route, on car-like sparse blocks."""
-    import scipy.sparse as sp
+def option_constraints(seed: int, *, terminations: bool = True, zero_x1: bool = False):
+    """A factory of car-like factored constraints: 3 options with 5 parameters each, every
+    sample's gradient on its option's block (some samples without gradient, option 2 with fewer
+    samples than parameters), X2 = dbeta^T diag(mu1) B of low rank with a parameter no arrival
+    reaches."""
+    rng = np.random.default_rng(seed)
+    n, r = 400, 300
+    w = rng.choice([0, 1], size=n)
+    w[rng.choice(n, 3, replace=False)] = 2  # option 2: 3 samples, 5 parameters
+    G = np.zeros((n, 15))
+    for i in range(n):
+        G[i, 5 * w[i] : 5 * w[i] + 5] = rng.normal(size=5) * (rng.random(5) < 0.7)
+    G[rng.choice(np.flatnonzero(w < 2), 20, replace=False)] = 0.0  # samples without gradient
+    G[:, 3] = 0.0  # a parameter no gradient reaches
+    if zero_x1:
+        G[:] = 0.0
+    mu = rng.random(n) + 0.1
+    dbeta = rng.normal(size=(r, 4)) @ rng.normal(size=(4, 12))  # rank 4
+    dbeta[:, 7] = 0.0
+    mu1 = rng.random(r) + 0.1
+    B = sp.random(r, n, density=0.02, random_state=seed, format="csr")
 
-    rng = np.random.default_rng(5)
-    n = 400
-    X1 = sp.csr_matrix(rng.normal(size=(12, n)) * (rng.random((12, n)) < 0.3))
-    low_rank = rng.normal(size=(9, 4)) @ rng.normal(size=(4, n))  # rank 4 in 9 rows
-    X2 = sp.csr_matrix(np.vstack([low_rank, np.zeros((2, n))]))  # and two zero rows
-    svd_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
+    def make() -> FactoredConstraints:
+        idx = 5 * w[:, None] + np.arange(5)  # every entry of the option's block, zeros stored
+        vals = G[np.arange(n)[:, None], idx]
+        a1 = scaled_rows(
+            sp.csr_matrix((vals.ravel(), idx.ravel(), np.arange(0, 5 * n + 1, 5)), shape=(n, 15)), mu
+        )
+        factors = (lambda: (sp.csr_matrix(dbeta), mu1, B)) if terminations else None
+        return FactoredConstraints(a1, factors)
+
+    return make
+
+
+@pytest.mark.parametrize("dense_graph_max", [4096, 0])
+def test_column_blocks_against_brute_force_connectivity(monkeypatch, dense_graph_max):
+    import stages.row_space as row_space
+
+    monkeypatch.setattr(row_space, "DENSE_GRAPH_MAX", dense_graph_max)
+    make = option_constraints(2)
+    A1 = make().a1
+    row_block, cols = column_blocks(A1)
+    dense = A1.toarray() != 0
+    # brute force: two rows are linked when they share a column, to a fixed point
+    reach = (dense.astype(int) @ dense.T.astype(int)) > 0
+    while True:
+        nxt = (reach.astype(int) @ reach.astype(int)) > 0
+        if (nxt == reach).all():
+            break
+        reach = nxt
+    has = dense.any(axis=1)
+    assert np.array_equal(row_block < 0, ~has)
+    for i in np.flatnonzero(has)[:60]:
+        same = np.flatnonzero(reach[i] & has)
+        assert set(same) == set(np.flatnonzero(row_block == row_block[i]))
+        assert set(cols[row_block[i]]) == set(np.flatnonzero(dense[same].any(axis=0)))
+    assert A1.nnz > np.count_nonzero(dense)  # explicit zeros, one column with nothing else
+    assert len(cols) == 3 and sorted(len(c) for c in cols) == [4, 5, 5]
+
+
+@pytest.mark.parametrize("dense_graph_max", [4096, 0])  # the dense and the sparse column graph
+def test_column_blocks_survive_many_repeated_edges(monkeypatch, dense_graph_max):
+    """256 rows on columns (0, 1) and one on (1, 2): one block of three columns (an edge counted
+    256 times must not wrap around in a small integer type)."""
+    import stages.row_space as row_space
+
+    monkeypatch.setattr(row_space, "DENSE_GRAPH_MAX", dense_graph_max)
+    rows = np.r_[np.repeat(np.arange(256), 2), 256, 256]
+    cols = np.r_[np.tile([0, 1], 256), 1, 2]
+    A1 = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(258, 4))
+    row_block, blocks = column_blocks(A1)
+    assert len(blocks) == 1 and list(blocks[0]) == [0, 1, 2]
+    assert list(row_block[:257]) == [0] * 257 and row_block[257] == -1
+
+
+@pytest.mark.parametrize("case", ["both", "no terminations", "zero X1"])
+def test_block_qr_equals_the_svd_route(monkeypatch, case):
+    """Beyond QR_ROW_SPACE_MIN points the row space comes from the block QR (row_space.py):
+    the same rank, singular values and projector as the SVD of the stacked dense matrix, with
+    uncovered rows, a block with fewer rows than columns and zero parameters of X2."""
+    make = option_constraints(5, terminations=case != "no terminations", zero_x1=case == "zero X1")
+    svd_route = rd.row_space_of(make(), rank_tol=1e-10)
     monkeypatch.setattr(rd, "QR_ROW_SPACE_MIN", 10)
-    qr_route = rd.constraint_row_space(X1, X2, rank_tol=1e-10)
-    dense_block = rd.constraint_row_space(X1, X2.toarray(), rank_tol=1e-10)  # X2 as a dense array
-    assert_allclose(dense_block.q @ dense_block.q.T, qr_route.q @ qr_route.q.T, atol=1e-12)
-    assert qr_route.rank == svd_route.rank == 16
-    assert_allclose(
-        qr_route.singular_values,
-        svd_route.singular_values[: len(qr_route.singular_values)],
-        rtol=1e-12,
-        atol=1e-14,
+    block_route = rd.row_space_of(make(), rank_tol=1e-10)
+    expected_rank = {"both": 4 + 5 + 3 + 4, "no terminations": 4 + 5 + 3, "zero X1": 4}[case]
+    assert block_route.rank == svd_route.rank == expected_rank
+    assert len(block_route.singular_values) == len(svd_route.singular_values)
+    assert_allclose(block_route.singular_values, svd_route.singular_values, rtol=1e-10, atol=1e-13)
+    assert_allclose(block_route.q @ block_route.q.T, svd_route.q @ svd_route.q.T, atol=1e-12)
+    assert_allclose(block_route.q.T @ block_route.q, np.eye(expected_rank), atol=1e-12)
+    # X1's spectrum exactly from the blocks' R factors; X2's from its Gram matrix (above 1e-7)
+    assert_allclose(block_route.singular_values_x1, svd_route.singular_values_x1, rtol=1e-10, atol=1e-13)
+    if case != "no terminations":
+        big = svd_route.singular_values_x2 > 1e-7 * svd_route.singular_values_x2[0]
+        assert_allclose(block_route.singular_values_x2[big], svd_route.singular_values_x2[big], rtol=1e-8)
+    assert (block_route.nullity_x1, block_route.nullity_x2, block_route.pinned) == (
+        svd_route.nullity_x1,
+        svd_route.nullity_x2,
+        svd_route.pinned,
     )
-    assert_allclose(qr_route.q @ qr_route.q.T, svd_route.q @ svd_route.q.T, atol=1e-12)
-    assert_allclose(qr_route.q.T @ qr_route.q, np.eye(16), atol=1e-12)
-    # the blocks' spectra from their Gram matrices: equal above 1e-7 of the largest, zero below
-    big = svd_route.singular_values_x1 > 1e-7 * svd_route.singular_values_x1[0]
-    assert_allclose(qr_route.singular_values_x1[big], svd_route.singular_values_x1[big], rtol=1e-8)
-    assert (qr_route.nullity_x1, qr_route.nullity_x2) == (svd_route.nullity_x1, svd_route.nullity_x2)
 
 
 @pytest.mark.parametrize("density", [0.02, 0.6])  # the sparse and the dense product
@@ -332,3 +410,14 @@ def test_backward_error_is_the_normwise_formula_column_by_column():
     assert got > rd.REFINE_ABOVE  # a perturbed solution is refined
     exact = np.linalg.solve(K.toarray(), b)
     assert rd.backward_error(k_norm, exact, b - K @ exact, np.abs(b).max(axis=0)) < rd.REFINE_ABOVE
+
+
+def test_compact_columns_in_place_equals_fancy_indexing():
+    from stages.row_space import _compact_columns
+
+    A = np.asfortranarray(np.random.default_rng(1).normal(size=(7, 9)))
+    keep = np.array([1, 0, 0, 1, 1, 0, 1, 0, 1], dtype=bool)
+    expected = A[:, keep].copy()
+    got = _compact_columns(A, keep)
+    assert np.shares_memory(got, A) and got.flags.f_contiguous
+    np.testing.assert_array_equal(got, expected)
