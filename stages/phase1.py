@@ -98,6 +98,20 @@ def numerical_rank(sv: np.ndarray, rank_tol: float) -> int:
     return int(np.sum(sv > rank_tol * sv[0]))
 
 
+def constraint_spectra(n: int, sv: np.ndarray, sv1: np.ndarray, sv2: np.ndarray, *, rank_tol: float) -> dict:
+    """What both Phase-1 routes report of M = [X1/||X1|| ; X2/||X2||] over n points: the spectra
+    of M, X1 and X2, M's numerical rank and the nullities of X1 and X2 alone (the shared fields
+    of `NullSpace` and the reduced path's `RowSpace`)."""
+    return {
+        "singular_values": sv,
+        "singular_values_x1": sv1,
+        "singular_values_x2": sv2,
+        "rank": numerical_rank(sv, rank_tol),
+        "nullity_x1": n - numerical_rank(sv1, rank_tol),
+        "nullity_x2": n - numerical_rank(sv2, rank_tol),
+    }
+
+
 @dataclass(frozen=True)
 class NullSpace:
     phi: np.ndarray  # (n, p)
@@ -153,16 +167,7 @@ def compatible_q_features(X1: sp.spmatrix, X2: sp.spmatrix, *, rank_tol: float) 
         sv, Vt = np.zeros(0), np.eye(n)
     else:
         _, sv, Vt = scipy.linalg.svd(M, full_matrices=True)
-    rank = numerical_rank(sv, rank_tol)
-    phi = Vt[rank:].T.copy()
+    spectra = constraint_spectra(n, sv, sv1, sv2, rank_tol=rank_tol)
+    phi = Vt[spectra["rank"] :].T.copy()
     pinned = int(np.sum(np.linalg.norm(phi, axis=1) < 1e-8)) if phi.shape[1] else n
-    return NullSpace(
-        phi=phi,
-        singular_values=sv,
-        singular_values_x1=sv1,
-        singular_values_x2=sv2,
-        rank=rank,
-        nullity_x1=n - numerical_rank(sv1, rank_tol),
-        nullity_x2=n - numerical_rank(sv2, rank_tol),
-        pinned=pinned,
-    )
+    return NullSpace(phi=phi, pinned=pinned, **spectra)

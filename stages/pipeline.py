@@ -57,28 +57,35 @@ def csr_from(arrays: Arrays, prefix: str, n: int) -> sp.csr_matrix:
     )
 
 
-def null_space_arrays(ns: p1.NullSpace, pi: sp.spmatrix, pi_omega: sp.spmatrix) -> Arrays:
-    """The datasets of /phase1 that every domain shares: Phi, the spectra, Pi and PiOmega."""
+def basis_arrays(
+    name: str,
+    basis: np.ndarray,
+    spaces: p1.NullSpace | reduced.RowSpace,
+    pi: sp.spmatrix,
+    pi_omega: sp.spmatrix,
+) -> Arrays:
+    """The datasets of /phase1 that every domain shares: the basis (Phi on the dense path, the
+    constraints' row space on the reduced one) under `name`, the spectra, Pi and PiOmega."""
     return {
-        "phi": ns.phi,
-        "singular_values": ns.singular_values,
-        "singular_values_x1": ns.singular_values_x1,
-        "singular_values_x2": ns.singular_values_x2,
+        name: basis,
+        "singular_values": spaces.singular_values,
+        "singular_values_x1": spaces.singular_values_x1,
+        "singular_values_x2": spaces.singular_values_x2,
         **csr_arrays("pi", pi),
         **csr_arrays("pi_omega", pi_omega),
     }
 
 
-def null_space_info(ns: p1.NullSpace, rank_tol: float) -> dict:
+def basis_info(spaces: p1.NullSpace | reduced.RowSpace, n: int, rank_tol: float, path: str) -> dict:
     """The diagnostics of /phase1 that every domain shares (SPEC section 3)."""
     return {
-        "rank": ns.rank,
-        "p": int(ns.phi.shape[1]),
-        "nullity_x1": ns.nullity_x1,
-        "nullity_x2": ns.nullity_x2,
-        "pinned": ns.pinned,
+        "rank": spaces.rank,
+        "p": n - spaces.rank,
+        "nullity_x1": spaces.nullity_x1,
+        "nullity_x2": spaces.nullity_x2,
+        "pinned": spaces.pinned,
         "rank_tol": rank_tol,
-        "path": "dense",
+        "path": path,
     }
 
 
@@ -106,27 +113,10 @@ def phase1_basis(
         path = "dense" if n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes else "reduced"
     if path == "reduced":
         rs = reduced.row_space_of(constraints, rank_tol=rank_tol)
-        arrays = {
-            "row_space": rs.q,
-            "singular_values": rs.singular_values,
-            "singular_values_x1": rs.singular_values_x1,
-            "singular_values_x2": rs.singular_values_x2,
-            **csr_arrays("pi", pi),
-            **csr_arrays("pi_omega", pi_omega),
-        }
-        info = {
-            "rank": rs.rank,
-            "p": n - rs.rank,
-            "nullity_x1": rs.nullity_x1,
-            "nullity_x2": rs.nullity_x2,
-            "pinned": rs.pinned,
-            "rank_tol": rank_tol,
-            "path": "reduced",
-        }
-        return arrays, info
+        return basis_arrays("row_space", rs.q, rs, pi, pi_omega), basis_info(rs, n, rank_tol, "reduced")
     p1.check_dense_path(n, max_bytes)
     ns = p1.compatible_q_features(*constraints.materialised(), rank_tol=rank_tol)
-    return null_space_arrays(ns, pi, pi_omega), null_space_info(ns, rank_tol)
+    return basis_arrays("phi", ns.phi, ns, pi, pi_omega), basis_info(ns, n, rank_tol, "dense")
 
 
 def demos_from(arrays: Arrays) -> Demonstrations:

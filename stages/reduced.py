@@ -41,7 +41,7 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
-from stages.phase1 import numerical_rank, scaled_constraints
+from stages.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.row_space import FactoredConstraints, row_space_by_blocks
 from stages.select import TrajectoryHessians
 
@@ -75,7 +75,6 @@ def row_space_of(constraints: FactoredConstraints, *, rank_tol: float) -> RowSpa
     n = constraints.a1.shape[0]
     if n >= QR_ROW_SPACE_MIN:
         q, sv, sv1, sv2 = row_space_by_blocks(constraints, rank_of=lambda sv: numerical_rank(sv, rank_tol))
-        rank = q.shape[1]
     else:
         M, sv1, sv2 = scaled_constraints(*constraints.materialised())
         constraints.a1 = constraints.x2_factors = None
@@ -84,19 +83,10 @@ def row_space_of(constraints: FactoredConstraints, *, rank_tol: float) -> RowSpa
         else:
             sv, Vt = np.zeros(0), np.zeros((0, n))
         del M
-        rank = numerical_rank(sv, rank_tol)
-        q = Vt[:rank].T.copy()
+        q = Vt[: numerical_rank(sv, rank_tol)].T.copy()
     leftover = 1.0 - np.einsum("ij,ij->i", q, q)  # ||(I - Q Q^T) e_i||^2
-    return RowSpace(
-        q=q,
-        singular_values=sv,
-        singular_values_x1=sv1,
-        singular_values_x2=sv2,
-        rank=rank,
-        nullity_x1=n - numerical_rank(sv1, rank_tol),
-        nullity_x2=n - numerical_rank(sv2, rank_tol),
-        pinned=int(np.sum(leftover < PINNED_LEFTOVER)),
-    )
+    spectra = constraint_spectra(n, sv, sv1, sv2, rank_tol=rank_tol)
+    return RowSpace(q=q, pinned=int(np.sum(leftover < PINNED_LEFTOVER)), **spectra)
 
 
 def shaping_operator(pi: sp.spmatrix, pi_omega: sp.spmatrix, beta: np.ndarray, shaping: str) -> sp.csr_matrix:
