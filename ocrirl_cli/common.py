@@ -135,9 +135,7 @@ def run_stage(
     )
     group = Group(meta=meta, arrays=arrays)
     domain = artifact["demos"].params["domain"] if "demos" in artifact else group.params["domain"]
-    validate_datasets(
-        group, stage, f"new /{stage}", domain, group.info.get("path", "dense"), group.info.get("projection")
-    )
+    validate_datasets(group, stage, f"new /{stage}", domain)
     result = artifact.with_group(stage, group)
     write_artifact(result, out, force=force)
     return result

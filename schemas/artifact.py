@@ -11,8 +11,9 @@ complete; `-` means standard input / standard output.
 A group read from a file holds its datasets in the open file (`StoredArrays`) and reads each one
 into memory when a stage first asks for it: the checks stream through the data in slabs, the
 groups a stage only passes on are copied to its output slab by slab, and each group's digest is
-stored with it when written, so a stage holds only the arrays it uses (at 10^5 points a Phase-1
-row space is 1.2 GB that select never reads).
+stored with it when written, so a stage holds only the arrays it uses (at 10^5 car points select
+had read, checked and hashed 750 MB of upstream arrays, the Phase-1 row space among them, that it
+never uses).
 """
 
 from __future__ import annotations
@@ -84,10 +85,16 @@ def unread_dataset(arrays: Mapping, key: str) -> h5py.Dataset | None:
     return arrays.unread(key) if isinstance(arrays, StoredArrays) else None
 
 
+def backing(arrays: Mapping, key: str) -> h5py.Dataset | np.ndarray:
+    """arrays[key] as it stands: the unread stored dataset, else the array in memory (both have
+    dtype, shape and slicing)."""
+    ds = unread_dataset(arrays, key)
+    return ds if ds is not None else np.asarray(arrays[key])
+
+
 def dtype_and_shape(arrays: Mapping, key: str) -> tuple[np.dtype, tuple[int, ...]]:
     """dtype and shape of arrays[key] without reading a stored dataset."""
-    ds = unread_dataset(arrays, key)
-    arr = ds if ds is not None else np.asarray(arrays[key])
+    arr = backing(arrays, key)
     return arr.dtype, tuple(arr.shape)
 
 
@@ -105,8 +112,7 @@ def slabs(shape: tuple[int, ...], itemsize: int) -> Iterator[slice]:
 def array_slabs(arrays: Mapping, key: str) -> Iterator[np.ndarray]:
     """arrays[key] as C-contiguous slabs of its first axis (read from the file one at a time when
     it is an unread stored dataset): their bytes in order are the array's C-order bytes."""
-    ds = unread_dataset(arrays, key)
-    arr = ds if ds is not None else np.asarray(arrays[key])
+    arr = backing(arrays, key)
     if not arr.shape:
         yield np.asarray(arr[()])
         return
@@ -116,8 +122,8 @@ def array_slabs(arrays: Mapping, key: str) -> Iterator[np.ndarray]:
 
 def array_value(arrays: Mapping, key: str) -> np.ndarray:
     """arrays[key] in memory, without keeping an unread stored dataset in its mapping's cache."""
-    ds = unread_dataset(arrays, key)
-    return ds[()] if ds is not None else np.asarray(arrays[key])
+    arr = backing(arrays, key)
+    return arr if isinstance(arr, np.ndarray) else arr[()]
 
 
 @dataclass(frozen=True)
@@ -285,23 +291,15 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     stored = g.attrs.get("digest")
     stored = stored.decode() if isinstance(stored, bytes) else stored
     group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored)
-    validate_datasets(
-        group,
-        stage,
-        where,
-        domain or group.params.get("domain", ""),
-        group.info.get("path", "dense"),
-        group.info.get("projection"),
-    )
+    validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
     return group
 
 
-def validate_datasets(
-    group: Group, stage: str, where: str, domain: str, path: str = "dense", projection: str | None = None
-) -> None:
-    """Check every dataset the stage and domain require: present, dtype kind, consistent shape,
-    finite."""
+def validate_datasets(group: Group, stage: str, where: str, domain: str) -> None:
+    """Check every dataset the stage and domain require (for the path and projection the group's
+    info records): present, dtype kind, consistent shape, finite."""
     bound: dict[str, int] = {}
+    path, projection = group.info.get("path", "dense"), group.info.get("projection")
     for key, spec in dataset_specs(stage, domain, path, projection).items():
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
