@@ -77,7 +77,7 @@ class SparseRows:
     def to_csr(self) -> sp.csr_matrix:
         n, m = self.idx.shape
         if m and increasing_rows(self.idx):  # sorted, no duplicates: CSR as it is
-            index = np.int32 if self.n_cols < 2**31 else np.int64
+            index = index_dtype(self.n_cols)
             return sp.csr_matrix(
                 (
                     self.vals.ravel(),
@@ -301,14 +301,19 @@ class LinearSigmoid:
     def n_params(self) -> int:
         return self.n_options * self.n_features
 
+    @property
+    def _dense(self) -> bool:
+        """Dense features (RBF): `padded_sparse_features` returned every column, unpadded."""
+        return self._sparse[0].strides[0] == 0
+
     def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         fidx, fval = self._sparse
-        if fidx.strides[0] == 0:  # dense features: every column of the option's block
+        if self._dense:  # every column of the option's block
             return block_support(w, self.n_features), rows_of(fval, s)
         return w[:, None] * self.n_features + fidx[s], fval[s]
 
     def logit(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
-        if self._sparse[0].strides[0] == 0:  # dense features
+        if self._dense:
             return option_dot(rows_of(self._sparse[1], s), params, self.n_options, w)
         idx, fval = self._support(w, s)
         return np.einsum("nm,nm->n", fval, params[idx])

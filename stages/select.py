@@ -206,21 +206,22 @@ def length_batches(lengths: np.ndarray, width: int) -> list[np.ndarray]:
     return batches
 
 
+def mark_columns(mask: np.ndarray, idx: np.ndarray, where: np.ndarray) -> None:
+    """mask[idx[where]] = True for an (n, m) index table and an (n, m) boolean selection, in row
+    chunks of CHUNK_ENTRIES (no (n, m) temporary of gathered indices)."""
+    step = max(CHUNK_ENTRIES // max(idx.shape[1], 1), 1)
+    for start in range(0, len(idx), step):
+        rows = slice(start, start + step)
+        mask[idx[rows][where[rows]]] = True
+
+
 def trajectory_hessians(
     grads: SparseRows, hess: HessianBlocks | RankOneHessians, step_traj: np.ndarray, n_traj: int
 ) -> TrajectoryHessians:
     """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
     mask = np.zeros(grads.n_cols, dtype=bool)  # a mask, not a sort of n m indices
-    step = max(CHUNK_ENTRIES // max(grads.idx.shape[1], 1), 1)
-    for start in range(0, len(grads.idx), step):  # in row chunks: no (n, m) index temporaries
-        rows = slice(start, start + step)
-        mask[grads.idx[rows][grads.vals[rows] != 0]] = True
-    touched = hess.touched()
-    step = max(CHUNK_ENTRIES // max(hess.idx.shape[1], 1), 1)
-    for start in range(0, len(hess.idx), step):
-        rows = slice(start, start + step)
-        mask[hess.idx[rows][touched[rows]]] = True
-    del touched
+    mark_columns(mask, grads.idx, grads.vals != 0)
+    mark_columns(mask, hess.idx, hess.touched())
     active = np.flatnonzero(mask)
     k_a = len(active)
     if k_a < grads.n_cols:
