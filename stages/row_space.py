@@ -203,7 +203,7 @@ def row_space_by_blocks(
     sv1 = np.sort(np.concatenate([scipy.linalg.svd(R, compute_uv=False) for R in r1] + [np.zeros(0)]))[::-1]
     k_used = sum(len(b.cols) for b in blocks)
     sv1 = np.concatenate([sv1, np.zeros(k_used - len(sv1))])
-    s1 = sv1[0] if len(sv1) and sv1[0] > 0 else 0.0
+    s1 = sv1[0] if len(sv1) else 0.0  # > 0 whenever a block exists: blocks hold non-zero entries only
 
     # A2 = X2^T = B^T diag(mu1) dbeta in the top/rest row order, column chunk by column chunk
     if fc.x2_factors is None:
@@ -263,15 +263,12 @@ def row_space_by_blocks(
     S = np.zeros((n_top + p_d, k_used + m2))
     col = 0
     for b, R in zip(blocks, r1, strict=True):
-        S[b.top : b.top + b.p, col : col + len(b.cols)] = R / s1 if s1 > 0 else 0.0
+        S[b.top : b.top + b.p, col : col + len(b.cols)] = R / s1
         col += len(b.cols)
     S[:n_top, k_used:] = top2
     S[n_top:, k_used:] = np.triu(qr_d[:p_d])
     del top2
-    keep_x1 = s1 > 0
-    if not keep_x1:  # a zero block is left out, as in the dense path
-        S = S[:, k_used:]
-    m = S.shape[1]
+    m = S.shape[1]  # a zero X1 has no blocks and no columns here: left out, as in the dense path
     if S.size:
         U, sv, _ = scipy.linalg.svd(S, full_matrices=False)
     else:
