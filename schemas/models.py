@@ -189,7 +189,6 @@ DATASETS: dict[str, dict[str, DatasetSpec]] = {
         "theta": DatasetSpec(F, ("k",)),
         "vartheta": DatasetSpec(F, ("k2",)),
         "pi_omega_table": DatasetSpec(F, ("S", "K")),
-        "policy_features": DatasetSpec(F, ("S", "f")),
         "phi": DatasetSpec(F, ("n", "p")),
         "singular_values": DatasetSpec(F, (None,)),
         "singular_values_x1": DatasetSpec(F, (None,)),
@@ -241,6 +240,9 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "expert/subgoal": DatasetSpec(B, ("G", "G")),
         "expert/policy": DatasetSpec(INT, (2, "G", "G")),
     },
+    # the tabular feature tables are small (S, f) and stored; car on the hill's, one row per
+    # sample, is recomputed from /demos/state (stages.pipeline.models_from_phase1)
+    ("phase1", "four-rooms"): {"policy_features": DatasetSpec(F, ("S", "f"))},
     ("extend", "four-rooms"): {
         "reward_option": DatasetSpec(F, ("K", "S", "A")),
         "reward": DatasetSpec(F, ("S", "A")),

@@ -84,9 +84,15 @@ class GaussianExpertSpec:
     l2: float = 1e-3
 
 
+def state_rbf_features(states: np.ndarray, rbf_per_dim: int, rbf_width: float) -> np.ndarray:
+    """(n, rbf_per_dim^2 + 1) Gaussian RBF features (and a constant) of states (n, 2), scaled per
+    dimension first, on a uniform grid of centres."""
+    return rbf_features(car.normalise(states), uniform_grid(rbf_per_dim), rbf_width)
+
+
 def expert_features(states: np.ndarray, spec: GaussianExpertSpec) -> np.ndarray:
-    """(n, m + 1) RBF features (and a constant) of states (n, 2), scaled per dimension first."""
-    return rbf_features(car.normalise(states), uniform_grid(spec.rbf_per_dim), spec.rbf_width)
+    """The expert's feature table at states (n, 2): `state_rbf_features` with the spec's grid."""
+    return state_rbf_features(states, spec.rbf_per_dim, spec.rbf_width)
 
 
 def fit_gaussian_expert(

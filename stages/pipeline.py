@@ -19,6 +19,7 @@ from stages import phase1 as p1
 from stages import phase2 as p2
 from stages import reduced
 from stages import select as sel
+from stages.car_demos import state_rbf_features
 from stages.errors import UserError
 from stages.expert import OptionModel, fit_expert, tabular_expert
 from stages.extend import extend_tabular, merge_options
@@ -291,10 +292,22 @@ def phase1_tabular(
     return arrays, info
 
 
-def models_from_phase1(arrays: Arrays, info: dict) -> tuple[LinearBoltzmann | LinearGaussian, LinearSigmoid]:
-    """The intra-option policy and termination classes phase 1 used, on its feature table."""
+def models_from_phase1(
+    arrays: Arrays, info: dict, states: np.ndarray | None = None
+) -> tuple[LinearBoltzmann | LinearGaussian, LinearSigmoid]:
+    """The intra-option policy and termination classes phase 1 used, on its feature table: the
+    stored `policy_features` (S, f), or for RBF features (info policy.features, car on the hill)
+    the table recomputed at `states` (n, 2), the demonstrations' states (one row per sample)."""
     pol = info["policy"]
-    features = arrays["policy_features"]
+    recipe = pol.get("features")
+    if "policy_features" in arrays:
+        features = arrays["policy_features"]
+    elif recipe is not None and recipe["kind"] == "rbf" and states is not None:
+        features = state_rbf_features(states, recipe["rbf_per_dim"], recipe["rbf_width"])
+    else:
+        raise UserError(
+            "/phase1 holds no policy_features and no RBF recipe to rebuild them: rerun `ocrirl phase1`"
+        )
     if pol["kind"] == "linear-gaussian":
         policy: LinearBoltzmann | LinearGaussian = LinearGaussian(features, pol["n_options"], pol["sigma2"])
     else:
@@ -450,7 +463,7 @@ def select_features(
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).
     """
-    policy, term = models_from_phase1(phase1, phase1_info)
+    policy, term = models_from_phase1(phase1, phase1_info, demos.state)
     theta, vartheta = phase1["theta"], phase1["vartheta"]
     N, n = demos.n_trajectories, len(phase1["points/mu"])
     traj, time, sp_ = demos.trajectory, demos.time, phase1["sample_point"]

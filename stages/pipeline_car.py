@@ -138,7 +138,7 @@ def phase1_continuous(
     a1 = scaled_rows(policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu)  # X1^T
     beta_at_points = LinearSigmoid(features, N_OPTIONS).beta(vartheta, demos.option, idx)
     # the (n, f) feature table is not held through the factorisation (0.3 GB at 10^5 points and
-    # 401 features): the termination gradients and the output recompute it (0.7 s each)
+    # 401 features): the termination gradients recompute it (0.7 s), and it is not stored
     del policy, features
     has_next = np.ones(T, dtype=bool)
     has_next[demos.offsets[1:] - 1] = False
@@ -168,7 +168,6 @@ def phase1_continuous(
         "theta": theta,
         "vartheta": vartheta,
         "pi_omega_table": pi_omega,
-        "policy_features": expert_features(demos.state, spec),
         **basis,
     }
     out_info = {
@@ -179,6 +178,9 @@ def phase1_continuous(
             "n_options": N_OPTIONS,
             "n_actions": 1,
             "n_features": n_features,
+            # the feature table, one row per sample, is recomputed from /demos/state by
+            # `models_from_phase1` rather than stored (0.3 GB at 10^5 points, 401 features)
+            "features": {"kind": "rbf", "rbf_per_dim": spec.rbf_per_dim, "rbf_width": spec.rbf_width},
         },
         "termination": {"kind": "linear-sigmoid", "n_features": n_features},
         "n_points": T,

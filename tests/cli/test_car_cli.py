@@ -135,3 +135,29 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
         and "--path reduced" in lines[0]
     )
     assert not (tmp_path / "p.h5").exists()
+
+
+def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, tmp_path):
+    from stages.car_demos import expert_features
+    from stages.pipeline import models_from_phase1
+    from stages.pipeline_car import spec_from_info
+
+    art = read_artifact(car_pipeline / "phase2.h5")
+    assert "policy_features" not in art["phase1"].arrays
+    states = art["demos"]["state"]
+    policy, term = models_from_phase1(art["phase1"].arrays, art["phase1"].info, states)
+    table = expert_features(states, spec_from_info(art["demos"].info))  # what phase 1 fitted on
+    np.testing.assert_array_equal(policy.features, table)
+    np.testing.assert_array_equal(term.features, table)
+    # an artifact that stores the table (as before) gives the same reward
+    stored = tmp_path / "stored.h5"
+    shutil.copy(car_pipeline / "phase2.h5", stored)
+    with h5py.File(stored, "r+") as f:
+        f["phase1"]["policy_features"] = table
+    result = invoke(["select", "--in", str(stored), "--out", "r.h5"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    again = read_artifact(tmp_path / "r.h5")
+    assert "policy_features" in again["phase1"].arrays
+    np.testing.assert_array_equal(
+        again["select"]["reward"], read_artifact(car_pipeline / "reward.h5")["select"]["reward"]
+    )

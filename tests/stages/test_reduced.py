@@ -44,7 +44,7 @@ def artifact(request, tmp_path_factory):
 def trajectory_parts(art, hessian):
     demos = demos_from(art["demos"].arrays)
     a1, i1 = art["phase1"].arrays, art["phase1"].info
-    policy, term = models_from_phase1(a1, i1)
+    policy, term = models_from_phase1(a1, i1, demos.state)
     n = len(a1["points/mu"])
     gamma = art["demos"].info["domain"]["gamma"]
     traj, time, spt = demos.trajectory, demos.time, a1["sample_point"]
