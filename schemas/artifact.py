@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -131,6 +132,7 @@ class Group:
     meta: GroupMeta
     arrays: Mapping[str, np.ndarray]
     stored_digest: str | None = None  # the digest written with the group, when read from a file
+    origin: h5py.Group | None = field(default=None, compare=False, repr=False)  # the group read
 
     @property
     def params(self) -> dict:
@@ -290,7 +292,7 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     g.visititems(lambda key, obj: datasets.__setitem__(key, obj) if isinstance(obj, h5py.Dataset) else None)
     stored = g.attrs.get("digest")
     stored = stored.decode() if isinstance(stored, bytes) else stored
-    group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored)
+    group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored, origin=g)
     validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
     return group
 
@@ -383,15 +385,48 @@ def write_artifact(artifact: Artifact, target: str | Path, *, force: bool = Fals
         sys.stdout.buffer.write(buffer.getvalue())
         sys.stdout.buffer.flush()
         return
-    with atomic_path(name) as tmp, h5py.File(tmp, "w") as f:
-        _write_open_file(f, artifact)
+    source = _passed_on_file(artifact)
+    with atomic_path(name) as tmp:
+        if source is None:
+            with h5py.File(tmp, "w") as f:
+                _write_open_file(f, artifact)
+            return
+        shutil.copyfile(source.filename, tmp)
+        with h5py.File(tmp, "r+") as f:
+            _write_open_file(f, artifact, skip=tuple(stage for stage in STAGES if stage in source))
 
 
-def _write_open_file(f: h5py.File, artifact: Artifact) -> None:
+def _passed_on_file(artifact: Artifact) -> h5py.File | None:
+    """The file the artifact was read from when every stage group of that file is passed on
+    unchanged (read from it) and the artifact's other groups are new: the output is then that
+    file, copied by the operating system, with the new groups added (no read and rewrite of the
+    upstream arrays: at 10^5 car points select passed on 0.4 GB). None otherwise (standard
+    input, an artifact built in memory, downstream groups dropped by a rerun)."""
+    origins = [group.origin for group in artifact.groups.values()]
+    first = origins[0] if origins else None
+    if first is None or not first.file.id.valid:
+        return None
+    f = first.file
+    try:
+        if artifact.source == "-" or not os.path.samefile(f.filename, artifact.source):
+            return None
+    except OSError:
+        return None
+    in_file = [stage for stage in STAGES if stage in f]
+    passed = [name for name, group in artifact.groups.items() if group.origin is not None]
+    same = [name for name in passed if artifact.groups[name].origin.file == f]
+    if same != passed or passed != in_file or list(artifact.groups)[: len(passed)] != passed:
+        return None
+    return f
+
+
+def _write_open_file(f: h5py.File, artifact: Artifact, skip: tuple[str, ...] = ()) -> None:
+    """Write the artifact's groups to a new file, or to a copy of its source that already holds
+    the groups in `skip`."""
     f.attrs["schema"] = SCHEMA
     f.attrs["schema_version"] = SCHEMA_VERSION
     for stage in STAGES:
-        if stage not in artifact.groups:
+        if stage not in artifact.groups or stage in skip:
             continue
         group = artifact.groups[stage]
         g = f.create_group(stage)

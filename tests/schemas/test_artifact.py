@@ -190,7 +190,8 @@ def test_stored_groups_are_read_on_demand_and_copied_unread(tmp_path, monkeypatc
     back = read_artifact(first)
     stored = back["phase2"].arrays
     assert isinstance(stored, artifact.StoredArrays) and stored.unread("psi") is not None
-    write_artifact(back, second)
+    # beside a /demos built in memory, so not the whole-file copy of the next test
+    write_artifact(Artifact(groups={"demos": demos_group(), "phase2": back["phase2"]}), second)
     assert stored.unread("psi") is not None  # copied without being read into memory
     again = read_artifact(second)
     np.testing.assert_array_equal(again["phase2"]["psi"], psi)
@@ -214,3 +215,41 @@ def test_a_nan_in_a_late_slab_is_found(tmp_path, monkeypatch):
         f["phase2"]["psi"][498, 3] = np.inf
     with pytest.raises(ArtifactError, match="NaN or Inf"):
         read_artifact(path)
+
+
+def test_an_artifact_that_passes_on_its_file_is_that_file_copied_with_the_new_group(tmp_path, monkeypatch):
+    """When every group of the input file is passed on unchanged, the output is the input copied
+    by the operating system plus the new group: the same content as writing every group anew,
+    also when the output replaces the input."""
+    import shutil
+
+    import schemas.artifact as artifact
+
+    copies, copyfile = [], shutil.copyfile
+    monkeypatch.setattr(artifact.shutil, "copyfile", lambda a, b: copies.append(a) or copyfile(a, b))
+    only_demos = tmp_path / "d.h5"
+    write_artifact(Artifact(groups={"demos": demos_group()}), only_demos)
+    assert copies == []  # built in memory: written group by group
+    back = read_artifact(only_demos)
+    new = back.with_group("phase2", phase2_group())
+    write_artifact(new, tmp_path / "copied.h5")
+    assert copies == [str(only_demos)]
+    write_artifact(Artifact(groups={"demos": demos_group(), "phase2": phase2_group()}), tmp_path / "anew.h5")
+    assert len(copies) == 1
+    a, b = read_artifact(tmp_path / "copied.h5"), read_artifact(tmp_path / "anew.h5")
+    assert list(a.groups) == list(b.groups) == ["demos", "phase2"]
+    for name in a.groups:
+        assert a[name].meta == b[name].meta and a.digest(name) == b.digest(name) == group_digest(b[name])
+        assert sorted(a[name].arrays) == sorted(b[name].arrays)
+        for key in a[name].arrays:
+            np.testing.assert_array_equal(a[name][key], b[name][key])
+    with h5py.File(tmp_path / "copied.h5") as f:
+        assert f.attrs["schema"] == "ocrirl" and f.attrs["schema_version"] == SCHEMA_VERSION
+    # the output may be the input itself (--force): copied before it is replaced
+    write_artifact(new, only_demos, force=True)
+    assert list(read_artifact(only_demos).groups) == ["demos", "phase2"]
+    # a rerun that replaces a group of the file writes group by group (nothing stale kept)
+    rerun = read_artifact(only_demos).with_group("phase2", phase2_group(value=np.ones((5, 3))))
+    write_artifact(rerun, tmp_path / "rerun.h5")
+    assert len(copies) == 2
+    np.testing.assert_array_equal(read_artifact(tmp_path / "rerun.h5")["phase2"]["psi"], np.ones((5, 3)))
