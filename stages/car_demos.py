@@ -21,7 +21,7 @@ import numpy as np
 from stages import car_on_hill as car
 from stages.car_experts import OptionExperts
 from stages.fit import fit_max_likelihood
-from stages.policies import LinearSigmoid, rbf_features, uniform_grid
+from stages.policies import LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
 
 
@@ -86,8 +86,8 @@ class GaussianExpertSpec:
 
 def state_rbf_features(states: np.ndarray, rbf_per_dim: int, rbf_width: float) -> np.ndarray:
     """(n, rbf_per_dim^2 + 1) Gaussian RBF features (and a constant) of states (n, 2), scaled per
-    dimension first, on a uniform grid of centres."""
-    return rbf_features(car.normalise(states), uniform_grid(rbf_per_dim), rbf_width)
+    dimension first, on a uniform grid of centres (`uniform_grid`)."""
+    return grid_rbf_features(car.normalise(states), rbf_per_dim, rbf_width)
 
 
 def expert_features(states: np.ndarray, spec: GaussianExpertSpec) -> np.ndarray:

@@ -149,7 +149,7 @@ def phase1_continuous(
 
     def x2_factors() -> X2Factors:  # formed once the policy gradients are copied (row_space.py)
         term = LinearSigmoid(expert_features(demos.state, spec), N_OPTIONS)
-        return term.grad_beta(vartheta, w_arr, s_arr).to_csr(), mu1, B
+        return term.grad_beta(vartheta, w_arr, s_arr), mu1, B
 
     constraints = FactoredConstraints(a1, x2_factors)
     del a1  # the reduced path frees the policy gradients once copied into its factorisation

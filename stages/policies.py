@@ -66,6 +66,29 @@ def option_dot(rows: np.ndarray, params: np.ndarray, n_options: int, w: np.ndarr
     return scores[np.arange(len(w)), w]
 
 
+def table_dot(
+    table: np.ndarray, s: np.ndarray, params: np.ndarray, n_options: int, w: np.ndarray
+) -> np.ndarray:
+    """(n,) table[s_i] . params[w_i] for a dense feature table (S, f): every table row against
+    every option's parameters and the (s_i, w_i) entries picked (S K f flops, no (n, f) gather of
+    feature rows) when the samples cover at least half as many rows as the table has, else
+    `option_dot` on the gathered rows."""
+    if 2 * len(s) < len(table):
+        return option_dot(table[s], params, n_options, w)
+    scores = table @ params.reshape(n_options, -1).T
+    return scores[s, w]
+
+
+def scaled_rows_of(table: np.ndarray, s: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """(n, f) table[s] * coef[:, None] as one new array: gathered rows are scaled in place, and
+    the table itself (s the identity, `rows_of`) is never written."""
+    rows = rows_of(table, s)
+    if rows is table:
+        return table * coef[:, None]
+    rows *= coef[:, None]
+    return rows
+
+
 @dataclass(frozen=True)
 class SparseRows:
     """Row i has values `vals[i]` at columns `idx[i]` (duplicates add). Shapes (n, m)."""
@@ -312,9 +335,18 @@ class LinearSigmoid:
             return block_support(w, self.n_features), rows_of(fval, s)
         return w[:, None] * self.n_features + fidx[s], fval[s]
 
+    def _scaled_support(
+        self, w: np.ndarray, s: np.ndarray, coef: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(idx, features * coef[:, None]) of `_support`, the values made as one (n, m) array."""
+        fidx, fval = self._sparse
+        if self._dense:
+            return block_support(w, self.n_features), scaled_rows_of(fval, s, coef)
+        return w[:, None] * self.n_features + fidx[s], scaled_rows_of(fval, s, coef)
+
     def logit(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
         if self._dense:
-            return option_dot(rows_of(self._sparse[1], s), params, self.n_options, w)
+            return table_dot(self._sparse[1], s, params, self.n_options, w)
         idx, fval = self._support(w, s)
         return np.einsum("nm,nm->n", fval, params[idx])
 
@@ -332,15 +364,13 @@ class LinearSigmoid:
 
     def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray) -> SparseRows:
         """d log P(b) / d vartheta[w, j] = phi_j(s) (b - beta)."""
-        idx, fval = self._support(w, s)
         beta = self.beta(params, w, s)
-        return SparseRows(idx, fval * (b.astype(float) - beta)[:, None], self.n_params)
+        return SparseRows(*self._scaled_support(w, s, b.astype(float) - beta), self.n_params)
 
     def grad_beta(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> SparseRows:
         """d beta_w(s) / d vartheta[w, j] = phi_j(s) beta (1 - beta)."""
-        idx, fval = self._support(w, s)
         beta = self.beta(params, w, s)
-        return SparseRows(idx, fval * (beta * (1 - beta))[:, None], self.n_params)
+        return SparseRows(*self._scaled_support(w, s, beta * (1 - beta)), self.n_params)
 
     def hess_log_prob(
         self, params: np.ndarray, w: np.ndarray, s: np.ndarray, b: np.ndarray
@@ -375,7 +405,7 @@ class LinearGaussian:
         return block_support(w, self.n_features), rows_of(self.features, s)
 
     def mean(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return option_dot(rows_of(self.features, s), params, self.n_options, w)
+        return table_dot(self.features, s, params, self.n_options, w)
 
     def log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         r = a - self.mean(params, w, s)
@@ -383,9 +413,9 @@ class LinearGaussian:
 
     def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> SparseRows:
         """(a - mean) phi / sigma2."""
-        idx, phi = self._support(w, s)
-        r = a - option_dot(phi, params, self.n_options, w)
-        return SparseRows(idx, phi * (r / self.sigma2)[:, None], self.n_params)
+        r = a - self.mean(params, w, s)
+        vals = scaled_rows_of(self.features, s, r / self.sigma2)
+        return SparseRows(block_support(w, self.n_features), vals, self.n_params)
 
     def hess_log_prob(
         self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray
@@ -408,6 +438,31 @@ def rbf_features(x: np.ndarray, centres: np.ndarray, width: float, *, bias: bool
         d2 += diff * diff
     d2 *= -1.0 / (2 * width**2)
     np.exp(d2, out=d2)
+    if bias:
+        out[:, m] = 1.0
+    return out
+
+
+def grid_rbf_features(
+    x: np.ndarray, per_dim: int, width: float, *, low: float = -1.0, high: float = 1.0, bias: bool = True
+) -> np.ndarray:
+    """`rbf_features(x, uniform_grid(per_dim, d, low, high), width, bias=bias)` by separability:
+    on a grid the Gaussian is the product of one factor per dimension, so the (n, per_dim^d)
+    table is an outer product of d (n, per_dim) tables of exp(-(x_j - c)^2 / (2 width^2)): d n
+    per_dim exponentials instead of n per_dim^d, and no (n, m) temporary (equal to the direct
+    formula within a few ulps)."""
+    n, dims = x.shape
+    axis = np.linspace(low, high, per_dim)
+    m = per_dim**dims
+    out = np.empty((n, m + 1 if bias else m))
+    factors = [np.exp(-np.square(x[:, j : j + 1] - axis) / (2 * width**2)) for j in range(dims)]
+    table = factors[0]
+    for j, factor in enumerate(factors[1:], start=2):  # centre index i_1 per_dim^(d-1) + ... + i_d
+        target = out[:, :m].reshape(n, -1, per_dim) if j == dims else np.empty((n, table.shape[1], per_dim))
+        np.multiply(table[:, :, None], factor[:, None, :], out=target)
+        table = target.reshape(n, -1) if j < dims else None
+    if dims == 1:
+        out[:, :m] = table
     if bias:
         out[:, m] = 1.0
     return out

@@ -34,13 +34,18 @@ import scipy.sparse.csgraph as csgraph
 from scipy.linalg import lapack
 
 from stages.phase1 import singular_values_from_gram, termination_gradient_condition
+from stages.policies import SparseRows
 
 CHUNK_ENTRIES = 4_000_000  # sparse entries or dense numbers handled at once in the loops below
 COLUMNS_AT_ONCE = 128  # columns of A2 formed, transformed and copied at once
 DENSE_GRAPH_MAX = 4096  # parameters up to which column_blocks links them in a dense k x k array
 
 
-X2Factors = tuple[sp.spmatrix, np.ndarray, sp.spmatrix]  # (dbeta (r, k'), mu1 (r,), B (r, n))
+RANGE_GROUPS_MAX = 64  # distinct column ranges up to which A2 is formed range by range
+
+# (dbeta (r, k'), mu1 (r,), B (r, n)); dbeta as a sparse matrix or as the SparseRows of
+# `LinearSigmoid.grad_beta` (car on the hill: one contiguous range of columns per option)
+X2Factors = tuple[sp.spmatrix | SparseRows, np.ndarray, sp.spmatrix]
 
 
 @dataclass
@@ -60,7 +65,23 @@ class FactoredConstraints:
         X1 = sp.csr_matrix(self.a1.T)
         if self.x2_factors is None:
             return [X1, sp.csr_matrix((0, X1.shape[1]))]
-        return [X1, termination_gradient_condition(*self.x2_factors())]
+        dbeta, mu1, B = self.x2_factors()
+        return [X1, termination_gradient_condition(as_sparse(dbeta), mu1, B)]
+
+
+def as_sparse(dbeta: sp.spmatrix | SparseRows) -> sp.spmatrix:
+    return dbeta.to_csr() if isinstance(dbeta, SparseRows) else dbeta
+
+
+def column_ranges(dbeta: SparseRows) -> tuple[np.ndarray, np.ndarray] | None:
+    """(starts (g,), group (r,)) when row i of dbeta holds the contiguous columns
+    starts[group[i]] .. + m - 1 (dense features on one option's block) and there are at most
+    RANGE_GROUPS_MAX distinct ranges; None otherwise (one-hot features: a range per column)."""
+    idx = dbeta.idx
+    if idx.shape[1] == 0 or not np.all(idx == idx[:, :1] + np.arange(idx.shape[1], dtype=idx.dtype)):
+        return None
+    starts, group = np.unique(idx[:, 0], return_inverse=True)
+    return (starts, group.ravel()) if len(starts) <= RANGE_GROUPS_MAX else None
 
 
 def scaled_rows(G: sp.csr_matrix, mu: np.ndarray) -> sp.csr_matrix:
@@ -161,19 +182,78 @@ def _compact_columns(A: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return A[:, : int(keep.sum())]
 
 
+def _stores_exactly(A1: sp.csr_matrix, rows: np.ndarray, cols: np.ndarray, step: int) -> bool:
+    """Whether A1 stores m = len(cols) entries in every row (padded, as `SparseRows.to_csr`
+    makes it) and those of `rows` are exactly at `cols`, in order."""
+    n, m = A1.shape[0], len(cols)
+    if m == 0 or A1.nnz != n * m or not np.array_equal(A1.indptr, np.arange(0, n * m + 1, m)):
+        return False
+    indices = A1.indices.reshape(n, m)
+    return all(
+        np.array_equal(indices[rows[i : i + step]], np.broadcast_to(cols, (len(rows[i : i + step]), m)))
+        for i in range(0, len(rows), step)
+    )
+
+
 def _block_matrix(A1: sp.csr_matrix, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """A1[rows][:, cols] as a dense Fortran array, filled in row chunks (rows' entries all lie in
-    cols)."""
+    cols); padded rows that store exactly `cols` are copied from A1's values as they are."""
     local = np.full(A1.shape[1], -1, dtype=np.int64)
     local[cols] = np.arange(len(cols))
     out = np.empty((len(rows), len(cols)), order="F")
     step = max(CHUNK_ENTRIES // max(len(cols), 1), 1)
+    if _stores_exactly(A1, rows, cols, step):
+        values = A1.data.reshape(A1.shape[0], len(cols))
+        for start in range(0, len(rows), step):
+            out[start : start + step] = values[rows[start : start + step]]
+        return out
     for start in range(0, len(rows), step):
         sub = A1[rows[start : start + step]]
         r, c, v = _nonzero_entries(sub, 0, sub.shape[0])  # explicit zeros may lie outside cols
         part = sp.coo_matrix((v, (r, local[c])), shape=(sub.shape[0], len(cols)))
         out[start : start + sub.shape[0]] = part.toarray()
     return out
+
+
+def _termination_columns(
+    dbeta: sp.spmatrix | SparseRows,
+    mu1: np.ndarray,
+    B: sp.spmatrix,
+    order_top: np.ndarray,
+    order_rest: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A2[order_top], A2[order_rest]) as Fortran arrays, A2 = B^T diag(mu1) dbeta (n, k'),
+    column chunk by column chunk: for dbeta rows on few contiguous column ranges
+    (`column_ranges`) each range is B^T restricted to its rows times their dense values, else
+    column slices of dbeta as CSR (one scan of its entries per chunk)."""
+    Bm = sp.diags(mu1) @ sp.csr_matrix(B)  # (r, n)
+    k2 = dbeta.n_cols if isinstance(dbeta, SparseRows) else dbeta.shape[1]
+    ranges = column_ranges(dbeta) if isinstance(dbeta, SparseRows) else None
+    if ranges is None:
+        W = sp.csr_matrix(as_sparse(dbeta))  # no CSC copy: sliced by columns below
+        parts = [(np.arange(W.shape[0]), 0, W)]
+    else:
+        starts, group = ranges
+        members = np.argsort(group, kind="stable")
+        bounds = np.searchsorted(group[members], np.arange(len(starts) + 1))
+        parts = [(members[bounds[g] : bounds[g + 1]], int(starts[g]), dbeta.vals) for g in range(len(starts))]
+    del dbeta
+    top2 = np.zeros((len(order_top), k2), order="F")
+    rest2 = np.zeros((len(order_rest), k2), order="F")
+    for rows, first, values in parts:
+        sub = Bm[rows] if len(rows) < Bm.shape[0] else Bm
+        bt_top, bt_rest = sp.csr_matrix(sub[:, order_top].T), sp.csr_matrix(sub[:, order_rest].T)
+        width = values.shape[1]
+        for start in range(0, width, COLUMNS_AT_ONCE):
+            stop = min(start + COLUMNS_AT_ONCE, width)
+            if sp.issparse(values):
+                chunk = values[:, start:stop].toarray()
+            else:
+                chunk = values[rows, start:stop]
+            cs = slice(first + start, first + stop)
+            top2[:, cs] += bt_top @ chunk
+            rest2[:, cs] += bt_rest @ chunk
+    return top2, rest2
 
 
 def row_space_by_blocks(
@@ -205,28 +285,14 @@ def row_space_by_blocks(
     sv1 = np.concatenate([sv1, np.zeros(k_used - len(sv1))])
     s1 = sv1[0] if len(sv1) else 0.0  # > 0 whenever a block exists: blocks hold non-zero entries only
 
-    # A2 = X2^T = B^T diag(mu1) dbeta in the top/rest row order, column chunk by column chunk
-    if fc.x2_factors is None:
-        W, Bm = sp.csr_matrix((0, 0)), sp.csr_matrix((0, n))
-    else:
-        dbeta, mu1, B = fc.x2_factors()
-        W, Bm = sp.csr_matrix(dbeta), sp.diags(mu1) @ sp.csr_matrix(B)  # W: no CSC copy, sliced
-        del dbeta, B
-    fc.x2_factors = None
+    # A2 = X2^T = B^T diag(mu1) dbeta in the top/rest row order
     order_top = np.concatenate([b.rows[: b.p] for b in blocks] + [np.zeros(0, dtype=np.int64)])
     order_rest = np.concatenate([b.rows[b.p :] for b in blocks] + [uncovered])
-    Bt_top, Bt_rest = sp.csr_matrix(Bm[:, order_top].T), sp.csr_matrix(Bm[:, order_rest].T)
-    del Bm
-    k2 = W.shape[1]
-    top2 = np.empty((n_top, k2), order="F")
-    rest2 = np.empty((n_rest, k2), order="F")
-    for start in range(0, k2, COLUMNS_AT_ONCE):  # contiguous column slices of CSR: one scan each
-        cs = slice(start, min(start + COLUMNS_AT_ONCE, k2))
-        Wc = W[:, cs].toarray()
-        top2[:, cs] = Bt_top @ Wc
-        rest2[:, cs] = Bt_rest @ Wc
-        del Wc
-    del W, Bt_top, Bt_rest
+    if fc.x2_factors is None:
+        top2, rest2 = np.zeros((n_top, 0), order="F"), np.zeros((n_rest, 0), order="F")
+    else:
+        top2, rest2 = _termination_columns(*fc.x2_factors(), order_top, order_rest)
+    fc.x2_factors = None
     gram = top2.T @ top2 + rest2.T @ rest2
     nonzero = np.diag(gram) > 0
     if not nonzero.all():  # parameters whose rows of X2 vanish (as phase 1's nonzero_rows drops)

@@ -174,6 +174,22 @@ def test_rbf_features_against_naive_loop():
     assert_allclose(phi[:, -1], 1.0)
 
 
+@pytest.mark.parametrize("dims, per_dim", [(1, 4), (2, 3), (3, 2)])
+def test_grid_rbf_features_against_a_naive_loop(dims, per_dim):
+    """The separable grid table equals exp of the summed squared distances to each centre of
+    `uniform_grid`, in its centre order, with and without the constant column."""
+    from stages.policies import grid_rbf_features
+
+    rng = np.random.default_rng(dims)
+    x, c = rng.uniform(-1.2, 1.2, (6, dims)), uniform_grid(per_dim, dims)
+    phi = grid_rbf_features(x, per_dim, 0.45)
+    naive = [[np.exp(-np.sum((x[i] - c[j]) ** 2) / (2 * 0.45**2)) for j in range(len(c))] for i in range(6)]
+    assert phi.shape == (6, per_dim**dims + 1)
+    assert_allclose(phi[:, :-1], naive, rtol=1e-13, atol=0)
+    assert_allclose(phi[:, -1], 1.0)
+    assert_allclose(grid_rbf_features(x, per_dim, 0.45, bias=False), naive, rtol=1e-13, atol=0)
+
+
 def test_option_dot_against_a_loop():
     from stages.policies import option_dot
 
@@ -181,6 +197,22 @@ def test_option_dot_against_a_loop():
     rows, params, w = rng.normal(size=(20, 6)), rng.normal(size=3 * 6), rng.integers(0, 3, 20)
     naive = [rows[i] @ params[6 * w[i] : 6 * w[i] + 6] for i in range(20)]
     np.testing.assert_allclose(option_dot(rows, params, 3, w), naive, rtol=1e-13)
+
+
+def test_table_dot_and_scaled_rows_against_loops():
+    from stages.policies import scaled_rows_of, table_dot
+
+    rng = np.random.default_rng(8)
+    table, params = rng.normal(size=(10, 4)), rng.normal(size=2 * 4)
+    for s in (np.arange(10), rng.integers(0, 10, 7), np.array([3, 3])):  # whole table, most, few rows
+        w = rng.integers(0, 2, len(s))
+        naive = [table[s[i]] @ params[4 * w[i] : 4 * w[i] + 4] for i in range(len(s))]
+        np.testing.assert_allclose(table_dot(table, s, params, 2, w), naive, rtol=1e-13)
+        coef = rng.normal(size=len(s))
+        before = table.copy()
+        scaled = scaled_rows_of(table, s, coef)
+        np.testing.assert_array_equal(table, before)  # the table itself is never written
+        np.testing.assert_allclose(scaled, [table[s[i]] * coef[i] for i in range(len(s))], rtol=1e-15)
 
 
 def test_rows_of_and_block_support():

@@ -376,6 +376,40 @@ def test_block_qr_equals_the_svd_route(monkeypatch, case):
     )
 
 
+@pytest.mark.parametrize("width", [4, 6])  # option blocks side by side, and overlapping ranges
+def test_termination_columns_from_column_ranges_equal_the_sparse_route(monkeypatch, width):
+    """dbeta given as the SparseRows of dense features (each arrival on its option's columns
+    start_w .. start_w + m - 1) is formed range by range; the same row space as the same dbeta
+    as CSR (column slices) and as the SVD route, with a range no arrival uses."""
+    from stages.policies import SparseRows
+    from stages.row_space import column_ranges
+
+    rng = np.random.default_rng(11)
+    make = option_constraints(6)
+    a1 = make().a1
+    n, r = a1.shape[0], 250
+    w = rng.choice([0, 2], size=r)  # option 1's range: no arrival
+    idx = (4 * w[:, None] + np.arange(width)).astype(np.int32)  # width 6: ranges overlap
+    vals = rng.normal(size=(r, 3)) @ rng.normal(size=(3, width))
+    vals[:, 1] = 0.0  # a column within every range that stays zero
+    rows = SparseRows(idx, vals, 4 * 2 + width)
+    mu1, B = rng.random(r) + 0.1, sp.random(r, n, density=0.02, random_state=3, format="csr")
+    assert column_ranges(rows) is not None and column_ranges(SparseRows(idx[:, ::-1], vals, 14)) is None
+    csr = rows.to_csr()
+
+    def factored(dbeta):
+        return FactoredConstraints(a1.copy(), lambda: (dbeta, mu1, B))
+
+    svd_route = rd.row_space_of(factored(csr), rank_tol=1e-10)
+    monkeypatch.setattr(rd, "QR_ROW_SPACE_MIN", 10)
+    by_ranges, by_slices = (rd.row_space_of(factored(d), rank_tol=1e-10) for d in (rows, csr))
+    for got in (by_ranges, by_slices):
+        assert got.rank == svd_route.rank
+        assert_allclose(got.singular_values, svd_route.singular_values, rtol=1e-10, atol=1e-13)
+        assert_allclose(got.q @ got.q.T, svd_route.q @ svd_route.q.T, atol=1e-12)
+    assert_allclose(by_ranges.singular_values_x2, by_slices.singular_values_x2, rtol=1e-12, atol=1e-14)
+
+
 @pytest.mark.parametrize("density", [0.02, 0.6])  # the sparse and the dense product
 def test_termination_gradient_condition_against_a_naive_product(density):
     import scipy.sparse as sp
@@ -421,3 +455,28 @@ def test_compact_columns_in_place_equals_fancy_indexing():
     got = _compact_columns(A, keep)
     assert np.shares_memory(got, A) and got.flags.f_contiguous
     np.testing.assert_array_equal(got, expected)
+
+
+def test_block_matrix_of_padded_rows_equals_the_dense_submatrix():
+    """Rows stored exactly on their block's columns (padded CSR) are copied as they are; other
+    layouts (a stored column outside the block list, unequal rows) take the general path."""
+    from stages.row_space import _block_matrix, _stores_exactly
+
+    rng = np.random.default_rng(12)
+    n, m = 40, 3
+    w = rng.integers(0, 2, n)
+    idx = w[:, None] * m + np.arange(m)
+    A1 = sp.csr_matrix((rng.normal(size=n * m), idx.ravel(), np.arange(0, n * m + 1, m)), shape=(n, 2 * m))
+    for c in (0, 1):
+        rows, cols = np.flatnonzero(w == c), np.arange(c * m, c * m + m)
+        assert _stores_exactly(A1, rows, cols, step=7)
+        got = _block_matrix(A1, rows, cols)
+        assert got.flags.f_contiguous
+        assert_allclose(got, A1.toarray()[rows][:, cols], rtol=0, atol=0)
+    rows = np.flatnonzero(w == 0)
+    assert not _stores_exactly(A1, rows, np.array([0, 1, 3]), step=7)
+    ragged = A1.copy()
+    ragged.data[idx.ravel() == 1] = 0.0
+    ragged.eliminate_zeros()
+    assert not _stores_exactly(ragged, rows, np.array([0, 2]), step=7)
+    assert_allclose(_block_matrix(ragged, rows, np.array([0, 2])), ragged.toarray()[rows][:, [0, 2]], atol=0)
