@@ -19,7 +19,7 @@ from stages.extend import RewardModel
 from stages.fqi import FQIConfig, fitted_q_iteration
 from stages.parallel import parallel_map
 from stages.pipeline import Arrays, Progress, _noop, phase1_basis
-from stages.points import NeighbourAggregation
+from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
 from stages.rollouts import Demonstrations
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
@@ -134,7 +134,8 @@ def phase1_continuous(
     pi_omega = arrays["expert/pi_omega"]
     coords = car.normalise(demos.state)
     agg = NeighbourAggregation(coords, demos.option, N_OPTIONS, knn)
-    Pi, PiO = agg.operators(pi_omega)
+    nearest = agg.nearest(coords)  # the arrival states are points too: their neighbours are rows
+    Pi, PiO = agg.operators(pi_omega, nearest)
     a1 = scaled_rows(policy.grad_log_prob(theta, demos.option, idx, demos.action).to_csr(), mu)  # X1^T
     beta_at_points = LinearSigmoid(features, N_OPTIONS).beta(vartheta, demos.option, idx)
     # the (n, f) feature table is not held through the factorisation (0.3 GB at 10^5 points and
@@ -145,7 +146,8 @@ def phase1_continuous(
     t_arr = np.flatnonzero(has_next)
     w_arr, s_arr = demos.option[t_arr], t_arr + 1
     mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
-    B = agg.advantage_rows(coords[s_arr], w_arr, pi_omega[s_arr])
+    B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
+    del nearest
 
     def x2_factors() -> X2Factors:  # formed once the policy gradients are copied (row_space.py)
         term = LinearSigmoid(expert_features(demos.state, spec), N_OPTIONS)

@@ -153,52 +153,78 @@ class NeighbourAggregation:
     n_options: int
     knn: int
 
-    def _trees(self) -> list[tuple[np.ndarray, cKDTree] | None]:
-        out = []
+    def nearest(self, query: np.ndarray) -> list[np.ndarray | None]:
+        """For every option w, the (m, k_w) sample indices of the k_w = min(knn, samples of w)
+        samples of option w nearest to each query (m, d), or None for an option without samples.
+        One k-d tree query per option, on every core (the same neighbours for any number)."""
+        out: list[np.ndarray | None] = []
         for w in range(self.n_options):
             members = np.flatnonzero(self.option == w)
-            out.append((members, cKDTree(self.coords[members])) if len(members) else None)
+            if len(members) == 0:
+                out.append(None)
+                continue
+            k = min(self.knn, len(members))
+            _, nn = cKDTree(self.coords[members]).query(query, k=k, workers=-1)
+            out.append(members[nn.reshape(len(query), k)])
         return out
 
-    def q_rows(self, query: np.ndarray, option: np.ndarray, trees=None) -> sp.csr_matrix:
-        """(m, n) rows giving Qhat(query_j, option_j); a row is empty for an option with no samples."""
-        trees = self._trees() if trees is None else trees
-        m, n = len(query), len(self.option)
-        rows, cols, vals = [], [], []
-        for w in range(self.n_options):
+    def q_rows(self, option: np.ndarray, nearest: list[np.ndarray | None]) -> sp.csr_matrix:
+        """(m, n) rows giving Qhat(query_j, option_j) for the queries of `nearest`; a row is empty
+        for an option with no samples."""
+        m = len(option)
+        parts = []
+        for w, nn in enumerate(nearest):
             ask = np.flatnonzero(option == w)
-            if len(ask) == 0 or trees[w] is None:
-                continue
-            members, tree = trees[w]
-            k = min(self.knn, len(members))
-            _, nn = tree.query(query[ask], k=k)
-            nn = nn.reshape(len(ask), k)
-            rows.append(np.repeat(ask, k))
-            cols.append(members[nn].ravel())
-            vals.append(np.full(len(ask) * k, 1.0 / k))
-        if not rows:
-            return sp.csr_matrix((m, n))
-        return sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n)
-        )
+            if nn is not None and len(ask):
+                k = nn.shape[1]
+                parts.append((np.repeat(ask, k), nn[ask].ravel(), np.full(len(ask) * k, 1.0 / k)))
+        return _rows_matrix(parts, m, len(self.option))
 
-    def v_rows(self, query: np.ndarray, pi_omega: np.ndarray, trees=None) -> sp.csr_matrix:
-        """(m, n) rows giving Vhat(query_j) with pi_omega (m, K) at the queries."""
-        trees = self._trees() if trees is None else trees
-        have = np.array([t is not None for t in trees])
+    def v_rows(self, pi_omega: np.ndarray, nearest: list[np.ndarray | None]) -> sp.csr_matrix:
+        """(m, n) rows giving Vhat(query_j) with pi_omega (m, K) at the queries of `nearest`."""
+        have = np.array([nn is not None for nn in nearest])
         weights = pi_omega * have[None, :]
         weights = weights / weights.sum(axis=1, keepdims=True)
-        total = sp.csr_matrix((len(query), len(self.option)))
-        for w in np.flatnonzero(have):
-            total = total + sp.diags(weights[:, w]) @ self.q_rows(query, np.full(len(query), w), trees)
-        return sp.csr_matrix(total)
+        return _rows_matrix(self._weighted_parts(weights, nearest), len(pi_omega), len(self.option))
 
-    def operators(self, pi_omega: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-        """Pi and PiOmega (n, n) over the points, pi_omega (n, K) at the points."""
-        trees = self._trees()
-        return self.q_rows(self.coords, self.option, trees), self.v_rows(self.coords, pi_omega, trees)
+    def _weighted_parts(self, weights: np.ndarray, nearest: list[np.ndarray | None]) -> list[tuple]:
+        """COO parts of sum_w diag(weights[:, w]) Qhat(., w), zero weights left out."""
+        parts = []
+        for w, nn in enumerate(nearest):
+            if nn is None:
+                continue
+            k = nn.shape[1]
+            vals = np.repeat(weights[:, w] / k, k)
+            keep = vals != 0
+            parts.append((np.repeat(np.arange(len(weights)), k)[keep], nn.ravel()[keep], vals[keep]))
+        return parts
 
-    def advantage_rows(self, query: np.ndarray, option: np.ndarray, pi_omega: np.ndarray) -> sp.csr_matrix:
-        """(m, n) rows `Qhat(x_j, w_j) - Vhat(x_j)`."""
-        trees = self._trees()
-        return sp.csr_matrix(self.q_rows(query, option, trees) - self.v_rows(query, pi_omega, trees))
+    def operators(
+        self, pi_omega: np.ndarray, nearest: list[np.ndarray | None] | None = None
+    ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """Pi and PiOmega (n, n) over the points, pi_omega (n, K) at the points; `nearest` of the
+        points themselves (`nearest(coords)`), found here when not given."""
+        nearest = self.nearest(self.coords) if nearest is None else nearest
+        return self.q_rows(self.option, nearest), self.v_rows(pi_omega, nearest)
+
+    def advantage_rows(
+        self, option: np.ndarray, pi_omega: np.ndarray, nearest: list[np.ndarray | None]
+    ) -> sp.csr_matrix:
+        """(m, n) rows `Qhat(x_j, w_j) - Vhat(x_j)` for the queries x_j of `nearest`."""
+        q, v = self.q_rows(option, nearest), self.v_rows(pi_omega, nearest)
+        return sp.csr_matrix(q - v)
+
+
+def at_rows(nearest: list[np.ndarray | None], rows: np.ndarray) -> list[np.ndarray | None]:
+    """`NeighbourAggregation.nearest` for a subset of its queries (the same neighbours)."""
+    return [None if nn is None else nn[rows] for nn in nearest]
+
+
+def _rows_matrix(parts: list[tuple], m: int, n: int) -> sp.csr_matrix:
+    """The (m, n) CSR matrix of COO parts (rows, cols, vals), sorted within rows."""
+    if not parts:
+        return sp.csr_matrix((m, n))
+    rows, cols, vals = (np.concatenate(x) for x in zip(*parts, strict=True))
+    out = sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
+    out.sort_indices()
+    return out

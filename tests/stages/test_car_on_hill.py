@@ -124,6 +124,40 @@ def test_neighbour_aggregation_against_naive_loop():
         assert_allclose((PiO @ q)[i], sum(pi_omega[i, o] * qhat(x[i], o) for o in range(K)), rtol=1e-12)
 
 
+def test_neighbour_advantage_rows_against_naive_loop():
+    """Qhat(x, w) - Vhat(x) at points chosen by row (`at_rows`) and at other states, with an
+    option that has fewer samples than neighbours and one without samples (left out of Vhat,
+    pi_Omega renormalised over the others)."""
+    from stages.points import at_rows
+
+    rng = np.random.default_rng(3)
+    n, K, knn = 50, 3, 6
+    x, w = rng.normal(size=(n, 2)), np.zeros(n, dtype=int)
+    w[:4] = 1  # option 1: 4 samples, fewer than knn; option 2: none
+    agg = NeighbourAggregation(x, w, K, knn)
+    q = rng.normal(size=n)
+
+    def qhat(point, option):
+        members = np.flatnonzero(w == option)
+        d = np.linalg.norm(x[members] - point, axis=1)
+        return q[members[np.argsort(d)[: min(knn, len(members))]]].mean()
+
+    nearest = agg.nearest(x)
+    assert nearest[2] is None
+    for rows, states in ((rng.integers(0, n, 30), None), (None, rng.normal(size=(7, 2)))):
+        query = x[rows] if states is None else states
+        near = at_rows(nearest, rows) if states is None else agg.nearest(states)
+        m = len(query)
+        option = rng.integers(0, 2, m)
+        pi_omega = rng.dirichlet(np.ones(K), size=m)
+        pi_omega[0] = [1.0, 0.0, 0.0]  # a deterministic choice: no zero entries stored
+        B = agg.advantage_rows(option, pi_omega, near)
+        assert B.nnz == np.count_nonzero(B.toarray())
+        for j in range(m):
+            v = sum(pi_omega[j, o] * qhat(query[j], o) for o in (0, 1)) / pi_omega[j, :2].sum()
+            assert_allclose((B @ q)[j], qhat(query[j], option[j]) - v, rtol=1e-10, atol=1e-12)
+
+
 def test_reward_model_against_naive_kernel_loop_and_bad_queries():
     rng = np.random.default_rng(2)
     S, A, V = (
