@@ -210,6 +210,27 @@ def closed_classes(P: sp.spmatrix) -> sp.csc_matrix:
 
 
 REFINE_ABOVE = 4 * np.finfo(float).eps  # backward error of the solves beyond which they are refined
+SOLVE_COLUMNS = 32  # right-hand sides per SuperLU solve call
+
+
+def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray) -> np.ndarray:
+    """lu.solve(rhs) for Fortran rhs (m, c), SOLVE_COLUMNS columns at a time: SuperLU's
+    multiple-right-hand-side solve slows down with many columns (266 at 10^5 car points: 4.3 s at
+    once, 2.1 s in chunks of 32). The chunks are fixed, so the result does not depend on anything
+    but rhs (a column's rounding depends on the columns solved with it)."""
+    out = np.empty(rhs.shape, order="F")
+    for start in range(0, rhs.shape[1], SOLVE_COLUMNS):
+        cs = slice(start, start + SOLVE_COLUMNS)
+        out[:, cs] = lu.solve(rhs[:, cs])
+    return out
+
+
+def subtract_product(K: sp.spmatrix, x: np.ndarray, out: np.ndarray) -> None:
+    """out -= K x for Fortran x and out (m, c), SOLVE_COLUMNS columns at a time (no whole-array
+    C-order copy of x or of the product)."""
+    for start in range(0, x.shape[1], SOLVE_COLUMNS):
+        cs = slice(start, start + SOLVE_COLUMNS)
+        out[:, cs] -= K @ x[:, cs]
 
 
 def backward_error(k_norm: float, x: np.ndarray, residual: np.ndarray, b_norm: np.ndarray) -> float:
@@ -269,10 +290,10 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
     b_norm = np.abs(rhs).max(axis=0)
-    sol = lu.solve(rhs)
-    rhs -= K @ sol  # the residual, in place
+    sol = solve_by_chunks(lu, rhs)
+    subtract_product(K, sol, rhs)  # the residual, in place
     if backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm) > REFINE_ABOVE:
-        sol += lu.solve(rhs)  # one step of iterative refinement
+        sol += solve_by_chunks(lu, rhs)  # one step of iterative refinement
     del rhs
     lam = sol[n:, :r]
     if r and d:

@@ -480,3 +480,24 @@ def test_block_matrix_of_padded_rows_equals_the_dense_submatrix():
     ragged.eliminate_zeros()
     assert not _stores_exactly(ragged, rows, np.array([0, 2]), step=7)
     assert_allclose(_block_matrix(ragged, rows, np.array([0, 2])), ragged.toarray()[rows][:, [0, 2]], atol=0)
+
+
+def test_chunked_solve_and_residual_against_dense_algebra(monkeypatch):
+    """Columns solved SOLVE_COLUMNS at a time equal a dense solve, whatever the chunk size, and
+    the chunked residual equals b - K x formed densely."""
+    import scipy.sparse.linalg as spla
+
+    rng = np.random.default_rng(13)
+    m, c = 60, 23
+    K = sp.random(m, m, density=0.08, random_state=4, format="csc") + sp.eye(m, format="csc") * 3.0
+    b = np.asfortranarray(rng.normal(size=(m, c)))
+    lu = spla.splu(K)
+    exact = np.linalg.solve(K.toarray(), b)
+    for chunk in (1, 5, 32):
+        monkeypatch.setattr(rd, "SOLVE_COLUMNS", chunk)
+        x = rd.solve_by_chunks(lu, b)
+        assert x.flags.f_contiguous and x.shape == b.shape
+        assert_allclose(x, exact, rtol=1e-12, atol=1e-13)
+        residual = b.copy(order="F")
+        rd.subtract_product(K, x, residual)
+        assert_allclose(residual, b - K.toarray() @ x, rtol=0, atol=1e-13)
