@@ -456,11 +456,12 @@ def grid_rbf_features(
     m = per_dim**dims
     out = np.empty((n, m + 1 if bias else m))
     factors = [np.exp(-np.square(x[:, j : j + 1] - axis) / (2 * width**2)) for j in range(dims)]
-    table = factors[0]
-    for j, factor in enumerate(factors[1:], start=2):  # centre index i_1 per_dim^(d-1) + ... + i_d
-        target = out[:, :m].reshape(n, -1, per_dim) if j == dims else np.empty((n, table.shape[1], per_dim))
+    table = factors[0]  # the columns of centre (i_1, ..., i_j), index i_1 per_dim^(j-1) + ... + i_j
+    for j, factor in enumerate(factors[1:], start=2):
+        last = j == dims  # the last product is written into the output itself
+        target = out[:, :m].reshape(n, -1, per_dim) if last else np.empty((n, table.shape[1], per_dim))
         np.multiply(table[:, :, None], factor[:, None, :], out=target)
-        table = target.reshape(n, -1) if j < dims else None
+        table = target.reshape(n, -1)
     if dims == 1:
         out[:, :m] = table
     if bias:

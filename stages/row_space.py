@@ -238,11 +238,14 @@ def _termination_columns(
         bounds = np.searchsorted(group[members], np.arange(len(starts) + 1))
         parts = [(members[bounds[g] : bounds[g + 1]], int(starts[g]), dbeta.vals) for g in range(len(starts))]
     del dbeta
+    Bm_top, Bm_rest = Bm[:, order_top], Bm[:, order_rest]  # columns permuted once, rows picked below
+    del Bm
     top2 = np.zeros((len(order_top), k2), order="F")
     rest2 = np.zeros((len(order_rest), k2), order="F")
     for rows, first, values in parts:
-        sub = Bm[rows] if len(rows) < Bm.shape[0] else Bm
-        bt_top, bt_rest = sp.csr_matrix(sub[:, order_top].T), sp.csr_matrix(sub[:, order_rest].T)
+        whole = len(rows) == Bm_top.shape[0]
+        bt_top = sp.csr_matrix((Bm_top if whole else Bm_top[rows]).T)
+        bt_rest = sp.csr_matrix((Bm_rest if whole else Bm_rest[rows]).T)
         width = values.shape[1]
         for start in range(0, width, COLUMNS_AT_ONCE):
             stop = min(start + COLUMNS_AT_ONCE, width)
