@@ -185,19 +185,7 @@ class NeighbourAggregation:
         have = np.array([nn is not None for nn in nearest])
         weights = pi_omega * have[None, :]
         weights = weights / weights.sum(axis=1, keepdims=True)
-        return _rows_matrix(self._weighted_parts(weights, nearest), len(pi_omega), len(self.option))
-
-    def _weighted_parts(self, weights: np.ndarray, nearest: list[np.ndarray | None]) -> list[tuple]:
-        """COO parts of sum_w diag(weights[:, w]) Qhat(., w), zero weights left out."""
-        parts = []
-        for w, nn in enumerate(nearest):
-            if nn is None:
-                continue
-            k = nn.shape[1]
-            vals = np.repeat(weights[:, w] / k, k)
-            keep = vals != 0
-            parts.append((np.repeat(np.arange(len(weights)), k)[keep], nn.ravel()[keep], vals[keep]))
-        return parts
+        return _rows_matrix(_weighted_parts(weights, nearest), len(pi_omega), len(self.option))
 
     def operators(
         self, pi_omega: np.ndarray, nearest: list[np.ndarray | None] | None = None
@@ -218,6 +206,20 @@ class NeighbourAggregation:
 def at_rows(nearest: list[np.ndarray | None], rows: np.ndarray) -> list[np.ndarray | None]:
     """`NeighbourAggregation.nearest` for a subset of its queries (the same neighbours)."""
     return [None if nn is None else nn[rows] for nn in nearest]
+
+
+def _weighted_parts(weights: np.ndarray, nearest: list[np.ndarray | None]) -> list[tuple]:
+    """COO parts (rows, cols, vals) of sum_w diag(weights[:, w]) Qhat(., w), weights (m, K); zero
+    weights left out (as a product with a diagonal matrix drops them)."""
+    parts = []
+    for w, nn in enumerate(nearest):
+        if nn is None:
+            continue
+        k = nn.shape[1]
+        vals = np.repeat(weights[:, w] / k, k)
+        keep = vals != 0
+        parts.append((np.repeat(np.arange(len(weights)), k)[keep], nn.ravel()[keep], vals[keep]))
+    return parts
 
 
 def _rows_matrix(parts: list[tuple], m: int, n: int) -> sp.csr_matrix:
