@@ -329,20 +329,21 @@ class LinearSigmoid:
         """Dense features (RBF): `padded_sparse_features` returned every column, unpadded."""
         return self._sparse[0].strides[0] == 0
 
-    def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fidx, fval = self._sparse
+    def _indices(self, w: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(n, m) parameter indices of each sample's features."""
         if self._dense:  # every column of the option's block
-            return block_support(w, self.n_features), rows_of(fval, s)
-        return w[:, None] * self.n_features + fidx[s], fval[s]
+            return block_support(w, self.n_features)
+        return w[:, None] * self.n_features + self._sparse[0][s]
+
+    def _support(self, w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fval = self._sparse[1]
+        return self._indices(w, s), rows_of(fval, s) if self._dense else fval[s]
 
     def _scaled_support(
         self, w: np.ndarray, s: np.ndarray, coef: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(idx, features * coef[:, None]) of `_support`, the values made as one (n, m) array."""
-        fidx, fval = self._sparse
-        if self._dense:
-            return block_support(w, self.n_features), scaled_rows_of(fval, s, coef)
-        return w[:, None] * self.n_features + fidx[s], scaled_rows_of(fval, s, coef)
+        return self._indices(w, s), scaled_rows_of(self._sparse[1], s, coef)
 
     def logit(self, params: np.ndarray, w: np.ndarray, s: np.ndarray) -> np.ndarray:
         if self._dense:
