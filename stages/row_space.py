@@ -173,6 +173,16 @@ class _Block:
         return len(self.tau)
 
 
+def _block_rows(b: _Block, top: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """(n_c, c) Fortran array of block b's rows in its own order: its band of `top` (the first p
+    rows), then its rows of `rest` (arrays in the top / rest row order of `row_space_by_blocks`)."""
+    n_c = len(b.rows)
+    out = np.empty((n_c, top.shape[1]), order="F")
+    out[: b.p] = top[b.top : b.top + b.p]
+    out[b.p :] = rest[b.rest : b.rest + n_c - b.p]
+    return out
+
+
 def _compact_columns(A: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """A[:, keep] in A's own memory (Fortran order: the kept columns moved left, in order) as a
     Fortran-contiguous view of its first columns."""
@@ -314,10 +324,7 @@ def row_space_by_blocks(
         n_c = len(b.rows)
         for start in range(0, m2, COLUMNS_AT_ONCE):
             cs = slice(start, min(start + COLUMNS_AT_ONCE, m2))
-            tmp = np.empty((n_c, cs.stop - cs.start), order="F")
-            tmp[: b.p] = top2[b.top : b.top + b.p, cs]
-            tmp[b.p :] = rest2[b.rest : b.rest + n_c - b.p, cs]
-            tmp = _ormqr(b.qr, b.tau, tmp, "T")
+            tmp = _ormqr(b.qr, b.tau, _block_rows(b, top2[:, cs], rest2[:, cs]), "T")
             top2[b.top : b.top + b.p, cs] = tmp[: b.p]
             rest2[b.rest : b.rest + n_c - b.p, cs] = tmp[b.p :]
     # the rows no block's R occupies: one QR
@@ -353,10 +360,6 @@ def row_space_by_blocks(
     del qr_d
     q = np.empty((n, rank))
     for b in blocks:
-        n_c = len(b.rows)
-        tmp = np.empty((n_c, rank), order="F")
-        tmp[: b.p] = Y[b.top : b.top + b.p]
-        tmp[b.p :] = z_rest[b.rest : b.rest + n_c - b.p]
-        q[b.rows] = _ormqr(b.qr, b.tau, tmp, "N")
+        q[b.rows] = _ormqr(b.qr, b.tau, _block_rows(b, Y, z_rest), "N")
     q[uncovered] = z_rest[n_rest - len(uncovered) :]
     return q, sv, sv1, sv2
