@@ -9,11 +9,12 @@ Writing goes to a temporary file in the target folder that is renamed into place
 complete; `-` means standard input / standard output.
 
 A group read from a file holds its datasets in the open file (`StoredArrays`) and reads each one
-into memory when a stage first asks for it: the checks stream through the data in slabs, the
-groups a stage only passes on are copied to its output slab by slab, and each group's digest is
-stored with it when written, so a stage holds only the arrays it uses (at 10^5 car points select
-had read, checked and hashed 750 MB of upstream arrays, the Phase-1 row space among them, that it
-never uses).
+into memory when a stage first asks for it: the checks stream through the data in slabs, and each
+group's digest is stored with it when written, so a stage holds only the arrays it uses (at 10^5
+car points select had read, checked and hashed 750 MB of upstream arrays, the Phase-1 row space
+among them, that it never uses). When a stage passes on every group of its input file unchanged,
+its output is that file copied by the operating system with the new group added
+(`_passed_on_file`); otherwise the groups it passes on are copied slab by slab.
 """
 
 from __future__ import annotations
@@ -402,20 +403,19 @@ def _passed_on_file(artifact: Artifact) -> h5py.File | None:
     file, copied by the operating system, with the new groups added (no read and rewrite of the
     upstream arrays: at 10^5 car points select passed on 0.4 GB). None otherwise (standard
     input, an artifact built in memory, downstream groups dropped by a rerun)."""
-    origins = [group.origin for group in artifact.groups.values()]
-    first = origins[0] if origins else None
-    if first is None or not first.file.id.valid:
+    first = next(iter(artifact.groups.values()), None)
+    if first is None or first.origin is None or not first.origin.file.id.valid:
         return None
-    f = first.file
+    f = first.origin.file
     try:
         if artifact.source == "-" or not os.path.samefile(f.filename, artifact.source):
             return None
     except OSError:
         return None
-    in_file = [stage for stage in STAGES if stage in f]
     passed = [name for name, group in artifact.groups.items() if group.origin is not None]
-    same = [name for name in passed if artifact.groups[name].origin.file == f]
-    if same != passed or passed != in_file or list(artifact.groups)[: len(passed)] != passed:
+    if any(artifact.groups[name].origin.file != f for name in passed):
+        return None
+    if passed != [stage for stage in STAGES if stage in f] or list(artifact.groups)[: len(passed)] != passed:
         return None
     return f
 
