@@ -51,7 +51,7 @@ def baseline_stage(
         "cr-irl": {"rank_tol": rank_tol, "policy_features": policy_features, "l2": l2},
     }[method]
     params = make_params(
-        "extend", source=method, method="zero" if method == "cr-irl" else "state-reward", baseline=settings
+        "extend", source=method, method="min" if method == "cr-irl" else "state-reward", baseline=settings
     )
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:

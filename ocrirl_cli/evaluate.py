@@ -69,11 +69,14 @@ def evaluate_stage(
         )
 
         def compute(art: Artifact, progress) -> tuple[dict, dict]:
-            model = reward_model(art["extend"].arrays, art["extend"].info)
+            ext = art["extend"]
+            models = {"ocr-irl": reward_model(ext.arrays, ext.info)}
+            for c in ext.info.get("controls", []):
+                models[f"control: {c}"] = reward_model(ext.arrays, ext.info, values=f"controls/{c}")
             return evaluate_car(
                 art["demos"].arrays,
                 art["demos"].info,
-                model,
+                models,
                 runs=runs,
                 iterations=iterations,
                 samples=samples,
@@ -119,7 +122,9 @@ def evaluate_stage(
 
         def compute(art: Artifact, progress) -> tuple[dict, dict]:
             env = env_from_demos(art["demos"].info)
-            rewards = [(art["extend"].params.get("source", "ocr-irl"), art["extend"]["reward"])]
+            ext = art["extend"]
+            rewards = [(ext.params.get("source", "ocr-irl"), ext["reward"])]
+            rewards += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info.get("controls", [])]
             for path, other in zip(compare or [], others, strict=True):
                 label = other["extend"].params.get("source", "ocr-irl")
                 if label in [lab for lab, _ in rewards]:
@@ -157,6 +162,23 @@ def evaluate_stage(
     return art
 
 
+def contrast_rows(info: dict) -> list[tuple[str, str]]:
+    """The recovered reward against the default reward and each control: difference ± s.e."""
+    groups = info.get("contrasts", [])
+    if isinstance(groups, dict):  # car: from the start state over iterations, grid at the last
+        named = [(c, "return from (-0.5, 0), mean over iterations") for c in groups["start"]]
+        named += [(c, "grid mean, last iteration") for c in groups["grid_last"]]
+    else:
+        named = [(c, "mean return over all episodes") for c in groups]
+    return [
+        (
+            f"{c['a']} - {c['b']}: {what}",
+            f"{c['difference']:+.3g} ± {c['standard_error']:.2g} ({c['verdict']})",
+        )
+        for c, what in named
+    ]
+
+
 def show(art: Artifact, out: str, plot: str | None) -> None:
     i = art["evaluate"].info
     if "final_start_return" in i:
@@ -187,6 +209,7 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
         ]
         if "bc_mean_return" in i:
             rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
+    rows += contrast_rows(i)
     rows.append(("written", out))
     if plot:
         rows.append(("figure", plot))

@@ -20,9 +20,9 @@ from schemas.artifact import Artifact
 from stages.pipeline import demos_from, env_from_demos, extend_four_rooms
 from stages.pipeline_car import extend_car
 
-DEFAULTS = {  # (method, k, sigma_s, sigma_a) of each domain
-    "four-rooms": ("zero", 4, 1.0, 1.0),
-    "car-on-hill": ("knn", 10, 0.05, 0.25),
+DEFAULTS = {  # (fill, k, sigma_s, sigma_a) of each domain
+    "four-rooms": ("min", 4, 1.0, 1.0),
+    "car-on-hill": ("min", 10, 0.05, 0.25),
 }
 
 
@@ -35,15 +35,32 @@ def extend_stage(
     k: int | None,
     sigma_s: float | None,
     sigma_a: float | None,
+    completion: str = "none",
+    support_radius: float | None = None,
 ) -> Artifact:
     artifact = load_input("extend", source, out=out, force=force)
     domain = artifact["demos"].params["domain"]
     d_method, d_k, d_s, d_a = DEFAULTS[domain]
     method, k = method or d_method, k or d_k
     sigma_s, sigma_a = sigma_s or d_s, sigma_a or d_a
-    if domain == "car-on-hill" and method != "knn":
-        raise typer.BadParameter("--method: car on the hill extends by kernel k-NN only (knn)")
-    params = make_params("extend", method=method, k=k, sigma_s=sigma_s, sigma_a=sigma_a)
+    if domain == "car-on-hill" and method not in ("min", "knn"):
+        raise typer.BadParameter(
+            "--fill: car on the hill extends by kernel k-NN, with off-support pairs below every "
+            "demonstrated value (min) or without a support test (knn)"
+        )
+    if domain == "car-on-hill" and completion != "none":
+        raise typer.BadParameter("--complete: optimal-value needs a known tabular model (four rooms)")
+    if domain == "four-rooms" and support_radius is not None:
+        raise typer.BadParameter("--support-radius: four rooms is tabular, its support is the visited set")
+    params = make_params(
+        "extend",
+        method=method,
+        k=k,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+        completion=completion,
+        support_radius=support_radius,
+    )
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         if domain == "car-on-hill":
@@ -53,6 +70,8 @@ def extend_stage(
                 k=k,
                 sigma_s=sigma_s,
                 sigma_a=sigma_a,
+                fill=method,
+                support_radius=support_radius,
             )
         env = env_from_demos(art["demos"].info)
         n_options = art["phase1"].info["policy"]["n_options"]
@@ -61,10 +80,11 @@ def extend_stage(
             art["phase1"].arrays,
             art["select"]["reward"],
             n_options=n_options,
-            method=method,
+            fill=method,
             k=k,
             sigma_s=sigma_s,
             sigma_a=sigma_a,
+            completion=completion,
         )
 
     return run_stage("extend", source=artifact, out=out, force=force, params=params, compute=compute)
@@ -75,17 +95,27 @@ def show(art: Artifact, out: str) -> None:
     i = g.info
     if "values" in g.arrays:
         rows = [
-            ("method", "kernel k-NN"),
+            ("method", "kernel k-NN" + (", off-support pairs filled below" if i["method"] == "min" else "")),
             ("support points", i["n_support"]),
             ("k", i["k"]),
             ("sigma_S / sigma_A (scaled units)", f"{i['sigma_s']:g} / {i['sigma_a']:g}"),
         ]
+        if i.get("support_radius") is not None:
+            rows.append(("support radius (scaled state units)", f"{i['support_radius']:.4g}"))
     else:
         rows = [
-            ("method", i["method"]),
+            ("fill", i["method"]),
+            ("completion", i.get("completion", "none")),
             ("visited (w, s, a)", i["visited"]),
             ("filled (w, s, a)", i["filled"]),
         ]
+    for label, r in i.get("ranking", {}).items():
+        rows.append(
+            (
+                f"{label}: demonstrated action ranked highest",
+                f"{100 * r['strict']:.0f}% of demonstrated states ({100 * r['tie']:.0f}% ties)",
+            )
+        )
     r = g["values"] if "values" in g.arrays else g["reward"]
     summary_table("extend", [*rows, ("reward range", f"[{r.min():.4g}, {r.max():.4g}]"), ("written", out)])
 
@@ -95,11 +125,32 @@ def command(
     source: InPath = "reward.h5",
     out: OutPath = "model.h5",
     method: Annotated[
-        Literal["zero", "knn"],
+        Literal["min", "zero", "knn"],
         typer.Option(
-            help="zero: unvisited (w, s, a) get "
-            "reward 0; knn: Gaussian-kernel k-NN over grid coordinates and "
-            "action within each option."
+            "--fill",
+            "--method",
+            help="min (default): pairs no demonstration visited (four rooms) or that lie off the "
+            "demonstrations' support (car, see --support-radius) get one visited range below the "
+            "least visited value; zero: unvisited (w, s, a) get 0 (four rooms); knn: Gaussian-kernel "
+            "k-NN alone, no support test.",
+        ),
+    ] = None,
+    completion: Annotated[
+        Literal["none", "optimal-value"],
+        typer.Option(
+            "--complete",
+            help="Four rooms: optimal-value shapes the merged reward R by its own optimal value on "
+            "the known model (Q*_R - V*_R: the same optimal policies, dense guidance); the "
+            "controls alike.",
+        ),
+    ] = "none",
+    support_radius: Annotated[
+        float | None,
+        typer.Option(
+            help="Car, --fill min: a query (s, a) is on the support when a demonstration of action a "
+            "lies within this distance in scaled state units (p, v/3); default twice the median "
+            "distance between neighbouring demonstrations of one action.",
+            min=0,
         ),
     ] = None,
     k: Annotated[
@@ -126,8 +177,20 @@ def command(
     """The reward at unvisited (option, state, action) and merged over options (paper 6, 7.2).
 
     Carries the option-wise reward to every (option, state, action) and merges it over options
-    with the policy over options.
+    with the policy over options. Beside it, the two controls every evaluation trains on, extended
+    the same way: the support indicator (0 on the demonstrations, the fill elsewhere) and -R.
     """
     show(
-        extend_stage(source, out=out, force=force, method=method, k=k, sigma_s=sigma_s, sigma_a=sigma_a), out
+        extend_stage(
+            source,
+            out=out,
+            force=force,
+            method=method,
+            k=k,
+            sigma_s=sigma_s,
+            sigma_a=sigma_a,
+            completion=completion,
+            support_radius=support_radius,
+        ),
+        out,
     )

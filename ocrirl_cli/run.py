@@ -49,6 +49,7 @@ def four_rooms_reward(
     shaping: str = "paper",
     force: bool,
     noise: float = 0.0,
+    completion: str = "none",
 ) -> Artifact:
     """demos, phase1, phase2, select and extend of four rooms into folder d; the /extend artifact."""
     path = {name: str(d / name) for name in FILES}
@@ -76,7 +77,14 @@ def four_rooms_reward(
     phase1.show(art, path["phase1.h5"])
     art = shape_and_select(art, path, force=force, shaping=shaping, features_shown=6)
     art = extend.extend_stage(
-        art, out=path["model.h5"], force=force, method="zero", k=4, sigma_s=1.0, sigma_a=1.0
+        art,
+        out=path["model.h5"],
+        force=force,
+        method=None,
+        k=None,
+        sigma_s=None,
+        sigma_a=None,
+        completion=completion,
     )
     extend.show(art, path["model.h5"])
     return art
@@ -153,6 +161,10 @@ def four_rooms(
     ] = "rooms-xy",
     rank_tol: Annotated[float, typer.Option(help="Phase 1 rank tolerance.", min=0, max=1)] = 1e-10,
     shaping: Annotated[Literal["paper", "exact"], typer.Option(help="Phase 2 shaping.")] = "paper",
+    completion: Annotated[
+        Literal["none", "optimal-value"],
+        typer.Option("--complete", help="Extend: shape the merged reward by its own optimal value."),
+    ] = "none",
     runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
     jobs: Annotated[
@@ -172,6 +184,7 @@ def four_rooms(
         rank_tol=rank_tol,
         shaping=shaping,
         force=force,
+        completion=completion,
     )
     art = evaluate.evaluate_stage(
         art,

@@ -34,7 +34,7 @@ import h5py
 import numpy as np
 from pydantic import ValidationError
 
-from schemas.models import META, NEEDS, DatasetSpec, GroupMeta, dataset_specs
+from schemas.models import META, NEEDS, OPTIONAL_DATASETS, DatasetSpec, GroupMeta, dataset_specs
 from stages.errors import UserError
 
 SCHEMA = "ocrirl"
@@ -307,6 +307,9 @@ def validate_datasets(group: Group, stage: str, where: str, domain: str) -> None
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
         _check_dataset(group.arrays, key, spec, bound, f"{where}/{key}")
+    for key, spec in OPTIONAL_DATASETS.get((stage, domain), {}).items():
+        if key in group.arrays:
+            _check_dataset(group.arrays, key, spec, bound, f"{where}/{key}")
 
 
 def _check_dataset(arrays: Mapping, key: str, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:

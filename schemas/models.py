@@ -92,7 +92,9 @@ class ExtendParams(Frozen):
     (`ocrirl baseline`), whose parameters are in `baseline`."""
 
     source: Literal["ocr-irl", "me-irl", "lpal", "cr-irl"] = "ocr-irl"
-    method: Literal["zero", "knn", "state-reward"]
+    method: Literal["min", "zero", "knn", "state-reward"]  # the fill of unvisited pairs (`--fill`)
+    completion: Literal["none", "optimal-value"] = "none"
+    support_radius: float | None = Field(default=None, ge=0)  # car: off-support test, scaled units
     k: int | None = Field(default=None, gt=0)
     sigma_s: float | None = Field(default=None, gt=0)
     sigma_a: float | None = Field(default=None, gt=0)
@@ -268,6 +270,14 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "trajectories": DatasetSpec(F, ("c", "H", 2)),
         "trajectory_lengths": DatasetSpec(INT, ("c",)),
     },
+}
+
+
+# Datasets checked when present: the control rewards of `extend` (absent from baselines' groups
+# and from files written before the controls existed).
+OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
+    ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
+    ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")},
 }
 
 

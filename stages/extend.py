@@ -7,8 +7,16 @@ are scaled by 1/sigma first, so the kernel's order is the Euclidean order of a k
 support points.
 
 Four rooms (tabular): each option's reward R_w(s, a) is known at its visited points; the rest is
-zero (`--method zero`) or kernel k-NN over (row, column, one-hot action) within the option
-(`--method knn`). The merged reward is `R(s, a) = sum_w pi_Omega(w|s) R_w(s, a)` (paper section 6).
+filled below every visited value (`--fill min`, the default: `fill_below`), with zero
+(`--fill zero`) or by kernel k-NN over (row, column, one-hot action) within the option
+(`--fill knn`). The merged reward is `R(s, a) = sum_w pi_Omega(w|s) R_w(s, a)` (paper section 6).
+With a near-deterministic expert the reward features cannot contrast the demonstrated action with
+the others (SPEC section 6): that contrast comes from the fill alone, so a fill of 0 (or a value
+borrowed from elsewhere) ranks the demonstrated action first at chance level.
+
+`optimal_value_completion` shapes a tabular reward by its own optimal value where the model is
+known (R -> Q*_R - V*_R, the same optimal policies); `demonstrated_ranking` is the diagnostic that
+says whether the extended reward prefers what the expert did.
 """
 
 from __future__ import annotations
@@ -36,6 +44,19 @@ def _kernel_average(tree: cKDTree, values: np.ndarray, query: np.ndarray, k: int
     return (weight * values[idx]).sum(axis=1) / weight.sum(axis=1)
 
 
+def fill_below(values: np.ndarray) -> float:
+    """The value of unvisited (or off-support) pairs: one visited range below the least visited
+    value, `min(values) - (max(values) - min(values))`, or `min(values) - 1` when every visited
+    value is the same (so the support indicator is 0 on the points and -1 elsewhere).
+
+    values (n,) -> float. Below every visited value, so the demonstrated action ranks first
+    wherever it is the only one demonstrated; the visited values keep their own order above it.
+    """
+    lo, hi = float(np.min(values)), float(np.max(values))
+    span = hi - lo
+    return lo - (span if span > 1e-12 * max(1.0, abs(lo), abs(hi)) else 1.0)
+
+
 def tabular_coordinates(
     cells: np.ndarray, actions: np.ndarray, *, n_actions: int, sigma_s: float, sigma_a: float
 ) -> np.ndarray:
@@ -52,21 +73,27 @@ def extend_tabular(
     cells: np.ndarray,
     n_options: int,
     n_actions: int,
-    method: str,
+    fill: str,
     k: int,
     sigma_s: float,
     sigma_a: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Option-wise reward tables (K, S, A) and the visited mask (K, S, A) from point rewards (n,)."""
+    """Option-wise reward tables (K, S, A) and the visited mask (K, S, A) from point rewards (n,).
+
+    fill: "min" (unvisited get `fill_below(reward)`), "zero" or "knn" (see the module docstring).
+    """
     S = len(cells)
     table = np.zeros((n_options, S, n_actions))
     visited = np.zeros((n_options, S, n_actions), dtype=bool)
     table[option, state, action] = reward
     visited[option, state, action] = True
-    if method == "zero":
+    if fill == "zero":
         return table, visited
-    if method != "knn":
-        raise ValueError(f"unknown extension method '{method}': choose zero or knn")
+    if fill == "min":
+        table[~visited] = fill_below(reward)
+        return table, visited
+    if fill != "knn":
+        raise ValueError(f"unknown fill '{fill}': choose min, zero or knn")
     all_s = np.repeat(np.arange(S), n_actions)
     all_a = np.tile(np.arange(n_actions), S)
     for w in range(n_options):
@@ -89,12 +116,74 @@ def merge_options(table: np.ndarray, pi_omega: np.ndarray) -> np.ndarray:
     return np.einsum("sw,wsa->sa", pi_omega, table)
 
 
+def optimal_value_completion(
+    reward: np.ndarray, transitions: np.ndarray, *, gamma: float, terminal: np.ndarray, tol: float = 1e-12
+) -> np.ndarray:
+    """R -> Q*_R - V*_R: the reward shaped by its own optimal value (potential V*_R).
+
+    reward (S, A), transitions P[s, a, s'] (S, A, S), terminal (S,) bool (states that end the
+    episode: value 0, never left) -> (S, A). In expectation over s' this is potential-based
+    shaping `R + gamma E[V*(s')] - V*(s)` (Ng, Harada & Russell 1999), so it has the same optimal
+    policies as R, and its optimal values are Q*_R - V*_R: 0 at every optimal action, negative
+    elsewhere — dense guidance for a learner. V*_R by value iteration until the sup-norm change
+    is below `tol` times the reward's scale.
+    """
+    P = transitions * ~terminal[None, None, :]  # arrivals at a terminal state end the episode
+    scale = max(1.0, float(np.abs(reward).max()))
+    v = np.zeros(len(reward))
+    while True:
+        q = reward + gamma * P @ v
+        v_new = np.where(terminal, 0.0, q.max(axis=1))
+        if np.abs(v_new - v).max() <= tol * scale:
+            break
+        v = v_new
+    q = reward + gamma * P @ v_new
+    return q - v_new[:, None]
+
+
+def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[float, float]:
+    """At the demonstrated states, how often the extended reward prefers a demonstrated action.
+
+    reward (S, A), demonstrated (S, A) bool (the (s, a) pairs of the demonstrations) ->
+    (strict, tie): the fraction of demonstrated states where a demonstrated action has the
+    largest reward and no other action shares it, and where a demonstrated action shares the
+    largest reward with another action. Values within 1e-12 of the maximum (relative) tie.
+    """
+    states = np.flatnonzero(demonstrated.any(axis=1))
+    if len(states) == 0:
+        return 0.0, 0.0
+    r = reward[states]
+    top = r.max(axis=1, keepdims=True)
+    best = r >= top - 1e-12 * np.maximum(1.0, np.abs(top))
+    hit = (best & demonstrated[states]).any(axis=1)
+    alone = best.sum(axis=1) == 1
+    return float((hit & alone).mean()), float((hit & ~alone).mean())
+
+
+def median_neighbour_distance(states: np.ndarray, actions: np.ndarray) -> float:
+    """The median, over support points, of the distance to the nearest other support point of the
+    same action: states (n, d) already scaled, actions (n,) -> float (0 when no action has two)."""
+    dists = []
+    for u in np.unique(actions):
+        x = states[actions == u]
+        if len(x) > 1:
+            dists.append(cKDTree(x).query(x, k=2)[0][:, 1])
+    return float(np.median(np.concatenate(dists))) if dists else 0.0
+
+
 class RewardModel:
     """The extended continuous reward R(s, a) of `/extend` (car on the hill).
 
     Support points: states (n, d), actions (n,), values (n,). Coordinates are scaled per dimension
     by `state_scale` (d,) and `action_scale`, then by 1/sigma_S and 1/sigma_A, so the kernel's
     order is the k-d tree's Euclidean order. Call it on states (m, d) and actions (m,).
+
+    With `support_radius` (in state units scaled by `state_scale`, before 1/sigma_S), a query
+    (s, a) whose nearest support point of the same action lies farther away is off the support
+    and gets `fill_below(values)` instead of the kernel average. With `terminal_states` (the
+    absorbing states the demonstrations ended in) and `terminal_radius`, `terminal_value` gives
+    an absorbing next state that no demonstration reached the value of staying off the support
+    for ever, `fill / (1 - gamma)`, and 0 to the demonstrated ones.
     """
 
     def __init__(
@@ -108,12 +197,23 @@ class RewardModel:
         sigma_s: float,
         sigma_a: float,
         k: int,
+        support_radius: float | None = None,
+        terminal_states: np.ndarray | None = None,
+        terminal_radius: float | None = None,
     ) -> None:
         self.state_scale = np.asarray(state_scale, float)
         self.action_scale, self.sigma_s, self.sigma_a, self.k = float(action_scale), sigma_s, sigma_a, k
         self.values = np.asarray(values, float)
         self._support = self.coordinates(states, actions)
         self._tree = cKDTree(self._support)
+        self.support_radius = support_radius
+        self.fill = fill_below(self.values)
+        scaled, actions = np.asarray(states, float) / self.state_scale, np.asarray(actions, float)
+        self._by_action = {float(u): cKDTree(scaled[actions == u]) for u in np.unique(actions)}
+        self.terminal_radius = terminal_radius
+        self._terminal = None
+        if terminal_states is not None and len(terminal_states):
+            self._terminal = cKDTree(np.asarray(terminal_states, float) / self.state_scale)
 
     @property
     def state_dim(self) -> int:
@@ -132,5 +232,31 @@ class RewardModel:
         a = actions[:, None] / self.action_scale / self.sigma_a
         return np.hstack([s, a])
 
+    def on_support(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(m,) bool: a support point of the same action within `support_radius` (all True
+        without a radius; False for an action no demonstration took)."""
+        actions = np.asarray(actions, float)
+        if self.support_radius is None:
+            return np.ones(len(actions), dtype=bool)
+        scaled = np.asarray(states, float) / self.state_scale
+        inside = np.zeros(len(actions), dtype=bool)
+        for u, tree in self._by_action.items():
+            mine = actions == u
+            if mine.any():
+                inside[mine] = tree.query(scaled[mine], distance_upper_bound=self.support_radius)[0] <= (
+                    self.support_radius
+                )
+        return inside
+
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return _kernel_average(self._tree, self.values, self.coordinates(states, actions), self.k)
+        r = _kernel_average(self._tree, self.values, self.coordinates(states, actions), self.k)
+        return np.where(self.on_support(states, actions), r, self.fill)
+
+    def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
+        """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`
+        of a demonstrated absorbing state, `fill / (1 - gamma)` elsewhere (0 everywhere without
+        terminal states)."""
+        if self._terminal is None or self.terminal_radius is None:
+            return np.zeros(len(states))
+        d = self._terminal.query(np.asarray(states, float) / self.state_scale)[0]
+        return np.where(d <= self.terminal_radius, 0.0, self.fill / (1.0 - gamma))

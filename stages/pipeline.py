@@ -22,12 +22,18 @@ from stages import select as sel
 from stages.car_demos import state_rbf_features
 from stages.errors import UserError
 from stages.expert import OptionModel, fit_expert, tabular_expert
-from stages.extend import extend_tabular, merge_options
+from stages.extend import (
+    demonstrated_ranking,
+    extend_tabular,
+    merge_options,
+    optimal_value_completion,
+)
 from stages.four_rooms import FourRooms
 from stages.option_critic import LearnedOptions
 from stages.parallel import parallel_map
 from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
 from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
+from stages.report import compare_runs, per_run_mean
 from stages.rollouts import Demonstrations, call_and_return
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
@@ -559,34 +565,79 @@ def select_features(
 # --- extend -------------------------------------------------------------------------------------------
 
 
+CONTROLS = ("support", "negated")  # the control rewards every evaluation carries (SPEC section 6)
+
+
+def control_values(reward: np.ndarray) -> dict[str, np.ndarray]:
+    """The point values (n,) of the two controls, extended exactly like the recovered reward (n,):
+    the support indicator (0 at every point, so the extension alone decides) and -R."""
+    return {"support": np.zeros_like(reward), "negated": -reward}
+
+
 def extend_four_rooms(
     env: FourRooms,
     phase1: Arrays,
     reward: np.ndarray,
     *,
     n_options: int,
-    method: str,
+    fill: str,
     k: int,
     sigma_s: float,
     sigma_a: float,
+    completion: str = "none",
+    controls: bool = True,
 ) -> tuple[Arrays, dict]:
-    """Option-wise reward tables over every (w, s, a) and the merged reward R(s, a)."""
-    table, visited = extend_tabular(
-        option=phase1["points/option"],
-        state=phase1["points/state"],
-        action=phase1["points/action"],
-        reward=reward,
-        cells=env.cells,
-        n_options=n_options,
-        n_actions=env.n_actions,
-        method=method,
-        k=k,
-        sigma_s=sigma_s,
-        sigma_a=sigma_a,
-    )
-    merged = merge_options(table, phase1["pi_omega_table"])
-    info = {"visited": int(visited.sum()), "filled": int((~visited).sum()), "method": method}
-    return {"reward_option": table, "reward": merged, "visited": visited}, info
+    """Option-wise reward tables over every (w, s, a), the merged reward R(s, a) and its controls.
+
+    reward (n,) at the Phase-1 points -> "reward_option" (K, S, A), "reward" (S, A), "visited"
+    (K, S, A) and, with `controls`, "controls/support" and "controls/negated" (S, A): the same
+    fill, merge and completion applied to the support indicator and to -R. `completion`
+    "optimal-value" replaces each merged table R by Q*_R - V*_R on the known four-rooms model
+    (`optimal_value_completion`, the same optimal policies); the option tables stay as filled.
+    info["ranking"]: per reward, the fraction of demonstrated states at which a demonstrated
+    action ranks strictly highest, and ties (`demonstrated_ranking`).
+    """
+    values = {"ocr-irl": reward} | (control_values(reward) if controls else {})
+    terminal = np.zeros(env.n_states, dtype=bool)
+    terminal[env.goal_state] = True
+    demonstrated = np.zeros((env.n_states, env.n_actions), dtype=bool)
+    demonstrated[phase1["points/state"], phase1["points/action"]] = True
+    arrays: Arrays = {}
+    ranking = {}
+    for label, point_values in values.items():
+        table, visited = extend_tabular(
+            option=phase1["points/option"],
+            state=phase1["points/state"],
+            action=phase1["points/action"],
+            reward=point_values,
+            cells=env.cells,
+            n_options=n_options,
+            n_actions=env.n_actions,
+            fill=fill,
+            k=k,
+            sigma_s=sigma_s,
+            sigma_a=sigma_a,
+        )
+        merged = merge_options(table, phase1["pi_omega_table"])
+        if completion == "optimal-value":
+            merged = optimal_value_completion(merged, env.transitions, gamma=env.gamma, terminal=terminal)
+        elif completion != "none":
+            raise ValueError(f"unknown completion '{completion}': choose none or optimal-value")
+        strict, tie = demonstrated_ranking(merged, demonstrated)
+        ranking[label] = {"strict": strict, "tie": tie}
+        if label == "ocr-irl":
+            arrays |= {"reward_option": table, "reward": merged, "visited": visited}
+        else:
+            arrays[f"controls/{label}"] = merged
+    info = {
+        "visited": int(visited.sum()),
+        "filled": int((~visited).sum()),
+        "method": fill,
+        "completion": completion,
+        "controls": list(values)[1:],
+        "ranking": ranking,
+    }
+    return arrays, info
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
@@ -619,6 +670,7 @@ def evaluate_four_rooms(
         goals = np.random.default_rng(goal_seed).choice(env.transfer_goals, size=config.runs)
         default_tables = np.stack([env.default_reward_for(int(g)) for g in goals])  # (R, S, A)
     conditions: list[tuple[str, np.ndarray | None]] = [("default", None)]
+    mix_of: dict[str, str] = {"default": ""}  # the condition's transfer weight, "" on the original task
     rescaled_tables, rescale_info = [], {}
     for label, table in rewards:
         rescaled, lo, hi = rescale_to_default(table)
@@ -629,8 +681,10 @@ def evaluate_four_rooms(
                 conditions.append(
                     (f"{label} alpha={alpha:g}", (1 - alpha) * default_tables + alpha * rescaled[None])
                 )
+                mix_of[conditions[-1][0]] = f"{alpha:g}"
         else:
             conditions.append((label, rescaled))
+            mix_of[label] = ""
     tasks = [
         (env, table, config, stream, goals, None)
         for (_, table), stream in zip(conditions, condition_seed.spawn(len(conditions)), strict=True)
@@ -672,10 +726,40 @@ def evaluate_four_rooms(
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
     }
+    info["contrasts"] = contrasts(ret, labels, first=rewards[0][0] if rewards else None, mix_of=mix_of)
     if bc_ret is not None:
         arrays["bc_returns"] = bc_ret
         info["bc_mean_return"] = float(bc_ret.mean())
     return arrays, info
+
+
+def contrasts(
+    returns: np.ndarray, labels: list[str], *, first: str | None, mix_of: dict[str, str]
+) -> list[dict]:
+    """The first reward's conditions against every other condition of the same transfer weight.
+
+    returns (m, runs, episodes), labels (m,) -> one dict per pair: "a", "b", the difference of the
+    per-run mean returns (the area under the curves, a - b), its standard error and verdict
+    (`stages.report.compare_runs`). The default reward trains at every weight: it is b for all.
+    """
+    if first is None:
+        return []
+    out = []
+    auc = {lab: per_run_mean(returns[i]) for i, lab in enumerate(labels)}
+    for a in labels:
+        if a != first and not a.startswith(f"{first} alpha="):
+            continue
+        for b in labels:
+            if b == a or b.startswith(f"{first} alpha=") or b == first:
+                continue
+            if b != "default" and mix_of[b] != mix_of[a]:
+                continue
+            c = compare_runs(auc[a], auc[b])
+            out.append(
+                {"a": a, "b": b, "difference": c.difference, "standard_error": c.standard_error}
+                | {"verdict": c.verdict}
+            )
+    return out
 
 
 def _sarsa_condition(task: tuple) -> tuple[np.ndarray, np.ndarray]:

@@ -124,10 +124,10 @@ def cr_irl_four_rooms(
         lambda_vartheta=None,
     )
     arrays, i4 = extend_four_rooms(
-        env, p1, p3["reward"], n_options=1, method="zero", k=4, sigma_s=1.0, sigma_a=1.0
+        env, p1, p3["reward"], n_options=1, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, controls=False
     )
     info = {
-        "method": "zero",
+        "method": "min",
         "source": "cr-irl",
         "phase1": {k: i1[k] for k in ("n_points", "n_theta", "rank", "p")},
         "phase2_features": i2["p2"],

@@ -15,10 +15,10 @@ import numpy as np
 from stages import car_on_hill as car
 from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_features, fit_gaussian_expert
 from stages.car_experts import OptionExperts
-from stages.extend import RewardModel
+from stages.extend import RewardModel, median_neighbour_distance
 from stages.fqi import FQIConfig, fitted_q_iteration
 from stages.parallel import parallel_map
-from stages.pipeline import Arrays, Progress, _noop, phase1_basis
+from stages.pipeline import Arrays, Progress, _noop, contrasts, control_values, phase1_basis
 from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
 from stages.rollouts import Demonstrations
@@ -199,12 +199,32 @@ def phase1_continuous(
 # --- extend -------------------------------------------------------------------------------------------
 
 
+SUPPORT_RADIUS_FACTOR = 2.0  # the support radius in median neighbour distances (docs/choices.md)
+TERMINAL_RADIUS_FACTOR = 5.0  # the demonstrated absorbing states' radius, in support radii
+
+
 def extend_car(
-    demos: Demonstrations, reward: np.ndarray, *, k: int, sigma_s: float, sigma_a: float
+    demos: Demonstrations,
+    reward: np.ndarray,
+    *,
+    k: int,
+    sigma_s: float,
+    sigma_a: float,
+    fill: str = "min",
+    support_radius: float | None = None,
 ) -> tuple[Arrays, dict]:
     """The kernel k-NN model over the demonstration points; the option term is dropped because the
-    policy over options is deterministic (paper section 7.2)."""
+    policy over options is deterministic (paper section 7.2).
+
+    fill "min": off-support queries get the value below every demonstrated one (`RewardModel`),
+    with `support_radius` (scaled state units) by default SUPPORT_RADIUS_FACTOR times the median
+    distance between neighbouring demonstrations of one action; the absorbing states the
+    demonstrations ended in are stored as the support of the terminal value. fill "knn": the
+    kernel average everywhere (the model before support tests). The controls (support indicator,
+    -R) are stored as point values under "controls/".
+    """
     arrays = {"support_states": demos.state, "support_actions": demos.action, "values": reward}
+    arrays |= {f"controls/{c}": v for c, v in control_values(reward).items()}
     info = {
         "k": k,
         "sigma_s": sigma_s,
@@ -212,22 +232,52 @@ def extend_car(
         "state_scale": STATE_SCALE.tolist(),
         "action_scale": ACTION_SCALE,
         "n_support": int(len(reward)),
-        "method": "knn",
+        "method": fill,
+        "controls": list(control_values(reward)),
+    }
+    if fill == "min":
+        if support_radius is None:
+            support_radius = SUPPORT_RADIUS_FACTOR * median_neighbour_distance(
+                demos.state / STATE_SCALE, demos.action
+            )
+        arrays["terminal_states"] = demos.final_state[demos.absorbed.astype(bool)]
+        info |= {
+            "support_radius": float(support_radius),
+            "terminal_radius": float(TERMINAL_RADIUS_FACTOR * support_radius),
+        }
+    model = reward_model(arrays, info)
+    on = model.on_support(demos.state, demos.action)
+    info["support_fraction_at_points"] = float(on.mean())
+    info["ranking"] = {
+        label: continuous_ranking(reward_model(arrays, info, values=key), demos.state, demos.action)
+        for label, key in [("ocr-irl", "values")] + [(c, f"controls/{c}") for c in info["controls"]]
     }
     return arrays, info
 
 
-def reward_model(arrays: Arrays, info: dict) -> RewardModel:
-    """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,))."""
+def continuous_ranking(model: RewardModel, states: np.ndarray, actions: np.ndarray) -> dict[str, float]:
+    """At every demonstrated (s, a): does the model give a strictly larger reward than to the
+    other action at s? {"strict", "tie"} fractions over the demonstration steps (two actions)."""
+    other = np.where(actions == car.ACTIONS[0], car.ACTIONS[1], car.ACTIONS[0])
+    mine, theirs = model(states, actions), model(states, other)
+    return {"strict": float(np.mean(mine > theirs)), "tie": float(np.mean(mine == theirs))}
+
+
+def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> RewardModel:
+    """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,));
+    `values` names the point values: the recovered reward or a control ("controls/support")."""
     return RewardModel(
         arrays["support_states"],
         arrays["support_actions"],
-        arrays["values"],
+        arrays[values],
         state_scale=np.asarray(info["state_scale"]),
         action_scale=info["action_scale"],
         sigma_s=info["sigma_s"],
         sigma_a=info["sigma_a"],
         k=info["k"],
+        support_radius=info.get("support_radius"),
+        terminal_states=arrays["terminal_states"] if "terminal_states" in arrays else None,
+        terminal_radius=info.get("terminal_radius"),
     )
 
 
@@ -309,19 +359,26 @@ def start_states(grid: int) -> np.ndarray:
 
 
 def _car_run(task: tuple) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, int]]:
-    """One evaluation run: its FQI samples, FQI with the original and with the recovered reward,
-    the greedy policy's returns after every iteration (2, I) from the start and over the grid, and
-    the OCR-IRL policy's final trajectory from the start. Depends only on its own seed stream."""
-    stream, samples, model, config, starts, horizon = task
+    """One evaluation run: its FQI samples, FQI with the original reward and with each extended
+    reward (the recovered one, then the controls), the greedy policy's returns after every
+    iteration (m, I) from the start and over the grid, and the recovered reward's policy's final
+    trajectory from the start. A transition into an absorbing state adds gamma times the model's
+    `terminal_value` of that state to an extended reward (0 at the absorbing states the
+    demonstrations reached). Depends only on its own seed stream."""
+    stream, samples, models, config, starts, horizon = task
     rng = np.random.default_rng(stream)
     s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(samples, 2))
     a = rng.integers(2, size=samples)
     s2, rew, done = car.step(s, car.ACTIONS[a])
-    recovered = model(s, car.ACTIONS[a])
-    ret_start = np.zeros((2, config.iterations))
-    ret_grid = np.zeros((2, config.iterations))
-    q = None
-    for m, reward in enumerate((rew, recovered)):
+    rewards = [rew]
+    for model in models:
+        arrival = np.zeros(samples)
+        arrival[done] = config.gamma * model.terminal_value(s2[done], gamma=config.gamma)
+        rewards.append(model(s, car.ACTIONS[a]) + arrival)
+    ret_start = np.zeros((len(rewards), config.iterations))
+    ret_grid = np.zeros((len(rewards), config.iterations))
+    final_q = None
+    for m, reward in enumerate(rewards):
 
         def record(k: int, qk, m=m) -> None:
             returns, _, _ = rollout(greedy_act(qk), starts, horizon=horizon)
@@ -329,14 +386,16 @@ def _car_run(task: tuple) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, int
             ret_grid[m, k - 1] = returns[1:].mean()
 
         q = fitted_q_iteration(s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record)
-    _, traj, length = rollout(greedy_act(q), starts[:1], horizon=horizon)
+        if m == 1:
+            final_q = q
+    _, traj, length = rollout(greedy_act(final_q), starts[:1], horizon=horizon)
     return ret_start, ret_grid, (traj[0], int(length[0]))
 
 
 def evaluate_car(
     demos_arrays: Arrays,
     demos_info: dict,
-    model: RewardModel,
+    models: dict[str, RewardModel],
     *,
     runs: int,
     iterations: int,
@@ -346,7 +405,8 @@ def evaluate_car(
     seed: int,
     progress: Progress = _noop,
 ) -> tuple[Arrays, dict]:
-    """FQI with the original and with the extended recovered reward; the expert and BC as references.
+    """FQI with the original reward and with each extended reward of `models` (label -> model: the
+    recovered reward first, then the controls); the expert and BC as references.
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
     horizon of the domain) from the start state and its mean over the grid of start states. Runs
@@ -357,12 +417,12 @@ def evaluate_car(
     experts = experts_from_demos(demos_arrays)
     spec = spec_from_info(demos_info)
     starts = start_states(grid)
-    labels = ["original", "ocr-irl"]
-    ret_start = np.zeros((2, runs, iterations))
-    ret_grid = np.zeros((2, runs, iterations))
+    labels = ["original", *models]
+    ret_start = np.zeros((len(labels), runs, iterations))
+    ret_grid = np.zeros((len(labels), runs, iterations))
     config = FQIConfig(iterations=iterations, n_jobs=1, gamma=demos_info["domain"]["gamma"])
     streams = np.random.SeedSequence(seed).spawn(runs)
-    tasks = [(streams[r], samples, model, config, starts, horizon) for r in range(runs)]
+    tasks = [(streams[r], samples, list(models.values()), config, starts, horizon) for r in range(runs)]
     finals = []
     for r, (start_r, grid_r, final) in enumerate(parallel_map(_car_run, tasks, jobs=n_jobs)):
         ret_start[:, r], ret_grid[:, r] = start_r, grid_r
@@ -398,6 +458,12 @@ def evaluate_car(
         "final_grid_return": {lab: float(ret_grid[i, :, -1].mean()) for i, lab in enumerate(labels)},
         "first_iteration_start_return": {
             lab: float(ret_start[i, :, 0].mean()) for i, lab in enumerate(labels)
+        },
+        "contrasts": {
+            "start": contrasts(ret_start, labels, first=labels[1], mix_of=dict.fromkeys(labels, "")),
+            "grid_last": contrasts(
+                ret_grid[:, :, -1:], labels, first=labels[1], mix_of=dict.fromkeys(labels, "")
+            ),
         },
         "expert_start_return": float(references[0][0]),
         "bc_start_return": float(references[1][0]),

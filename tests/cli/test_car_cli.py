@@ -52,7 +52,7 @@ def test_car_pipeline_artifacts(car_pipeline):
     assert list(art.groups) == ["demos", "phase1", "phase2", "select", "extend", "evaluate"]
     assert art["demos"]["state"].shape[1] == 2
     assert art["phase1"].info["aggregation"] == "knn (10)"
-    assert art["evaluate"]["returns_start"].shape == (2, 1, 2)
+    assert art["evaluate"]["returns_start"].shape == (4, 1, 2)  # original, ocr-irl, two controls
     assert (car_pipeline / "eval.png").stat().st_size > 1000
 
 

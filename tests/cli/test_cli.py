@@ -51,7 +51,7 @@ def test_pipeline_writes_every_artifact_with_its_groups(pipeline):
             assert meta.upstream[name] == art.digest(name)
     assert (pipeline / "eval.png").stat().st_size > 1000
     art = read_artifact(pipeline / "eval.h5")
-    assert art["evaluate"]["returns"].shape == (2, 2, 4)
+    assert art["evaluate"]["returns"].shape == (4, 2, 4)  # default, ocr-irl, two controls
 
 
 def test_inspect_shows_groups_and_json(pipeline):
@@ -259,8 +259,12 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
     )
     assert result.exit_code == 0, result.stderr
     g = read_artifact(tmp_path / "cmp.h5")["evaluate"]
-    assert g.info["labels"] == ["default", "ocr-irl", "me-irl", "lpal", "cr-irl"]
-    assert g["returns"].shape == (5, 2, 3) and "bc_returns" in g.arrays
+    controls = ["control: support", "control: negated"]
+    assert g.info["labels"] == ["default", "ocr-irl", *controls, "me-irl", "lpal", "cr-irl"]
+    assert g["returns"].shape == (7, 2, 3) and "bc_returns" in g.arrays
+    assert [(c["a"], c["b"]) for c in g.info["contrasts"]] == [
+        ("ocr-irl", b) for b in ["default", *controls, "me-irl", "lpal", "cr-irl"]
+    ]
     result = invoke(
         [
             "evaluate",
@@ -286,6 +290,10 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
         "default",
         "ocr-irl alpha=0.5",
         "ocr-irl alpha=0.8",
+        "control: support alpha=0.5",
+        "control: support alpha=0.8",
+        "control: negated alpha=0.5",
+        "control: negated alpha=0.8",
         "me-irl alpha=0.5",
         "me-irl alpha=0.8",
     ]
