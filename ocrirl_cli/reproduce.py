@@ -9,10 +9,10 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from ocrirl_cli import baseline, evaluate, run
+from ocrirl_cli import baseline, evaluate, extend, run
 from ocrirl_cli.common import Force, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
-from schemas.artifact import Group, atomic_path
+from schemas.artifact import Group, atomic_path, read_artifact
 from stages.report import compare_runs, iterations_to_reach, per_run_mean
 
 app = typer.Typer(no_args_is_help=True, help="Regenerate the paper's experiments and a written comparison.")
@@ -130,6 +130,30 @@ def four_rooms(
         )["evaluate"]
         figures[f"noise {eps:g}"] = f"four_rooms_noise_{eps:g}.png"
         _curves(d / figures[f"noise {eps:g}"], noisy[eps], runs, f"four rooms, expert noise {eps:g}")
+    console.print("[bold]completion by the optimal value[/]")
+    done = d / "completed"
+    done.mkdir(exist_ok=True)
+    extend.extend_stage(
+        str(base / "reward.h5"),
+        out=str(done / "model.h5"),
+        force=force,
+        method=None,
+        k=None,
+        sigma_s=None,
+        sigma_a=None,
+        completion="optimal-value",
+    )
+    completed = evaluate.evaluate_stage(
+        str(done / "model.h5"),
+        out=str(done / "eval.h5"),
+        force=force,
+        seed=seed,
+        plot=None,
+        runs=runs,
+        **sarsa,
+    )["evaluate"]
+    figures["completed"] = "four_rooms_completed.png"
+    _curves(d / figures["completed"], completed, runs, "four rooms, every reward completed by Q* - V*")
 
     rows = []
     c = compare_runs(_auc(original, "ocr-irl"), _auc(original, "default"))
@@ -195,16 +219,56 @@ def four_rooms(
                 c.verdict,
             )
         )
+    experiments = {"original": original, "transfer": transfer} | {f"noise {e:g}": g for e, g in noisy.items()}
+    experiments["original, completed by Q* - V*"] = completed
+    rankings = {"original": read_artifact(base / "model.h5")["extend"].info.get("ranking", {})}
+    rankings["original, completed by Q* - V*"] = read_artifact(done / "model.h5")["extend"].info["ranking"]
     text = (
         _report_header("four rooms", directory)
         + "\n".join(rows)
         + "\n\n"
+        + contribution_section(experiments, rankings)
+        + "\n"
         + _four_rooms_numbers(original, transfer, noisy)
         + "\n"
         + "".join(f"![{k}]({v})\n\n" for k, v in figures.items())
     )
     _write(d / "REPORT.md", text)
     console.print(f"[bold green]done[/]: {d / 'REPORT.md'}")
+
+
+def contribution_section(experiments: dict[str, Group], rankings: dict[str, dict]) -> str:
+    """The recovered reward against its controls (support indicator, -R), extended and trained
+    alike: the method's own contribution, difference ± s.e. of the per-run mean returns."""
+    lines = [
+        "## The method's own contribution: the recovered reward against its controls\n",
+        "The support indicator (0 on the demonstrated pairs, the fill elsewhere) and the negated "
+        "reward -R go through the same extension, completion and learner with the same seeds. "
+        "A difference within two standard errors means the recovered values themselves add "
+        "nothing measurable to what the demonstrations' support gives.\n",
+        "| experiment | recovered - default | recovered - support indicator | recovered - (-R) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name, g in experiments.items():
+        found = {
+            c["b"].split(" alpha=")[0]: c
+            for c in g.info.get("contrasts", [])
+            if c["a"] in ("ocr-irl", "ocr-irl alpha=0.8")
+        }
+        cells = [
+            f"{found[b]['difference']:+.1f} ± {found[b]['standard_error']:.1f} ({found[b]['verdict']})"
+            if b in found
+            else "—"
+            for b in ("default", "control: support", "control: negated")
+        ]
+        if name == "transfer":
+            name = "transfer (alpha = 0.8)"
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "| reward | demonstrated action ranked strictly highest | ties |", "| --- | --- | --- |"]
+    for name, ranking in rankings.items():
+        for label, r in ranking.items():
+            lines.append(f"| {name}: {label} | {100 * r['strict']:.0f}% | {100 * r['tie']:.0f}% |")
+    return "\n".join(lines) + "\n"
 
 
 def _report_header(domain: str, directory: str) -> str:
@@ -242,6 +306,9 @@ def car_on_hill(
         str, typer.Option("--dir", help="Folder for the artifacts, figures and REPORT.md.")
     ] = ("reproduce-car-on-hill"),
     profile: Annotated[str, typer.Option(help="quick or paper (10 runs, noise 0, 0.1, 0.2, 0.3).")] = "paper",
+    noise: Annotated[
+        str | None, typer.Option(help="Comma-separated noise levels (default: the profile's).")
+    ] = None,
     seed: Seed = 0,
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
     force: Force = False,
@@ -252,7 +319,7 @@ def car_on_hill(
     d = run.prepare_folder(directory, ["REPORT.md"], force=force)
     settings = run.PROFILES[profile]
     groups = {}
-    for eps in run.noise_levels(settings["noise"]):
+    for eps in run.noise_levels(noise or settings["noise"]):
         folder = d / f"noise-{eps:g}"
         folder.mkdir(exist_ok=True)
         console.print(f"[bold]noise {eps:g}[/]")
@@ -287,7 +354,7 @@ def car_report(groups: dict[float, Group], directory: str) -> str:
     )
     for eps, g in groups.items():
         target = 0.9 * g["reference_start"][0]
-        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(2)]
+        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(len(g.info["labels"]))]
         c = compare_runs(its[0], its[1])  # original minus OCR-IRL: positive when OCR-IRL is faster
         rows.append(
             _row(
@@ -317,6 +384,29 @@ def car_report(groups: dict[float, Group], directory: str) -> str:
             "agree" if np.all(one == 1) else "disagree",
         )
     )
+    for eps, g in groups.items():
+        target = 0.9 * g["reference_start"][0]
+        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(len(g.info["labels"]))]
+        for m, label in enumerate(g.info["labels"][2:], start=2):
+            c = compare_runs(its[m], its[1])  # control minus OCR-IRL: positive when OCR-IRL is faster
+            rows.append(
+                _row(
+                    f"noise {eps:g}: the recovered reward beats the {label} (iterations to 90% of the "
+                    "expert; not in the paper)",
+                    "car_returns.png",
+                    f"{c.text()} iterations",
+                    c.verdict,
+                )
+            )
+            grid = compare_runs(g["returns_grid"][1][:, -1], g["returns_grid"][m][:, -1])
+            rows.append(
+                _row(
+                    f"noise {eps:g}: ... and its grid mean return at the last iteration (not in the paper)",
+                    "car_returns.png",
+                    grid.text(),
+                    grid.verdict,
+                )
+            )
     bc = [g["reference_grid"][1] for g in groups.values()]
     rows.append(
         _row(
