@@ -10,15 +10,20 @@ from ocrirl_cli.common import (
     Force,
     InPath,
     OutPath,
+    console,
+    existing_file,
     handles_errors,
     load_input,
     make_params,
     run_stage,
     summary_table,
 )
+from ocrirl_cli.plots import car_reward_png, four_rooms_reward_png
 from schemas.artifact import Artifact
+from stages.car_on_hill import ACTIONS
+from stages.four_rooms import MOVES, wall_grid
 from stages.pipeline import demos_from, env_from_demos, extend_four_rooms
-from stages.pipeline_car import extend_car
+from stages.pipeline_car import extend_car, reward_model, reward_on_grid
 
 DEFAULTS = {  # (fill, k, sigma_s, sigma_a) of each domain
     "four-rooms": ("min", 4, 1.0, 1.0),
@@ -37,8 +42,10 @@ def extend_stage(
     sigma_a: float | None,
     completion: str = "none",
     support_radius: float | None = None,
+    plot: str | None = None,
 ) -> Artifact:
     artifact = load_input("extend", source, out=out, force=force)
+    existing_file(plot, force=force, what="figure")
     domain = artifact["demos"].params["domain"]
     d_method, d_k, d_s, d_a = DEFAULTS[domain]
     method, k = method or d_method, k or d_k
@@ -87,7 +94,37 @@ def extend_stage(
             completion=completion,
         )
 
-    return run_stage("extend", source=artifact, out=out, force=force, params=params, compute=compute)
+    art = run_stage("extend", source=artifact, out=out, force=force, params=params, compute=compute)
+    if plot is not None:
+        reward_png(art, plot)
+    return art
+
+
+def reward_png(art: Artifact, path: str) -> None:
+    """The figure of the extended reward: four rooms' maps, car's (p, v) planes per action."""
+    g = art["extend"]
+    if art["demos"].params["domain"] == "car-on-hill":
+        p, v, values = reward_on_grid(reward_model(g.arrays, g.info))
+        car_reward_png(
+            path,
+            grid_p=p,
+            grid_v=v,
+            values=values,
+            actions=ACTIONS,
+            demos=(g["support_states"], g["support_actions"]),
+        )
+        return
+    env = env_from_demos(art["demos"].info)
+    four_rooms_reward_png(
+        path,
+        reward=g["reward"],
+        reward_option=g["reward_option"],
+        cells=env.cells,
+        walls=wall_grid(),
+        moves=MOVES,
+        visited=g["visited"],
+        goal=env.goal_state,
+    )
 
 
 def show(art: Artifact, out: str) -> None:
@@ -172,6 +209,9 @@ def command(
             min=0,
         ),
     ] = None,
+    plot: Annotated[
+        str | None, typer.Option(help="Write the figure of the extended reward to this PNG file.")
+    ] = None,
     force: Force = False,
 ) -> None:
     """The reward at unvisited (option, state, action) and merged over options (paper 6, 7.2).
@@ -191,6 +231,9 @@ def command(
             sigma_a=sigma_a,
             completion=completion,
             support_radius=support_radius,
+            plot=plot,
         ),
         out,
     )
+    if plot:
+        console.print(f"figure: {plot}")

@@ -111,3 +111,81 @@ def _save(fig, path: str, plt) -> None:
             fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
+
+
+def four_rooms_reward_png(
+    path: str,
+    *,
+    reward: np.ndarray,
+    reward_option: np.ndarray,
+    cells: np.ndarray,
+    walls: np.ndarray,
+    moves: np.ndarray,
+    visited: np.ndarray,
+    goal: int,
+) -> None:
+    """The extended reward as maps: per state the best action's value (colour) and an arrow for it
+    where one action is strictly best, visited states ringed; the merged reward R(s, a) first (its
+    rings: every demonstrated state), then each option's R_w(s, a) (the option's visited states).
+
+    reward (S, A), reward_option (K, S, A), cells (S, 2) as (row, column), walls (H, W) bool,
+    moves (A, 2) the actions' (row, column) steps, visited (K, S, A) bool, goal a state index.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tables = [("merged R(s, a)", reward, visited.any(axis=(0, 2)))]
+    tables += [(f"option {w}: R_w(s, a)", t, visited[w].any(axis=1)) for w, t in enumerate(reward_option)]
+    fig, axes = plt.subplots(1, len(tables), figsize=(3.3 * len(tables), 3.6), dpi=120, squeeze=False)
+    for ax, (title, table, seen) in zip(axes[0], tables, strict=True):
+        image = np.full(walls.shape, np.nan)
+        image[cells[:, 0], cells[:, 1]] = table.max(axis=1)
+        shown = ax.imshow(np.ma.masked_invalid(image), cmap="viridis")
+        ax.imshow(np.ma.masked_where(~walls, walls), cmap="gray_r", vmin=0, vmax=1.5)
+        top = table.max(axis=1, keepdims=True)
+        strict = (table >= top).sum(axis=1) == 1
+        best = moves[table.argmax(axis=1)][strict]
+        ax.quiver(
+            cells[strict, 1], cells[strict, 0], best[:, 1], -best[:, 0], scale=22, width=0.008, color="w"
+        )
+        ax.scatter(cells[seen, 1], cells[seen, 0], s=46, facecolors="none", edgecolors="tab:red", lw=0.8)
+        ax.scatter([cells[goal, 1]], [cells[goal, 0]], marker="*", s=90, color="gold", edgecolors="k")
+        ax.set_title(title, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02)
+    fig.suptitle(
+        "best action's reward (colour; arrow where one action is best); red rings: visited states", fontsize=9
+    )
+    fig.tight_layout()
+    _save(fig, path, plt)
+
+
+def car_reward_png(
+    path: str, *, grid_p: np.ndarray, grid_v: np.ndarray, values: np.ndarray, actions: np.ndarray, demos
+) -> None:
+    """The extended car reward over the (p, v) plane, one panel per action, the demonstrated
+    (s, a) of that action drawn on top. values (A, len(grid_v), len(grid_p)); demos: (states (T, 2),
+    actions (T,))."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(actions), figsize=(4.6 * len(actions), 3.8), dpi=120, squeeze=False)
+    lo, hi = float(values.min()), float(values.max())
+    states, taken = demos
+    for ax, u, table in zip(axes[0], actions, values, strict=True):
+        shown = ax.pcolormesh(grid_p, grid_v, table, shading="auto", cmap="viridis", vmin=lo, vmax=hi)
+        mine = taken == u
+        ax.scatter(states[mine, 0], states[mine, 1], s=3, color="tab:red", label=f"demonstrated, a = {u:+g}")
+        ax.scatter(states[~mine, 0], states[~mine, 1], s=3, color="w", alpha=0.5, label="other action")
+        ax.set_xlabel("position p")
+        ax.set_title(f"R(s, a = {u:+g})")
+        ax.legend(fontsize=7, loc="lower right")
+        fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02)
+    axes[0][0].set_ylabel("velocity v")
+    fig.tight_layout()
+    _save(fig, path, plt)

@@ -14,7 +14,7 @@ from stages.errors import UserError
 
 app = typer.Typer(no_args_is_help=True, help="Run the whole pipeline of a domain.")
 
-FILES = ("demos.h5", "phase1.h5", "phase2.h5", "reward.h5", "model.h5", "eval.h5", "eval.png")
+FILES = ("demos.h5", "phase1.h5", "phase2.h5", "reward.h5", "model.h5", "reward.png", "eval.h5", "eval.png")
 
 
 def shape_and_select(
@@ -85,6 +85,7 @@ def four_rooms_reward(
         sigma_s=None,
         sigma_a=None,
         completion=completion,
+        plot=path["reward.png"],
     )
     extend.show(art, path["model.h5"])
     return art
@@ -122,9 +123,18 @@ def car_reward(folder: Path, *, noise: float, seed: int, episodes: int, force: b
     )
     phase1.show(art, path["phase1.h5"])
     art = shape_and_select(art, path, force=force, shaping="paper", features_shown=0)
-    return extend.extend_stage(
-        art, out=path["model.h5"], force=force, method=None, k=None, sigma_s=None, sigma_a=None
+    art = extend.extend_stage(
+        art,
+        out=path["model.h5"],
+        force=force,
+        method=None,
+        k=None,
+        sigma_s=None,
+        sigma_a=None,
+        plot=path["reward.png"],
     )
+    extend.show(art, path["model.h5"])
+    return art
 
 
 def prepare_folder(directory: str, names: list[str], *, force: bool) -> Path:

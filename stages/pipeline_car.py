@@ -263,6 +263,16 @@ def continuous_ranking(model: RewardModel, states: np.ndarray, actions: np.ndarr
     return {"strict": float(np.mean(mine > theirs)), "tie": float(np.mean(mine == theirs))}
 
 
+def reward_on_grid(model: RewardModel, size: int = 121) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The model over a size x size grid of the state bounds: p (size,), v (size,) and values
+    (A, size, size) indexed [action, v, p], for the figure of the reward."""
+    p, v = np.linspace(*car.BOUNDS[0], size), np.linspace(*car.BOUNDS[1], size)
+    pp, vv = np.meshgrid(p, v)
+    states = np.stack([pp.ravel(), vv.ravel()], axis=1)
+    values = np.stack([model(states, np.full(len(states), u)).reshape(size, size) for u in car.ACTIONS])
+    return p, v, values
+
+
 def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> RewardModel:
     """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,));
     `values` names the point values: the recovered reward or a control ("controls/support")."""

@@ -14,7 +14,7 @@ STAGE_ARGS = [
     ("phase1.h5", ["phase1", "--fit-expert", "--policy-features", "rooms-xy"]),
     ("phase2.h5", ["phase2"]),
     ("reward.h5", ["select"]),
-    ("model.h5", ["extend", "--method", "knn"]),
+    ("model.h5", ["extend", "--plot", "reward.png"]),
     ("eval.h5", ["evaluate", "--runs", "2", "--episodes", "4", "--plot", "eval.png"]),
 ]
 

@@ -12,6 +12,7 @@ import pytest
 
 from schemas.artifact import SCHEMA_VERSION, read_artifact
 from schemas.models import NEEDS
+from stages.four_rooms import FourRooms
 from tests.cli.conftest import STAGE_ARGS, assert_same_for_any_jobs, invoke, run_pipeline
 
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
@@ -499,3 +500,41 @@ def test_auto_path_chooses_by_size(pipeline, tmp_path, monkeypatch, threshold, c
     art = read_artifact(tmp_path / "p.h5")
     assert art["phase1"].params["path"] == "auto" and art["phase1"].info["path"] == chosen
     assert dataset in art["phase1"].arrays
+
+
+def test_extend_fills_below_and_stores_its_controls(pipeline, tmp_path):
+    art = read_artifact(pipeline / "model.h5")
+    g = art["extend"]
+    assert g.params["method"] == "min" and (pipeline / "reward.png").stat().st_size > 1000
+    visited, pi_omega = g["visited"], art["phase1"]["pi_omega_table"]
+    K, S, A = visited.shape
+    indicator = np.array(
+        [
+            [sum(pi_omega[s, w] * (0.0 if visited[w, s, a] else -1.0) for w in range(K)) for a in range(A)]
+            for s in range(S)
+        ]
+    )
+    np.testing.assert_allclose(g["controls/support"], indicator, atol=1e-12)
+    assert g.info["ranking"]["ocr-irl"]["strict"] >= 0.95
+    for args in (["--fill", "zero"], ["--method", "knn"], ["--complete", "optimal-value"]):
+        out = tmp_path / f"m{args[1]}.h5"
+        result = invoke(["extend", "--in", str(pipeline / "reward.h5"), "--out", str(out), *args], tmp_path)
+        assert result.exit_code == 0, result.stderr
+    completed = read_artifact(tmp_path / "moptimal-value.h5")["extend"]
+    live = np.ones(S, dtype=bool)
+    live[FourRooms().goal_state] = False
+    for key in ("reward", "controls/support", "controls/negated"):  # Q* - V*: best action worth 0
+        np.testing.assert_allclose(completed[key][live].max(axis=1), 0.0, atol=1e-8)
+    result = invoke(
+        [
+            "extend",
+            "--in",
+            str(pipeline / "reward.h5"),
+            "--out",
+            str(tmp_path / "x.h5"),
+            "--support-radius",
+            "1",
+        ],
+        tmp_path,
+    )
+    assert result.exit_code == 2 and not (tmp_path / "x.h5").exists()
