@@ -295,7 +295,67 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     stored = stored.decode() if isinstance(stored, bytes) else stored
     group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored, origin=g)
     validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
+    if stage == "demos":
+        validate_demos_content(group, where)
     return group
+
+
+def validate_demos_content(group: Group, where: str) -> None:
+    """Check that /demos's values lie in the domain (shapes and dtypes are checked already):
+    offsets start at 0, increase and end at the number of steps; options, states and actions are
+    indices of the domain (four rooms) or its admissible actions (car); each trajectory starts
+    with a (re)chosen option, b_0 = 1. Names the dataset and its first bad entry."""
+    info = group.info
+    domain = info.get("domain", {})
+    n_options = int(info.get("expert", {}).get("n_options", 0))
+    offsets = np.asarray(group["offsets"])
+    steps = len(group["option"])
+    if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != steps:
+        raise ArtifactError(
+            f"{where}/offsets must run from 0 to the number of steps ({steps}), got "
+            f"{offsets[:1].tolist()} ... {offsets[-1:].tolist()}"
+        )
+    _first_bad(
+        where, "offsets", np.diff(offsets) <= 0, offsets[1:], "offsets must increase (no empty trajectory)", 1
+    )
+    _first_bad(
+        where,
+        "option",
+        ~_in_range(group["option"], n_options),
+        group["option"],
+        f"options are 0..{n_options - 1}",
+    )
+    if domain.get("name") == "four-rooms":
+        S, A = int(domain["n_states"]), int(domain["n_actions"])
+        for key, size, what in (
+            ("state", S, "states"),
+            ("final_state", S, "states"),
+            ("action", A, "actions"),
+        ):
+            _first_bad(where, key, ~_in_range(group[key], size), group[key], f"{what} are 0..{size - 1}")
+    else:
+        actions = np.asarray(domain.get("actions", []), float)
+        taken = np.asarray(group["action"])
+        _first_bad(where, "action", ~np.isin(taken, actions), taken, f"the actions are {actions.tolist()}")
+    first = np.asarray(group["termination"])[offsets[:-1]]
+    if not first.all():
+        tau = int(np.flatnonzero(~first)[0])
+        raise ArtifactError(
+            f"{where}/termination entry {int(offsets[tau])} (the first step of trajectory {tau}) is 0: "
+            "b_0 = 1, every trajectory starts by choosing an option"
+        )
+
+
+def _in_range(values, size: int) -> np.ndarray:
+    values = np.asarray(values)
+    return (values >= 0) & (values < size)
+
+
+def _first_bad(where: str, key: str, bad: np.ndarray, values, rule: str, shift: int = 0) -> None:
+    """Raise naming entry i + shift of `key` (value values[i]) at the first True of bad."""
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ArtifactError(f"{where}/{key} entry {i + shift} is {np.asarray(values)[i].item()}: {rule}")
 
 
 def validate_datasets(group: Group, stage: str, where: str, domain: str) -> None:

@@ -277,7 +277,8 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
 # and from files written before the controls existed).
 OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
     ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
-    ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")},
+    ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
+    | {"terminal_states": DatasetSpec(F, (None, 2))},
 }
 
 

@@ -538,3 +538,33 @@ def test_extend_fills_below_and_stores_its_controls(pipeline, tmp_path):
         tmp_path,
     )
     assert result.exit_code == 2 and not (tmp_path / "x.h5").exists()
+
+
+@pytest.mark.parametrize(
+    ("key", "index", "value", "message"),
+    [
+        ("option", 0, -1, "/demos/option entry 0 is -1: options are 0..3"),
+        ("option", 3, 5, "/demos/option entry 3 is 5: options are 0..3"),
+        ("state", 2, -1, "/demos/state entry 2 is -1: states are 0..103"),
+        ("state", 1, 10**6, "/demos/state entry 1 is 1000000: states are 0..103"),
+        ("action", 4, 7, "/demos/action entry 4 is 7: actions are 0..3"),
+        ("offsets", 1, 10**9, "/demos/offsets entry 2 is "),
+        ("offsets", -1, 10**9, "/demos/offsets must run from 0 to the number of steps"),
+        ("termination", 0, False, "/demos/termination entry 0 (the first step of trajectory 0) is 0"),
+    ],
+)
+def test_demonstrations_out_of_the_domain_are_refused_in_one_line(
+    pipeline, tmp_path, key, index, value, message
+):
+    bad = tmp_path / "bad.h5"
+    shutil.copy(pipeline / "demos.h5", bad)
+    with h5py.File(bad, "r+") as f:
+        data = f["demos"][key][...]
+        data[index] = value
+        del f["demos"][key]
+        f["demos"][key] = data
+    for args in (["phase1", "--fit-expert", "--policy-features", "rooms-xy"], ["phase1"]):
+        result = invoke([*args, "--in", str(bad), "--out", str(tmp_path / "p1.h5")], tmp_path)
+        lines = result.stderr.strip().splitlines()
+        assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
+        assert not (tmp_path / "p1.h5").exists()
