@@ -38,7 +38,7 @@ def phase1_stage(
     out: str,
     force: bool,
     rank_tol: float,
-    fit_expert: bool,
+    fit_expert: bool | None,
     policy_features: str | None,
     l2: float,
     knn: int = 10,
@@ -46,8 +46,8 @@ def phase1_stage(
     path: str = "dense",
 ) -> Artifact:
     max_bytes = (max_memory * 2**30) if max_memory is not None else default_memory_limit()
-    if policy_features is not None and not fit_expert:
-        raise typer.BadParameter("--policy-features chooses the class of a fitted expert: add --fit-expert")
+    if policy_features is not None and fit_expert is False:
+        raise typer.BadParameter("--policy-features chooses the class of a fitted expert: drop --own-expert")
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         demos = art["demos"]
@@ -77,7 +77,11 @@ def phase1_stage(
 
     artifact = load_input("phase1", source, out=out, force=force)
     domain = artifact["demos"].params["domain"]
-    features = policy_features or ("rbf" if domain == "car-on-hill" else "tabular")
+    if fit_expert is None:  # the defaults of `ocrirl run` (docs/choices.md, Phase 1)
+        fit_expert = policy_features is not None or domain == "four-rooms"
+    features = policy_features or (
+        "rbf" if domain == "car-on-hill" else ("rooms-xy" if fit_expert else "tabular")
+    )
     if (domain == "car-on-hill") != (features == "rbf"):
         raise typer.BadParameter(f"--policy-features {features} does not apply to {domain}")
     params = make_params(
@@ -127,20 +131,21 @@ def command(
         float, typer.Option(help="Rank tolerance, relative to the largest singular value.", min=0, max=1)
     ] = 1e-10,
     fit_expert: Annotated[
-        bool,
+        bool | None,
         typer.Option(
-            "--fit-expert",
-            help="Fit the expert's parametrisation to the "
-            "demonstrations by L2-regularised maximum likelihood instead of "
-            "using /demos/expert.",
+            "--fit-expert/--own-expert",
+            help="Fit the expert's parametrisation to the demonstrations by L2-regularised maximum "
+            "likelihood, or use /demos/expert as it is. Default: fit in four rooms (linear in "
+            "--policy-features, as `ocrirl run`), the expert's own in car on the hill.",
+            show_default=False,
         ),
-    ] = False,
+    ] = None,
     policy_features: Annotated[
         Features | None,
         typer.Option(
-            help="State features of the fitted policy class: "
-            "tabular, rooms (one-hot room) or rooms-xy (room and "
-            "room-local coordinates). Needs --fit-expert."
+            help="State features of the fitted policy class: four rooms tabular, rooms (one-hot "
+            "room) or rooms-xy (room and room-local coordinates; the default); car on the hill rbf "
+            "(the Gaussian RBF grid of /demos)."
         ),
     ] = None,
     l2: Annotated[float, typer.Option(help="L2 penalty of --fit-expert.", min=0)] = 1e-3,

@@ -55,6 +55,15 @@ def show(art: Artifact, out: str) -> None:
             ("written", out),
         ],
     )
+    if i["p2"] == 0:
+        from ocrirl_cli.common import console
+
+        console.print(
+            "[yellow]warning:[/] no reward feature: every column of Psi is numerically zero, so "
+            "`select` has nothing to weigh. Phase 1 found "
+            f"{i['p']} Q-feature(s); a smaller policy class (phase1 --fit-expert --policy-features "
+            "rooms-xy) or more demonstrations give more."
+        )
 
 
 @handles_errors

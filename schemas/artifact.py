@@ -303,11 +303,12 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
 def validate_demos_content(group: Group, where: str) -> None:
     """Check that /demos's values lie in the domain (shapes and dtypes are checked already):
     offsets start at 0, increase and end at the number of steps; options, states and actions are
-    indices of the domain (four rooms) or its admissible actions (car); each trajectory starts
-    with a (re)chosen option, b_0 = 1. Names the dataset and its first bad entry."""
-    info = group.info
-    domain = info.get("domain", {})
-    n_options = int(info.get("expert", {}).get("n_options", 0))
+    indices of the domain (four rooms: K, S and A from expert/theta's shape (K, S, A)) or its
+    admissible actions (car); each trajectory starts with a (re)chosen option, b_0 = 1. Names the
+    dataset and its first bad entry."""
+    _, theta_shape = dtype_and_shape(group.arrays, "expert/theta")  # (K, S, A) or (K, f)
+    n_options = int(theta_shape[0])
+    tabular = group.params.get("domain") == "four-rooms"
     offsets = np.asarray(group["offsets"])
     steps = len(group["option"])
     if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != steps:
@@ -325,8 +326,8 @@ def validate_demos_content(group: Group, where: str) -> None:
         group["option"],
         f"options are 0..{n_options - 1}",
     )
-    if domain.get("name") == "four-rooms":
-        S, A = int(domain["n_states"]), int(domain["n_actions"])
+    if tabular:
+        S, A = int(theta_shape[1]), int(theta_shape[2])
         for key, size, what in (
             ("state", S, "states"),
             ("final_state", S, "states"),
@@ -334,7 +335,7 @@ def validate_demos_content(group: Group, where: str) -> None:
         ):
             _first_bad(where, key, ~_in_range(group[key], size), group[key], f"{what} are 0..{size - 1}")
     else:
-        actions = np.asarray(domain.get("actions", []), float)
+        actions = np.asarray(group.info.get("domain", {}).get("actions", [-4.0, 4.0]), float)
         taken = np.asarray(group["action"])
         _first_bad(where, "action", ~np.isin(taken, actions), taken, f"the actions are {actions.tolist()}")
     first = np.asarray(group["termination"])[offsets[:-1]]

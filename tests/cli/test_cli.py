@@ -126,7 +126,7 @@ def test_debug_shows_the_traceback(tmp_path):
 def test_usage_errors_exit_2(pipeline, tmp_path):
     for args in (
         ["phase2", "--in", str(pipeline / "phase1.h5"), "--shaping", "bogus"],
-        ["phase1", "--in", str(pipeline / "demos.h5"), "--policy-features", "rooms"],
+        ["phase1", "--in", str(pipeline / "demos.h5"), "--own-expert", "--policy-features", "rooms"],
         ["evaluate", "--runs", "0"],
         ["frobnicate"],
     ):
@@ -568,3 +568,25 @@ def test_demonstrations_out_of_the_domain_are_refused_in_one_line(
         lines = result.stderr.strip().splitlines()
         assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
         assert not (tmp_path / "p1.h5").exists()
+
+
+def test_the_design_cards_chain_with_defaults_equals_run(tmp_path):
+    """`demos four-rooms`, `phase1 --in demos.h5`, phase2, select, extend, evaluate with their
+    defaults (only the sizes made small) give the arrays of `run four-rooms`."""
+    sizes = {"demos": ["--episodes", "12"], "evaluate": ["--runs", "2", "--episodes", "3"]}
+    for stage in ("demos", "phase1", "phase2", "select", "extend", "evaluate"):
+        args = ["demos", "four-rooms"] if stage == "demos" else [stage]
+        args += ["--in", "demos.h5"] if stage == "phase1" else []
+        result = invoke([*args, *sizes.get(stage, [])], tmp_path)
+        assert result.exit_code == 0, (stage, result.stderr)
+    result = invoke(
+        ["run", "four-rooms", "--dir", "r", "--episodes", "12", "--runs", "2", "--eval-episodes", "3"],
+        tmp_path,
+    )
+    assert result.exit_code == 0, result.stderr
+    chain, run = read_artifact(tmp_path / "eval.h5"), read_artifact(tmp_path / "r" / "eval.h5")
+    assert list(chain.groups) == list(run.groups)
+    for stage in chain.groups:
+        assert chain[stage].params == run[stage].params
+        for key in chain[stage].arrays:
+            np.testing.assert_array_equal(chain[stage][key], run[stage][key], err_msg=f"/{stage}/{key}")
