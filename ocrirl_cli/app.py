@@ -6,12 +6,36 @@ import os
 from typing import Annotated
 
 import typer
+from typer.core import TyperGroup
 
 from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, reproduce, run, select
 from ocrirl_cli.common import State
 from stages import __version__
 
+ORDER = (
+    "demos",
+    "phase1",
+    "phase2",
+    "select",
+    "extend",
+    "evaluate",
+    "run",
+    "reproduce",
+    "baseline",
+    "inspect",
+)
+
+
+class PipelineOrder(TyperGroup):
+    """Lists the subcommands in pipeline order (typer puts command groups such as `demos` last)."""
+
+    def list_commands(self, ctx) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER))
+
+
 app = typer.Typer(
+    cls=PipelineOrder,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,

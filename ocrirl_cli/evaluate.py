@@ -56,6 +56,13 @@ def evaluate_stage(
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
     domain = artifact["demos"].params["domain"]
+    if mix and not transfer:
+        raise typer.BadParameter("--mix weighs the transfer task's rewards: add --transfer")
+    if domain == "car-on-hill" and (compare or transfer):
+        raise typer.BadParameter(
+            "--compare and --transfer are four-rooms experiments; car on the hill compares the "
+            "original reward, the recovered one, its controls, the expert and BC"
+        )
     if domain == "car-on-hill":
         runs = runs or 10
         params = make_params(

@@ -49,7 +49,8 @@ def extend_stage(
     domain = artifact["demos"].params["domain"]
     d_method, d_k, d_s, d_a = DEFAULTS[domain]
     method, k = method or d_method, k or d_k
-    sigma_s, sigma_a = sigma_s or d_s, sigma_a or d_a
+    sigma_s = d_s if sigma_s is None else sigma_s  # 0 is refused by ExtendParams, not replaced
+    sigma_a = d_a if sigma_a is None else sigma_a
     if domain == "car-on-hill" and method not in ("min", "knn"):
         raise typer.BadParameter(
             "--fill: car on the hill extends by kernel k-NN, with off-support pairs below every "

@@ -128,6 +128,10 @@ def test_usage_errors_exit_2(pipeline, tmp_path):
         ["phase2", "--in", str(pipeline / "phase1.h5"), "--shaping", "bogus"],
         ["phase1", "--in", str(pipeline / "demos.h5"), "--own-expert", "--policy-features", "rooms"],
         ["evaluate", "--runs", "0"],
+        ["evaluate", "--in", str(pipeline / "model.h5"), "--mix", "0.5"],  # no --transfer: ignored before
+        ["phase1", "--in", str(pipeline / "demos.h5"), "--l2", "inf"],
+        ["select", "--in", str(pipeline / "phase2.h5"), "--lambda-theta", "nan"],
+        ["extend", "--in", str(pipeline / "reward.h5"), "--sigma-s", "0"],  # was stored as 1
         ["frobnicate"],
     ):
         result = invoke(
