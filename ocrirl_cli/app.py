@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from typing import Annotated
 
 import typer
@@ -77,7 +78,13 @@ app.add_typer(run.app, name="run")
 app.add_typer(reproduce.app, name="reproduce")
 
 
+def _terminate(signum, frame) -> None:
+    """SIGTERM ends a stage like Ctrl-C: temporary files are removed, nothing is written."""
+    raise KeyboardInterrupt
+
+
 def main() -> None:
+    signal.signal(signal.SIGTERM, _terminate)
     app()
 
 

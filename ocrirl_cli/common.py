@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
+import click
 import typer
 from pydantic import BaseModel, TypeAdapter, ValidationError
 from rich.console import Console
@@ -44,8 +45,13 @@ Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existin
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
 
 
+EXIT_INTERNAL = 3  # an exception that is not a known input error (docs: README, exit codes)
+
+
 def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn a UserError into one line on stderr and exit code 1 (traceback only with --debug)."""
+    """Turn a UserError into one line on stderr and exit code 1, an interruption (Ctrl-C or
+    SIGTERM) into exit code 130, and any other exception into one line and exit code 3 with the
+    hint to rerun with --debug (tracebacks only with --debug). Usage errors stay click's (2)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -59,6 +65,19 @@ def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         except KeyboardInterrupt:
             console.print("[bold red]interrupted[/]: nothing was written")
             raise typer.Exit(130) from None
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except Exception as exc:
+            if State.debug:
+                raise
+            first = (str(exc).strip().splitlines() or [""])[0]
+            console.print(
+                f"[bold red]internal error[/] ({type(exc).__name__}: {first}); nothing was written. "
+                "Rerun with --debug for the traceback and report it.",
+                highlight=False,
+                soft_wrap=True,
+            )
+            raise typer.Exit(EXIT_INTERNAL) from None
 
     return wrapper
 

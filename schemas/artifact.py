@@ -419,6 +419,37 @@ def check_output(target: str | Path, *, force: bool) -> None:
         raise ArtifactError(f"output '{name}' exists; pass --force to overwrite it")
     if not path.parent.exists():
         raise ArtifactError(f"output folder '{path.parent}' does not exist")
+    try:  # probe: the temporary file a write needs, in the target's folder
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ArtifactError(f"output folder '{path.parent}' is not writable: {exc.strerror}") from None
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ArtifactError(f"output '{name}' exists and is not writable")
+
+
+def remove_leftovers(target: Path) -> list[Path]:
+    """Remove the temporary files of earlier writes to `target` whose process is gone (killed
+    with SIGKILL mid-write): `.NAME.PID.*.tmp` in the target's folder. Returns what it removed."""
+    removed = []
+    for tmp in target.parent.glob(f".{target.name}.*.tmp"):
+        pid = tmp.name[len(target.name) + 2 :].split(".")[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
 
 
 @contextmanager
@@ -426,7 +457,8 @@ def atomic_path(target: str | Path) -> Iterator[str]:
     """Yield a temporary path in the target's folder; on success it gets the usual permissions
     (0666 less the umask) and is renamed onto the target, on any error it is removed."""
     path = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_leftovers(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         yield tmp

@@ -594,3 +594,69 @@ def test_the_design_cards_chain_with_defaults_equals_run(tmp_path):
         assert chain[stage].params == run[stage].params
         for key in chain[stage].arrays:
             np.testing.assert_array_equal(chain[stage][key], run[stage][key], err_msg=f"/{stage}/{key}")
+
+
+def test_an_unwritable_output_folder_is_refused_before_any_work(pipeline, tmp_path):
+    result = invoke(["evaluate", "--in", str(pipeline / "model.h5"), "--out", "/proc/eval.h5"], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and "is not writable" in lines[0], result.stderr
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(pipeline, tmp_path):
+    import os
+
+    dead = tmp_path / ".model.h5.999999999.x1y2.tmp"  # no such process
+    live = tmp_path / f".model.h5.{os.getpid()}.x1y2.tmp"  # a write in progress: kept
+    other = tmp_path / ".other.h5.999999999.x1y2.tmp"  # another target: kept
+    for p in (dead, live, other):
+        p.write_bytes(b"partial")
+    result = invoke(
+        ["extend", "--in", str(pipeline / "reward.h5"), "--out", str(tmp_path / "model.h5")], tmp_path
+    )
+    assert result.exit_code == 0, result.stderr
+    assert not dead.exists() and live.exists() and other.exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".tmp") == sorted([live.name, other.name])
+
+
+def test_an_unexpected_exception_is_one_line_with_its_own_exit_code(pipeline, tmp_path, monkeypatch):
+    import ocrirl_cli.phase2 as cli_phase2
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(cli_phase2, "phase2_features", broken)
+    result = invoke(
+        ["phase2", "--in", str(pipeline / "phase1.h5"), "--out", str(tmp_path / "p2.h5")], tmp_path
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 3 and len(lines) == 1, result.stderr
+    assert "ZeroDivisionError: a bug" in lines[0] and "--debug" in lines[0]
+    assert not (tmp_path / "p2.h5").exists()
+
+
+def test_sigterm_ends_a_stage_like_ctrl_c(pipeline, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "eval.h5"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ocrirl_cli.app",
+            "evaluate",
+            "--in",
+            str(pipeline / "model.h5"),
+            "--out",
+            str(out),
+        ]
+        + ["--runs", "20", "--episodes", "100000"],
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(4)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err, err
+    assert list(tmp_path.iterdir()) == []
