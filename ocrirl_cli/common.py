@@ -17,7 +17,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
-import click
 import typer
 from pydantic import BaseModel, TypeAdapter, ValidationError
 from rich.console import Console
@@ -65,10 +64,9 @@ def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         except KeyboardInterrupt:
             console.print("[bold red]interrupted[/]: nothing was written")
             raise typer.Exit(130) from None
-        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
-            raise
         except Exception as exc:
-            if State.debug:
+            # usage errors and exits belong to click (typer vendors its own copy of click)
+            if State.debug or type(exc).__module__.split(".")[0] in ("click", "typer"):
                 raise
             first = (str(exc).strip().splitlines() or [""])[0]
             console.print(

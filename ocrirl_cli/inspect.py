@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ocrirl_cli.common import handles_errors
-from schemas.artifact import Artifact, dtype_and_shape, read_artifact
+from schemas.artifact import Artifact, dtype_and_shape, read_artifact, verify_digests
 
 HEADLINES = {
     "demos": ("n_trajectories", "n_steps", "mean_length", "absorbed"),
@@ -46,15 +46,27 @@ def describe(art: Artifact) -> dict:
 def command(
     path: Annotated[str, typer.Argument(help="An ocrirl artifact (HDF5), or '-' for standard input.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON description to stdout.")] = False,
+    verify: Annotated[
+        bool,
+        typer.Option(
+            "--verify",
+            help="Check every group's content against its digest and every upstream link "
+            "(stages check the groups they use on their own).",
+        ),
+    ] = False,
 ) -> None:
     """What an artifact holds: its groups, parameters, dataset shapes and headline figures."""
     art = read_artifact(path)
+    if verify:
+        verify_digests(art)
     description = describe(art)
     if as_json:
         typer.echo(json.dumps(description, indent=2, default=str))
         return
     console = Console()
     console.print(f"[bold]{path}[/]: groups {', '.join('/' + s for s in art.groups) or '(none)'}")
+    if verify:
+        console.print("verified: every group matches its digest and its upstream links")
     for stage, d in description.items():
         table = Table(
             title=f"/{stage}  (ocrirl {d['program_version']}, {d['wall_time']} s, seed {d['seed']})",

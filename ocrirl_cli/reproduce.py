@@ -3,6 +3,7 @@ REPORT.md: each claim of the paper, our figure, our number, agree or not."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -86,6 +87,8 @@ def four_rooms(
     base = d / "original"
     console.print("[bold]original task[/]")
     compare = rewards_in(base, 0.0)
+    figures["reward"] = "four_rooms_reward.png"
+    shutil.copyfile(base / "reward.png", d / figures["reward"])
     original = evaluate.evaluate_stage(
         str(base / "model.h5"),
         out=str(base / "eval.h5"),
@@ -324,6 +327,7 @@ def car_on_hill(
         folder.mkdir(exist_ok=True)
         console.print(f"[bold]noise {eps:g}[/]")
         art = run.car_reward(folder, noise=eps, seed=seed, episodes=20, force=force)
+        shutil.copyfile(folder / "reward.png", d / f"car_reward_noise_{eps:g}.png")
         groups[eps] = evaluate.evaluate_stage(
             art,
             out=str(folder / "eval.h5"),
@@ -430,5 +434,8 @@ def car_report(groups: dict[float, Group], directory: str) -> str:
         + "\n".join(rows)
         + "\n\n"
         + "\n".join(table)
-        + "\n\n![returns](car_returns.png)\n\n![trajectories](car_trajectories.png)\n"
+        + "\n\n![returns](car_returns.png)\n\n![trajectories](car_trajectories.png)\n\n"
+        + "The extended reward of each noise level over the (p, v) plane, per action, the "
+        "demonstrations on top:\n\n"
+        + "".join(f"![reward, noise {e:g}](car_reward_noise_{e:g}.png)\n" for e in groups)
     )

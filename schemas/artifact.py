@@ -38,6 +38,7 @@ from schemas.models import META, NEEDS, OPTIONAL_DATASETS, DatasetSpec, GroupMet
 from stages.errors import UserError
 
 SCHEMA = "ocrirl"
+DIGEST_SCHEME = 2  # group digests hash content and parameters, not the wall time (`group_digest`)
 SCHEMA_VERSION = 1
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
 COMPRESS_ABOVE = 4096  # elements; larger float arrays are stored with gzip (level 1) + shuffle,
@@ -133,6 +134,9 @@ class Group:
     meta: GroupMeta
     arrays: Mapping[str, np.ndarray]
     stored_digest: str | None = None  # the digest written with the group, when read from a file
+    # the digest's scheme: DIGEST_SCHEME (content only), or None for files written before it,
+    # whose digests also hashed the wall time and are neither verified nor passed on
+    stored_scheme: int | None = None
     origin: h5py.Group | None = field(default=None, compare=False, repr=False)  # the group read
 
     @property
@@ -162,7 +166,7 @@ class Artifact:
 
     def digest(self, stage: str) -> str:
         group = self.groups[stage]
-        return group.stored_digest or group_digest(group)
+        return group.stored_digest if group.stored_scheme == DIGEST_SCHEME else group_digest(group)
 
     def upstream_digests(self, stage: str) -> dict[str, str]:
         """Digests of the upstream groups the stage used (those of NEEDS[stage] it holds)."""
@@ -178,10 +182,11 @@ class Artifact:
 
 
 def group_digest(group: Group) -> str:
-    """SHA-256 over the group's metadata JSON and every dataset's name, dtype, shape and C-order
-    bytes (hashed slab by slab: no copy of a whole array)."""
+    """SHA-256 over the group's metadata JSON without the wall time (stage, version, parameters,
+    upstream digests, seed, info) and every dataset's name, dtype, shape and C-order bytes
+    (hashed slab by slab: no copy of a whole array). Identical runs give identical digests."""
     h = hashlib.sha256()
-    h.update(group.meta.model_dump_json().encode())
+    h.update(group.meta.model_dump_json(exclude={"wall_time"}).encode())
     for key in sorted(group.arrays):
         dtype, shape = dtype_and_shape(group.arrays, key)
         h.update(f"{key}|{dtype.str}|{shape}".encode())
@@ -240,7 +245,39 @@ def read_artifact(source: str | Path, *, needs: tuple[str, ...] = (), stage: str
                 f"'{name}' holds {have}; {stage or 'this stage'} needs /{group}: "
                 f"run `ocrirl {group}` on it first"
             )
+    verify_digests(artifact, needs)
     return artifact
+
+
+def verify_digests(artifact: Artifact, names: tuple[str, ...] | None = None) -> None:
+    """Check that the groups `names` (default: all) hold what was written: each group's content
+    against its stored digest, and each group's upstream links against the content of the groups
+    it was computed from. Groups written before content digests (no digest_scheme) are skipped.
+    A mismatch is a one-line ArtifactError that names what changed."""
+    names = tuple(artifact.groups) if names is None else names
+    actual: dict[str, str] = {}
+
+    def content(stage: str) -> str:
+        if stage not in actual:
+            actual[stage] = group_digest(artifact.groups[stage])
+        return actual[stage]
+
+    where = f"'{artifact.source}'" if artifact.source else "the artifact"
+    for stage in names:
+        group = artifact.groups.get(stage)
+        if group is None or group.stored_scheme != DIGEST_SCHEME:
+            continue
+        if content(stage) != group.stored_digest:
+            raise ArtifactError(
+                f"{where} /{stage} was changed after it was written (its content no longer matches "
+                "its digest): regenerate it with its stage"
+            )
+        for up, digest in group.meta.upstream.items():
+            if up in artifact.groups and content(up) != digest:
+                raise ArtifactError(
+                    f"{where} /{up} changed after /{stage} was computed from it: rerun the stages "
+                    f"from {up} on"
+                )
 
 
 def _first_line(exc: BaseException) -> str:
@@ -293,7 +330,11 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     g.visititems(lambda key, obj: datasets.__setitem__(key, obj) if isinstance(obj, h5py.Dataset) else None)
     stored = g.attrs.get("digest")
     stored = stored.decode() if isinstance(stored, bytes) else stored
-    group = Group(meta=meta, arrays=StoredArrays(datasets), stored_digest=stored, origin=g)
+    scheme = g.attrs.get("digest_scheme")
+    scheme = int(scheme) if isinstance(scheme, int | np.integer) else None
+    group = Group(
+        meta=meta, arrays=StoredArrays(datasets), stored_digest=stored, stored_scheme=scheme, origin=g
+    )
     validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
     if stage == "demos":
         validate_demos_content(group, where)
@@ -529,7 +570,10 @@ def _write_open_file(f: h5py.File, artifact: Artifact, skip: tuple[str, ...] = (
         g.attrs["meta"] = group.meta.model_dump_json()
         g.attrs["stage"] = stage
         g.attrs["program_version"] = group.meta.program_version
-        g.attrs["digest"] = group.stored_digest or group_digest(group)
+        g.attrs["digest"] = (
+            group.stored_digest if group.stored_scheme == DIGEST_SCHEME else group_digest(group)
+        )
+        g.attrs["digest_scheme"] = DIGEST_SCHEME
         for key in sorted(group.arrays):
             _write_dataset(g, key, group.arrays)
 

@@ -149,11 +149,14 @@ def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, t
     table = expert_features(states, spec_from_info(art["demos"].info))  # what phase 1 fitted on
     np.testing.assert_array_equal(policy.features, table)
     np.testing.assert_array_equal(term.features, table)
-    # an artifact that stores the table (as before) gives the same reward
+    # an artifact that stores the table (as before) gives the same reward; files of that time had
+    # no content digests (no digest_scheme), so the added table is not an edit they can show
     stored = tmp_path / "stored.h5"
     shutil.copy(car_pipeline / "phase2.h5", stored)
     with h5py.File(stored, "r+") as f:
         f["phase1"]["policy_features"] = table
+        for g in f.values():
+            del g.attrs["digest_scheme"]
     result = invoke(["select", "--in", str(stored), "--out", "r.h5"], tmp_path)
     assert result.exit_code == 0, result.stderr
     again = read_artifact(tmp_path / "r.h5")

@@ -660,3 +660,55 @@ def test_sigterm_ends_a_stage_like_ctrl_c(pipeline, tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_identical_runs_give_identical_digests(tmp_path):
+    for name in ("a.h5", "b.h5"):
+        result = invoke(["demos", "four-rooms", "--episodes", "3", "--out", name], tmp_path)
+        assert result.exit_code == 0, result.stderr
+    digests = []
+    for name in ("a.h5", "b.h5"):
+        with h5py.File(tmp_path / name, "r") as f:
+            digests.append(f["demos"].attrs["digest"])
+    assert digests[0] == digests[1]
+
+
+def _edit(path, key, fn):
+    with h5py.File(path, "r+") as f:
+        data = fn(f[key][...])
+        del f[key]
+        f[key] = data
+
+
+@pytest.mark.parametrize(
+    ("file", "key", "stage", "message"),
+    [
+        ("phase1.h5", "demos/reward", "phase2", "/demos was changed after it was written"),
+        ("phase2.h5", "phase1/phi", "select", "/phase1 was changed after it was written"),
+        ("reward.h5", "select/reward", "extend", "/select was changed after it was written"),
+    ],
+)
+def test_an_edited_group_is_refused_by_the_next_stage(pipeline, tmp_path, file, key, stage, message):
+    bad = tmp_path / file
+    shutil.copy(pipeline / file, bad)
+    _edit(bad, key, lambda a: np.negative(a) if key != "demos/reward" else a + 1)  # every entry changed
+    result = invoke([stage, "--in", str(bad), "--out", str(tmp_path / "next.h5")], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "next.h5").exists()
+    assert invoke(["inspect", "--verify", str(bad)], tmp_path).exit_code == 1
+
+
+def test_an_edit_with_a_recomputed_digest_breaks_the_upstream_link(pipeline, tmp_path):
+    from schemas.artifact import group_digest
+
+    bad = tmp_path / "phase1.h5"
+    shutil.copy(pipeline / "phase1.h5", bad)
+    _edit(bad, "demos/reward", lambda a: a + 1)
+    digest = group_digest(read_artifact(bad)["demos"])  # the edit made consistent with itself
+    with h5py.File(bad, "r+") as f:
+        f["demos"].attrs["digest"] = digest
+    result = invoke(["phase2", "--in", str(bad), "--out", str(tmp_path / "p2.h5")], tmp_path)
+    assert result.exit_code == 1 and "/demos changed after /phase1 was computed from it" in result.stderr
+    good = invoke(["inspect", "--verify", str(pipeline / "eval.h5")], tmp_path)
+    assert good.exit_code == 0 and "verified" in good.stdout
