@@ -283,7 +283,8 @@ def _report_header(domain: str, directory: str, seed: int | None = None) -> str:
         "A claim agrees when our difference (mean over runs, ± one standard error) exceeds twice "
         "its standard error, disagrees when it is below minus twice, and is inconclusive in between. "
         "Nothing was tuned to match the paper; the defaults were chosen on seeds 0–9 "
-        "(docs/choices.md) and a report is meant to be made with another seed.\n\n| claim of the paper | figure | our number | verdict |\n"
+        "(docs/choices.md) and a report is meant to be made with another seed.\n\n"
+        "| claim of the paper | figure | our number | verdict |\n"
         "| --- | --- | --- | --- |\n"
     )
 
