@@ -44,6 +44,25 @@ Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existin
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
 
 
+def physical_memory() -> float:
+    """This machine's physical memory in bytes (8 GiB when it cannot be read)."""
+    try:
+        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8.0 * 2**30
+
+
+def refuse_above_memory(estimate: float, what: str, option: str) -> None:
+    """A usage error, before any work, when `estimate` bytes (a lower bound of what `what` needs)
+    exceed the machine's physical memory."""
+    have = physical_memory()
+    if estimate > have:
+        raise typer.BadParameter(
+            f"{what} needs at least {estimate / 2**30:,.1f} GiB, this machine has {have / 2**30:.1f} GiB",
+            param_hint=option,
+        )
+
+
 EXIT_INTERNAL = 3  # an exception that is not a known input error (docs: README, exit codes)
 
 

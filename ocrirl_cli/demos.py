@@ -14,6 +14,7 @@ from ocrirl_cli.common import (
     existing_file,
     handles_errors,
     make_params,
+    refuse_above_memory,
     run_stage,
     summary_table,
 )
@@ -58,6 +59,7 @@ def four_rooms_demos(
         noise=noise,
     )
     existing_file(save_options_to, force=force, what="options file")
+    refuse_above_memory(48.0 * episodes, f"{episodes:,} demonstrations", "--episodes")  # >= 1 step each
     env = FourRooms()
     options_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
 
@@ -200,6 +202,7 @@ def car_demos(
         l2=l2,
     )
     existing_file(save_experts_to, force=force, what="experts file")
+    refuse_above_memory(64.0 * episodes, f"{episodes:,} demonstrations", "--episodes")  # >= 1 step each
     experts_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
     spec = GaussianExpertSpec(rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, ridge=ridge, l2=l2)
 

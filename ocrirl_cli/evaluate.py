@@ -20,6 +20,7 @@ from ocrirl_cli.common import (
     handles_errors,
     load_input,
     make_params,
+    refuse_above_memory,
     run_stage,
     summary_table,
 )
@@ -63,6 +64,9 @@ def evaluate_stage(
             "--compare and --transfer are four-rooms experiments; car on the hill compares the "
             "original reward, the recovered one, its controls, the expert and BC"
         )
+    refuse_above_memory(
+        8.0 * (runs or 20) * (5 * max(episodes, iterations) + 104 * 4) + 40.0 * samples, "evaluate", "--runs"
+    )  # returns and steps of a few conditions per run and episode, Q tables, FQI samples
     if domain == "car-on-hill":
         runs = runs or 10
         params = make_params(

@@ -132,6 +132,8 @@ def test_usage_errors_exit_2(pipeline, tmp_path):
         ["phase1", "--in", str(pipeline / "demos.h5"), "--l2", "inf"],
         ["select", "--in", str(pipeline / "phase2.h5"), "--lambda-theta", "nan"],
         ["extend", "--in", str(pipeline / "reward.h5"), "--sigma-s", "0"],  # was stored as 1
+        ["demos", "four-rooms", "--episodes", "1000000000000"],  # MemoryError before: refused up front
+        ["evaluate", "--in", str(pipeline / "model.h5"), "--runs", "1000000000"],
         ["frobnicate"],
     ):
         result = invoke(
