@@ -111,8 +111,13 @@ def make_params(stage: str, **values: Any) -> BaseModel:
 
 @contextmanager
 def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
-    """A progress bar on stderr (off when stderr is not a terminal or with --no-progress)."""
-    enabled = State.progress and sys.stderr.isatty()
+    """A progress bar on stderr; when stderr is not a terminal (a log, a pipeline), plain lines
+    instead: one when the stage starts, one each time it passes a tenth of its work or 30 s
+    after the last line, one when it ends. Nothing with --no-progress."""
+    if State.progress and not sys.stderr.isatty():
+        yield from _progress_lines(description)
+        return
+    enabled = State.progress
     with Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -129,6 +134,27 @@ def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
 
         yield update
         update(1.0)
+
+
+def _progress_lines(description: str) -> Iterator[Callable[[float], None]]:
+    start = last_time = time.perf_counter()
+    last = [0]  # tenths of the work reported so far
+
+    def line(text: str) -> None:
+        print(f"{description}: {text} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
+
+    def update(fraction: float) -> None:
+        nonlocal last_time
+        tenth = int(10 * min(max(fraction, 0.0), 1.0))
+        now = time.perf_counter()
+        if tenth > last[0] and tenth < 10 or now - last_time >= 30:
+            last[0] = max(last[0], tenth)
+            last_time = now
+            line(f"{100 * min(max(fraction, 0.0), 1.0):.0f}%")
+
+    line("started")
+    yield update
+    line("done")
 
 
 def load_input(stage: str, source: str | Artifact, *, out: str, force: bool) -> Artifact:

@@ -714,3 +714,18 @@ def test_an_edit_with_a_recomputed_digest_breaks_the_upstream_link(pipeline, tmp
     assert result.exit_code == 1 and "/demos changed after /phase1 was computed from it" in result.stderr
     good = invoke(["inspect", "--verify", str(pipeline / "eval.h5")], tmp_path)
     assert good.exit_code == 0 and "verified" in good.stdout
+
+
+def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "ocrirl_cli.app", "evaluate", "--in", str(pipeline / "model.h5")]
+        + ["--out", "e.h5", "--runs", "2", "--episodes", "3"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = [x for x in result.stderr.splitlines() if x.startswith("evaluate: ")]
+    assert lines[0].startswith("evaluate: started") and lines[-1].startswith("evaluate: done")
+    percents = [int(x.split()[1].rstrip("%")) for x in lines[1:-1]]
+    assert percents == sorted(percents) and all(0 < p < 100 for p in percents) and len(percents) >= 2
