@@ -69,14 +69,15 @@ def command(
         console.print("verified: every group matches its digest and its upstream links")
     for stage, d in description.items():
         table = Table(
-            title=f"/{stage}  (ocrirl {d['program_version']}, {d['wall_time']} s, seed {d['seed']})",
+            title=f"/{stage}  (ocrirl {d['program_version']}, {d['wall_time']} s"
+            + (f", seed {d['seed']})" if d["seed"] is not None else ")"),
             title_justify="left",
             show_header=False,
         )
         table.add_column("key", style="bold")
         table.add_column("value")
-        for key, value in d["params"].items():
-            table.add_row(f"--{key.replace('_', '-')}", str(value))
+        for key, value in d["params"].items():  # the stored parameter names, not always flag names
+            table.add_row(f"params.{key}", str(value))
         for key, value in d["headline"].items():
             table.add_row(key, json.dumps(value) if isinstance(value, dict | list) else str(value))
         table.add_section()

@@ -598,14 +598,15 @@ def _write_dataset(g: h5py.Group, key: str, arrays: Mapping) -> None:
 
 
 def load_reward_model(source: str | Path):
-    """The extended reward of a car-on-the-hill artifact (an `ocrirl extend` output or later) as a
-    callable `R(states (m, 2), actions (m,)) -> (m,)`."""
+    """The extended reward of an artifact (an `ocrirl extend` output or later) as a callable
+    `R(states, actions) -> (m,)`: car on the hill's kernel model (states (m, 2) as (p, v),
+    actions (m,) in {-4, 4}) or four rooms' merged table (states and actions (m,) indices).
+    Both raise ValueError for an action outside the action set or a state outside the state
+    space (car: p in [-1, 1], v in [-3, 3]; four rooms: 0..103)."""
+    from stages.extend import TabularReward
     from stages.pipeline_car import reward_model
 
     art = read_artifact(source, needs=("demos", "extend"), stage="load_reward_model")
     if art["demos"].params["domain"] != "car-on-hill":
-        raise ArtifactError(
-            f"'{source}' is a {art['demos'].params['domain']} artifact: its /extend holds reward tables "
-            "(reward_option, reward), not a continuous model"
-        )
+        return TabularReward(art["extend"]["reward"])
     return reward_model(art["extend"].arrays, art["extend"].info)

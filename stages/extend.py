@@ -160,6 +160,27 @@ def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[
     return float((hit & alone).mean()), float((hit & ~alone).mean())
 
 
+class TabularReward:
+    """A tabular extended reward (four rooms' merged R(s, a), shape (S, A)) as a callable
+    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table."""
+
+    def __init__(self, table: np.ndarray) -> None:
+        self.table = np.asarray(table, float)
+
+    def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        s, a = np.asarray(states), np.asarray(actions)
+        if s.shape != a.shape or s.ndim != 1:
+            raise ValueError(
+                f"states and actions must be two arrays of shape (m,), got {s.shape} and {a.shape}"
+            )
+        for name, x, size in (("states", s, self.table.shape[0]), ("actions", a, self.table.shape[1])):
+            bad = (x != np.round(x)) | (x < 0) | (x >= size)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(f"{name}[{i}] = {x[i]} is not an index in 0..{size - 1}")
+        return self.table[s.astype(np.int64), a.astype(np.int64)]
+
+
 def median_neighbour_distance(states: np.ndarray, actions: np.ndarray) -> float:
     """The median, over support points, of the distance to the nearest other support point of the
     same action: states (n, d) already scaled, actions (n,) -> float (0 when no action has two)."""
@@ -200,7 +221,13 @@ class RewardModel:
         support_radius: float | None = None,
         terminal_states: np.ndarray | None = None,
         terminal_radius: float | None = None,
+        admissible_actions: np.ndarray | None = None,
+        state_bounds: np.ndarray | None = None,
     ) -> None:
+        self.admissible_actions = (
+            None if admissible_actions is None else np.asarray(admissible_actions, float)
+        )
+        self.state_bounds = None if state_bounds is None else np.asarray(state_bounds, float)
         self.state_scale = np.asarray(state_scale, float)
         self.action_scale, self.sigma_s, self.sigma_a, self.k = float(action_scale), sigma_s, sigma_a, k
         self.values = np.asarray(values, float)
@@ -248,8 +275,31 @@ class RewardModel:
                 )
         return inside
 
+    def check(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """ValueError for an action outside `admissible_actions` or a state outside `state_bounds`
+        (d, 2), naming the first bad entry."""
+        if self.admissible_actions is not None:
+            bad = ~np.isin(np.asarray(actions, float), self.admissible_actions)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"actions[{i}] = {np.asarray(actions)[i]:g} is not an action of the domain "
+                    f"({self.admissible_actions.tolist()})"
+                )
+        if self.state_bounds is not None:
+            s = np.asarray(states, float)
+            bad = ((s < self.state_bounds[:, 0]) | (s > self.state_bounds[:, 1])).any(axis=1)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"states[{i}] = {s[i].tolist()} lies outside the state space "
+                    f"{self.state_bounds.tolist()}, where the reward is not defined"
+                )
+
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        r = _kernel_average(self._tree, self.values, self.coordinates(states, actions), self.k)
+        coordinates = self.coordinates(states, actions)
+        self.check(states, actions)
+        r = _kernel_average(self._tree, self.values, coordinates, self.k)
         return np.where(self.on_support(states, actions), r, self.fill)
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:

@@ -288,6 +288,8 @@ def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> Rewar
         support_radius=info.get("support_radius"),
         terminal_states=arrays["terminal_states"] if "terminal_states" in arrays else None,
         terminal_radius=info.get("terminal_radius"),
+        admissible_actions=car.ACTIONS,
+        state_bounds=car.BOUNDS,
     )
 
 

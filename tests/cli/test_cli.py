@@ -729,3 +729,19 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_pat
     assert lines[0].startswith("evaluate: started") and lines[-1].startswith("evaluate: done")
     percents = [int(x.split()[1].rstrip("%")) for x in lines[1:-1]]
     assert percents == sorted(percents) and all(0 < p < 100 for p in percents) and len(percents) >= 2
+
+
+def test_the_four_rooms_reward_loads_as_a_checked_table(pipeline):
+    from schemas import load_reward_model
+
+    R = load_reward_model(pipeline / "model.h5")
+    table = read_artifact(pipeline / "model.h5")["extend"]["reward"]
+    s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
+    np.testing.assert_array_equal(R(s, a), table[s, a])
+    for states, actions, message in (
+        ([0, 104], [0, 0], r"states\[1\] = 104 is not an index in 0..103"),
+        ([0, 1], [0, 4], r"actions\[1\] = 4 is not an index in 0..3"),
+        ([0.5], [0], r"states\[0\] = 0.5 is not an index"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            R(np.array(states), np.array(actions))
