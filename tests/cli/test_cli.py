@@ -745,3 +745,44 @@ def test_the_four_rooms_reward_loads_as_a_checked_table(pipeline):
     ):
         with pytest.raises(ValueError, match=message):
             R(np.array(states), np.array(actions))
+
+
+def test_workers_end_when_their_parent_is_killed(pipeline, tmp_path):
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ocrirl_cli.app", "evaluate", "--in", str(pipeline / "model.h5")]
+        + ["--out", "e.h5", "--runs", "20", "--episodes", "100000", "--jobs", "2"],
+        cwd=tmp_path,
+        stderr=subprocess.DEVNULL,
+    )
+
+    def children() -> list[int]:
+        found = []
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    fields = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                if int(fields[1]) == proc.pid and fields[0] != "Z":
+                    found.append(int(entry))
+        return found
+
+    deadline = time.time() + 30
+    while len(children()) < 2 and time.time() < deadline:
+        time.sleep(0.2)
+    workers = children()
+    assert len(workers) >= 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    time.sleep(1.0)
+    alive = [
+        w
+        for w in workers
+        if os.path.exists(f"/proc/{w}")
+        and "Z" not in open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0]
+    ]
+    assert alive == []
