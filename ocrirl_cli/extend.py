@@ -58,6 +58,8 @@ def extend_stage(
         )
     if domain == "car-on-hill" and completion != "none":
         raise typer.BadParameter("--complete: optimal-value needs a known tabular model (four rooms)")
+    if support_radius is not None and method != "min":
+        raise typer.BadParameter("--support-radius is the support test of --fill min")
     if domain == "four-rooms" and support_radius is not None:
         raise typer.BadParameter("--support-radius: four rooms is tabular, its support is the visited set")
     params = make_params(

@@ -565,12 +565,10 @@ def select_features(
 # --- extend -------------------------------------------------------------------------------------------
 
 
-CONTROLS = ("support", "negated")  # the control rewards every evaluation carries (SPEC section 6)
-
-
 def control_values(reward: np.ndarray) -> dict[str, np.ndarray]:
-    """The point values (n,) of the two controls, extended exactly like the recovered reward (n,):
-    the support indicator (0 at every point, so the extension alone decides) and -R."""
+    """The point values (n,) of the two controls every evaluation carries (SPEC section 6), extended
+    exactly like the recovered reward (n,): the support indicator (0 at every point, so the
+    extension alone decides) and -R."""
     return {"support": np.zeros_like(reward), "negated": -reward}
 
 
