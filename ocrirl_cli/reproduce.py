@@ -434,9 +434,37 @@ def car_report(groups: dict[float, Group], directory: str, seed: int | None = No
             "agree" if min(ocr) > 0.9 * max(ocr) > 0 else "disagree",
         )
     )
+    contribution = [
+        "## The method's own contribution: the recovered reward against its controls\n",
+        "FQI on the same samples with the support indicator (0 on the demonstrations' support, the "
+        "fill elsewhere) and with -R, extended by the same model. Return from (-0.5, 0) averaged "
+        "over the iterations, and the grid mean at the last iteration: recovered minus control, "
+        "± s.e. over runs.\n",
+        "| noise | − original (start) | − support (start) | − (−R) (start) | − support (grid, last) "
+        "| − (−R) (grid, last) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for eps, g in groups.items():
+        found = g.info.get("contrasts", {})
+        start = {c["b"]: c for c in found.get("start", [])}
+        grid = {c["b"]: c for c in found.get("grid_last", [])}
+
+        def cell(d: dict, b: str) -> str:
+            c = d.get(b)
+            return (
+                "—" if c is None else f"{c['difference']:+.3f} ± {c['standard_error']:.3f} ({c['verdict']})"
+            )
+
+        contribution.append(
+            f"| {eps:g} | {cell(start, 'original')} | {cell(start, 'control: support')} | "
+            f"{cell(start, 'control: negated')} | {cell(grid, 'control: support')} | "
+            f"{cell(grid, 'control: negated')} |"
+        )
     return (
         _report_header("car on the hill", directory, seed)
         + "\n".join(rows)
+        + "\n\n"
+        + "\n".join(contribution)
         + "\n\n"
         + "\n".join(table)
         + "\n\n![returns](car_returns.png)\n\n![trajectories](car_trajectories.png)\n\n"
