@@ -140,10 +140,6 @@ def four_rooms(
         str(base / "reward.h5"),
         out=str(done / "model.h5"),
         force=force,
-        method=None,
-        k=None,
-        sigma_s=None,
-        sigma_a=None,
         completion="optimal-value",
     )
     completed = evaluate.evaluate_stage(

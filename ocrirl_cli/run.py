@@ -80,10 +80,6 @@ def four_rooms_reward(
         art,
         out=path["model.h5"],
         force=force,
-        method=None,
-        k=None,
-        sigma_s=None,
-        sigma_a=None,
         completion=completion,
         plot=path["reward.png"],
     )
@@ -127,10 +123,6 @@ def car_reward(folder: Path, *, noise: float, seed: int, episodes: int, force: b
         art,
         out=path["model.h5"],
         force=force,
-        method=None,
-        k=None,
-        sigma_s=None,
-        sigma_a=None,
         plot=path["reward.png"],
     )
     extend.show(art, path["model.h5"])
