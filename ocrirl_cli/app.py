@@ -7,7 +7,7 @@ import signal
 from typing import Annotated
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperGroup, TyperOption
 
 from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, reproduce, run, select
 from ocrirl_cli.common import State
@@ -25,6 +25,16 @@ ORDER = (
     "baseline",
     "inspect",
 )
+
+
+if hasattr(TyperOption, "display_type_rich"):  # typer >= 0.2x shows a type for every option
+    _display_type = TyperOption.display_type_rich
+
+    def _no_type_for_flags(self: TyperOption, ctx) -> str | None:
+        """Flags (--force, --transfer, ...) take no value: show no `<bool>` placeholder."""
+        return None if getattr(self, "is_flag", False) else _display_type(self, ctx)
+
+    TyperOption.display_type_rich = _no_type_for_flags
 
 
 class PipelineOrder(TyperGroup):

@@ -235,11 +235,13 @@ def command(
         int | None, typer.Option(help="Independent runs per reward (default 20 four rooms, 10 car).", min=1)
     ] = None,
     episodes: Annotated[int, typer.Option(help="Four rooms: SARSA training episodes per run.", min=1)] = 200,
-    alpha: Annotated[float, typer.Option(help="Four rooms: SARSA step size.")] = 0.5,
+    alpha: Annotated[float, typer.Option(help="Four rooms: SARSA step size.", min=0, max=1)] = 0.5,
     temperature: Annotated[
-        float, typer.Option(help="Four rooms: temperature of the Boltzmann policy.")
+        float, typer.Option(help="Four rooms: temperature of the Boltzmann policy.", min=0)
     ] = 0.1,
-    gamma: Annotated[float, typer.Option(help="Four rooms: discount of the SARSA agent.")] = 0.99,
+    gamma: Annotated[
+        float, typer.Option(help="Four rooms: discount of the SARSA agent.", min=0, max=1)
+    ] = 0.99,
     max_steps: Annotated[int, typer.Option(help="Four rooms: step cap per episode.", min=1)] = 1000,
     iterations: Annotated[int, typer.Option(help="Car: FQI iterations.", min=1)] = 20,
     samples: Annotated[

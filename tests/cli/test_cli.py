@@ -786,3 +786,18 @@ def test_workers_end_when_their_parent_is_killed(pipeline, tmp_path):
         and "Z" not in open(f"/proc/{w}/stat").read().rsplit(")", 1)[1].split()[0]
     ]
     assert alive == []
+
+
+def test_help_shows_flags_without_a_placeholder_and_the_enforced_ranges(pipeline, tmp_path):
+    result = invoke(["evaluate", "--help"], tmp_path)
+    assert result.exit_code == 0
+    assert "<bool>" not in result.stdout
+    for shown in ("0<=x<=1", "x>=0"):
+        assert shown in result.stdout, shown
+    out = str(tmp_path / "e.h5")
+    assert (
+        invoke(
+            ["evaluate", "--in", str(pipeline / "model.h5"), "--out", out, "--alpha", "0"], tmp_path
+        ).exit_code
+        == 2
+    )
