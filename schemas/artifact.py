@@ -63,7 +63,7 @@ class StoredArrays(Mapping):
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key not in self._loaded:
-            self._loaded[key] = self._datasets[key][()]
+            self._loaded[key] = read_stored(self._datasets[key], ())
         return self._loaded[key]
 
     def __iter__(self) -> Iterator[str]:
@@ -81,6 +81,20 @@ class StoredArrays(Mapping):
 
     def __reduce__(self):  # to another process (evaluate --jobs) as a plain dict
         return (dict, (dict(self.items()),))
+
+
+# what h5py raises for a file whose bytes were damaged after its header was read
+CORRUPT = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+
+
+def read_stored(ds: h5py.Dataset, selection) -> np.ndarray:
+    """ds[selection], with a damaged file's h5py error turned into a one-line ArtifactError."""
+    try:
+        return ds[selection]
+    except CORRUPT as exc:
+        raise ArtifactError(
+            f"'{ds.file.filename}' {ds.name} could not be read (truncated or corrupt?): {_first_line(exc)}"
+        ) from exc
 
 
 def unread_dataset(arrays: Mapping, key: str) -> h5py.Dataset | None:
@@ -116,17 +130,18 @@ def array_slabs(arrays: Mapping, key: str) -> Iterator[np.ndarray]:
     """arrays[key] as C-contiguous slabs of its first axis (read from the file one at a time when
     it is an unread stored dataset): their bytes in order are the array's C-order bytes."""
     arr = backing(arrays, key)
+    stored = isinstance(arr, h5py.Dataset)
     if not arr.shape:
-        yield np.asarray(arr[()])
+        yield np.asarray(read_stored(arr, ()) if stored else arr[()])
         return
     for sl in slabs(tuple(arr.shape), arr.dtype.itemsize):
-        yield np.ascontiguousarray(arr[sl])
+        yield np.ascontiguousarray(read_stored(arr, sl) if stored else arr[sl])
 
 
 def array_value(arrays: Mapping, key: str) -> np.ndarray:
     """arrays[key] in memory, without keeping an unread stored dataset in its mapping's cache."""
     arr = backing(arrays, key)
-    return arr if isinstance(arr, np.ndarray) else arr[()]
+    return arr if isinstance(arr, np.ndarray) else read_stored(arr, ())
 
 
 @dataclass(frozen=True)
@@ -232,7 +247,7 @@ def read_artifact(source: str | Path, *, needs: tuple[str, ...] = (), stage: str
         if f is not None:
             f.close()
         raise
-    except (OSError, KeyError, ValueError) as exc:
+    except CORRUPT as exc:
         if f is not None:
             f.close()
         raise ArtifactError(

@@ -1,0 +1,91 @@
+"""Hypothesis mutates small valid artifacts of both domains and feeds each to the stage that reads
+it (tests/mutations.py): every outcome is a clean one-line error or the unmutated run's result."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from schemas.artifact import read_artifact
+from tests.cli.conftest import invoke
+from tests.mutations import KINDS, mutate
+
+FOUR_ROOMS = [
+    ("demos.h5", ["demos", "four-rooms", "--episodes", "12", "--seed", "3"]),
+    ("phase1.h5", ["phase1"]),
+    ("phase2.h5", ["phase2"]),
+    ("reward.h5", ["select"]),
+    ("model.h5", ["extend"]),
+    ("eval.h5", ["evaluate", "--runs", "2", "--episodes", "2"]),
+]
+CAR = [
+    ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
+    ("phase1.h5", ["phase1"]),
+    ("phase2.h5", ["phase2"]),
+    ("reward.h5", ["select"]),
+    ("model.h5", ["extend"]),
+]
+
+
+def build(folder: Path, steps) -> list[tuple[Path, list[str], Path]]:
+    """Run the pipeline; returns (input file, stage arguments, unmutated output) per stage."""
+    cases, previous = [], None
+    for out, args in steps:
+        result = invoke([*args, "--out", out, *(["--in", previous] if previous else [])], folder)
+        assert result.exit_code == 0, (args, result.stderr)
+        if previous is not None:
+            cases.append((folder / previous, args, folder / out))
+        previous = out
+    return cases
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    return build(tmp_path_factory.mktemp("fuzz-4r"), FOUR_ROOMS) + build(
+        tmp_path_factory.mktemp("fuzz-car"), CAR
+    )
+
+
+def outcome(source: Path, args: list[str], expected: Path, kind: str, seed: int) -> tuple[str, str]:
+    """Mutate a copy of `source`, run the stage on it: ("error" | "same" | "different" |
+    "traceback", description)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        bad = work / source.name
+        shutil.copy(source, bad)
+        what = mutate(bad, kind, np.random.default_rng(seed))
+        out = work / "out.h5"
+        result = invoke([*args, "--in", str(bad), "--out", str(out)], work)
+        lines = result.stderr.strip().splitlines()
+        if result.exception is not None and not isinstance(result.exception, SystemExit):
+            return "traceback", f"{what}: {result.exception!r}"
+        if result.exit_code in (1, 2) and not out.exists():
+            # exit 1: one line; exit 2: click's usage panel
+            return ("error" if result.exit_code == 2 or len(lines) == 1 else "traceback"), what
+        if result.exit_code == 0:
+            stage = args[0]
+            got, want = read_artifact(out)[stage], read_artifact(expected)[stage]
+            same = set(got.arrays) == set(want.arrays) and all(
+                np.array_equal(got[k], want[k], equal_nan=want[k].dtype.kind == "f") for k in want.arrays
+            )
+            return ("same" if same else "different"), what
+        return "traceback", f"{what}: exit {result.exit_code}, {lines[-1:]}"
+
+
+@settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(case=st.integers(0, 8), kind=st.sampled_from(KINDS), seed=st.integers(0, 2**32 - 1))
+def test_a_mutated_artifact_gives_a_clean_error_or_the_same_result(cases, case, kind, seed):
+    source, args, expected = cases[case % len(cases)]
+    result, what = outcome(source, args, expected, kind, seed)
+    assert result in ("error", "same"), (source.name, args[0], what, result)
