@@ -307,7 +307,8 @@ def _read_open_file(f: h5py.File, name: str) -> Artifact:
     if schema != SCHEMA:
         raise ArtifactError(f"'{name}' is HDF5 but not an ocrirl artifact (root attribute schema)")
     version = f.attrs.get("schema_version")
-    if version is None or int(version) != SCHEMA_VERSION:
+    exact = isinstance(version, int | np.integer) and not isinstance(version, bool | np.bool_)
+    if not exact or int(version) != SCHEMA_VERSION:
         raise ArtifactError(
             f"'{name}' has schema_version {version}, this ocrirl reads {SCHEMA_VERSION}: "
             "regenerate it with this version's `ocrirl demos`"

@@ -801,3 +801,14 @@ def test_help_shows_flags_without_a_placeholder_and_the_enforced_ranges(pipeline
         ).exit_code
         == 2
     )
+
+
+@pytest.mark.parametrize("version", [np.array([1, 1]), 1.7, "one", 2, True])
+def test_a_schema_version_that_is_not_exactly_the_integer_1_is_refused(pipeline, tmp_path, version):
+    bad = tmp_path / "demos.h5"
+    shutil.copy(pipeline / "demos.h5", bad)
+    with h5py.File(bad, "r+") as f:
+        f.attrs["schema_version"] = version
+    result = invoke(["phase1", "--in", str(bad), "--out", str(tmp_path / "p1.h5")], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and "has schema_version" in lines[0], result.stderr
