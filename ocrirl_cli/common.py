@@ -44,18 +44,18 @@ Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existin
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
 
 
-def physical_memory() -> float:
-    """This machine's physical memory in bytes (8 GiB when it cannot be read)."""
+def physical_memory() -> float | None:
+    """This machine's physical memory in bytes, or None when it cannot be read."""
     try:
         return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
-        return 8.0 * 2**30
+        return None
 
 
 def refuse_above_memory(estimate: float, what: str, option: str) -> None:
     """A usage error, before any work, when `estimate` bytes (a lower bound of what `what` needs)
     exceed the machine's physical memory."""
-    have = physical_memory()
+    have = physical_memory() or 8.0 * 2**30
     if estimate > have:
         raise typer.BadParameter(
             f"{what} needs at least {estimate / 2**30:,.1f} GiB, this machine has {have / 2**30:.1f} GiB",
@@ -138,19 +138,18 @@ def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
 
 def _progress_lines(description: str) -> Iterator[Callable[[float], None]]:
     start = last_time = time.perf_counter()
-    last = [0]  # tenths of the work reported so far
+    last_tenth = 0  # tenths of the work reported so far
 
     def line(text: str) -> None:
         print(f"{description}: {text} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
 
     def update(fraction: float) -> None:
-        nonlocal last_time
-        tenth = int(10 * min(max(fraction, 0.0), 1.0))
-        now = time.perf_counter()
-        if tenth > last[0] and tenth < 10 or now - last_time >= 30:
-            last[0] = max(last[0], tenth)
-            last_time = now
-            line(f"{100 * min(max(fraction, 0.0), 1.0):.0f}%")
+        nonlocal last_time, last_tenth
+        fraction = min(max(fraction, 0.0), 1.0)
+        tenth, now = int(10 * fraction), time.perf_counter()
+        if last_tenth < tenth < 10 or now - last_time >= 30:
+            last_tenth, last_time = max(last_tenth, tenth), now
+            line(f"{100 * fraction:.0f}%")
 
     line("started")
     yield update

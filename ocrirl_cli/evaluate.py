@@ -29,7 +29,7 @@ from schemas.artifact import Artifact, read_artifact
 from stages.errors import UserError
 from stages.pipeline import demos_from, env_from_demos, evaluate_four_rooms
 from stages.pipeline_baselines import bc_policy
-from stages.pipeline_car import evaluate_car, reward_model
+from stages.pipeline_car import evaluate_car, reward_models
 from stages.sarsa import SarsaConfig
 
 
@@ -80,10 +80,8 @@ def evaluate_stage(
         )
 
         def compute(art: Artifact, progress) -> tuple[dict, dict]:
-            ext = art["extend"]
-            models = {"ocr-irl": reward_model(ext.arrays, ext.info)}
-            for c in ext.info.get("controls", []):
-                models[f"control: {c}"] = reward_model(ext.arrays, ext.info, values=f"controls/{c}")
+            found = reward_models(art["extend"].arrays, art["extend"].info)
+            models = {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in found.items()}
             return evaluate_car(
                 art["demos"].arrays,
                 art["demos"].info,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Annotated, Literal
 
 import typer
@@ -14,6 +13,7 @@ from ocrirl_cli.common import (
     handles_errors,
     load_input,
     make_params,
+    physical_memory,
     run_stage,
     summary_table,
 )
@@ -25,11 +25,10 @@ Features = Literal["tabular", "rooms", "rooms-xy", "rbf"]
 
 
 def default_memory_limit() -> float:
-    """60% of this machine's physical memory, in bytes (the dense path's default budget)."""
-    try:
-        return 0.6 * os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return 8.0 * 2**30
+    """60% of this machine's physical memory, in bytes (the dense path's default budget; 8 GiB
+    when the memory cannot be read)."""
+    have = physical_memory()
+    return 0.6 * have if have is not None else 8.0 * 2**30
 
 
 def phase1_stage(

@@ -477,13 +477,19 @@ def check_output(target: str | Path, *, force: bool) -> None:
     if not path.parent.exists():
         raise ArtifactError(f"output folder '{path.parent}' does not exist")
     try:  # probe: the temporary file a write needs, in the target's folder
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        os.unlink(probe)
+        os.unlink(temporary_beside(path))
     except OSError as exc:
         raise ArtifactError(f"output folder '{path.parent}' is not writable: {exc.strerror}") from None
     if path.exists() and not os.access(path, os.W_OK):
         raise ArtifactError(f"output '{name}' exists and is not writable")
+
+
+def temporary_beside(target: Path) -> str:
+    """A new empty file `.NAME.PID.*.tmp` in the target's folder (the name `remove_leftovers`
+    reads the writer's pid from); returns its path."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    return tmp
 
 
 def remove_leftovers(target: Path) -> list[Path]:
@@ -505,7 +511,7 @@ def _alive(pid: int) -> bool:
     except (ProcessLookupError, OverflowError):
         return False
     except PermissionError:  # someone else's live process
-        return True
+        pass
     return True
 
 
@@ -515,8 +521,7 @@ def atomic_path(target: str | Path) -> Iterator[str]:
     (0666 less the umask) and is renamed onto the target, on any error it is removed."""
     path = Path(target)
     remove_leftovers(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = temporary_beside(path)
     try:
         yield tmp
         umask = os.umask(0)

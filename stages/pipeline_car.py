@@ -245,12 +245,10 @@ def extend_car(
             "support_radius": float(support_radius),
             "terminal_radius": float(TERMINAL_RADIUS_FACTOR * support_radius),
         }
-    model = reward_model(arrays, info)
-    on = model.on_support(demos.state, demos.action)
-    info["support_fraction_at_points"] = float(on.mean())
+    models = reward_models(arrays, info)
+    info["support_fraction_at_points"] = float(models["ocr-irl"].on_support(demos.state, demos.action).mean())
     info["ranking"] = {
-        label: continuous_ranking(reward_model(arrays, info, values=key), demos.state, demos.action)
-        for label, key in [("ocr-irl", "values")] + [(c, f"controls/{c}") for c in info["controls"]]
+        label: continuous_ranking(model, demos.state, demos.action) for label, model in models.items()
     }
     return arrays, info
 
@@ -271,6 +269,13 @@ def reward_on_grid(model: RewardModel, size: int = 121) -> tuple[np.ndarray, np.
     states = np.stack([pp.ravel(), vv.ravel()], axis=1)
     values = np.stack([model(states, np.full(len(states), u)).reshape(size, size) for u in car.ACTIONS])
     return p, v, values
+
+
+def reward_models(arrays: Arrays, info: dict) -> dict[str, RewardModel]:
+    """The recovered reward ("ocr-irl") and each control the `/extend` group stores ("support",
+    "negated"; none in files written before them), as models that differ only in their values."""
+    keys = {"ocr-irl": "values"} | {c: f"controls/{c}" for c in info.get("controls", [])}
+    return {label: reward_model(arrays, info, values=key) for label, key in keys.items()}
 
 
 def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> RewardModel:
