@@ -22,7 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.fuzz.test_fuzz import CAR, FOUR_ROOMS, build, outcome  # noqa: E402
+from tests.cli.conftest import CAR_STEPS, STAGE_ARGS, run_steps  # noqa: E402
+from tests.fuzz.test_fuzz import outcome  # noqa: E402
 from tests.mutations import KINDS  # noqa: E402
 
 
@@ -45,10 +46,10 @@ def main() -> None:
     signal.signal(signal.SIGALRM, _alarm)
     with tempfile.TemporaryDirectory() as tmp:
         cases = []
-        for name, steps in (("four-rooms", FOUR_ROOMS), ("car", CAR)):
+        for name, steps in (("four-rooms", STAGE_ARGS), ("car", CAR_STEPS)):
             folder = Path(tmp) / name
             folder.mkdir()
-            cases += build(folder, steps)
+            cases += run_steps(folder, steps)
         for i in range(args.mutations):
             source, stage_args, expected = cases[i % len(cases)]
             kind = KINDS[(i // len(cases)) % len(KINDS)]

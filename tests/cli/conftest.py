@@ -31,13 +31,47 @@ def invoke(args, cwd: Path):
         os.chdir(old)
 
 
-def run_pipeline(folder: Path) -> Path:
-    previous = None
-    for out, args in STAGE_ARGS:
+CAR_STEPS = [
+    ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
+    ("phase1.h5", ["phase1"]),
+    ("phase2.h5", ["phase2"]),
+    ("reward.h5", ["select"]),
+    ("model.h5", ["extend"]),
+    (
+        "eval.h5",
+        [
+            "evaluate",
+            "--runs",
+            "1",
+            "--iterations",
+            "2",
+            "--samples",
+            "400",
+            "--grid",
+            "2",
+            "--plot",
+            "eval.png",
+        ],
+    ),
+]
+
+
+def run_steps(folder: Path, steps) -> list[tuple[Path, list[str], Path]]:
+    """Run (output, arguments) steps in order in `folder`, each reading the previous output;
+    returns (input file, arguments, output file) of every step that reads one."""
+    stages, previous = [], None
+    for out, args in steps:
         full = list(args) + ["--out", out] + (["--in", previous] if previous else [])
         result = invoke(full, folder)
         assert result.exit_code == 0, (args, result.stderr, result.exception)
+        if previous is not None:
+            stages.append((folder / previous, list(args), folder / out))
         previous = out
+    return stages
+
+
+def run_pipeline(folder: Path) -> Path:
+    run_steps(folder, STAGE_ARGS)
     return folder
 
 

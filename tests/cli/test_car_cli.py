@@ -9,41 +9,13 @@ import numpy as np
 import pytest
 
 from schemas import ArtifactError, load_reward_model, read_artifact
-from tests.cli.conftest import assert_same_for_any_jobs, invoke
-
-STEPS = [
-    ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
-    ("phase1.h5", ["phase1"]),
-    ("phase2.h5", ["phase2"]),
-    ("reward.h5", ["select"]),
-    ("model.h5", ["extend"]),
-    (
-        "eval.h5",
-        [
-            "evaluate",
-            "--runs",
-            "1",
-            "--iterations",
-            "2",
-            "--samples",
-            "400",
-            "--grid",
-            "2",
-            "--plot",
-            "eval.png",
-        ],
-    ),
-]
+from tests.cli.conftest import CAR_STEPS, assert_same_for_any_jobs, invoke, run_steps
 
 
 @pytest.fixture(scope="module")
 def car_pipeline(tmp_path_factory):
     folder = tmp_path_factory.mktemp("car")
-    previous = None
-    for out, args in STEPS:
-        result = invoke([*args, "--out", out, *(["--in", previous] if previous else [])], folder)
-        assert result.exit_code == 0, (args, result.stderr, result.exception)
-        previous = out
+    run_steps(folder, CAR_STEPS)
     return folder
 
 

@@ -13,42 +13,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas.artifact import read_artifact
-from tests.cli.conftest import invoke
+from tests.cli.conftest import CAR_STEPS, STAGE_ARGS, invoke, run_steps
 from tests.mutations import KINDS, mutate
-
-FOUR_ROOMS = [
-    ("demos.h5", ["demos", "four-rooms", "--episodes", "12", "--seed", "3"]),
-    ("phase1.h5", ["phase1"]),
-    ("phase2.h5", ["phase2"]),
-    ("reward.h5", ["select"]),
-    ("model.h5", ["extend"]),
-    ("eval.h5", ["evaluate", "--runs", "2", "--episodes", "2"]),
-]
-CAR = [
-    ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "6"]),
-    ("phase1.h5", ["phase1"]),
-    ("phase2.h5", ["phase2"]),
-    ("reward.h5", ["select"]),
-    ("model.h5", ["extend"]),
-]
-
-
-def build(folder: Path, steps) -> list[tuple[Path, list[str], Path]]:
-    """Run the pipeline; returns (input file, stage arguments, unmutated output) per stage."""
-    cases, previous = [], None
-    for out, args in steps:
-        result = invoke([*args, "--out", out, *(["--in", previous] if previous else [])], folder)
-        assert result.exit_code == 0, (args, result.stderr)
-        if previous is not None:
-            cases.append((folder / previous, args, folder / out))
-        previous = out
-    return cases
 
 
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory):
-    return build(tmp_path_factory.mktemp("fuzz-4r"), FOUR_ROOMS) + build(
-        tmp_path_factory.mktemp("fuzz-car"), CAR
+    return run_steps(tmp_path_factory.mktemp("fuzz-4r"), STAGE_ARGS) + run_steps(
+        tmp_path_factory.mktemp("fuzz-car"), CAR_STEPS
     )
 
 
@@ -84,7 +56,7 @@ def outcome(source: Path, args: list[str], expected: Path, kind: str, seed: int)
     derandomize=True,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
-@given(case=st.integers(0, 8), kind=st.sampled_from(KINDS), seed=st.integers(0, 2**32 - 1))
+@given(case=st.integers(0, 9), kind=st.sampled_from(KINDS), seed=st.integers(0, 2**32 - 1))
 def test_a_mutated_artifact_gives_a_clean_error_or_the_same_result(cases, case, kind, seed):
     source, args, expected = cases[case % len(cases)]
     result, what = outcome(source, args, expected, kind, seed)

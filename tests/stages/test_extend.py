@@ -45,44 +45,41 @@ def test_kernel_knn_far_queries_do_not_underflow():
     assert_allclose(out, [4.0], rtol=1e-12)
 
 
+def random_points(seed: int, n: int) -> tuple[np.ndarray, ...]:
+    """n distinct-state points of two options on four rooms and their rewards: option, state,
+    action, reward (n,) each."""
+    rng = np.random.default_rng(seed)
+    option = rng.integers(2, size=n)
+    state = rng.choice(FourRooms().n_states, size=n, replace=False)
+    return option, state, rng.integers(4, size=n), rng.normal(size=n)
+
+
+def extend_points(points, fill: str, *, sigma_s: float = 1.0, sigma_a: float = 1.0):
+    option, state, action, reward = points
+    return extend_tabular(
+        option=option,
+        state=state,
+        action=action,
+        reward=reward,
+        cells=FourRooms().cells,
+        n_options=2,
+        n_actions=4,
+        fill=fill,
+        k=3,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+    )
+
+
 def test_tabular_extension_keeps_visited_and_fills_the_rest():
     env = FourRooms()
-    rng = np.random.default_rng(1)
     n = 30
-    option, state, action = (
-        rng.integers(2, size=n),
-        rng.choice(env.n_states, size=n, replace=False),
-        rng.integers(4, size=n),
-    )
-    reward = rng.normal(size=n)
-    zero, visited = extend_tabular(
-        option=option,
-        state=state,
-        action=action,
-        reward=reward,
-        cells=env.cells,
-        n_options=2,
-        n_actions=4,
-        fill="zero",
-        k=3,
-        sigma_s=1.0,
-        sigma_a=1.0,
-    )
+    points = random_points(1, n)
+    option, state, action, reward = points
+    zero, visited = extend_points(points, "zero")
     assert_allclose(zero[option, state, action], reward)
     assert visited.sum() == n and zero[~visited].tolist() == [0.0] * int((~visited).sum())
-    knn, _ = extend_tabular(
-        option=option,
-        state=state,
-        action=action,
-        reward=reward,
-        cells=env.cells,
-        n_options=2,
-        n_actions=4,
-        fill="knn",
-        k=3,
-        sigma_s=2.0,
-        sigma_a=0.5,
-    )
+    knn, _ = extend_points(points, "knn", sigma_s=2.0, sigma_a=0.5)
     assert_allclose(knn[option, state, action], reward)
     w, s, a = 0, 5, 2
     if not visited[w, s, a]:
@@ -103,28 +100,9 @@ def test_merge_options_is_the_policy_over_options_average():
 
 
 def test_min_fill_lies_below_every_visited_value():
-    env = FourRooms()
-    rng = np.random.default_rng(3)
-    n = 25
-    option, state, action = (
-        rng.integers(2, size=n),
-        rng.choice(env.n_states, n, replace=False),
-        rng.integers(4, size=n),
-    )
-    reward = rng.normal(size=n)
-    table, visited = extend_tabular(
-        option=option,
-        state=state,
-        action=action,
-        reward=reward,
-        cells=env.cells,
-        n_options=2,
-        n_actions=4,
-        fill="min",
-        k=3,
-        sigma_s=1.0,
-        sigma_a=1.0,
-    )
+    points = random_points(3, 25)
+    option, state, action, reward = points
+    table, visited = extend_points(points, "min")
     assert_allclose(table[option, state, action], reward)
     expected = reward.min() - (reward.max() - reward.min())
     assert np.all(table[~visited] == expected) and expected < reward.min()
