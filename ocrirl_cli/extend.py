@@ -42,6 +42,7 @@ def extend_stage(
     sigma_a: float | None = None,
     completion: str = "none",
     support_radius: float | None = None,
+    support_share: float | None = None,
     plot: str | None = None,
 ) -> Artifact:
     artifact = load_input("extend", source, out=out, force=force)
@@ -58,10 +59,11 @@ def extend_stage(
         )
     if domain == "car-on-hill" and completion != "none":
         raise typer.BadParameter("--complete: optimal-value needs a known tabular model (four rooms)")
-    if support_radius is not None and method != "min":
-        raise typer.BadParameter("--support-radius is the support test of --fill min")
-    if domain == "four-rooms" and support_radius is not None:
-        raise typer.BadParameter("--support-radius: four rooms is tabular, its support is the visited set")
+    for name, value in (("--support-radius", support_radius), ("--support-share", support_share)):
+        if value is not None and method != "min":
+            raise typer.BadParameter(f"{name} is the support test of --fill min")
+        if domain == "four-rooms" and value is not None:
+            raise typer.BadParameter(f"{name}: four rooms is tabular, its support is the visited set")
     params = make_params(
         "extend",
         method=method,
@@ -70,6 +72,7 @@ def extend_stage(
         sigma_a=sigma_a,
         completion=completion,
         support_radius=support_radius,
+        support_share=support_share,
     )
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
@@ -82,6 +85,7 @@ def extend_stage(
                 sigma_a=sigma_a,
                 fill=method,
                 support_radius=support_radius,
+                support_share=support_share,
             )
         env = env_from_demos(art["demos"].info)
         n_options = art["phase1"].info["policy"]["n_options"]
@@ -142,6 +146,9 @@ def show(art: Artifact, out: str) -> None:
         ]
         if i.get("support_radius") is not None:
             rows.append(("support radius (scaled state units)", f"{i['support_radius']:.4g}"))
+        if i.get("support_share"):
+            share = f"{i['support_share']:.3g} of {i['support_k']}"
+            rows.append(("least share of an action's neighbours", share))
     else:
         rows = [
             ("fill", i["method"]),
@@ -193,6 +200,16 @@ def command(
             min=0,
         ),
     ] = None,
+    support_share: Annotated[
+        float | None,
+        typer.Option(
+            help="Car, --fill min: a query (s, a) is also off the support when action a holds less "
+            "than this share of the k demonstrations nearest to s (a noisy expert's rare actions); "
+            "default 1/|A| = 0.5, 0 turns the test off.",
+            min=0,
+            max=1,
+        ),
+    ] = None,
     k: Annotated[
         int | None, typer.Option("--k", help="Neighbours of the kernel k-NN (default 4 / 10).", min=1)
     ] = None,
@@ -234,6 +251,7 @@ def command(
             sigma_a=sigma_a,
             completion=completion,
             support_radius=support_radius,
+            support_share=support_share,
             plot=plot,
         ),
         out,

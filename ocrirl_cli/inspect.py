@@ -17,7 +17,7 @@ HEADLINES = {
     "phase1": ("expert_source", "n_points", "n_theta", "n_vartheta", "rank", "p", "pinned", "path"),
     "phase2": ("shaping", "p", "p2", "dropped"),
     "select": ("p2", "kept", "flipped", "reward_min", "reward_max"),
-    "extend": ("method", "completion", "visited", "filled", "support_radius", "ranking"),
+    "extend": ("method", "completion", "visited", "filled", "support_radius", "support_share", "ranking"),
     "evaluate": ("labels", "final_mean_return", "area_under_curve", "final_grid_return", "contrasts"),
 }
 

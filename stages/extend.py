@@ -201,10 +201,14 @@ class RewardModel:
 
     With `support_radius` (in state units scaled by `state_scale`, before 1/sigma_S), a query
     (s, a) whose nearest support point of the same action lies farther away is off the support
-    and gets `fill_below(values)` instead of the kernel average. With `terminal_states` (the
-    absorbing states the demonstrations ended in) and `terminal_radius`, `terminal_value` gives
-    an absorbing next state that no demonstration reached the value of staying off the support
-    for ever, `fill / (1 - gamma)`, and 0 to the demonstrated ones.
+    and gets `fill_below(values)` instead of the kernel average. With `support_share` as well, a
+    query is also off the support when action a holds less than that share of the `support_k`
+    nearest support points of s (any action): an action the expert took there less often than
+    the share (by default 1/|A|, as often as a uniformly random policy would) is a noisy one.
+    With `terminal_states` (the absorbing states the demonstrations ended in) and
+    `terminal_radius`, `terminal_value` gives an absorbing next state that no demonstration
+    reached the value of staying off the support for ever, `fill / (1 - gamma)`, and 0 to the
+    demonstrated ones.
     """
 
     def __init__(
@@ -219,6 +223,8 @@ class RewardModel:
         sigma_a: float,
         k: int,
         support_radius: float | None = None,
+        support_share: float | None = None,
+        support_k: int | None = None,
         terminal_states: np.ndarray | None = None,
         terminal_radius: float | None = None,
         admissible_actions: np.ndarray | None = None,
@@ -237,6 +243,8 @@ class RewardModel:
         self.fill = fill_below(self.values)
         scaled, actions = np.asarray(states, float) / self.state_scale, np.asarray(actions, float)
         self._by_action = {float(u): cKDTree(scaled[actions == u]) for u in np.unique(actions)}
+        self.support_share, self.support_k = support_share, support_k
+        self._scaled_tree, self._support_actions = cKDTree(scaled), actions
         self.terminal_radius = terminal_radius
         self._terminal = None
         if terminal_states is not None and len(terminal_states):
@@ -260,8 +268,9 @@ class RewardModel:
         return np.hstack([s, a])
 
     def on_support(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(m,) bool: a support point of the same action within `support_radius` (all True
-        without a radius; False for an action no demonstration took)."""
+        """(m,) bool: a support point of the same action within `support_radius` and, with
+        `support_share`, the action's share of the state's nearest support points at least that
+        (all True without a radius; False for an action no demonstration took)."""
         actions = np.asarray(actions, float)
         if self.support_radius is None:
             return np.ones(len(actions), dtype=bool)
@@ -273,7 +282,17 @@ class RewardModel:
                 inside[mine] = tree.query(scaled[mine], distance_upper_bound=self.support_radius)[0] <= (
                     self.support_radius
                 )
+        if self.support_share:
+            inside &= self.action_share(states, actions) >= self.support_share - 1e-12
         return inside
+
+    def action_share(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(m,) the share of action a among the `support_k` support points nearest to s in
+        scaled state units (any action): the k-NN estimate of the expert's pi(a | s)."""
+        k = min(int(self.support_k or self.k), len(self._support_actions))
+        _, idx = self._scaled_tree.query(np.asarray(states, float) / self.state_scale, k=k)
+        idx = np.asarray(idx).reshape(len(actions), k)
+        return (self._support_actions[idx] == np.asarray(actions, float)[:, None]).mean(axis=1)
 
     def check(self, states: np.ndarray, actions: np.ndarray) -> None:
         """ValueError for an action outside `admissible_actions` or a state outside `state_bounds`

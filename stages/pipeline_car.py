@@ -201,6 +201,7 @@ def phase1_continuous(
 
 SUPPORT_RADIUS_FACTOR = 2.0  # the support radius in median neighbour distances (docs/choices.md)
 TERMINAL_RADIUS_FACTOR = 5.0  # the demonstrated absorbing states' radius, in support radii
+SUPPORT_SHARE = 1.0 / len(car.ACTIONS)  # an action's least share of a state's neighbours on the support
 
 
 def extend_car(
@@ -212,6 +213,7 @@ def extend_car(
     sigma_a: float,
     fill: str = "min",
     support_radius: float | None = None,
+    support_share: float | None = None,
 ) -> tuple[Arrays, dict]:
     """The kernel k-NN model over the demonstration points; the option term is dropped because the
     policy over options is deterministic (paper section 7.2).
@@ -219,7 +221,10 @@ def extend_car(
     fill "min": off-support queries get the value below every demonstrated one (`RewardModel`),
     with `support_radius` (scaled state units) by default SUPPORT_RADIUS_FACTOR times the median
     distance between neighbouring demonstrations of one action; the absorbing states the
-    demonstrations ended in are stored as the support of the terminal value. fill "knn": the
+    demonstrations ended in are stored as the support of the terminal value; and a query (s, a)
+    is off the support as well when a holds less than `support_share` (default SUPPORT_SHARE,
+    1/|A|; 0 turns the test off) of the k demonstrations nearest to s — a noisy expert's rare
+    actions are not its support (docs/choices.md). fill "knn": the
     kernel average everywhere (the model before support tests). The controls (support indicator,
     -R) are stored as point values under "controls/".
     """
@@ -244,6 +249,8 @@ def extend_car(
         info |= {
             "support_radius": float(support_radius),
             "terminal_radius": float(TERMINAL_RADIUS_FACTOR * support_radius),
+            "support_share": float(SUPPORT_SHARE if support_share is None else support_share),
+            "support_k": k,
         }
     models = reward_models(arrays, info)
     info["support_fraction_at_points"] = float(models["ocr-irl"].on_support(demos.state, demos.action).mean())
@@ -291,6 +298,8 @@ def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> Rewar
         sigma_a=info["sigma_a"],
         k=info["k"],
         support_radius=info.get("support_radius"),
+        support_share=info.get("support_share"),
+        support_k=info.get("support_k"),
         terminal_states=arrays["terminal_states"] if "terminal_states" in arrays else None,
         terminal_radius=info.get("terminal_radius"),
         admissible_actions=car.ACTIONS,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from schemas import ArtifactError, load_reward_model, read_artifact
+from stages.extend import fill_below
 from tests.cli.conftest import CAR_STEPS, assert_same_for_any_jobs, invoke, run_steps
 
 
@@ -35,9 +36,19 @@ def test_reward_model_loads_and_evaluates(car_pipeline):
     info = art["extend"].info
     assert (model.k, model.sigma_s, model.sigma_a) == (info["k"], info["sigma_s"], info["sigma_a"])
     # the support is every demonstration step with its selected reward: with one neighbour the
-    # model gives back exactly the reward at the points
+    # model gives back exactly the reward at the points the support test keeps (a step whose
+    # action holds less than half of its state's 10 nearest demonstrations is a noisy one)
     model.k = 1
-    np.testing.assert_allclose(model(states, actions), art["select"]["reward"], atol=1e-12)
+    share = np.array(
+        [
+            np.mean(actions[np.argsort(np.linalg.norm((states - x) / [1, 3], axis=1))[:10]] == u)
+            for x, u in zip(states, actions, strict=True)
+        ]
+    )
+    kept = share >= 0.5
+    assert 0 < kept.sum() < len(kept)  # the fixture's expert is noisy
+    expected = np.where(kept, art["select"]["reward"], fill_below(art["extend"]["values"]))
+    np.testing.assert_allclose(model(states, actions), expected, atol=1e-12)
     with pytest.raises(ValueError, match=r"\(m, 2\)"):
         model(np.zeros((2, 3)), np.zeros(2))
     for bad in (0.0, 1.0, 1e9):  # the actions are -4 and 4

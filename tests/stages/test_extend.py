@@ -164,6 +164,29 @@ def test_optimal_value_completion_keeps_the_optimal_policies():
     assert_allclose(q2, completed, atol=1e-9)
 
 
+def test_share_test_against_brute_force():
+    """The noisy-action test: (s, a) is on the support only when a holds at least the share of
+    the k support points nearest to s (sorted distances by a loop), besides the radius test."""
+    rng = np.random.default_rng(16)
+    states = rng.uniform(-1, 1, size=(80, 2))
+    actions = np.where(states[:, 0] + 0.3 * rng.normal(size=80) > 0, 4.0, -4.0)  # a noisy boundary
+    scale = np.array([1.0, 3.0])
+    common = dict(state_scale=scale, action_scale=4.0, sigma_s=0.05, sigma_a=0.25, k=5, support_radius=0.3)
+    model = RewardModel(states, actions, rng.normal(size=80), **common, support_share=0.5, support_k=7)
+    radius_only = RewardModel(states, actions, rng.normal(size=80), **common)
+    query, qa = rng.uniform(-1, 1, size=(300, 2)), rng.choice([-4.0, 4.0], size=300)
+    share = []
+    for x, b in zip(query, qa, strict=True):
+        d = [np.linalg.norm((x - y) / scale) for y in states]
+        nearest = np.argsort(d, kind="stable")[:7]
+        share.append(np.mean([actions[j] == b for j in nearest]))
+    share = np.array(share)
+    assert_allclose(model.action_share(query, qa), share)
+    expected = radius_only.on_support(query, qa) & (share >= 0.5)
+    assert 0 < (radius_only.on_support(query, qa) & ~expected).sum()  # the share test removes some
+    assert np.array_equal(model.on_support(query, qa), expected)
+
+
 def test_support_test_and_terminal_value_against_brute_force():
     rng = np.random.default_rng(6)
     states, actions = rng.uniform(-1, 1, size=(60, 2)), rng.choice([-4.0, 4.0], size=60)
