@@ -22,6 +22,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
+from stages.domains import domain_named
 from stages.errors import UserError
 from stages.pipeline import demos_from, env_from_demos
 from stages.pipeline_baselines import cr_irl_four_rooms, lpal_four_rooms, me_irl_four_rooms
@@ -40,7 +41,7 @@ def baseline_stage(
     policy_features: str = "rooms-xy",
 ) -> Artifact:
     artifact = load_input("phase1", source, out=out, force=force)  # needs /demos only
-    if artifact["demos"].params["domain"] != "four-rooms":
+    if not domain_named(artifact["demos"].params["domain"]).has_baselines:
         raise UserError(
             "baselines are implemented for four rooms; car on the hill compares with BC in `evaluate`"
         )

@@ -6,7 +6,7 @@ expert and behavioural cloning as references.
 
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import replace
 from typing import Annotated
 
 import typer
@@ -24,13 +24,10 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
-from ocrirl_cli.plots import car_returns_png, learning_curves_png
+from ocrirl_cli.plots import draw
 from schemas.artifact import Artifact, read_artifact
+from stages.domains import EvaluateOptions, domain_named
 from stages.errors import UserError
-from stages.pipeline import demos_from, env_from_demos, evaluate_four_rooms
-from stages.pipeline_baselines import bc_policy
-from stages.pipeline_car import evaluate_car, reward_models
-from stages.sarsa import SarsaConfig
 
 
 def evaluate_stage(
@@ -56,118 +53,48 @@ def evaluate_stage(
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
-    domain = artifact["demos"].params["domain"]
+    domain = domain_named(artifact["demos"].params["domain"])
     if mix and not transfer:
         raise typer.BadParameter("--mix weighs the transfer task's rewards: add --transfer")
-    if domain == "car-on-hill" and (compare or transfer):
-        raise typer.BadParameter(
-            "--compare and --transfer are four-rooms experiments; car on the hill compares the "
-            "original reward, the recovered one, its controls, the expert and BC"
-        )
+    if plot is not None and not domain.has_figures:
+        raise typer.BadParameter(f"--plot: there is no figure of a {domain.name} evaluation")
+    options = EvaluateOptions(
+        runs=runs,
+        episodes=episodes,
+        alpha=alpha,
+        temperature=temperature,
+        gamma=gamma,
+        max_steps=max_steps,
+        iterations=iterations,
+        samples=samples,
+        grid=grid,
+        jobs=jobs,
+        compare=list(compare or []),
+        transfer=transfer,
+        mix=list(mix or []),
+    )
+    params = make_params("evaluate", domain=domain.name, **domain.evaluate_params(options))
+    others = [
+        read_artifact(path, needs=("demos", "extend"), stage="evaluate --compare") for path in compare or []
+    ]
+    for path, other in zip(compare or [], others, strict=True):
+        if other["demos"].params["domain"] != domain.name:
+            raise UserError(
+                f"--compare '{path}' is a {other['demos'].params['domain']} reward, not {domain.name}"
+            )
+    options = replace(options, others=others)
     refuse_above_memory(
         8.0 * (runs or 20) * (5 * max(episodes, iterations) + 104 * 4) + 40.0 * samples, "evaluate", "--runs"
     )  # returns and steps of a few conditions per run and episode, Q tables, FQI samples
-    if domain == "car-on-hill":
-        runs = runs or 10
-        params = make_params(
-            "evaluate",
-            domain=domain,
-            runs=runs,
-            iterations=iterations,
-            samples=samples,
-            grid=grid,
-            n_jobs=jobs,
-        )
 
-        def compute(art: Artifact, progress) -> tuple[dict, dict]:
-            found = reward_models(art["extend"].arrays, art["extend"].info)
-            models = {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in found.items()}
-            return evaluate_car(
-                art["demos"].arrays,
-                art["demos"].info,
-                models,
-                runs=runs,
-                iterations=iterations,
-                samples=samples,
-                grid=grid,
-                n_jobs=jobs,
-                seed=seed,
-                progress=progress,
-            )
-
-    else:
-        runs = runs or 20
-        mix = (mix or [0.2, 0.5, 0.8]) if transfer else []
-        others = [
-            read_artifact(path, needs=("demos", "extend"), stage="evaluate --compare")
-            for path in compare or []
-        ]
-        for path, other in zip(compare or [], others, strict=True):
-            if other["demos"].params["domain"] != domain:
-                raise UserError(
-                    f"--compare '{path}' is a {other['demos'].params['domain']} reward, not {domain}"
-                )
-        params = make_params(
-            "evaluate",
-            domain=domain,
-            runs=runs,
-            episodes=episodes,
-            alpha=alpha,
-            temperature=temperature,
-            gamma=gamma,
-            max_steps=max_steps,
-            compare=list(compare or []),
-            transfer=transfer,
-            mix=mix,
-        )
-        config = SarsaConfig(
-            runs=runs,
-            episodes=episodes,
-            alpha=alpha,
-            temperature=temperature,
-            gamma=gamma,
-            max_steps=max_steps,
-        )
-
-        def compute(art: Artifact, progress) -> tuple[dict, dict]:
-            env = env_from_demos(art["demos"].info)
-            ext = art["extend"]
-            rewards = [(ext.params.get("source", "ocr-irl"), ext["reward"])]
-            rewards += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info.get("controls", [])]
-            for path, other in zip(compare or [], others, strict=True):
-                label = other["extend"].params.get("source", "ocr-irl")
-                if label in [lab for lab, _ in rewards]:
-                    label = f"{label} ({Path(path).stem})"
-                rewards.append((label, other["extend"]["reward"]))
-            bc = bc_policy(demos_from(art["demos"].arrays), env)
-            return evaluate_four_rooms(
-                env,
-                rewards,
-                config,
-                seed=seed,
-                bc=bc,
-                transfer_alphas=mix if transfer else None,
-                jobs=jobs,
-                progress=progress,
-            )
+    def compute(art: Artifact, progress) -> tuple[dict, dict]:
+        return domain.evaluate(art, options, seed=seed, progress=progress)
 
     art = run_stage(
         "evaluate", source=artifact, out=out, force=force, params=params, compute=compute, seed=seed
     )
     if plot is not None:
-        g = art["evaluate"]
-        if domain == "car-on-hill":
-            car_returns_png(plot, [g], titles=[f"noise {art['demos'].info['noise']:g}"])
-        else:
-            learning_curves_png(
-                plot,
-                mean=g["mean"],
-                std=g["std"],
-                labels=g.info["labels"],
-                runs=runs,
-                title=f"four rooms, {'transfer' if transfer else 'original task'}: SARSA, {runs} runs",
-                reference=("BC", g.info["bc_mean_return"]) if "bc_mean_return" in g.info else None,
-            )
+        draw(domain.evaluation_figure(art, options), plot)
     return art
 
 

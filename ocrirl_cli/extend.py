@@ -18,17 +18,9 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
-from ocrirl_cli.plots import car_reward_png, four_rooms_reward_png
+from ocrirl_cli.plots import draw
 from schemas.artifact import Artifact
-from stages.car_on_hill import ACTIONS
-from stages.four_rooms import MOVES, wall_grid
-from stages.pipeline import demos_from, env_from_demos, extend_four_rooms
-from stages.pipeline_car import extend_car, reward_model, reward_on_grid
-
-DEFAULTS = {  # (fill, k, sigma_s, sigma_a) of each domain
-    "four-rooms": ("min", 4, 1.0, 1.0),
-    "car-on-hill": ("min", 10, 0.05, 0.25),
-}
+from stages.domains import domain_named
 
 
 def extend_stage(
@@ -47,23 +39,19 @@ def extend_stage(
 ) -> Artifact:
     artifact = load_input("extend", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
-    domain = artifact["demos"].params["domain"]
-    d_method, d_k, d_s, d_a = DEFAULTS[domain]
-    method, k = method or d_method, k or d_k
-    sigma_s = d_s if sigma_s is None else sigma_s  # 0 is refused by ExtendParams, not replaced
-    sigma_a = d_a if sigma_a is None else sigma_a
-    if domain == "car-on-hill" and method not in ("min", "knn"):
-        raise typer.BadParameter(
-            "--fill: car on the hill extends by kernel k-NN, with off-support pairs below every "
-            "demonstrated value (min) or without a support test (knn)"
+    domain = domain_named(artifact["demos"].params["domain"])
+    if plot is not None and not domain.has_figures:
+        raise typer.BadParameter(f"--plot: there is no figure of a {domain.name} reward")
+    d = domain.extend_defaults
+    method, k = method or d.fill, k or d.k
+    sigma_s = d.sigma_s if sigma_s is None else sigma_s  # 0 is refused by ExtendParams, not replaced
+    sigma_a = d.sigma_a if sigma_a is None else sigma_a
+    try:
+        domain.check_extend(
+            fill=method, completion=completion, support_radius=support_radius, support_share=support_share
         )
-    if domain == "car-on-hill" and completion != "none":
-        raise typer.BadParameter("--complete: optimal-value needs a known tabular model (four rooms)")
-    for name, value in (("--support-radius", support_radius), ("--support-share", support_share)):
-        if value is not None and method != "min":
-            raise typer.BadParameter(f"{name} is the support test of --fill min")
-        if domain == "four-rooms" and value is not None:
-            raise typer.BadParameter(f"{name}: four rooms is tabular, its support is the visited set")
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
     params = make_params(
         "extend",
         method=method,
@@ -76,29 +64,15 @@ def extend_stage(
     )
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
-        if domain == "car-on-hill":
-            return extend_car(
-                demos_from(art["demos"].arrays),
-                art["select"]["reward"],
-                k=k,
-                sigma_s=sigma_s,
-                sigma_a=sigma_a,
-                fill=method,
-                support_radius=support_radius,
-                support_share=support_share,
-            )
-        env = env_from_demos(art["demos"].info)
-        n_options = art["phase1"].info["policy"]["n_options"]
-        return extend_four_rooms(
-            env,
-            art["phase1"].arrays,
-            art["select"]["reward"],
-            n_options=n_options,
+        return domain.extend(
+            art,
             fill=method,
             k=k,
             sigma_s=sigma_s,
             sigma_a=sigma_a,
             completion=completion,
+            support_radius=support_radius,
+            support_share=support_share,
         )
 
     art = run_stage("extend", source=artifact, out=out, force=force, params=params, compute=compute)
@@ -108,30 +82,8 @@ def extend_stage(
 
 
 def reward_png(art: Artifact, path: str) -> None:
-    """The figure of the extended reward: four rooms' maps, car's (p, v) planes per action."""
-    g = art["extend"]
-    if art["demos"].params["domain"] == "car-on-hill":
-        p, v, values = reward_on_grid(reward_model(g.arrays, g.info))
-        car_reward_png(
-            path,
-            grid_p=p,
-            grid_v=v,
-            values=values,
-            actions=ACTIONS,
-            demos=(g["support_states"], g["support_actions"]),
-        )
-        return
-    env = env_from_demos(art["demos"].info)
-    four_rooms_reward_png(
-        path,
-        reward=g["reward"],
-        reward_option=g["reward_option"],
-        cells=env.cells,
-        walls=wall_grid(),
-        moves=MOVES,
-        visited=g["visited"],
-        goal=env.goal_state,
-    )
+    """The figure of the extended reward (four rooms' maps, car's (p, v) planes per action)."""
+    draw(domain_named(art["demos"].params["domain"]).reward_figure(art), path)
 
 
 def show(art: Artifact, out: str) -> None:

@@ -18,10 +18,9 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages.pipeline import demos_from, env_from_demos, expert_from_demos, phase1_tabular
-from stages.pipeline_car import phase1_continuous
+from stages.domains import domain_named
 
-Features = Literal["tabular", "rooms", "rooms-xy", "rbf"]
+Features = Literal["tabular", "rooms", "rooms-xy", "rbf", "given"]
 
 
 def default_memory_limit() -> float:
@@ -48,41 +47,25 @@ def phase1_stage(
     if policy_features is not None and fit_expert is False:
         raise typer.BadParameter("--policy-features chooses the class of a fitted expert: drop --own-expert")
 
+    artifact = load_input("phase1", source, out=out, force=force)
+    domain = domain_named(artifact["demos"].params["domain"])
+    try:
+        fit_expert, features = domain.phase1_choices(fit_expert, policy_features, artifact["demos"])
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
-        demos = art["demos"]
-        if demos.params["domain"] == "car-on-hill":
-            return phase1_continuous(
-                demos_from(demos.arrays),
-                demos.arrays,
-                demos.info,
-                rank_tol=rank_tol,
-                fit_expert=fit_expert,
-                knn=knn,
-                max_bytes=max_bytes,
-                path=path,
-            )
-        env = env_from_demos(demos.info)
-        feats = env.state_features(features) if fit_expert else None
-        return phase1_tabular(
-            demos_from(demos.arrays),
-            expert_from_demos(demos.arrays, demos.info),
-            gamma=env.gamma,
+        return domain.phase1(
+            art["demos"],
+            features=features,
+            fit_expert=fit_expert,
             rank_tol=rank_tol,
-            policy_features=feats,
             l2=l2,
+            knn=knn,
             max_bytes=max_bytes,
             path=path,
         )
 
-    artifact = load_input("phase1", source, out=out, force=force)
-    domain = artifact["demos"].params["domain"]
-    if fit_expert is None:  # the defaults of `ocrirl run` (docs/choices.md, Phase 1)
-        fit_expert = policy_features is not None or domain == "four-rooms"
-    features = policy_features or (
-        "rbf" if domain == "car-on-hill" else ("rooms-xy" if fit_expert else "tabular")
-    )
-    if (domain == "car-on-hill") != (features == "rbf"):
-        raise typer.BadParameter(f"--policy-features {features} does not apply to {domain}")
     params = make_params(
         "phase1",
         rank_tol=rank_tol,
@@ -144,7 +127,7 @@ def command(
         typer.Option(
             help="State features of the fitted policy class: four rooms tabular, rooms (one-hot "
             "room) or rooms-xy (room and room-local coordinates; the default); car on the hill rbf "
-            "(the Gaussian RBF grid of /demos)."
+            "(the Gaussian RBF grid of /demos); imported data tabular or given (the file's state_features)."
         ),
     ] = None,
     l2: Annotated[float, typer.Option(help="L2 penalty of --fit-expert.", min=0)] = 1e-3,

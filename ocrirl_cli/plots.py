@@ -189,3 +189,16 @@ def car_reward_png(
     axes[0][0].set_ylabel("velocity v")
     fig.tight_layout()
     _save(fig, path, plt)
+
+
+FIGURES = {
+    "learning_curves": learning_curves_png,
+    "car_returns": car_returns_png,
+    "four_rooms_reward": four_rooms_reward_png,
+    "car_reward": car_reward_png,
+}
+
+
+def draw(figure, path: str) -> None:
+    """Draw a domain's `stages.domains.Figure` to the PNG file `path`."""
+    FIGURES[figure.kind](path, **figure.data)

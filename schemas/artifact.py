@@ -34,7 +34,15 @@ import h5py
 import numpy as np
 from pydantic import ValidationError
 
-from schemas.models import META, NEEDS, OPTIONAL_DATASETS, DatasetSpec, GroupMeta, dataset_specs
+from schemas.models import (
+    META,
+    NEEDS,
+    OPTIONAL_DATASETS,
+    TABULAR_DOMAINS,
+    DatasetSpec,
+    GroupMeta,
+    dataset_specs,
+)
 from stages.errors import UserError
 
 SCHEMA = "ocrirl"
@@ -365,7 +373,7 @@ def validate_demos_content(group: Group, where: str) -> None:
     dataset and its first bad entry."""
     _, theta_shape = dtype_and_shape(group.arrays, "expert/theta")  # (K, S, A) or (K, f)
     n_options = int(theta_shape[0])
-    tabular = group.params.get("domain") == "four-rooms"
+    tabular = group.params.get("domain") in TABULAR_DOMAINS
     offsets = np.asarray(group["offsets"])
     steps = len(group["option"])
     if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != steps:
@@ -621,13 +629,11 @@ def _write_dataset(g: h5py.Group, key: str, arrays: Mapping) -> None:
 def load_reward_model(source: str | Path):
     """The extended reward of an artifact (an `ocrirl extend` output or later) as a callable
     `R(states, actions) -> (m,)`: car on the hill's kernel model (states (m, 2) as (p, v),
-    actions (m,) in {-4, 4}) or four rooms' merged table (states and actions (m,) indices).
-    Both raise ValueError for an action outside the action set or a state outside the state
-    space (car: p in [-1, 1], v in [-3, 3]; four rooms: 0..103)."""
-    from stages.extend import TabularReward
-    from stages.pipeline_car import reward_model
+    actions (m,) in {-4, 4}) or a tabular domain's merged table (states and actions (m,)
+    indices). Both raise ValueError for an action outside the action set or a state outside the
+    state space (car: p in [-1, 1], v in [-3, 3]; tabular: 0..S-1 and 0..A-1)."""
+    from stages.domains import domain_named
 
     art = read_artifact(source, needs=("demos", "extend"), stage="load_reward_model")
-    if art["demos"].params["domain"] != "car-on-hill":
-        return TabularReward(art["extend"]["reward"])
-    return reward_model(art["extend"].arrays, art["extend"].info)
+    models = domain_named(art["demos"].params["domain"]).reward_models(art["extend"])
+    return next(iter(models.values()))

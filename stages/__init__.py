@@ -6,7 +6,9 @@ One module per stage (`phase1`, `phase2`, `select`, `extend`), plus what they us
 rollouts (`option_critic`, `rollouts`), maximum likelihood fits (`fit`, `expert`), RL solvers
 (`sarsa`, `fqi`), baselines (`baselines`), the reduced-path kernel (`reduced`), report statistics
 (`report`) and process parallelism (`parallel`); `pipeline`, `pipeline_car` and
-`pipeline_baselines` glue them into stages. Nothing here imports typer, rich or h5py.
+`pipeline_baselines` glue them into stages, and `domains` says per domain which of them each
+stage runs (the registry the command line dispatches through). Nothing here imports typer,
+rich or h5py.
 """
 
 __version__ = "0.1.0"

@@ -11,6 +11,7 @@ these inputs and the outputs back into artifact groups; nothing here reads or wr
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -573,7 +574,7 @@ def control_values(reward: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def extend_four_rooms(
-    env: FourRooms,
+    env: FourRooms | Any,
     phase1: Arrays,
     reward: np.ndarray,
     *,
@@ -587,6 +588,8 @@ def extend_four_rooms(
 ) -> tuple[Arrays, dict]:
     """Option-wise reward tables over every (w, s, a), the merged reward R(s, a) and its controls.
 
+    `env` gives n_states and n_actions, `cells` for the kernel fill and, for the completion, the
+    model (transitions, gamma, goal_state): four rooms, or a domain's space without a model.
     reward (n,) at the Phase-1 points -> "reward_option" (K, S, A), "reward" (S, A), "visited"
     (K, S, A) and, with `controls`, "controls/support" and "controls/negated" (S, A): the same
     fill, merge and completion applied to the support indicator and to -R. `completion`
@@ -596,8 +599,6 @@ def extend_four_rooms(
     action ranks strictly highest, and ties (`demonstrated_ranking`).
     """
     values = {"ocr-irl": reward} | (control_values(reward) if controls else {})
-    terminal = np.zeros(env.n_states, dtype=bool)
-    terminal[env.goal_state] = True
     demonstrated = np.zeros((env.n_states, env.n_actions), dtype=bool)
     demonstrated[phase1["points/state"], phase1["points/action"]] = True
     arrays: Arrays = {}
@@ -618,6 +619,8 @@ def extend_four_rooms(
         )
         merged = merge_options(table, phase1["pi_omega_table"])
         if completion == "optimal-value":
+            terminal = np.zeros(env.n_states, dtype=bool)
+            terminal[env.goal_state] = True
             merged = optimal_value_completion(merged, env.transitions, gamma=env.gamma, terminal=terminal)
         elif completion != "none":
             raise ValueError(f"unknown completion '{completion}': choose none or optimal-value")

@@ -1,0 +1,143 @@
+"""What a domain implements so that every stage can run on it (the `Domain` base class).
+
+A domain is one object in the registry of `stages.domains`; the command line and the schemas
+dispatch through it and never compare a domain's name. It says how its Phase 1 runs (the expert's
+policy class and feature map, the aggregation: tabular or k-NN), how its reward is extended and
+read back as a callable R(s, a), which figures show it, and how it is evaluated. A method a domain
+does not support raises `UserError` with the reason, which the command line prints in one line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from stages.errors import UserError
+
+Arrays = dict[str, np.ndarray]
+Progress = Callable[[float], None]
+RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Figure:
+    """A figure to draw: `kind` names a function of `ocrirl_cli.plots.FIGURES`, `data` its
+    keyword arguments (arrays and labels; nothing here imports matplotlib)."""
+
+    kind: str
+    data: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ExtendDefaults:
+    fill: str
+    k: int
+    sigma_s: float
+    sigma_a: float
+
+
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """Every option of `ocrirl evaluate`; each domain reads the ones of its learner."""
+
+    runs: int | None = None
+    episodes: int = 200
+    alpha: float = 0.5
+    temperature: float = 0.1
+    gamma: float = 0.99
+    max_steps: int = 1000
+    iterations: int = 20
+    samples: int = 10_000
+    grid: int = 5
+    jobs: int = 1
+    compare: list[str] = field(default_factory=list)
+    others: list[Any] = field(default_factory=list)  # the --compare artifacts, read by the CLI
+    transfer: bool = False
+    mix: list[float] = field(default_factory=list)
+
+
+class Domain:
+    """The base: a domain overrides what it supports. `tabular`: states are indices (the
+    reward is an (S, A) table) rather than float vectors (a kernel k-NN model)."""
+
+    name: str = ""
+    title: str = ""
+    tabular: bool = True
+    extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)
+    fills: tuple[str, ...] = ("min", "zero")
+    completions: tuple[str, ...] = ("none",)
+    support_test = False  # --support-radius and --support-share apply
+    has_baselines = False
+    has_figures = False  # reward_figure and evaluation_figure draw something
+
+    # --- demos ---------------------------------------------------------------------------------
+
+    def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
+        """The title and rows of `ocrirl demos`'s summary."""
+        rows = [
+            ("trajectories", info["n_trajectories"]),
+            ("steps", info["n_steps"]),
+            ("mean length", info["mean_length"]),
+        ]
+        return f"demos {self.name}", rows
+
+    # --- phase 1 -------------------------------------------------------------------------------
+
+    def phase1_choices(
+        self, fit_expert: bool | None, policy_features: str | None, demos: Any
+    ) -> tuple[bool, str]:
+        """(fit_expert, policy_features) with the domain's defaults; ValueError for a feature
+        class that does not apply."""
+        raise NotImplementedError
+
+    def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
+        raise NotImplementedError
+
+    # --- extend --------------------------------------------------------------------------------
+
+    def check_extend(
+        self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
+    ) -> None:
+        """ValueError naming an option of `extend` that does not apply to the domain."""
+        if fill not in self.fills:
+            raise ValueError(f"--fill {fill} does not apply to {self.name}: choose {', '.join(self.fills)}")
+        if completion not in self.completions:
+            raise ValueError(
+                f"--complete {completion}: {self.name} has no known model to complete the reward with"
+            )
+        for name, value in (("--support-radius", support_radius), ("--support-share", support_share)):
+            if value is not None and fill != "min":
+                raise ValueError(f"{name} is the support test of --fill min")
+            if value is not None and not self.support_test:
+                raise ValueError(f"{name}: {self.name} is tabular, its support is the visited set")
+
+    def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
+        raise NotImplementedError
+
+    def reward_models(self, extend: Any) -> dict[str, RewardFunction]:
+        """The extended reward of an `/extend` group as callables R(states, actions) -> (m,): the
+        recovered one under "ocr-irl" (or the baseline's name) and each stored control."""
+        raise NotImplementedError
+
+    def reward_figure(self, art: Any) -> Figure:
+        raise NotImplementedError
+
+    # --- evaluate ------------------------------------------------------------------------------
+
+    def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        """The parameters `evaluate` records (validated by the domain's EvaluateParams)."""
+        raise UserError(
+            f"evaluate: {self.name} has no built-in environment to learn in; export the reward "
+            "(`ocrirl export`) and train on your own environment"
+        )
+
+    def evaluate(
+        self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
+    ) -> tuple[Arrays, dict]:
+        raise NotImplementedError
+
+    def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
+        raise NotImplementedError
