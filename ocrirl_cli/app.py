@@ -9,7 +9,19 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup, TyperOption
 
-from ocrirl_cli import baseline, demos, evaluate, extend, inspect, phase1, phase2, reproduce, run, select
+from ocrirl_cli import (
+    baseline,
+    demos,
+    evaluate,
+    export,
+    extend,
+    inspect,
+    phase1,
+    phase2,
+    reproduce,
+    run,
+    select,
+)
 from ocrirl_cli.common import State
 from stages import __version__
 
@@ -24,6 +36,7 @@ ORDER = (
     "reproduce",
     "baseline",
     "inspect",
+    "export",
 )
 
 
@@ -84,6 +97,7 @@ app.command("extend")(extend.command)
 app.command("evaluate")(evaluate.command)
 app.command("baseline")(baseline.command)
 app.command("inspect")(inspect.command)
+app.command("export")(export.command)
 app.add_typer(run.app, name="run")
 app.add_typer(reproduce.app, name="reproduce")
 

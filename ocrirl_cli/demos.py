@@ -19,6 +19,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
+from schemas.imports import read_demonstrations, read_state_features, tabular_demonstrations
 from schemas.shipped import (
     CAR_EXPERTS,
     FOUR_ROOMS_OPTIONS,
@@ -29,6 +30,8 @@ from schemas.shipped import (
 )
 from stages.car_demos import GaussianExpertSpec
 from stages.car_experts import learn_experts
+from stages.domains import domain_named
+from stages.domains.tabular import imported_tabular_demos
 from stages.four_rooms import FourRooms
 from stages.option_critic import OptionCriticConfig, learn_options
 from stages.pipeline import demos_four_rooms
@@ -142,32 +145,8 @@ def four_rooms(
 
 
 def show(art: Artifact, out: str) -> None:
-    info = art["demos"].info
-    if info["domain"]["name"] == "car-on-hill":
-        summary_table(
-            f"demos car-on-hill (noise {info['noise']:g})",
-            [
-                ("trajectories", info["n_trajectories"]),
-                ("steps", info["n_steps"]),
-                ("steps per option", info["steps_per_option"]),
-                ("mean length", info["mean_length"]),
-                ("reached the top", info["reached_top"]),
-                ("experts", info["experts"]["source"]),
-                ("written", out),
-            ],
-        )
-        return
-    summary_table(
-        "demos four-rooms",
-        [
-            ("trajectories", info["n_trajectories"]),
-            ("steps", info["n_steps"]),
-            ("mean length", info["mean_length"]),
-            ("reached goal", info["absorbed"]),
-            ("options", info["options"]["source"]),
-            ("written", out),
-        ],
-    )
+    title, rows = domain_named(art["demos"].params["domain"]).demos_summary(art["demos"].info)
+    summary_table(title, [*rows, ("written", out)])
 
 
 def car_demos(
@@ -286,3 +265,102 @@ def car_on_hill(
         force=force,
     )
     show(art, out)
+
+
+def import_demos(
+    path: str,
+    *,
+    out: str,
+    gamma: float,
+    l2: float,
+    n_states: int | None,
+    n_actions: int | None,
+    force: bool,
+    state_features: str | None = None,
+) -> Artifact:
+    """The /demos group of a user's demonstrations (an .npz or a Minari dataset folder:
+    schemas.imports), with the fitted expert."""
+    arrays, fmt = read_demonstrations(path)
+    if state_features is not None:
+        if "state_features" in arrays:
+            raise typer.BadParameter("--state-features: the demonstrations hold state_features already")
+        arrays["state_features"] = read_state_features(state_features)
+    params = make_params(
+        "demos",
+        domain="tabular",
+        source=str(path),
+        format=fmt,
+        gamma=gamma,
+        l2=l2,
+        n_states=n_states,
+        n_actions=n_actions,
+    )
+    demos, S, A, labelled = tabular_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
+    refuse_above_memory(8.0 * (S * A * (int(demos.option.max()) + 1)) * 8, f"{S:,} states", "--n-states")
+
+    def compute(_: Artifact, progress) -> tuple[dict, dict]:
+        return imported_tabular_demos(
+            demos,
+            n_states=S,
+            n_actions=A,
+            gamma=gamma,
+            l2=l2,
+            source={"path": str(path), "format": fmt, "option_labels": labelled},
+            state_features=arrays.get("state_features"),
+        )
+
+    return run_stage("demos", source=None, out=out, force=force, params=params, compute=compute)
+
+
+@app.command("import")
+@handles_errors
+def import_command(
+    path: Annotated[
+        str,
+        typer.Argument(help="An .npz of demonstrations (arrays in README) or a local Minari dataset folder."),
+    ],
+    out: OutPath = "demos.h5",
+    gamma: Annotated[
+        float, typer.Option(help="Discount factor of the demonstrated task.", min=0, max=1)
+    ] = 0.99,
+    l2: Annotated[
+        float, typer.Option(help="L2 penalty of the expert's maximum-likelihood fit.", min=0)
+    ] = 1e-3,
+    n_states: Annotated[
+        int | None, typer.Option(help="Number of states (default: one more than the largest index).", min=1)
+    ] = None,
+    n_actions: Annotated[
+        int | None, typer.Option(help="Number of actions (default: one more than the largest index).", min=1)
+    ] = None,
+    state_features: Annotated[
+        str | None,
+        typer.Option(
+            help="An .npy (S, f) of state features (or an .npz holding state_features): the expert is "
+            "fitted linear in them, a smaller policy class than tabular (recommended)."
+        ),
+    ] = None,
+    force: Force = False,
+) -> None:
+    """Your own demonstrations: an .npz of episodes or a Minari dataset (discrete states and actions).
+
+    Arrays: offsets (N+1,), states (T,), actions (T,); optionally options (T,) and
+    option_terminations (T,), rewards (T,), final_states (N,), terminated (N,), n_states,
+    n_actions. A Minari dataset folder (recorded with record_infos for option labels: step-info
+    keys `option` and `option_terminated`) is read with the minari package (the gym extra).
+    Without option labels every step belongs to one option (the CR-IRL case). The
+    expert's tabular Boltzmann policies, sigmoid terminations and policy over options are fitted
+    to the demonstrations by maximum likelihood and stored in /demos/expert.
+    """
+    show(
+        import_demos(
+            path,
+            out=out,
+            gamma=gamma,
+            l2=l2,
+            n_states=n_states,
+            n_actions=n_actions,
+            force=force,
+            state_features=state_features,
+        ),
+        out,
+    )

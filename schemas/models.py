@@ -60,13 +60,30 @@ class CarDemosParams(Frozen):
     l2: float = Field(ge=0)
 
 
-DemosParams = Annotated[FourRoomsDemosParams | CarDemosParams, Field(discriminator="domain")]
+class TabularDemosParams(Frozen):
+    """`ocrirl demos import` of tabular demonstrations: where they came from and the fit."""
+
+    domain: Literal["tabular"]
+    source: str  # the imported file's name, as given
+    format: Literal["npz", "minari"]
+    gamma: float = Field(gt=0, lt=1)
+    l2: float = Field(gt=0)  # the expert fit's L2 penalty (> 0: a tabular fit has no optimum without it)
+    n_states: int | None = Field(default=None, gt=0)
+    n_actions: int | None = Field(default=None, gt=0)
+
+
+DemosParams = Annotated[
+    FourRoomsDemosParams | CarDemosParams | TabularDemosParams, Field(discriminator="domain")
+]
+
+# Domains whose states and actions are indices (the reward is an (S, A) table).
+TABULAR_DOMAINS = frozenset({"four-rooms", "tabular"})
 
 
 class Phase1Params(Frozen):
     rank_tol: float = Field(gt=0, lt=1)
     fit_expert: bool
-    policy_features: Literal["tabular", "rooms", "rooms-xy", "rbf"]
+    policy_features: Literal["tabular", "rooms", "rooms-xy", "rbf", "given"]
     l2: float = Field(ge=0)
     knn: int = Field(gt=0)
     path: Literal["dense", "reduced", "auto"] = "dense"
@@ -243,10 +260,24 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "expert/subgoal": DatasetSpec(B, ("G", "G")),
         "expert/policy": DatasetSpec(INT, (2, "G", "G")),
     },
+    ("demos", "tabular"): {
+        "state": DatasetSpec(INT, ("T",)),
+        "action": DatasetSpec(INT, ("T",)),
+        "final_state": DatasetSpec(INT, ("N",)),
+        "expert/theta": DatasetSpec(F, ("K", "S", "A")),
+        "expert/vartheta": DatasetSpec(F, ("K", "S")),
+        "expert/q_omega": DatasetSpec(F, ("S", "K")),
+    },
     # the tabular feature tables are small (S, f) and stored; car on the hill's, one row per
     # sample, is recomputed from /demos/state (stages.pipeline.models_from_phase1)
     ("phase1", "four-rooms"): {"policy_features": DatasetSpec(F, ("S", "f"))},
+    ("phase1", "tabular"): {"policy_features": DatasetSpec(F, ("S", "f"))},
     ("extend", "four-rooms"): {
+        "reward_option": DatasetSpec(F, ("K", "S", "A")),
+        "reward": DatasetSpec(F, ("S", "A")),
+        "visited": DatasetSpec(B, ("K", "S", "A")),
+    },
+    ("extend", "tabular"): {
         "reward_option": DatasetSpec(F, ("K", "S", "A")),
         "reward": DatasetSpec(F, ("S", "A")),
         "visited": DatasetSpec(B, ("K", "S", "A")),
@@ -277,7 +308,9 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
 # Datasets checked when present: the control rewards of `extend` (absent from baselines' groups
 # and from files written before the controls existed).
 OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
+    ("demos", "tabular"): {"state_features": DatasetSpec(F, ("S", None))},
     ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
+    ("extend", "tabular"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
     ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, 2))},
 }

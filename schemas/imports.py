@@ -1,0 +1,294 @@
+"""Reading a user's demonstrations (`ocrirl demos import`): a plain `.npz` of documented arrays,
+or a local Minari dataset (the Farama standard for offline RL data; `read_minari`).
+
+The file is data, never code: `numpy.load(..., allow_pickle=False)` refuses object arrays. Every
+key, shape, dtype and range is checked here, and each problem is one `ArtifactError` naming the
+array and its first bad entry, before anything is fitted or written.
+
+Arrays (T steps in N episodes, stored episode after episode):
+
+- `offsets` (N + 1,) int: where each episode starts in the step arrays, from 0 to T, increasing
+  (no empty episode);
+- `states` (T,) int: state indices 0..S-1 (tabular); float vectors (T, d) are not supported yet;
+- `actions` (T,) int: action indices 0..A-1 (discrete actions only);
+- `options` (T,) int, optional: the option executing at each step, 0..K-1; without it every step
+  belongs to one option (the CR-IRL case);
+- `option_terminations` (T,) bool, optional: true where an option was (re)chosen at that step
+  (true at each episode's first step); without it, true where `options` changes and at each
+  episode's first step (a re-choice of the same option is then invisible);
+- `rewards` (T,) float, optional: the environment's rewards (kept for reference, never used);
+- `final_states` (N,) int, optional: the state after each episode's last step (default: its last
+  state); `terminated` (N,) bool, optional: the episode ended in an absorbing state (default
+  false: truncated);
+- `state_features` (S, f) float, optional: features of each state; the expert's policies and
+  terminations are then fitted linear in them (a smaller policy class than tabular, which with a
+  near-deterministic expert leaves no compatible Q-feature: docs/choices.md, Phase 1);
+- `n_states`, `n_actions`, optional scalars: the sizes when some states or actions were never
+  visited (default: one more than the largest index; `--n-states`/`--n-actions` override).
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from schemas.artifact import ArtifactError
+from stages.rollouts import Demonstrations
+
+REQUIRED = ("offsets", "states", "actions")
+OPTIONAL = (
+    "options",
+    "option_terminations",
+    "rewards",
+    "final_states",
+    "terminated",
+    "n_states",
+    "n_actions",
+    "state_features",
+)
+
+
+def read_demonstrations(path: str | Path) -> tuple[dict[str, np.ndarray], str]:
+    """(arrays, format): a Minari dataset folder ("minari") or an .npz file ("npz")."""
+    return (read_minari(path), "minari") if Path(path).is_dir() else (read_npz(path), "npz")
+
+
+def read_state_features(path: str | Path) -> np.ndarray:
+    """The (S, f) state features of `demos import --state-features`: an .npy file, or an .npz
+    holding one array `state_features`; ArtifactError otherwise."""
+    if Path(path).suffix.lower() == ".npz":
+        arrays = read_npz(path, required=("state_features",), optional=())
+        return arrays["state_features"]
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ArtifactError(f"'{path}' does not exist") from None
+    except (ValueError, OSError, EOFError) as e:
+        raise ArtifactError(f"'{path}' is not a readable .npy file of plain numbers ({e})") from None
+
+
+def read_npz(
+    path: str | Path, *, required: tuple[str, ...] = REQUIRED, optional: tuple[str, ...] = OPTIONAL
+) -> dict[str, np.ndarray]:
+    """The arrays of an .npz file; ArtifactError if it cannot be read, holds objects or misses a
+    required array or holds one this format does not know."""
+    if Path(path).is_file() and not zipfile.is_zipfile(path):
+        raise ArtifactError(f"'{path}' is not a readable .npz file (not a zip archive of arrays)")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise ArtifactError(f"'{path}' does not exist") from None
+    except ValueError as e:
+        if "allow_pickle" in str(e):
+            raise ArtifactError(f"'{path}' holds Python objects; store plain numeric arrays") from None
+        raise ArtifactError(f"'{path}' is not a readable .npz file ({e})") from None
+    except (OSError, zipfile.BadZipFile, EOFError) as e:
+        raise ArtifactError(f"'{path}' is not a readable .npz file ({e})") from None
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        also = f" (and optionally {', '.join(optional)})" if optional else ""
+        raise ArtifactError(
+            f"'{path}' has no array {', '.join(repr(k) for k in missing)}: it must hold "
+            f"{', '.join(required)}{also}"
+        )
+    unknown = sorted(set(arrays) - set(required) - set(optional))
+    if unknown:
+        raise ArtifactError(
+            f"'{path}' holds unknown array(s) {', '.join(repr(k) for k in unknown)}: the known ones are "
+            f"{', '.join(required + optional)}"
+        )
+    return arrays
+
+
+MINARI_OPTION = "option"  # step-info key: the option acting at the state the info comes with
+MINARI_OPTION_TERMINATED = "option_terminated"  # step-info key: an option was (re)chosen there
+
+
+def read_minari(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of `read_npz`'s format from a local Minari dataset folder (the one holding
+    `data/`, or `data/` itself); nothing is downloaded.
+
+    Per episode Minari stores T + 1 observations (the last is the state after the last step:
+    `final_states`), T actions, terminations and truncations (`terminated` is the last
+    termination), rewards, and with `record_infos` T + 1 step infos: the info that comes with
+    observation t may hold `option` (the option acting at step t) and `option_terminated`
+    (true where an option was (re)chosen at step t). Discrete observation and action spaces give
+    `n_states` and `n_actions`."""
+    try:
+        import minari
+    except ImportError:
+        raise ArtifactError(
+            "reading a Minari dataset needs the minari package: pip install -e '.[gym]'"
+        ) from None
+    folder = Path(path)
+    data = folder / "data" if (folder / "data" / "metadata.json").is_file() else folder
+    if not (data / "metadata.json").is_file():
+        raise ArtifactError(
+            f"'{path}' is neither an .npz file nor a Minari dataset folder (no data/metadata.json)"
+        )
+    try:
+        dataset = minari.MinariDataset(data)
+        episodes = list(dataset.iterate_episodes())
+    except Exception as e:  # a broken dataset: minari's own exceptions vary by storage backend
+        raise ArtifactError(f"'{path}' is not a readable Minari dataset ({type(e).__name__}: {e})") from None
+    if not episodes:
+        raise ArtifactError(f"'{path}' holds no episode: offsets must describe N >= 1 episodes")
+    obs = [np.asarray(e.observations) for e in episodes]
+    if any(not isinstance(o, np.ndarray) or o.dtype == object for o in obs):
+        raise ArtifactError(
+            "the dataset's observations are not arrays (dict or tuple spaces are not supported)"
+        )
+    lengths = [len(e.actions) for e in episodes]
+    arrays = {
+        "offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        "states": np.concatenate([o[:-1] for o in obs]),
+        "actions": np.concatenate([np.asarray(e.actions) for e in episodes]),
+        "rewards": np.concatenate([np.asarray(e.rewards, float) for e in episodes]),
+        "final_states": np.array([o[-1] for o in obs]),
+        "terminated": np.array([bool(np.asarray(e.terminations)[-1]) for e in episodes]),
+    }
+    infos = [e.infos or {} for e in episodes]
+    for key, name in ((MINARI_OPTION, "options"), (MINARI_OPTION_TERMINATED, "option_terminations")):
+        present = [key in i for i in infos]
+        if any(present) and not all(present):
+            raise ArtifactError(
+                f"the step infos hold '{key}' in some episodes only: label every episode or none"
+            )
+        if all(present):
+            arrays[name] = np.concatenate(
+                [np.asarray(i[key])[:n] for i, n in zip(infos, lengths, strict=True)]
+            )
+    for space, name in ((dataset.observation_space, "n_states"), (dataset.action_space, "n_actions")):
+        if hasattr(space, "n"):
+            if int(getattr(space, "start", 0)) != 0:
+                raise ArtifactError(f"the dataset's {space} does not start at 0: indices must be 0..n-1")
+            arrays[name] = np.asarray(int(space.n))
+    return arrays
+
+
+def _integers(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    if x.dtype.kind == "f":
+        if name == "actions":
+            raise ArtifactError(
+                "actions are floats: continuous actions are not supported (ocrirl's policy classes "
+                "take discrete actions); store action indices 0..A-1 as integers"
+            )
+        if name == "states":
+            raise ArtifactError(
+                "states are floats: continuous states are not supported by `demos import` yet; "
+                "store state indices 0..S-1 as integers"
+            )
+    if x.dtype.kind not in "iu" or x.shape != shape:
+        raise ArtifactError(f"{name} must be integers of shape {shape}, got {x.dtype} {x.shape}")
+    return x.astype(np.int64)
+
+
+def _bools(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    if x.dtype.kind != "b" or x.shape != shape:
+        raise ArtifactError(f"{name} must be booleans of shape {shape}, got {x.dtype} {x.shape}")
+    return x
+
+
+def _first_bad(name: str, bad: np.ndarray, values: np.ndarray, what: str) -> None:
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ArtifactError(f"{name}[{i}] = {values[i]}: {what}")
+
+
+def _size(arrays: dict, name: str, given: int | None, largest: int) -> int:
+    """S or A: the option, else the file's scalar, else one more than the largest index."""
+    if given is None and name in arrays:
+        x = arrays[name]
+        if x.shape != () or x.dtype.kind not in "iu" or int(x) <= 0:
+            raise ArtifactError(f"{name} must be a positive integer scalar, got {x.dtype} {x.shape} {x}")
+        given = int(x)
+    size = largest + 1 if given is None else given
+    if largest >= size:
+        raise ArtifactError(f"{name} is {size} but an index {largest} occurs: raise {name}")
+    return size
+
+
+def tabular_demonstrations(
+    arrays: dict[str, np.ndarray], *, n_states: int | None = None, n_actions: int | None = None
+) -> tuple[Demonstrations, int, int, bool]:
+    """(demonstrations, S, A, whether option labels were given) from the arrays of `read_npz`;
+    ArtifactError for the first problem found."""
+    offsets = arrays["offsets"]
+    if offsets.dtype.kind not in "iu" or offsets.ndim != 1 or len(offsets) < 2:
+        raise ArtifactError(
+            f"offsets must be integers (N + 1,) with N >= 1 episodes, got {offsets.dtype} {offsets.shape}"
+        )
+    offsets = offsets.astype(np.int64)
+    T = int(offsets[-1])
+    if offsets[0] != 0 or T <= 0:
+        raise ArtifactError(f"offsets must run from 0 to the number of steps, got {offsets[0]} ... {T}")
+    _first_bad("offsets", np.diff(offsets) <= 0, offsets[1:], "offsets must increase (no empty episode)")
+    N = len(offsets) - 1
+    state = _integers("states", arrays["states"], (T,))
+    action = _integers("actions", arrays["actions"], (T,))
+    first = np.zeros(T, dtype=bool)
+    first[offsets[:-1]] = True
+    labelled = "options" in arrays
+    option = _integers("options", arrays["options"], (T,)) if labelled else np.zeros(T, dtype=np.int64)
+    if "option_terminations" in arrays:
+        if not labelled:
+            raise ArtifactError("option_terminations without options: add the options array or drop both")
+        termination = _bools("option_terminations", arrays["option_terminations"], (T,))
+        _first_bad(
+            "option_terminations",
+            ~termination & first,
+            termination,
+            "an episode's first step chooses an option",
+        )
+    else:
+        termination = first | np.concatenate([[True], option[1:] != option[:-1]])
+    final_state = (
+        _integers("final_states", arrays["final_states"], (N,))
+        if "final_states" in arrays
+        else state[offsets[1:] - 1]
+    )
+    absorbed = (
+        _bools("terminated", arrays["terminated"], (N,)) if "terminated" in arrays else np.zeros(N, bool)
+    )
+    reward = np.zeros(T)
+    if "rewards" in arrays:
+        r = arrays["rewards"]
+        if r.dtype.kind not in "iuf" or r.shape != (T,) or not np.isfinite(r).all():
+            raise ArtifactError(f"rewards must be finite numbers of shape ({T},), got {r.dtype} {r.shape}")
+        reward = r.astype(float)
+    for name, x in (
+        ("states", state),
+        ("actions", action),
+        ("options", option),
+        ("final_states", final_state),
+    ):
+        _first_bad(name, x < 0, x, "indices start at 0")
+    S = _size(arrays, "n_states", n_states, int(max(state.max(), final_state.max())))
+    A = _size(arrays, "n_actions", n_actions, int(action.max()))
+    K = int(option.max()) + 1
+    unused = np.setdiff1d(np.arange(K), option)
+    if len(unused):
+        raise ArtifactError(
+            f"options: option {int(unused[0])} never occurs; number the options 0..K-1 that do"
+        )
+    if "state_features" in arrays:
+        f = arrays["state_features"]
+        if f.dtype.kind not in "iuf" or f.ndim != 2 or f.shape[0] != S or not np.isfinite(f).all():
+            raise ArtifactError(
+                f"state_features must be finite numbers of shape ({S}, f), one row per state, got "
+                f"{f.dtype} {f.shape}"
+            )
+    demos = Demonstrations(
+        offsets=offsets,
+        option=option,
+        state=state,
+        action=action,
+        termination=termination,
+        reward=reward,
+        final_state=final_state,
+        absorbed=absorbed,
+    )
+    return demos, S, A, labelled

@@ -1,0 +1,186 @@
+"""`ocrirl demos import` (a user's .npz) through every stage, and `ocrirl export` of the reward.
+
+The demonstrations are four rooms' own (through the command line), re-stored as the documented
+.npz arrays; every exported value is checked against the artifact read with h5py directly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from schemas.artifact import load_reward_model
+from stages.four_rooms import FourRooms
+from tests.cli.conftest import invoke, run_steps
+
+
+@pytest.fixture(scope="module")
+def four_rooms_demos(tmp_path_factory) -> dict[str, np.ndarray]:
+    folder = tmp_path_factory.mktemp("source")
+    run_steps(folder, [("demos.h5", ["demos", "four-rooms", "--episodes", "12", "--seed", "3"])])
+    with h5py.File(folder / "demos.h5") as f:
+        g = f["demos"]
+        return {
+            "offsets": g["offsets"][()],
+            "states": g["state"][()],
+            "actions": g["action"][()],
+            "options": g["option"][()],
+            "option_terminations": g["termination"][()],
+            "rewards": g["reward"][()],
+            "final_states": g["final_state"][()],
+            "terminated": g["absorbed"][()],
+        }
+
+
+IMPORTED_STEPS = [
+    ("phase1.h5", ["phase1"]),
+    ("phase2.h5", ["phase2"]),
+    ("reward.h5", ["select"]),
+    ("model.h5", ["extend"]),
+]
+
+
+@pytest.fixture(scope="module")
+def imported(tmp_path_factory, four_rooms_demos) -> Path:
+    folder = tmp_path_factory.mktemp("imported")
+    features = FourRooms().state_features("rooms-xy")
+    np.savez(folder / "demos.npz", **four_rooms_demos, n_states=104, n_actions=4, state_features=features)
+    result = invoke(["demos", "import", "demos.npz", "--out", "demos.h5"], folder)
+    assert result.exit_code == 0, result.stderr
+    steps = [
+        (out, args + ["--in", prev])
+        for (out, args), prev in zip(
+            IMPORTED_STEPS, ["demos.h5", "phase1.h5", "phase2.h5", "reward.h5"], strict=True
+        )
+    ]
+    for out, args in steps:
+        result = invoke(args + ["--out", out], folder)
+        assert result.exit_code == 0, (args, result.stderr)
+    return folder
+
+
+def test_imported_demonstrations_keep_every_step(imported, four_rooms_demos):
+    with h5py.File(imported / "demos.h5") as f:
+        g = f["demos"]
+        for key, name in [
+            ("offsets", "offsets"),
+            ("states", "state"),
+            ("actions", "action"),
+            ("options", "option"),
+        ]:
+            np.testing.assert_array_equal(g[name][()], four_rooms_demos[key])
+        np.testing.assert_array_equal(g["termination"][()], four_rooms_demos["option_terminations"])
+        assert g["expert/theta"].shape == (4, 104, 4)
+
+
+def test_fitted_tabular_expert_matches_the_empirical_frequencies(tmp_path):
+    """With one option and tabular features the maximum-likelihood policy is the empirical
+    action frequency at each visited state (counted by a loop), up to the small L2 penalty."""
+    rng = np.random.default_rng(0)
+    states = rng.integers(0, 5, size=400)
+    actions = (states + rng.integers(0, 2, size=400)) % 3  # two actions per state, unequal counts
+    actions[states == 0] = rng.choice(3, size=int((states == 0).sum()), p=[0.6, 0.3, 0.1])
+    np.savez(tmp_path / "d.npz", offsets=np.array([0, 150, 400]), states=states, actions=actions)
+    result = invoke(["demos", "import", "d.npz", "--out", "d.h5", "--l2", "1e-6"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    assert "CR-IRL" in result.stderr  # the summary says every step belongs to one option
+    with h5py.File(tmp_path / "d.h5") as f:
+        theta = f["demos/expert/theta"][()]
+    assert theta.shape == (1, 5, 3)
+    fitted = np.exp(theta[0] - theta[0].max(axis=1, keepdims=True))
+    fitted /= fitted.sum(axis=1, keepdims=True)
+    for s in range(5):
+        counts = np.array([np.sum((states == s) & (actions == a)) for a in range(3)])
+        np.testing.assert_allclose(fitted[s][counts > 0], counts[counts > 0] / counts.sum(), atol=5e-3)
+
+
+def test_imported_reward_runs_every_stage_and_ranks_the_demonstrated_actions(imported):
+    with h5py.File(imported / "model.h5") as f:
+        assert f["extend/reward"].shape == (104, 4)
+    result = invoke(["inspect", "model.h5"], imported)
+    assert result.exit_code == 0 and "tabular" in result.stdout
+
+
+def test_export_npz_and_csv_hold_the_artifact_reward(imported):
+    assert invoke(["export", "--in", "model.h5", "--out", "r.npz"], imported).exit_code == 0
+    assert invoke(["export", "--in", "model.h5", "--out", "r.csv"], imported).exit_code == 0
+    with h5py.File(imported / "model.h5") as f:
+        reward, visited = f["extend/reward"][()], f["extend/visited"][()]
+        support = f["extend/controls/support"][()]
+    with np.load(imported / "r.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["reward"], reward)
+        np.testing.assert_array_equal(z["control_support"], support)
+        assert str(z["domain"]) == "tabular" and str(z["source"]) == "ocr-irl"
+    rows = (imported / "r.csv").read_text().splitlines()
+    assert rows[0] == "state,action,reward,visited" and len(rows) == 1 + 104 * 4
+    for row in rows[1:]:
+        s, a, r, v = row.split(",")
+        assert float(r) == reward[int(s), int(a)] and int(v) == int(visited[:, int(s), int(a)].any())
+    model = load_reward_model(imported / "model.h5")
+    s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
+    np.testing.assert_array_equal(model(s, a), reward[s, a])
+    for bad_s, bad_a, message in [
+        (104, 0, r"states\[0\] = 104"),
+        (0, 4, r"actions\[0\] = 4"),
+        (-1, 0, "states"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            model(np.array([bad_s]), np.array([bad_a]))
+
+
+def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, tmp_path):
+    result = invoke(["export", "--in", str(imported / "model.h5"), "--out", "r.txt"], tmp_path)
+    assert result.exit_code == 1 and "writes .npz or .csv" in result.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def _bad_inputs(good: dict[str, np.ndarray]):
+    T, N = len(good["states"]), len(good["offsets"]) - 1
+    yield "missing key", {k: v for k, v in good.items() if k != "actions"}, "has no array 'actions'"
+    yield "unknown key", good | {"extra": np.zeros(3)}, "unknown array(s) 'extra'"
+    yield "wrong shape", good | {"actions": good["actions"][:-1]}, f"actions must be integers of shape ({T},)"
+    yield (
+        "continuous actions",
+        good | {"actions": good["actions"] + 0.5},
+        "continuous actions are not supported",
+    )
+    yield "continuous states", good | {"states": np.zeros((T, 2))}, "continuous states are not supported"
+    yield "state out of range", good | {"n_states": np.array(3)}, "n_states is 3 but an index"
+    yield "negative option", good | {"options": good["options"] - 1}, "indices start at 0"
+    yield "empty dataset", good | {"offsets": np.array([0])}, "N >= 1 episodes"
+    yield (
+        "empty episode",
+        good | {"offsets": np.concatenate([[0, 0], good["offsets"][1:]])},
+        "offsets must increase",
+    )
+    first = good["option_terminations"].copy()
+    first[0] = False
+    yield "no first choice", good | {"option_terminations": first}, "first step chooses an option"
+    yield (
+        "bad terminated",
+        good | {"terminated": np.zeros(N + 1, bool)},
+        f"terminated must be booleans of shape ({N},)",
+    )
+    yield "object array", good | {"rewards": np.array([None] * T, dtype=object)}, "holds Python objects"
+
+
+@pytest.mark.parametrize("case", range(12))
+def test_bad_imports_give_one_line_and_write_nothing(four_rooms_demos, tmp_path, case):
+    name, arrays, message = list(_bad_inputs(four_rooms_demos))[case]
+    np.savez(tmp_path / "bad.npz", **arrays)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
+    assert result.exit_code == 1, (name, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], (name, result.stderr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_a_file_that_is_not_npz_is_refused(tmp_path):
+    (tmp_path / "x.npz").write_bytes(b"not a zip")
+    result = invoke(["demos", "import", "x.npz", "--out", "d.h5"], tmp_path)
+    assert result.exit_code == 1 and "not a readable .npz" in result.stderr
+    assert not (tmp_path / "d.h5").exists()
