@@ -50,6 +50,7 @@ def evaluate_stage(
     compare: list[str] | None = None,
     transfer: bool = False,
     mix: list[float] | None = None,
+    env: str | None = None,
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -72,6 +73,7 @@ def evaluate_stage(
         compare=list(compare or []),
         transfer=transfer,
         mix=list(mix or []),
+        env=env,
     )
     params = make_params("evaluate", domain=domain.name, **domain.evaluate_params(options))
     others = [
@@ -83,6 +85,7 @@ def evaluate_stage(
                 f"--compare '{path}' is a {other['demos'].params['domain']} reward, not {domain.name}"
             )
     options = replace(options, others=others)
+    domain.check_evaluation(artifact, options)
     refuse_above_memory(
         8.0 * (runs or 20) * (5 * max(episodes, iterations) + 104 * 4) + 40.0 * samples, "evaluate", "--runs"
     )  # returns and steps of a few conditions per run and episode, Q tables, FQI samples
@@ -202,6 +205,14 @@ def command(
         str | None,
         typer.Option(help="Four rooms, --transfer: comma-separated weights a (default 0.2,0.5,0.8)."),
     ] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(
+            "--env",
+            help="Imported demonstrations: a gymnasium environment id (discrete observations and "
+            "actions) to run SARSA on with its own reward, the recovered one and the controls.",
+        ),
+    ] = None,
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
@@ -241,5 +252,6 @@ def command(
         compare=compare,
         transfer=transfer,
         mix=weights,
+        env=env,
     )
     show(art, out, plot)

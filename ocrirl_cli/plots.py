@@ -16,6 +16,7 @@ def learning_curves_png(
     runs: int,
     title: str,
     reference: tuple[str, float] | None = None,
+    ylabel: str = "return under the default reward",
 ) -> None:
     """Mean return against episode with a band of one standard error (mean +- std / sqrt(runs))."""
     import matplotlib
@@ -32,7 +33,7 @@ def learning_curves_png(
     if reference is not None:
         ax.axhline(reference[1], color="gray", ls=":", lw=1.4, label=reference[0])
     ax.set_xlabel("episode")
-    ax.set_ylabel("return under the default reward")
+    ax.set_ylabel(ylabel)
     ax.set_title(f"{title} (band: mean +- 1 s.e.)")
     ax.legend(loc="lower right")
     ax.grid(alpha=0.3)
@@ -191,7 +192,30 @@ def car_reward_png(
     _save(fig, path, plt)
 
 
+def reward_table_png(path: str, *, reward: np.ndarray, visited: np.ndarray) -> None:
+    """A tabular reward R(s, a) (S, A) as an image, states down, actions across; the pairs a
+    demonstration visited are dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    S, A = reward.shape
+    fig, ax = plt.subplots(figsize=(max(3.0, 0.5 * A + 2), min(12.0, max(3.0, 0.12 * S + 1.5))), dpi=120)
+    im = ax.imshow(reward, aspect="auto", cmap="viridis", interpolation="nearest")
+    s, a = np.nonzero(visited)
+    ax.scatter(a, s, s=6, c="white", label="demonstrated")
+    ax.set_xlabel("action")
+    ax.set_ylabel("state")
+    ax.set_title("extended reward R(s, a)")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    _save(fig, path, plt)
+
+
 FIGURES = {
+    "reward_table": reward_table_png,
     "learning_curves": learning_curves_png,
     "car_returns": car_returns_png,
     "four_rooms_reward": four_rooms_reward_png,

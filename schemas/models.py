@@ -141,7 +141,20 @@ class CarEvaluateParams(Frozen):
     n_jobs: int = Field(gt=0)
 
 
-EvaluateParams = Annotated[FourRoomsEvaluateParams | CarEvaluateParams, Field(discriminator="domain")]
+class TabularEvaluateParams(Frozen):
+    domain: Literal["tabular"]
+    env: str  # the gymnasium environment id
+    runs: int = Field(gt=0)
+    episodes: int = Field(gt=0)
+    alpha: float = Field(gt=0, le=1)
+    temperature: float = Field(gt=0)
+    gamma: float = Field(gt=0, le=1)
+    max_steps: int = Field(gt=0)
+
+
+EvaluateParams = Annotated[
+    FourRoomsEvaluateParams | CarEvaluateParams | TabularEvaluateParams, Field(discriminator="domain")
+]
 
 
 PARAMS: dict[str, Any] = {
@@ -293,6 +306,11 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "mean": DatasetSpec(F, ("m", "E")),
         "std": DatasetSpec(F, ("m", "E")),
         "training_rewards": DatasetSpec(F, ("rewards", "S", "A")),
+    },
+    ("evaluate", "tabular"): {
+        "returns": DatasetSpec(F, ("m", "R", "E")),
+        "mean": DatasetSpec(F, ("m", "E")),
+        "std": DatasetSpec(F, ("m", "E")),
     },
     ("evaluate", "car-on-hill"): {
         "returns_start": DatasetSpec(F, ("m", "R", "I")),

@@ -57,6 +57,7 @@ class EvaluateOptions:
     others: list[Any] = field(default_factory=list)  # the --compare artifacts, read by the CLI
     transfer: bool = False
     mix: list[float] = field(default_factory=list)
+    env: str | None = None  # a gymnasium environment id (imported demonstrations)
 
 
 class Domain:
@@ -133,6 +134,9 @@ class Domain:
             f"evaluate: {self.name} has no built-in environment to learn in; export the reward "
             "(`ocrirl export`) and train on your own environment"
         )
+
+    def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
+        """UserError, before any work, for an evaluation that cannot run on this input."""
 
     def evaluate(
         self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress

@@ -98,6 +98,8 @@ class CarOnHillDomain(Domain):
         )
 
     def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        if options.env is not None:
+            raise UserError("--env trains on a gymnasium environment: it applies to imported demonstrations")
         if options.compare or options.transfer:
             raise UserError(
                 "--compare and --transfer are four-rooms experiments; car on the hill compares the "

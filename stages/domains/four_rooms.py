@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
+from stages.errors import UserError
 from stages.extend import TabularReward
 from stages.four_rooms import MOVES, wall_grid
 from stages.pipeline import (
@@ -97,6 +98,8 @@ class FourRoomsDomain(Domain):
         )
 
     def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        if options.env is not None:
+            raise UserError("--env trains on a gymnasium environment: it applies to imported demonstrations")
         return {
             "runs": options.runs or 20,
             "episodes": options.episodes,

@@ -14,12 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from stages.domains.base import Arrays, Domain, ExtendDefaults
+from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
 from stages.errors import UserError
 from stages.expert import fit_expert, tabular_expert
 from stages.extend import TabularReward
-from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
+from stages.pipeline import contrasts, demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
+from stages.sarsa import SarsaConfig, rescale_to_default
 
 TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
 
@@ -97,12 +98,85 @@ def imported_tabular_demos(
     return arrays, info
 
 
+def env_evaluation(
+    env_id: str,
+    rewards: list[tuple[str, np.ndarray]],
+    config: SarsaConfig,
+    *,
+    seed: int,
+    progress: Progress,
+) -> tuple[Arrays, dict]:
+    """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
+    each (label, (S, A) table) reward, rescaled onto [-1, 0] and put in by `RecoveredReward`;
+    every episode scored by the environment's own return. Conditions draw from their own seed
+    streams: returns (m, runs, episodes), mean and std over runs (m, episodes)."""
+    import gymnasium as gym
+
+    from stages.envs import RecoveredReward, sarsa_on_env
+
+    streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
+    labels = ["env reward", *[label for label, _ in rewards]]
+    returns, rescale = [sarsa_on_env(lambda: gym.make(env_id), config, streams[0])], {}
+    progress(1 / len(labels))
+    for i, (label, table) in enumerate(rewards, 1):
+        rescaled, lo, hi = rescale_to_default(table)
+        rescale[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+        model = TabularReward(rescaled)
+        returns.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, streams[i]))
+        progress((i + 1) / len(labels))
+    ret = np.stack(returns)
+    tail = max(1, config.episodes // 10)
+    info = {
+        "labels": labels,
+        "env": env_id,
+        "rescale": rescale,
+        "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
+        "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
+        "contrasts": [
+            c | {"b": "env reward" if c["b"] == "default" else c["b"]}
+            for c in contrasts(
+                ret,
+                ["default", *labels[1:]],
+                first=labels[1] if rewards else None,
+                mix_of=dict.fromkeys(["default", *labels[1:]], ""),
+            )
+        ],
+    }
+    return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
+
+
+def check_env(env_id: str, n_states: int, n_actions: int) -> None:
+    """UserError unless `env_id` makes a gymnasium environment with Discrete(S) observations and
+    Discrete(A) actions matching the demonstrations' sizes."""
+    try:
+        import gymnasium as gym
+    except ImportError:
+        raise UserError("evaluate --env needs gymnasium: pip install -e '.[gym]'") from None
+    from stages.envs import discrete_sizes
+
+    try:
+        env = gym.make(env_id)
+    except Exception as e:  # gymnasium raises several error types for an unknown or broken id
+        raise UserError(f"--env {env_id}: gymnasium cannot make it ({type(e).__name__}: {e})") from None
+    try:
+        S, A = discrete_sizes(env)
+    except ValueError as e:
+        raise UserError(f"--env {env_id}: {e}") from None
+    finally:
+        env.close()
+    if (S, A) != (n_states, n_actions):
+        raise UserError(
+            f"--env {env_id} has {S} states and {A} actions, the demonstrations {n_states} and {n_actions}"
+        )
+
+
 class TabularDomain(Domain):
     name = "tabular"
     title = "imported tabular demonstrations"
     tabular = True
     extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)
     fills = ("min", "zero")
+    has_figures = True
 
     def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
         d, src = info["domain"], info["source"]
@@ -180,6 +254,63 @@ class TabularDomain(Domain):
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
         models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
         return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
+
+    def reward_figure(self, art: Any) -> Figure:
+        g = art["extend"]
+        return Figure("reward_table", {"reward": g["reward"], "visited": g["visited"].any(axis=0)})
+
+    def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        if options.env is None:
+            raise UserError(
+                "evaluate: imported demonstrations have no built-in environment; name a gymnasium "
+                "one with --env ID (discrete observations and actions), or export the reward"
+            )
+        if options.compare or options.transfer:
+            raise UserError("--compare and --transfer are four-rooms experiments")
+        return {
+            "env": options.env,
+            "runs": options.runs or 10,
+            "episodes": options.episodes,
+            "alpha": options.alpha,
+            "temperature": options.temperature,
+            "gamma": options.gamma,
+            "max_steps": options.max_steps,
+        }
+
+    def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
+        d = art["demos"].info["domain"]
+        check_env(options.env, d["n_states"], d["n_actions"])
+
+    def evaluate(
+        self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
+    ) -> tuple[Arrays, dict]:
+        p = self.evaluate_params(options)
+        config = SarsaConfig(
+            runs=p["runs"],
+            episodes=p["episodes"],
+            alpha=p["alpha"],
+            temperature=p["temperature"],
+            gamma=p["gamma"],
+            max_steps=p["max_steps"],
+        )
+        ext = art["extend"]
+        rewards = [(ext.params.get("source", "ocr-irl"), ext["reward"])]
+        rewards += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info.get("controls", [])]
+        return env_evaluation(p["env"], rewards, config, seed=seed, progress=progress)
+
+    def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
+        g = art["evaluate"]
+        return Figure(
+            "learning_curves",
+            {
+                "mean": g["mean"],
+                "std": g["std"],
+                "labels": g.info["labels"],
+                "runs": g.params["runs"],
+                "title": f"{g.params['env']}: SARSA, {g.params['runs']} runs",
+                "ylabel": "return under the environment's reward",
+            },
+        )
 
 
 TABULAR = TabularDomain()
