@@ -19,7 +19,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from schemas.imports import read_demonstrations, read_state_features, tabular_demonstrations
+from schemas.imports import imported_demonstrations, read_demonstrations, read_state_features
 from schemas.shipped import (
     CAR_EXPERTS,
     FOUR_ROOMS_OPTIONS,
@@ -31,6 +31,7 @@ from schemas.shipped import (
 from stages.car_demos import GaussianExpertSpec
 from stages.car_experts import learn_experts
 from stages.domains import domain_named
+from stages.domains.continuous import RBF_PER_DIM, RBF_WIDTH, imported_continuous_demos
 from stages.domains.tabular import imported_tabular_demos
 from stages.four_rooms import FourRooms
 from stages.option_critic import OptionCriticConfig, learn_options
@@ -277,37 +278,67 @@ def import_demos(
     n_actions: int | None,
     force: bool,
     state_features: str | None = None,
+    rbf_per_dim: int | None = None,
+    rbf_width: float | None = None,
 ) -> Artifact:
     """The /demos group of a user's demonstrations (an .npz or a Minari dataset folder:
-    schemas.imports), with the fitted expert."""
+    schemas.imports) with the fitted expert: the tabular domain for integer states, the
+    continuous one for float vectors."""
     arrays, fmt = read_demonstrations(path)
     if state_features is not None:
         if "state_features" in arrays:
             raise typer.BadParameter("--state-features: the demonstrations hold state_features already")
         arrays["state_features"] = read_state_features(state_features)
-    params = make_params(
-        "demos",
-        domain="tabular",
-        source=str(path),
-        format=fmt,
-        gamma=gamma,
-        l2=l2,
-        n_states=n_states,
-        n_actions=n_actions,
-    )
-    demos, S, A, labelled = tabular_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
-    refuse_above_memory(8.0 * (S * A * (int(demos.option.max()) + 1)) * 8, f"{S:,} states", "--n-states")
-
-    def compute(_: Artifact, progress) -> tuple[dict, dict]:
-        return imported_tabular_demos(
-            demos,
-            n_states=S,
-            n_actions=A,
-            gamma=gamma,
-            l2=l2,
-            source={"path": str(path), "format": fmt, "option_labels": labelled},
-            state_features=arrays.get("state_features"),
+    imported = imported_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
+    demos, A = imported.demos, imported.n_actions
+    K = int(demos.option.max()) + 1
+    source = {"path": str(path), "format": fmt, "option_labels": imported.labelled}
+    common = {"source": str(path), "format": fmt, "gamma": gamma, "l2": l2, "n_actions": n_actions}
+    if imported.continuous:
+        if rbf_per_dim is None:
+            rbf_per_dim = RBF_PER_DIM
+        rbf_width = RBF_WIDTH if rbf_width is None else rbf_width
+        params = make_params(
+            "demos", domain="continuous", rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, **common
         )
+        refuse_above_memory(
+            8.0 * len(demos.action) * (rbf_per_dim ** demos.state.shape[1] + 1) * (K + A + 2),
+            f"{len(demos.action):,} steps",
+            "--rbf-per-dim",
+        )
+
+        def compute(_: Artifact, progress) -> tuple[dict, dict]:
+            return imported_continuous_demos(
+                demos,
+                n_actions=A,
+                bounds=imported.bounds,
+                gamma=gamma,
+                l2=l2,
+                rbf_per_dim=rbf_per_dim,
+                rbf_width=rbf_width,
+                source=source,
+            )
+
+    else:
+        for name, value in (("--rbf-per-dim", rbf_per_dim), ("--rbf-width", rbf_width)):
+            if value is not None:
+                raise typer.BadParameter(
+                    f"{name} is the feature grid of continuous states; these are indices"
+                )
+        S = imported.n_states
+        params = make_params("demos", domain="tabular", n_states=n_states, **common)
+        refuse_above_memory(8.0 * (S * A * K) * 8, f"{S:,} states", "--n-states")
+
+        def compute(_: Artifact, progress) -> tuple[dict, dict]:
+            return imported_tabular_demos(
+                demos,
+                n_states=S,
+                n_actions=A,
+                gamma=gamma,
+                l2=l2,
+                source=source,
+                state_features=arrays.get("state_features"),
+            )
 
     return run_stage("demos", source=None, out=out, force=force, params=params, compute=compute)
 
@@ -339,6 +370,16 @@ def import_command(
             "fitted linear in them, a smaller policy class than tabular (recommended)."
         ),
     ] = None,
+    rbf_per_dim: Annotated[
+        int | None,
+        typer.Option(
+            help="Continuous states: RBF centres per dimension of the fitted policies (default 5).", min=2
+        ),
+    ] = None,
+    rbf_width: Annotated[
+        float | None,
+        typer.Option(help="Continuous states: RBF width in scaled units (default 0.5).", min=0),
+    ] = None,
     force: Force = False,
 ) -> None:
     """Your own demonstrations: an .npz of episodes or a Minari dataset (discrete states and actions).
@@ -361,6 +402,8 @@ def import_command(
             n_actions=n_actions,
             force=force,
             state_features=state_features,
+            rbf_per_dim=rbf_per_dim,
+            rbf_width=rbf_width,
         ),
         out,
     )

@@ -5,10 +5,12 @@ uses; `reward_option` (K, S, A) and `visited` (K, S, A); the controls `control_s
 `control_negated` (S, A) when stored. The CSV holds one row per (state, action): `state,action,
 reward,visited` (visited: a demonstration took the action there under some option).
 
-Car on the hill (the kernel k-NN model of `/extend`): the support `support_states` (n, d),
-`support_actions` (n,), `values` (n,), `terminal_states` and the model's scalars (`k`,
-`sigma_s`, `sigma_a`, `state_scale`, `action_scale`, `support_radius`, `terminal_radius`,
-`support_share`, `support_k`, where set); `schemas.load_reward_model` rebuilds the callable.
+Car on the hill and imported continuous states (the kernel k-NN model of `/extend`): the
+support `support_states` (n, d), `support_actions` (n,), `values` (n,), `terminal_states` and
+the model's scalars (`k`, `sigma_s`, `sigma_a`, `state_scale`, `action_scale`,
+`support_radius`, `terminal_radius`, `support_share`, `support_k`, where set; imported
+continuous data's `actions` and `state_bounds` too); `schemas.load_reward_model` rebuilds the
+callable from the artifact.
 
 Every file also holds `domain` (a string) and `source` (the method: ocr-irl or a baseline).
 Written atomically: a temporary file beside the target, renamed when complete.
@@ -32,6 +34,8 @@ MODEL_SCALARS = (
     "terminal_radius",
     "support_share",
     "support_k",
+    "actions",
+    "state_bounds",
 )
 
 

@@ -9,7 +9,9 @@ Arrays (T steps in N episodes, stored episode after episode):
 
 - `offsets` (N + 1,) int: where each episode starts in the step arrays, from 0 to T, increasing
   (no empty episode);
-- `states` (T,) int: state indices 0..S-1 (tabular); float vectors (T, d) are not supported yet;
+- `states` (T,) int: state indices 0..S-1 (tabular), or (T, d) float: continuous states (then
+  `final_states` is (N, d) and `state_bounds` (d, 2) may give the state box; default the data's,
+  a constant dimension widened by 1 either side);
 - `actions` (T,) int: action indices 0..A-1 (discrete actions only);
 - `options` (T,) int, optional: the option executing at each step, 0..K-1; without it every step
   belongs to one option (the CR-IRL case);
@@ -30,6 +32,7 @@ Arrays (T steps in N episodes, stored episode after episode):
 from __future__ import annotations
 
 import zipfile
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +50,7 @@ OPTIONAL = (
     "n_states",
     "n_actions",
     "state_features",
+    "state_bounds",
 )
 
 
@@ -161,6 +165,14 @@ def read_minari(path: str | Path) -> dict[str, np.ndarray]:
             arrays[name] = np.concatenate(
                 [np.asarray(i[key])[:n] for i, n in zip(infos, lengths, strict=True)]
             )
+    box = dataset.observation_space
+    if (
+        hasattr(box, "low")
+        and np.ndim(box.low) == 1
+        and np.isfinite(box.low).all()
+        and np.isfinite(box.high).all()
+    ):
+        arrays["state_bounds"] = np.stack([box.low, box.high], axis=1).astype(float)
     for space, name in ((dataset.observation_space, "n_states"), (dataset.action_space, "n_actions")):
         if hasattr(space, "n"):
             if int(getattr(space, "start", 0)) != 0:
@@ -178,8 +190,8 @@ def _integers(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
             )
         if name == "states":
             raise ArtifactError(
-                "states are floats: continuous states are not supported by `demos import` yet; "
-                "store state indices 0..S-1 as integers"
+                f"states are floats of shape {x.shape}: store state indices 0..S-1 as integers (T,), "
+                "or continuous states as float vectors (T, d)"
             )
     if x.dtype.kind not in "iu" or x.shape != shape:
         raise ArtifactError(f"{name} must be integers of shape {shape}, got {x.dtype} {x.shape}")
@@ -292,3 +304,68 @@ def tabular_demonstrations(
         absorbed=absorbed,
     )
     return demos, S, A, labelled
+
+
+@dataclass(frozen=True)
+class Imported:
+    """Checked demonstrations: tabular (n_states, no bounds) or continuous (bounds (d, 2))."""
+
+    demos: Demonstrations
+    n_actions: int
+    labelled: bool
+    n_states: int | None = None
+    bounds: np.ndarray | None = None
+
+    @property
+    def continuous(self) -> bool:
+        return self.bounds is not None
+
+
+def imported_demonstrations(
+    arrays: dict[str, np.ndarray], *, n_states: int | None = None, n_actions: int | None = None
+) -> Imported:
+    """Tabular demonstrations (`tabular_demonstrations`) or, for float states (T, d), continuous
+    ones: the same checks of offsets, actions, options and terminations, finite states, and the
+    state box; ArtifactError for the first problem found."""
+    states = arrays["states"]
+    if not (states.dtype.kind == "f" and states.ndim == 2):
+        demos, S, A, labelled = tabular_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
+        return Imported(demos, A, labelled, n_states=S)
+    if n_states is not None or "n_states" in arrays or "state_features" in arrays:
+        raise ArtifactError(
+            "continuous states (T, d) take no n_states or state_features: the features are RBFs of the state"
+        )
+    T, d = states.shape
+    if not np.isfinite(states).all():
+        _first_bad("states", ~np.isfinite(states).all(axis=1), states, "states must be finite")
+    ints = dict(arrays) | {"states": np.zeros(T, np.int64)}
+    ints.pop("final_states", None)
+    demos, _, A, labelled = tabular_demonstrations(ints, n_actions=n_actions)
+    N = demos.n_trajectories
+    if "final_states" in arrays:
+        final = arrays["final_states"]
+        if final.dtype.kind not in "iuf" or final.shape != (N, d) or not np.isfinite(final).all():
+            raise ArtifactError(
+                f"final_states must be finite numbers of shape ({N}, {d}), got {final.dtype} {final.shape}"
+            )
+        final = final.astype(float)
+    else:
+        final = states[demos.offsets[1:] - 1].astype(float)
+    if "state_bounds" in arrays:
+        bounds = arrays["state_bounds"]
+        if bounds.dtype.kind not in "iuf" or bounds.shape != (d, 2) or not np.isfinite(bounds).all():
+            raise ArtifactError(
+                f"state_bounds must be finite numbers of shape ({d}, 2), got {bounds.dtype} {bounds.shape}"
+            )
+        bounds = bounds.astype(float)
+        _first_bad("state_bounds", bounds[:, 0] >= bounds[:, 1], bounds.tolist(), "low must lie below high")
+        seen = np.vstack([states, final])
+        outside = ((seen < bounds[:, 0]) | (seen > bounds[:, 1])).any(axis=1)
+        _first_bad("states", outside, seen.tolist(), f"lies outside state_bounds {bounds.tolist()}")
+    else:
+        seen = np.vstack([states, final])
+        low, high = seen.min(axis=0), seen.max(axis=0)
+        flat = high - low <= 0
+        bounds = np.stack([np.where(flat, low - 1, low), np.where(flat, high + 1, high)], axis=1)
+    demos = replace(demos, state=states.astype(float), final_state=final)
+    return Imported(demos, A, labelled, bounds=bounds)

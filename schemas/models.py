@@ -60,20 +60,23 @@ class CarDemosParams(Frozen):
     l2: float = Field(ge=0)
 
 
-class TabularDemosParams(Frozen):
-    """`ocrirl demos import` of tabular demonstrations: where they came from and the fit."""
+class ImportedDemosParams(Frozen):
+    """`ocrirl demos import`: where the demonstrations came from and the expert's fit (tabular
+    states, or continuous ones with the RBF grid of the fitted policies)."""
 
-    domain: Literal["tabular"]
+    domain: Literal["tabular", "continuous"]
     source: str  # the imported file's name, as given
     format: Literal["npz", "minari"]
     gamma: float = Field(gt=0, lt=1)
     l2: float = Field(gt=0)  # the expert fit's L2 penalty (> 0: a tabular fit has no optimum without it)
     n_states: int | None = Field(default=None, gt=0)
     n_actions: int | None = Field(default=None, gt=0)
+    rbf_per_dim: int | None = Field(default=None, ge=2)
+    rbf_width: float | None = Field(default=None, gt=0)
 
 
 DemosParams = Annotated[
-    FourRoomsDemosParams | CarDemosParams | TabularDemosParams, Field(discriminator="domain")
+    FourRoomsDemosParams | CarDemosParams | ImportedDemosParams, Field(discriminator="domain")
 ]
 
 # Domains whose states and actions are indices (the reward is an (S, A) table).
@@ -281,10 +284,26 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "expert/vartheta": DatasetSpec(F, ("K", "S")),
         "expert/q_omega": DatasetSpec(F, ("S", "K")),
     },
+    ("demos", "continuous"): {
+        "state": DatasetSpec(F, ("T", "d")),
+        "action": DatasetSpec(INT, ("T",)),
+        "final_state": DatasetSpec(F, ("N", "d")),
+        "state_bounds": DatasetSpec(F, ("d", 2)),
+        "expert/theta": DatasetSpec(F, ("K", "f", "A")),
+        "expert/vartheta": DatasetSpec(F, ("K", "f")),
+        "expert/omega": DatasetSpec(F, ("f", "K")),
+        "expert/pi_omega": DatasetSpec(F, ("T", "K")),
+    },
     # the tabular feature tables are small (S, f) and stored; car on the hill's, one row per
     # sample, is recomputed from /demos/state (stages.pipeline.models_from_phase1)
     ("phase1", "four-rooms"): {"policy_features": DatasetSpec(F, ("S", "f"))},
     ("phase1", "tabular"): {"policy_features": DatasetSpec(F, ("S", "f"))},
+    ("phase1", "continuous"): {"policy_features": DatasetSpec(F, ("n", "f"))},
+    ("extend", "continuous"): {
+        "support_states": DatasetSpec(F, ("n", "d")),
+        "support_actions": DatasetSpec(F, ("n",)),
+        "values": DatasetSpec(F, ("n",)),
+    },
     ("extend", "four-rooms"): {
         "reward_option": DatasetSpec(F, ("K", "S", "A")),
         "reward": DatasetSpec(F, ("S", "A")),
@@ -329,6 +348,8 @@ OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
     ("demos", "tabular"): {"state_features": DatasetSpec(F, ("S", None))},
     ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
     ("extend", "tabular"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
+    ("extend", "continuous"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
+    | {"terminal_states": DatasetSpec(F, (None, "d"))},
     ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, 2))},
 }

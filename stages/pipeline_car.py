@@ -215,57 +215,101 @@ def extend_car(
     support_radius: float | None = None,
     support_share: float | None = None,
 ) -> tuple[Arrays, dict]:
-    """The kernel k-NN model over the demonstration points; the option term is dropped because the
-    policy over options is deterministic (paper section 7.2).
+    """`extend_kernel` on car on the hill's scales and actions; the option term is dropped
+    because the policy over options is deterministic (paper section 7.2)."""
+    return extend_kernel(
+        demos,
+        reward,
+        k=k,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+        fill=fill,
+        support_radius=support_radius,
+        support_share=support_share,
+    )
+
+
+def extend_kernel(
+    demos: Demonstrations,
+    reward: np.ndarray,
+    *,
+    k: int,
+    sigma_s: float,
+    sigma_a: float,
+    fill: str = "min",
+    support_radius: float | None = None,
+    support_share: float | None = None,
+    state_scale: np.ndarray = STATE_SCALE,
+    action_scale: float = ACTION_SCALE,
+    actions: np.ndarray | None = None,
+    state_bounds: np.ndarray | None = None,
+) -> tuple[Arrays, dict]:
+    """The kernel k-NN model over the demonstration points (states (T, d), actions (T,), the
+    point rewards (T,)), merged over options by the points themselves.
 
     fill "min": off-support queries get the value below every demonstrated one (`RewardModel`),
     with `support_radius` (scaled state units) by default SUPPORT_RADIUS_FACTOR times the median
     distance between neighbouring demonstrations of one action; the absorbing states the
     demonstrations ended in are stored as the support of the terminal value; and a query (s, a)
-    is off the support as well when a holds less than `support_share` (default SUPPORT_SHARE,
-    1/|A|; 0 turns the test off) of the k demonstrations nearest to s — a noisy expert's rare
-    actions are not its support (docs/choices.md). fill "knn": the
-    kernel average everywhere (the model before support tests). The controls (support indicator,
-    -R) are stored as point values under "controls/".
+    is off the support as well when a holds less than `support_share` (default 1/|A|; 0 turns
+    the test off) of the k demonstrations nearest to s — a noisy expert's rare actions are not
+    its support (docs/choices.md). fill "knn": the kernel average everywhere (the model before
+    support tests). The controls (support indicator, -R) are stored as point values under
+    "controls/". `actions` (the action set, default car's) and `state_bounds` (d, 2) are
+    recorded for the model's input checks when given (car's are its own).
     """
-    arrays = {"support_states": demos.state, "support_actions": demos.action, "values": reward}
+    arrays = {"support_states": demos.state, "support_actions": demos.action.astype(float), "values": reward}
     arrays |= {f"controls/{c}": v for c, v in control_values(reward).items()}
     info = {
         "k": k,
         "sigma_s": sigma_s,
         "sigma_a": sigma_a,
-        "state_scale": STATE_SCALE.tolist(),
-        "action_scale": ACTION_SCALE,
+        "state_scale": np.asarray(state_scale, float).tolist(),
+        "action_scale": action_scale,
         "n_support": int(len(reward)),
         "method": fill,
         "controls": list(control_values(reward)),
     }
+    if actions is not None:
+        info["actions"] = np.asarray(actions, float).tolist()
+    if state_bounds is not None:
+        info["state_bounds"] = np.asarray(state_bounds, float).tolist()
+    action_set = car.ACTIONS if actions is None else np.asarray(actions, float)
     if fill == "min":
         if support_radius is None:
             support_radius = SUPPORT_RADIUS_FACTOR * median_neighbour_distance(
-                demos.state / STATE_SCALE, demos.action
+                demos.state / np.asarray(state_scale, float), demos.action
             )
         arrays["terminal_states"] = demos.final_state[demos.absorbed.astype(bool)]
+        share = 1.0 / len(action_set) if support_share is None else support_share
         info |= {
             "support_radius": float(support_radius),
             "terminal_radius": float(TERMINAL_RADIUS_FACTOR * support_radius),
-            "support_share": float(SUPPORT_SHARE if support_share is None else support_share),
+            "support_share": float(share),
             "support_k": k,
         }
-    models = reward_models(arrays, info)
+    models = kernel_reward_models(arrays, info)
     info["support_fraction_at_points"] = float(models["ocr-irl"].on_support(demos.state, demos.action).mean())
     info["ranking"] = {
-        label: continuous_ranking(model, demos.state, demos.action) for label, model in models.items()
+        label: continuous_ranking(model, demos.state, demos.action, action_set)
+        for label, model in models.items()
     }
     return arrays, info
 
 
-def continuous_ranking(model: RewardModel, states: np.ndarray, actions: np.ndarray) -> dict[str, float]:
-    """At every demonstrated (s, a): does the model give a strictly larger reward than to the
-    other action at s? {"strict", "tie"} fractions over the demonstration steps (two actions)."""
-    other = np.where(actions == car.ACTIONS[0], car.ACTIONS[1], car.ACTIONS[0])
-    mine, theirs = model(states, actions), model(states, other)
-    return {"strict": float(np.mean(mine > theirs)), "tie": float(np.mean(mine == theirs))}
+def continuous_ranking(
+    model: RewardModel, states: np.ndarray, actions: np.ndarray, action_set: np.ndarray = car.ACTIONS
+) -> dict[str, float]:
+    """At every demonstrated (s, a): does the model give a strictly larger reward than to every
+    other action of `action_set` at s? {"strict", "tie"} fractions over the demonstration steps
+    (tie: equal to the best other action)."""
+    mine = model(states, actions)
+    others = np.full(len(actions), -np.inf)
+    for u in np.asarray(action_set, float):
+        other = actions != u
+        if other.any():
+            others[other] = np.maximum(others[other], model(states[other], np.full(int(other.sum()), u)))
+    return {"strict": float(np.mean(mine > others)), "tie": float(np.mean(mine == others))}
 
 
 def reward_on_grid(model: RewardModel, size: int = 121) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -278,15 +322,19 @@ def reward_on_grid(model: RewardModel, size: int = 121) -> tuple[np.ndarray, np.
     return p, v, values
 
 
-def reward_models(arrays: Arrays, info: dict) -> dict[str, RewardModel]:
+def kernel_reward_models(arrays: Arrays, info: dict) -> dict[str, RewardModel]:
     """The recovered reward ("ocr-irl") and each control the `/extend` group stores ("support",
     "negated"; none in files written before them), as models that differ only in their values."""
     keys = {"ocr-irl": "values"} | {c: f"controls/{c}" for c in info.get("controls", [])}
     return {label: reward_model(arrays, info, values=key) for label, key in keys.items()}
 
 
+reward_models = kernel_reward_models  # car on the hill's name for it
+
+
 def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> RewardModel:
-    """The `/extend` group of car on the hill as a callable R(states (m, 2), actions (m,));
+    """A kernel `/extend` group (car on the hill's, or imported continuous data's: its action set
+    and state bounds in info) as a callable R(states (m, d), actions (m,));
     `values` names the point values: the recovered reward or a control ("controls/support")."""
     return RewardModel(
         arrays["support_states"],
@@ -302,8 +350,8 @@ def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> Rewar
         support_k=info.get("support_k"),
         terminal_states=arrays["terminal_states"] if "terminal_states" in arrays else None,
         terminal_radius=info.get("terminal_radius"),
-        admissible_actions=car.ACTIONS,
-        state_bounds=car.BOUNDS,
+        admissible_actions=np.asarray(info.get("actions", car.ACTIONS), float),
+        state_bounds=np.asarray(info.get("state_bounds", car.BOUNDS), float),
     )
 
 

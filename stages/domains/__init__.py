@@ -1,18 +1,19 @@
 """The domains ocrirl runs on, one module each, and the registry every stage dispatches through.
 
-`four_rooms` and `car_on_hill` are the paper's experiments; `tabular` holds demonstrations a
-user imports (`ocrirl demos import`). Each defines a `stages.domains.base.Domain`; adding a
-domain is one module and one entry in `DOMAINS`.
+`four_rooms` and `car_on_hill` are the paper's experiments; `tabular` and `continuous` hold
+demonstrations a user imports (`ocrirl demos import`) with integer or float-vector states. Each
+defines a `stages.domains.base.Domain`; adding a domain is one module and one entry in `DOMAINS`.
 """
 
 from __future__ import annotations
 
 from stages.domains.base import Domain, EvaluateOptions, Figure
 from stages.domains.car_on_hill import CAR_ON_HILL
+from stages.domains.continuous import CONTINUOUS
 from stages.domains.four_rooms import FOUR_ROOMS
 from stages.domains.tabular import TABULAR
 
-DOMAINS: dict[str, Domain] = {d.name: d for d in (FOUR_ROOMS, CAR_ON_HILL, TABULAR)}
+DOMAINS: dict[str, Domain] = {d.name: d for d in (FOUR_ROOMS, CAR_ON_HILL, TABULAR, CONTINUOUS)}
 
 
 def domain_named(name: str) -> Domain:

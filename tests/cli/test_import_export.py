@@ -147,7 +147,7 @@ def _bad_inputs(good: dict[str, np.ndarray]):
         good | {"actions": good["actions"] + 0.5},
         "continuous actions are not supported",
     )
-    yield "continuous states", good | {"states": np.zeros((T, 2))}, "continuous states are not supported"
+    yield "float indices", good | {"states": good["states"] + 0.5}, "store state indices 0..S-1 as integers"
     yield "state out of range", good | {"n_states": np.array(3)}, "n_states is 3 but an index"
     yield "negative option", good | {"options": good["options"] - 1}, "indices start at 0"
     yield "empty dataset", good | {"offsets": np.array([0])}, "N >= 1 episodes"
@@ -184,3 +184,70 @@ def test_a_file_that_is_not_npz_is_refused(tmp_path):
     result = invoke(["demos", "import", "x.npz", "--out", "d.h5"], tmp_path)
     assert result.exit_code == 1 and "not a readable .npz" in result.stderr
     assert not (tmp_path / "d.h5").exists()
+
+
+def continuous_npz(folder: Path, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A noisy bang-bang expert on a 2-d state: action 2 where x0 > x1, else 0, 20% random."""
+    T = 600
+    states = rng.uniform(-1, 1, size=(T, 2))
+    actions = np.where(states[:, 0] > states[:, 1], 2, 0)
+    noisy = rng.random(T) < 0.2
+    actions[noisy] = rng.integers(0, 3, size=int(noisy.sum()))
+    arrays = {"offsets": np.arange(0, T + 1, 50), "states": states, "actions": actions}
+    np.savez(folder / "c.npz", **arrays)
+    return arrays
+
+
+@pytest.fixture(scope="module")
+def continuous(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("continuous")
+    continuous_npz(folder, np.random.default_rng(4))
+    assert invoke(["demos", "import", "c.npz", "--out", "demos.h5"], folder).exit_code == 0
+    previous = "demos.h5"
+    for out, args in IMPORTED_STEPS:
+        result = invoke(args + ["--in", previous, "--out", out], folder)
+        assert result.exit_code == 0, (args, result.stderr)
+        previous = out
+    return folder
+
+
+def test_continuous_import_runs_every_stage_and_exports_the_kernel_model(continuous):
+    with h5py.File(continuous / "model.h5") as f:
+        values, states = f["extend/values"][()], f["extend/support_states"][()]
+        actions = f["extend/support_actions"][()]
+        bounds = f["demos/state_bounds"][()]
+    np.testing.assert_allclose(
+        bounds, [[states[:, 0].min(), states[:, 0].max()], [states[:, 1].min(), states[:, 1].max()]]
+    )
+    assert invoke(["export", "--in", "model.h5", "--out", "m.npz"], continuous).exit_code == 0
+    with np.load(continuous / "m.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["values"], values)
+        np.testing.assert_array_equal(z["actions"], [0.0, 1.0, 2.0])
+        np.testing.assert_array_equal(z["state_bounds"], bounds)
+    result = invoke(["export", "--in", "model.h5", "--out", "m.csv"], continuous)
+    assert result.exit_code == 1 and "export it to .npz" in result.stderr
+    model = load_reward_model(continuous / "model.h5")
+    model.k = 1  # one neighbour: the value of the point itself where the support test keeps it
+    on = model.on_support(states, actions)
+    assert 0.5 < on.mean() < 1.0  # the noisy actions are off the support
+    np.testing.assert_array_equal(model(states, actions)[on], values[on])
+    with pytest.raises(ValueError, match=r"actions\[0\] = 3 is not an action"):
+        model(states[:1], np.array([3.0]))
+    with pytest.raises(ValueError, match="lies outside the state space"):
+        model(bounds[:, 1][None] + 0.1, np.array([0.0]))
+
+
+def test_continuous_bad_inputs_are_refused(tmp_path):
+    good = continuous_npz(tmp_path, np.random.default_rng(5))
+    cases = [
+        (good | {"states": np.where(np.arange(600)[:, None] == 7, np.nan, good["states"])}, "states[7]"),
+        (good | {"state_bounds": np.array([[0.0, 1.0], [-1.0, 1.0]])}, "lies outside state_bounds"),
+        (good | {"state_bounds": np.array([[1.0, 0.0], [-1.0, 1.0]])}, "low must lie below high"),
+        (good | {"n_states": np.array(4)}, "take no n_states"),
+        (good | {"final_states": np.zeros((12, 3))}, "final_states must be finite numbers of shape (12, 2)"),
+    ]
+    for arrays, message in cases:
+        np.savez(tmp_path / "bad.npz", **arrays)
+        result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
+        assert result.exit_code == 1 and message in result.stderr, (message, result.stderr)
+        assert not (tmp_path / "d.h5").exists()

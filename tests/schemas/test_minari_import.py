@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from schemas.artifact import ArtifactError
-from schemas.imports import read_minari, tabular_demonstrations
+from schemas.imports import imported_demonstrations, read_minari, tabular_demonstrations
 from tests.cli.conftest import invoke
 
 
@@ -76,14 +76,23 @@ def test_labels_come_from_the_step_infos(tmp_path):
     np.testing.assert_array_equal(demos.termination, (t == 0) | (t % 3 == 0))
 
 
-@pytest.mark.parametrize(
-    ("env_id", "message"),
-    [("MountainCar-v0", "continuous states are not supported"), ("Pendulum-v1", "continuous")],
-)
-def test_continuous_spaces_are_refused_in_one_line_and_nothing_is_written(tmp_path, env_id, message):
-    path = record(tmp_path, env_id, "box/random-v0", episodes=1, max_episode_steps=20)
+def test_box_observations_are_continuous_states_with_the_space_bounds(tmp_path):
+    path = record(tmp_path, "MountainCar-v0", "car/random-v0", episodes=2, max_episode_steps=30)
+    arrays = read_minari(path)
+    box = gym.make("MountainCar-v0").observation_space
+    np.testing.assert_array_equal(arrays["state_bounds"], np.stack([box.low, box.high], axis=1).astype(float))
+    imported = imported_demonstrations(arrays)
+    assert imported.continuous and imported.n_actions == 3 and imported.demos.state.shape == (60, 2)
     result = invoke(["demos", "import", str(path), "--out", "d.h5"], tmp_path)
-    assert result.exit_code == 1 and message in result.stderr, result.stderr
+    assert result.exit_code == 0, result.stderr
+    with h5py.File(tmp_path / "d.h5") as f:
+        assert f["demos/expert/theta"].shape == (1, 26, 3)  # 5 x 5 RBFs and a constant, 3 actions
+
+
+def test_continuous_actions_are_refused_in_one_line_and_nothing_is_written(tmp_path):
+    path = record(tmp_path, "Pendulum-v1", "box/random-v0", episodes=1, max_episode_steps=20)
+    result = invoke(["demos", "import", str(path), "--out", "d.h5"], tmp_path)
+    assert result.exit_code == 1 and "continuous actions are not supported" in result.stderr, result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "d.h5").exists()
 

@@ -17,13 +17,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_every_schema_domain_is_registered_with_its_kind():
     union = typing.get_args(typing.get_args(DemosParams)[0])
-    names = {typing.get_args(model.model_fields["domain"].annotation)[0] for model in union}
+    names = {name for model in union for name in typing.get_args(model.model_fields["domain"].annotation)}
     assert names == set(DOMAINS)
     assert {name for name, d in DOMAINS.items() if d.tabular} == TABULAR_DOMAINS
 
 
 def test_unknown_domain_names_the_known_ones():
-    with pytest.raises(ValueError, match="ocrirl knows four-rooms, car-on-hill, tabular"):
+    with pytest.raises(ValueError, match="ocrirl knows four-rooms, car-on-hill, tabular, continuous"):
         domain_named("grid")
 
 

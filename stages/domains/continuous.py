@@ -1,0 +1,291 @@
+"""Your own demonstrations with continuous states (float vectors) and discrete actions.
+
+Imported by `ocrirl demos import` (an .npz with states (T, d), or a Minari dataset with a Box
+observation space). The state box is the data's (or the file's `state_bounds` (d, 2)); every
+state is scaled per dimension to [-1, 1] in it. The expert's parametrisation, fitted to the
+demonstrations by L2-regularised maximum likelihood when they are imported: intra-option
+Boltzmann policies and sigmoid terminations linear in Gaussian RBF features of the scaled state
+(a uniform grid of `rbf_per_dim`^d centres and a constant), and a Boltzmann policy over options
+linear in the same features. As in car on the hill (SPEC sections 2, 6), every step is its own
+point, Pi and PiOmega are k-nearest-neighbour means, and `extend` is the kernel k-NN model with
+the support test; the action coordinate is the action's index over a tiny sigma_A, so a query
+takes its values from demonstrations of its own action only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults
+from stages.errors import UserError
+from stages.expert import termination_events
+from stages.fit import fit_max_likelihood
+from stages.pipeline import demos_from, phase1_basis
+from stages.pipeline_car import extend_kernel, kernel_reward_models
+from stages.points import NeighbourAggregation, at_rows
+from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
+from stages.rollouts import Demonstrations
+from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
+
+RBF_PER_DIM = 5
+RBF_WIDTH = 0.5  # in scaled units, as car on the hill's
+MAX_FEATURES = 4096  # rbf_per_dim ** d above this is refused: choose fewer centres per dimension
+
+
+def scale_states(states: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """(n, d) states mapped per dimension onto [-1, 1] by the box bounds (d, 2)."""
+    low, high = bounds[:, 0], bounds[:, 1]
+    return 2.0 * (np.asarray(states, float) - low) / (high - low) - 1.0
+
+
+def state_features(states: np.ndarray, bounds: np.ndarray, rbf_per_dim: int, rbf_width: float) -> np.ndarray:
+    """(n, rbf_per_dim^d + 1) Gaussian RBF features of the scaled states and a constant."""
+    return grid_rbf_features(scale_states(states, bounds), rbf_per_dim, rbf_width)
+
+
+def by_sample(demos: Demonstrations) -> Demonstrations:
+    """The demonstrations with each step's state replaced by its sample index (the feature
+    tables have one row per sample)."""
+    return replace(demos, state=np.arange(len(demos.action)))
+
+
+def fit_continuous_expert(
+    demos: Demonstrations, features: np.ndarray, *, n_options: int, n_actions: int, l2: float
+) -> Arrays:
+    """The fitted expert: expert/theta (K, f, A), expert/vartheta (K, f), expert/omega (f, K)
+    (the policy over options, linear in the features, fitted on the steps where an option was
+    chosen) and expert/pi_omega (T, K) at every sample."""
+    d = by_sample(demos)
+    idx, f = d.state, features.shape[1]
+    policy = LinearBoltzmann(features, n_options, n_actions, 1.0)
+    theta = fit_max_likelihood(policy, d.option, idx, d.action, l2=l2)
+    _, _, w_prev, s_ev, b_ev = termination_events(d)
+    vartheta = fit_max_likelihood(LinearSigmoid(features, n_options), w_prev, s_ev, b_ev, l2=l2)
+    over = LinearBoltzmann(features, 1, n_options, 1.0)
+    chosen = d.termination.astype(bool)
+    omega = fit_max_likelihood(
+        over, np.zeros(int(chosen.sum()), np.int64), idx[chosen], d.option[chosen], l2=l2
+    )
+    return {
+        "expert/theta": theta.reshape(n_options, f, n_actions),
+        "expert/vartheta": vartheta.reshape(n_options, f),
+        "expert/omega": omega.reshape(f, n_options),
+        "expert/pi_omega": over.probs(omega, np.zeros(len(idx), np.int64), idx),
+    }
+
+
+def imported_continuous_demos(
+    demos: Demonstrations,
+    *,
+    n_actions: int,
+    bounds: np.ndarray,
+    gamma: float,
+    l2: float,
+    rbf_per_dim: int,
+    rbf_width: float,
+    source: dict,
+) -> tuple[Arrays, dict]:
+    """The /demos group of imported continuous-state demonstrations and the fitted expert."""
+    d = demos.state.shape[1]
+    if rbf_per_dim**d > MAX_FEATURES:
+        raise UserError(
+            f"--rbf-per-dim {rbf_per_dim} gives {rbf_per_dim**d:,} RBF centres in {d} dimensions (at most "
+            f"{MAX_FEATURES:,}): choose fewer centres per dimension"
+        )
+    n_options = int(demos.option.max()) + 1
+    features = state_features(demos.state, bounds, rbf_per_dim, rbf_width)
+    arrays = demos.as_arrays() | fit_continuous_expert(
+        demos, features, n_options=n_options, n_actions=n_actions, l2=l2
+    )
+    arrays["state_bounds"] = np.asarray(bounds, float)
+    info = {
+        "domain": {
+            "name": "continuous",
+            "gamma": gamma,
+            "state_dim": d,
+            "n_actions": n_actions,
+            "actions": list(range(n_actions)),
+        },
+        "expert": {
+            "policy": "linear-boltzmann",
+            "termination": "linear-sigmoid",
+            "policy_over_options": "linear-boltzmann",
+            "temperature": 1.0,
+            "rbf_per_dim": rbf_per_dim,
+            "rbf_width": rbf_width,
+            "l2": l2,
+            "n_options": n_options,
+        },
+        "terminations_recorded": bool(source.get("option_labels")),
+        "noise": 0.0,
+        "source": source,
+        "n_trajectories": demos.n_trajectories,
+        "n_steps": int(len(demos.action)),
+        "mean_length": float(demos.lengths.mean()),
+        "absorbed": int(demos.absorbed.sum()),
+        "steps_per_option": np.bincount(demos.option, minlength=n_options).tolist(),
+    }
+    return arrays, info
+
+
+def phase1_continuous_boltzmann(
+    demos: Demonstrations,
+    arrays: Arrays,
+    info: dict,
+    *,
+    rank_tol: float,
+    knn: int,
+    max_bytes: float,
+    path: str,
+) -> tuple[Arrays, dict]:
+    """Points (every sample), k-NN aggregation and the Q-feature basis Phi for the imported
+    expert (linear Boltzmann policies, sigmoid terminations, in the stored RBF recipe)."""
+    e, gamma = info["expert"], info["domain"]["gamma"]
+    bounds = arrays["state_bounds"]
+    features = state_features(demos.state, bounds, e["rbf_per_dim"], e["rbf_width"])
+    K, A = e["n_options"], info["domain"]["n_actions"]
+    theta, vartheta = arrays["expert/theta"].ravel(), arrays["expert/vartheta"].ravel()
+    pi_omega = arrays["expert/pi_omega"]
+    policy, term = LinearBoltzmann(features, K, A, 1.0), LinearSigmoid(features, K)
+    d = by_sample(demos)
+    idx, T = d.state, len(d.action)
+    action = d.action.astype(np.int64)
+    mu = gamma ** d.time.astype(float) / d.n_trajectories
+    coords = scale_states(demos.state, bounds)
+    agg = NeighbourAggregation(coords, d.option, K, knn)
+    nearest = agg.nearest(coords)
+    Pi, PiO = agg.operators(pi_omega, nearest)
+    a1 = scaled_rows(policy.grad_log_prob(theta, d.option, idx, action).to_csr(), mu)
+    has_next = np.ones(T, dtype=bool)
+    has_next[d.offsets[1:] - 1] = False
+    t_arr = np.flatnonzero(has_next)
+    w_arr, s_arr = d.option[t_arr], t_arr + 1
+    mu1 = gamma ** d.time[t_arr].astype(float) / d.n_trajectories
+    B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
+
+    def x2_factors() -> X2Factors:
+        return term.grad_beta(vartheta, w_arr, s_arr), mu1, B
+
+    basis, basis_info = phase1_basis(
+        FactoredConstraints(a1, x2_factors), Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+    )
+    out: Arrays = {
+        "points/option": d.option,
+        "points/state": idx,
+        "points/action": action,
+        "points/mu": mu,
+        "points/beta": term.beta(vartheta, d.option, idx),
+        "sample_point": idx,
+        "arrivals/option": w_arr,
+        "arrivals/state": s_arr,
+        "arrivals/mu1": mu1,
+        "arrivals/estimated": np.ones(len(t_arr), dtype=bool),
+        "theta": theta,
+        "vartheta": vartheta,
+        "pi_omega_table": pi_omega,
+        "policy_features": features,
+        **basis,
+    }
+    out_info = {
+        "expert_source": "demos/expert",
+        "policy": {
+            "kind": "linear-boltzmann",
+            "temperature": 1.0,
+            "n_options": K,
+            "n_actions": A,
+            "n_features": policy.n_features,
+        },
+        "termination": {"kind": "linear-sigmoid", "n_features": policy.n_features},
+        "n_points": T,
+        "n_theta": policy.n_params,
+        "n_vartheta": K * policy.n_features,
+        "n_arrivals": int(len(t_arr)),
+        "arrivals_without_estimate": 0,
+        **basis_info,
+        "aggregation": f"knn ({knn})",
+    }
+    return out, out_info
+
+
+class ContinuousDomain(Domain):
+    name = "continuous"
+    title = "imported continuous-state demonstrations"
+    tabular = False
+    extend_defaults = ExtendDefaults("min", 10, 0.05, 1e-3)
+    fills = ("min", "knn")
+    support_test = True
+
+    def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
+        d, src, e = info["domain"], info["source"], info["expert"]
+        labels = "from the data" if src.get("option_labels") else "none: one option (the CR-IRL case)"
+        return f"demos import ({src['format']})", [
+            ("trajectories", info["n_trajectories"]),
+            ("steps", info["n_steps"]),
+            ("state dimension / actions", f"{d['state_dim']} / {d['n_actions']}"),
+            ("options", f"{e['n_options']} ({labels})"),
+            ("steps per option", info["steps_per_option"]),
+            ("ended in an absorbing state", info["absorbed"]),
+            ("expert", f"Boltzmann, linear in {e['rbf_per_dim']}^{d['state_dim']} RBF features, fitted"),
+        ]
+
+    def phase1_choices(
+        self, fit_expert: bool | None, policy_features: str | None, demos: Any
+    ) -> tuple[bool, str]:
+        if fit_expert:
+            raise ValueError("--fit-expert: the expert of imported data was fitted by `demos import` already")
+        if policy_features not in (None, "rbf"):
+            raise ValueError(f"--policy-features {policy_features}: continuous states use rbf")
+        return False, "rbf"
+
+    def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
+        return phase1_continuous_boltzmann(
+            demos_from(demos.arrays),
+            demos.arrays,
+            demos.info,
+            rank_tol=options["rank_tol"],
+            knn=options["knn"],
+            max_bytes=options["max_bytes"],
+            path=options["path"],
+        )
+
+    def check_extend(
+        self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
+    ) -> None:
+        if completion != "none":
+            raise ValueError("--complete: optimal-value needs a known tabular model")
+        super().check_extend(
+            fill=fill, completion=completion, support_radius=support_radius, support_share=support_share
+        )
+
+    def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
+        demos, bounds = art["demos"], art["demos"]["state_bounds"]
+        A = demos.info["domain"]["n_actions"]
+        return extend_kernel(
+            demos_from(demos.arrays),
+            art["select"]["reward"],
+            k=options["k"],
+            sigma_s=options["sigma_s"],
+            sigma_a=options["sigma_a"],
+            fill=options["fill"],
+            support_radius=options["support_radius"],
+            support_share=options["support_share"],
+            state_scale=(bounds[:, 1] - bounds[:, 0]) / 2.0,
+            action_scale=1.0,
+            actions=np.arange(A, dtype=float),
+            state_bounds=bounds,
+        )
+
+    def reward_models(self, extend: Any) -> dict[str, Any]:
+        return kernel_reward_models(extend.arrays, extend.info)
+
+    def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        raise UserError(
+            "evaluate: imported continuous-state demonstrations have no built-in environment; "
+            "export the reward (`ocrirl export`) and train your agent on it"
+        )
+
+
+CONTINUOUS = ContinuousDomain()
