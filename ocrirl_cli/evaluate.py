@@ -51,6 +51,7 @@ def evaluate_stage(
     transfer: bool = False,
     mix: list[float] | None = None,
     env: str | None = None,
+    rollouts: int = 10,
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -74,6 +75,7 @@ def evaluate_stage(
         transfer=transfer,
         mix=list(mix or []),
         env=env,
+        rollouts=rollouts,
     )
     params = make_params("evaluate", domain=domain.name, **domain.evaluate_params(options))
     others = [
@@ -138,6 +140,12 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
                 f"{i['expert_start_return']:.4g} / {i['expert_grid_return']:.4g}",
             ),
             ("BC: from (-0.5, 0) / grid mean", f"{i['bc_start_return']:.4g} / {i['bc_grid_return']:.4g}"),
+        ]
+    elif "final_return" in i:  # FQI on a gymnasium environment
+        rows = [(f"{lab}: greedy return, last iteration", v) for lab, v in i["final_return"].items()]
+        rows += [
+            (f"{lab}: greedy return, mean over iterations", v)
+            for lab, v in i["mean_return_over_iterations"].items()
         ]
     else:
         rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
@@ -213,6 +221,10 @@ def command(
             "actions) to run SARSA on with its own reward, the recovered one and the controls.",
         ),
     ] = None,
+    rollouts: Annotated[
+        int,
+        typer.Option(help="--env with continuous states: greedy episodes per FQI iteration.", min=1),
+    ] = 10,
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
@@ -253,5 +265,6 @@ def command(
         transfer=transfer,
         mix=weights,
         env=env,
+        rollouts=rollouts,
     )
     show(art, out, plot)

@@ -17,6 +17,7 @@ def learning_curves_png(
     title: str,
     reference: tuple[str, float] | None = None,
     ylabel: str = "return under the default reward",
+    xlabel: str = "episode",
 ) -> None:
     """Mean return against episode with a band of one standard error (mean +- std / sqrt(runs))."""
     import matplotlib
@@ -32,7 +33,7 @@ def learning_curves_png(
         ax.fill_between(episodes, m - err, m + err, alpha=0.25)
     if reference is not None:
         ax.axhline(reference[1], color="gray", ls=":", lw=1.4, label=reference[0])
-    ax.set_xlabel("episode")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(f"{title} (band: mean +- 1 s.e.)")
     ax.legend(loc="lower right")

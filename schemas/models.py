@@ -155,8 +155,20 @@ class TabularEvaluateParams(Frozen):
     max_steps: int = Field(gt=0)
 
 
+class ContinuousEvaluateParams(Frozen):
+    domain: Literal["continuous"]
+    env: str  # the gymnasium environment id
+    runs: int = Field(gt=0)
+    iterations: int = Field(gt=0)
+    samples: int = Field(ge=0)
+    rollouts: int = Field(gt=0)
+    max_steps: int = Field(gt=0)
+    n_jobs: int = Field(gt=0)
+
+
 EvaluateParams = Annotated[
-    FourRoomsEvaluateParams | CarEvaluateParams | TabularEvaluateParams, Field(discriminator="domain")
+    FourRoomsEvaluateParams | CarEvaluateParams | TabularEvaluateParams | ContinuousEvaluateParams,
+    Field(discriminator="domain"),
 ]
 
 
@@ -330,6 +342,11 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "returns": DatasetSpec(F, ("m", "R", "E")),
         "mean": DatasetSpec(F, ("m", "E")),
         "std": DatasetSpec(F, ("m", "E")),
+    },
+    ("evaluate", "continuous"): {
+        "returns": DatasetSpec(F, ("m", "R", "I")),
+        "mean": DatasetSpec(F, ("m", "I")),
+        "std": DatasetSpec(F, ("m", "I")),
     },
     ("evaluate", "car-on-hill"): {
         "returns_start": DatasetSpec(F, ("m", "R", "I")),

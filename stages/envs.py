@@ -103,3 +103,49 @@ def sarsa_on_env(
             returns[r, e] = total
         env.close()
     return returns
+
+
+def random_transitions(
+    make_env: Callable[[], gym.Env], samples: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`samples` transitions of a uniformly random policy: states (n, d), action indices (n,),
+    the environment's rewards (n,), next states (n, d) and terminations (n,); an episode is
+    reset when it terminates or is truncated, the first reset seeded from `rng`."""
+    env = make_env()
+    n_actions = int(env.action_space.n)
+    s, _ = env.reset(seed=int(rng.integers(2**31)))
+    out = [], [], [], [], []
+    for _ in range(samples):
+        a = int(rng.integers(n_actions))
+        s2, r, terminated, truncated, _ = env.step(a)
+        for col, x in zip(out, (s, a, r, s2, terminated), strict=True):
+            col.append(x)
+        s = env.reset()[0] if terminated or truncated else s2
+    env.close()
+    states, actions, rewards, nxt, done = (np.asarray(c) for c in out)
+    return states.astype(float), actions.astype(np.int64), rewards.astype(float), nxt.astype(float), done
+
+
+def greedy_returns(
+    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+) -> np.ndarray:
+    """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
+    `stages.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
+    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
+    envs = [make_env() for _ in range(episodes)]
+    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
+    alive = np.ones(episodes, dtype=bool)
+    returns = np.zeros(episodes)
+    for _ in range(max_steps):
+        idx = np.flatnonzero(alive)
+        if len(idx) == 0:
+            break
+        actions = q.greedy(states[idx])
+        for i, a in zip(idx, actions, strict=True):
+            s2, r, terminated, truncated, _ = envs[i].step(int(a))
+            returns[i] += float(r)
+            states[i] = s2
+            alive[i] = not (terminated or truncated)
+    for env in envs:
+        env.close()
+    return returns

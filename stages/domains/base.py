@@ -58,6 +58,7 @@ class EvaluateOptions:
     transfer: bool = False
     mix: list[float] = field(default_factory=list)
     env: str | None = None  # a gymnasium environment id (imported demonstrations)
+    rollouts: int = 10  # greedy episodes per FQI iteration on a gymnasium environment
 
 
 class Domain:

@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults
+from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
 from stages.errors import UserError
 from stages.expert import termination_events
 from stages.fit import fit_max_likelihood
-from stages.pipeline import demos_from, phase1_basis
+from stages.pipeline import contrasts, demos_from, phase1_basis
 from stages.pipeline_car import extend_kernel, kernel_reward_models
 from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
@@ -281,11 +281,185 @@ class ContinuousDomain(Domain):
     def reward_models(self, extend: Any) -> dict[str, Any]:
         return kernel_reward_models(extend.arrays, extend.info)
 
+    has_figures = True
+
     def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
-        raise UserError(
-            "evaluate: imported continuous-state demonstrations have no built-in environment; "
-            "export the reward (`ocrirl export`) and train your agent on it"
+        if options.env is None:
+            raise UserError(
+                "evaluate: imported demonstrations have no built-in environment; name a gymnasium "
+                "one with --env ID (box observations, discrete actions), or export the reward"
+            )
+        if options.compare or options.transfer:
+            raise UserError("--compare and --transfer are four-rooms experiments")
+        return {
+            "env": options.env,
+            "runs": options.runs or 3,
+            "iterations": options.iterations,
+            "samples": options.samples,
+            "rollouts": options.rollouts,
+            "max_steps": options.max_steps,
+            "n_jobs": options.jobs,
+        }
+
+    def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
+        d = art["demos"].info["domain"]
+        check_box_env(options.env, d["state_dim"], d["n_actions"])
+
+    def evaluate(
+        self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
+    ) -> tuple[Arrays, dict]:
+        p = self.evaluate_params(options)
+        found = self.reward_models(art["extend"])
+        models = {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in found.items()}
+        return env_fqi_evaluation(
+            p["env"],
+            demos_from(art["demos"].arrays),
+            models,
+            gamma=art["demos"].info["domain"]["gamma"],
+            runs=p["runs"],
+            iterations=p["iterations"],
+            samples=p["samples"],
+            rollouts=p["rollouts"],
+            max_steps=p["max_steps"],
+            n_jobs=p["n_jobs"],
+            seed=seed,
+            progress=progress,
         )
+
+    def reward_figure(self, art: Any) -> Figure:
+        raise UserError("--plot: there is no figure of a continuous imported reward yet")
+
+    def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
+        g = art["evaluate"]
+        return Figure(
+            "learning_curves",
+            {
+                "mean": g["mean"],
+                "std": g["std"],
+                "labels": g.info["labels"],
+                "runs": g.params["runs"],
+                "title": f"{g.params['env']}: FQI, {g.params['runs']} runs",
+                "ylabel": "greedy policy's return under the environment's reward",
+                "xlabel": "FQI iteration",
+            },
+        )
+
+
+def check_box_env(env_id: str, state_dim: int, n_actions: int) -> None:
+    """UserError unless `env_id` makes a gymnasium environment with Box (d,) observations and
+    Discrete(A) actions matching the demonstrations'."""
+    try:
+        import gymnasium as gym
+    except ImportError:
+        raise UserError("evaluate --env needs gymnasium: pip install -e '.[gym]'") from None
+    try:
+        env = gym.make(env_id)
+    except Exception as e:  # gymnasium raises several error types for an unknown or broken id
+        raise UserError(f"--env {env_id}: gymnasium cannot make it ({type(e).__name__}: {e})") from None
+    obs, act = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(obs, gym.spaces.Box) or obs.shape != (state_dim,):
+        raise UserError(f"--env {env_id} observes {obs}, the demonstrations {state_dim}-d states")
+    if not isinstance(act, gym.spaces.Discrete) or int(act.start) != 0 or int(act.n) != n_actions:
+        raise UserError(f"--env {env_id} acts in {act}, the demonstrations with {n_actions} actions")
+
+
+def demonstrated_transitions(demos: Demonstrations) -> tuple[np.ndarray, ...]:
+    """The demonstrations as FQI samples: states (T, d), action indices (T,), the recorded
+    rewards (T,), next states (T, d: the episode's next state, its final state after its last
+    step) and absorbing (T,: the last step of an episode that ended in an absorbing state)."""
+    T = len(demos.action)
+    last = demos.offsets[1:] - 1
+    nxt = np.empty_like(demos.state, dtype=float)
+    nxt[:-1] = demos.state[1:]
+    nxt[last] = demos.final_state
+    absorbing = np.zeros(T, dtype=bool)
+    absorbing[last] = demos.absorbed.astype(bool)
+    return (
+        demos.state.astype(float),
+        demos.action.astype(np.int64),
+        demos.reward.astype(float),
+        nxt,
+        absorbing,
+    )
+
+
+def env_fqi_evaluation(
+    env_id: str,
+    demos: Demonstrations,
+    models: dict[str, Any],
+    *,
+    gamma: float,
+    runs: int,
+    iterations: int,
+    samples: int,
+    rollouts: int,
+    max_steps: int,
+    n_jobs: int,
+    seed: int,
+    progress: Progress,
+) -> tuple[Arrays, dict]:
+    """FQI on the demonstrations' transitions and `samples` transitions of a uniformly random
+    policy in the gymnasium environment (drawn per run), with the environment's own rewards
+    ("env reward") and with each reward model (label -> R(s, a), an absorbing next state worth
+    its terminal value); after every iteration the greedy policy's mean return under the
+    environment's reward over `rollouts` episodes (the same reset seeds for every reward).
+    Returns (m, runs, iterations), mean and std over runs (m, iterations)."""
+    import gymnasium as gym
+
+    from stages.envs import greedy_returns, random_transitions
+    from stages.fqi import FQIConfig, fitted_q_iteration
+
+    def make_env():
+        return gym.make(env_id)
+
+    labels = ["env reward", *models]
+    out = np.zeros((len(labels), runs, iterations))
+    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs)
+    demo = demonstrated_transitions(demos)
+    for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+        sample_seed, fqi_seed, eval_seed = stream.spawn(3)
+        rnd = random_transitions(make_env, samples, np.random.default_rng(sample_seed))
+        s, a, r_env, s2, done = (np.concatenate([x, y]) for x, y in zip(demo, rnd, strict=True))
+        base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
+        for m, label in enumerate(labels):
+            if label == "env reward":
+                reward = r_env
+            else:
+                reward = models[label](s, a.astype(float))
+                reward[done] += gamma * models[label].terminal_value(s2[done], gamma=gamma)
+
+            def record(k, q, m=m, r=r, base=base):
+                out[m, r, k - 1] = greedy_returns(make_env, q, rollouts, base, max_steps).mean()
+
+            fitted_q_iteration(
+                s,
+                a,
+                reward,
+                s2,
+                done,
+                n_actions=int(a.max()) + 1 if len(a) else 1,
+                config=config,
+                rng=np.random.default_rng(fqi_seed),
+                callback=record,
+            )
+        progress((r + 1) / runs)
+    info = {
+        "labels": labels,
+        "env": env_id,
+        "final_return": {lab: float(out[i, :, -1].mean()) for i, lab in enumerate(labels)},
+        "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
+        "contrasts": [
+            c | {"b": "env reward" if c["b"] == "default" else c["b"]}
+            for c in contrasts(
+                out,
+                ["default", *labels[1:]],
+                first=labels[1] if models else None,
+                mix_of=dict.fromkeys(["default", *labels[1:]], ""),
+            )
+        ],
+    }
+    return {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1)}, info
 
 
 CONTINUOUS = ContinuousDomain()

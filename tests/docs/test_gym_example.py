@@ -19,13 +19,15 @@ from stages.envs import RecoveredReward
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def example_commands() -> list[str]:
-    """The lines of the README's bash block that records the Taxi dataset (the pip line dropped)."""
+def example_commands(script: str = "taxi.py") -> list[str]:
+    """The lines of the README's bash block that runs docs/examples/SCRIPT (the pip line dropped,
+    continuation lines joined)."""
     block = next(
         b
         for b in re.findall(r"```bash\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
-        if "docs/examples/taxi.py" in b
+        if f"docs/examples/{script}" in b
     )
+    block = re.sub(r"\\\n\s*", " ", block)
     lines = [line.strip() for line in block.splitlines() if line.strip() and "pip install" not in line]
     return [line.replace("python3 docs/", f"{sys.executable} {ROOT}/docs/") for line in lines]
 
@@ -74,3 +76,32 @@ def test_the_wrapper_refuses_a_table_of_another_environment(taxi):
         RecoveredReward(gym.make("FrozenLake-v1"), load_reward_model(taxi / "model.h5"))
     with pytest.raises(ValueError, match="tabular SARSA needs Discrete"):
         RecoveredReward(gym.make("MountainCar-v0"), load_reward_model(taxi / "model.h5"))
+
+
+@pytest.fixture(scope="module")
+def mountain_car(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("continuous-example")
+    commands = example_commands("mountain_car.py")
+    assert len(commands) == 8 and commands[-1].startswith("ocrirl evaluate")
+    for command in commands:
+        result = subprocess.run(["bash", "-c", command], cwd=folder, capture_output=True, text=True)
+        assert result.returncode == 0, (command, result.stderr[-2000:])
+    return folder / "mountain-car"
+
+
+def test_the_continuous_example_runs_and_its_model_agrees_with_the_export(mountain_car):
+    with h5py.File(mountain_car / "eval.h5") as f:
+        assert f["evaluate/returns"].shape == (4, 3, 10)
+    with (
+        np.load(mountain_car / "reward.npz", allow_pickle=False) as z,
+        h5py.File(mountain_car / "model.h5") as f,
+    ):
+        np.testing.assert_array_equal(z["values"], f["extend/values"][()])
+        np.testing.assert_array_equal(z["support_states"], f["extend/support_states"][()])
+    model = load_reward_model(mountain_car / "model.h5")
+    env = RecoveredReward(gym.make("MountainCar-v0"), model)
+    obs, _ = env.reset(seed=0)
+    for a in (0, 1, 2, 2, 0):
+        obs2, r, *_ = env.step(a)
+        assert r == model(np.array([obs]), np.array([float(a)]))[0]
+        obs = obs2
