@@ -40,8 +40,8 @@ def extend_stage(
     artifact = load_input("extend", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
     domain = domain_named(artifact["demos"].params["domain"])
-    if plot is not None and not domain.has_figures:
-        raise typer.BadParameter(f"--plot: there is no figure of a {domain.name} reward")
+    if plot is not None:
+        domain.check_reward_figure(artifact)
     d = domain.extend_defaults
     method, k = method or d.fill, k or d.k
     sigma_s = d.sigma_s if sigma_s is None else sigma_s  # 0 is refused by ExtendParams, not replaced

@@ -166,7 +166,14 @@ def four_rooms_reward_png(
 
 
 def car_reward_png(
-    path: str, *, grid_p: np.ndarray, grid_v: np.ndarray, values: np.ndarray, actions: np.ndarray, demos
+    path: str,
+    *,
+    grid_p: np.ndarray,
+    grid_v: np.ndarray,
+    values: np.ndarray,
+    actions: np.ndarray,
+    demos,
+    axis_labels: tuple[str, str] = ("position p", "velocity v"),
 ) -> None:
     """The extended car reward over the (p, v) plane, one panel per action, the demonstrated
     (s, a) of that action drawn on top. values (A, len(grid_v), len(grid_p)); demos: (states (T, 2),
@@ -184,11 +191,11 @@ def car_reward_png(
         mine = taken == u
         ax.scatter(states[mine, 0], states[mine, 1], s=3, color="tab:red", label=f"demonstrated, a = {u:+g}")
         ax.scatter(states[~mine, 0], states[~mine, 1], s=3, color="w", alpha=0.5, label="other action")
-        ax.set_xlabel("position p")
+        ax.set_xlabel(axis_labels[0])
         ax.set_title(f"R(s, a = {u:+g})")
         ax.legend(fontsize=7, loc="lower right")
         fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.02)
-    axes[0][0].set_ylabel("velocity v")
+    axes[0][0].set_ylabel(axis_labels[1])
     fig.tight_layout()
     _save(fig, path, plt)
 

@@ -312,13 +312,16 @@ def continuous_ranking(
     return {"strict": float(np.mean(mine > others)), "tie": float(np.mean(mine == others))}
 
 
-def reward_on_grid(model: RewardModel, size: int = 121) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The model over a size x size grid of the state bounds: p (size,), v (size,) and values
-    (A, size, size) indexed [action, v, p], for the figure of the reward."""
-    p, v = np.linspace(*car.BOUNDS[0], size), np.linspace(*car.BOUNDS[1], size)
+def reward_on_grid(
+    model: RewardModel, size: int = 121, *, bounds: np.ndarray = car.BOUNDS, actions: np.ndarray = car.ACTIONS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The model over a size x size grid of the 2-d state bounds (2, 2) (car's by default): x
+    (size,), y (size,) and values (A, size, size) indexed [action, y, x], for the figure of
+    the reward."""
+    p, v = np.linspace(*bounds[0], size), np.linspace(*bounds[1], size)
     pp, vv = np.meshgrid(p, v)
     states = np.stack([pp.ravel(), vv.ravel()], axis=1)
-    values = np.stack([model(states, np.full(len(states), u)).reshape(size, size) for u in car.ACTIONS])
+    values = np.stack([model(states, np.full(len(states), u)).reshape(size, size) for u in actions])
     return p, v, values
 
 

@@ -124,6 +124,11 @@ class Domain:
         recovered one under "ocr-irl" (or the baseline's name) and each stored control."""
         raise NotImplementedError
 
+    def check_reward_figure(self, art: Any) -> None:
+        """UserError, before any work, when `extend --plot` has nothing to draw."""
+        if not self.has_figures:
+            raise UserError(f"--plot: there is no figure of a {self.name} reward")
+
     def reward_figure(self, art: Any) -> Figure:
         raise NotImplementedError
 

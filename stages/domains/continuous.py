@@ -24,7 +24,7 @@ from stages.errors import UserError
 from stages.expert import termination_events
 from stages.fit import fit_max_likelihood
 from stages.pipeline import contrasts, demos_from, phase1_basis
-from stages.pipeline_car import extend_kernel, kernel_reward_models
+from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid
 from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
@@ -326,8 +326,26 @@ class ContinuousDomain(Domain):
             progress=progress,
         )
 
+    def check_reward_figure(self, art: Any) -> None:
+        d = art["demos"].info["domain"]["state_dim"]
+        if d != 2:
+            raise UserError(f"--plot draws the reward over a plane of 2-d states; these have {d} dimensions")
+
     def reward_figure(self, art: Any) -> Figure:
-        raise UserError("--plot: there is no figure of a continuous imported reward yet")
+        g = art["extend"]
+        bounds, actions = np.asarray(g.info["state_bounds"]), np.asarray(g.info["actions"])
+        x, y, values = reward_on_grid(self.reward_models(g)["ocr-irl"], bounds=bounds, actions=actions)
+        return Figure(
+            "car_reward",
+            {
+                "grid_p": x,
+                "grid_v": y,
+                "values": values,
+                "actions": actions,
+                "demos": (g["support_states"], g["support_actions"]),
+                "axis_labels": ("state[0]", "state[1]"),
+            },
+        )
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         g = art["evaluate"]
