@@ -8,7 +8,7 @@ import subprocess
 from pathlib import Path
 
 README = Path(__file__).resolve().parents[2] / "README.md"
-SLOW = ("car-on-hill", "reproduce", "taxi")  # taxi: tests/docs/test_gym_example.py
+SLOW = ("car-on-hill", "reproduce", "taxi", "mountain-car")  # the examples: test_gym_example.py
 
 
 def readme_commands() -> list[str]:
