@@ -1,10 +1,19 @@
-"""FQI iteration time against sample count on car on the hill (run by hand).
+"""FQI on car on the hill: a plain scikit-learn FQI loop against ours, time and returns (by hand).
 
-    python3 benchmarks/bench_fqi.py [--sizes 1000,5000,20000,56000] [--iterations 20] [--jobs 1]
+    python3 benchmarks/bench_fqi.py [--samples 56000] [--iterations 20] [--returns 10 --returns-samples 20000]
 
-Samples are one-step transitions from uniform states with random actions; each iteration fits one
-extra-trees regressor per action (50 trees, min_samples_split 5, min_samples_leaf 2) and predicts
-the next states' values. Prints seconds per iteration and for all iterations.
+Samples are one-step transitions from uniform states with random actions, original reward.
+
+- `plain`: the usual implementation's method — one ExtraTreesRegressor per action and iteration
+  (50 trees, min_samples_split 5, min_samples_leaf 2), fitted on the targets, next states
+  predicted by scikit-learn;
+- `refit`: ours with the same method (`FQIConfig(structure="refit")`, the reference);
+- `frozen`: ours with output-independent trees grown once (`structure="frozen"`).
+
+Prints the seconds of each on one core and the ratio plain / frozen. With `--returns R`: R runs
+(each its own samples and seeds) of plain and frozen, the greedy policy after the last iteration
+rolled out from (-0.5, 0) and over a 5 x 5 grid of starts; prints each mean and the paired
+difference frozen - plain ± its standard error over the runs (equal when within two).
 """
 
 from __future__ import annotations
@@ -20,36 +29,110 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from stages import car_on_hill as car  # noqa: E402
 from stages.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
+from stages.pipeline_car import rollout, start_states  # noqa: E402
+
+
+class PlainQ:
+    def __init__(self, regs):
+        self.regs = regs
+
+    def greedy(self, states):
+        return np.argmax(np.stack([r.predict(states) for r in self.regs], axis=1), axis=1)
+
+
+def plain_fqi(s, a, r, s2, done, *, iterations, gamma, seed):
+    """The usual FQI loop: a new forest per action and iteration, scikit-learn's predict."""
+    from sklearn.ensemble import ExtraTreesRegressor
+
+    y, regs = r.copy(), []
+    for _ in range(iterations):
+        regs = [
+            ExtraTreesRegressor(50, min_samples_split=5, min_samples_leaf=2, random_state=seed + u).fit(
+                s[a == u], y[a == u]
+            )
+            for u in (0, 1)
+        ]
+        y = r + gamma * (~done) * np.max(np.stack([reg.predict(s2) for reg in regs], axis=1), axis=1)
+    return PlainQ(regs)
+
+
+def samples(n, seed):
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(n, 2))
+    a = rng.integers(2, size=n)
+    s2, r, done = car.step(s, car.ACTIONS[a])
+    return s, a, r, s2, done
+
+
+def ours(data, *, iterations, structure, seed, regrow_every=0):
+    config = FQIConfig(
+        iterations=iterations, n_jobs=1, gamma=car.GAMMA, structure=structure, regrow_every=regrow_every
+    )
+    return fitted_q_iteration(*data, n_actions=2, config=config, rng=np.random.default_rng(seed))
+
+
+def returns(q, starts):
+    ret, _, _ = rollout(lambda st, _ids: car.ACTIONS[q.greedy(st)], starts, horizon=100)
+    return ret[0], ret[1:].mean()
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sizes", default="1000,5000,20000,56000")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--samples", type=int, default=56_000)
     parser.add_argument("--iterations", type=int, default=20)
-    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--returns", type=int, default=0)
+    parser.add_argument("--returns-samples", type=int, default=20_000)
+    parser.add_argument("--regrow-every", type=int, default=0)
     args = parser.parse_args()
-    print(f"FQI, {args.iterations} iterations, n_jobs={args.jobs}")
-    print(f"{'samples':>8} {'transitions s':>13} {'total s':>8} {'s / iteration':>13}")
-    for n in (int(x) for x in args.sizes.split(",")):
-        rng = np.random.default_rng(0)
+    data = samples(args.samples, 0)
+    times = {}
+    for name, run in (
+        ("plain", lambda: plain_fqi(*data, iterations=args.iterations, gamma=car.GAMMA, seed=0)),
+        ("refit", lambda: ours(data, iterations=args.iterations, structure="refit", seed=0)),
+        (
+            "frozen",
+            lambda: ours(
+                data, iterations=args.iterations, structure="frozen", seed=0, regrow_every=args.regrow_every
+            ),
+        ),
+    ):
         start = time.perf_counter()
-        s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(n, 2))
-        a = rng.integers(2, size=n)
-        s2, r, done = car.step(s, car.ACTIONS[a])
-        sim = time.perf_counter() - start
-        start = time.perf_counter()
-        fitted_q_iteration(
-            s,
-            a,
-            r,
-            s2,
-            done,
-            n_actions=2,
-            rng=rng,
-            config=FQIConfig(iterations=args.iterations, n_jobs=args.jobs),
-        )
-        total = time.perf_counter() - start
-        print(f"{n:>8} {sim:>13.2f} {total:>8.2f} {total / args.iterations:>13.3f}")
+        run()
+        times[name] = time.perf_counter() - start
+        print(f"{name:>7}: {times[name]:7.2f} s ({args.samples:,} samples, {args.iterations} iterations)")
+    ratio = times["plain"] / times["frozen"]
+    print(f"plain / frozen: {ratio:.1f}x; plain / refit: {times['plain'] / times['refit']:.2f}x")
+    if args.returns:
+        starts = start_states(5)
+        rows = []
+        for run in range(args.returns):
+            d = samples(args.returns_samples, 100 + run)
+            p = returns(plain_fqi(*d, iterations=args.iterations, gamma=car.GAMMA, seed=run), starts)
+            f = returns(
+                ours(
+                    d,
+                    iterations=args.iterations,
+                    structure="frozen",
+                    seed=run,
+                    regrow_every=args.regrow_every,
+                ),
+                starts,
+            )
+            rows.append((*p, *f))
+            print(
+                f"run {run}: plain start {p[0]:.3f} grid {p[1]:.3f}; frozen start {f[0]:.3f} grid {f[1]:.3f}"
+            )
+        x = np.array(rows)
+        for j, what in ((0, "start (-0.5, 0)"), (1, "grid mean")):
+            diff = x[:, 2 + j] - x[:, j]
+            se = diff.std(ddof=1) / np.sqrt(len(diff))
+            print(
+                f"{what}: plain {x[:, j].mean():.3f}, frozen {x[:, 2 + j].mean():.3f}, "
+                f"frozen - plain {diff.mean():+.3f} ± {se:.3f} "
+                f"({'equal' if abs(diff.mean()) <= 2 * se else 'differ'})"
+            )
 
 
 if __name__ == "__main__":

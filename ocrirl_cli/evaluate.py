@@ -7,7 +7,7 @@ expert and behavioural cloning as references.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
@@ -52,6 +52,7 @@ def evaluate_stage(
     mix: list[float] | None = None,
     env: str | None = None,
     rollouts: int = 10,
+    fqi: str = "regrow",
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -76,6 +77,7 @@ def evaluate_stage(
         mix=list(mix or []),
         env=env,
         rollouts=rollouts,
+        fqi=fqi,
     )
     params = make_params("evaluate", domain=domain.name, **domain.evaluate_params(options))
     others = [
@@ -225,6 +227,15 @@ def command(
         int,
         typer.Option(help="--env with continuous states: greedy episodes per FQI iteration.", min=1),
     ] = 10,
+    fqi: Annotated[
+        Literal["regrow", "refit", "random-trees"],
+        typer.Option(
+            help="Car and continuous --env: how FQI grows its extra-trees. regrow: on the targets "
+            "every 10 iterations, leaf values refitted in between (9x faster, returns equal); refit: "
+            "new trees every iteration (the usual method, the reference); random-trees: once, on "
+            "noise (fastest, slightly worse). docs/choices.md.",
+        ),
+    ] = "regrow",
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
@@ -266,5 +277,6 @@ def command(
         mix=weights,
         env=env,
         rollouts=rollouts,
+        fqi=fqi,
     )
     show(art, out, plot)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 import typer
@@ -318,6 +318,10 @@ def car_on_hill(
     ] = None,
     seed: Seed = 0,
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    fqi: Annotated[
+        Literal["regrow", "refit", "random-trees"],
+        typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
+    ] = "regrow",
     force: Force = False,
 ) -> None:
     """Car on the hill: FQI with the recovered and the original reward, BC, for several noise levels."""
@@ -343,6 +347,7 @@ def car_on_hill(
             samples=settings["samples"],
             grid=settings["grid"],
             jobs=jobs,
+            fqi=fqi,
         )["evaluate"]
     titles = [f"noise {e:g}" for e in groups]
     car_returns_png(str(d / "car_returns.png"), list(groups.values()), titles=titles)

@@ -238,6 +238,10 @@ def car_on_hill(
     seed: Seed = 0,
     episodes: Annotated[int, typer.Option(help="Demonstrations per noise level.", min=1)] = 20,
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    fqi: Annotated[
+        Literal["regrow", "refit", "random-trees"],
+        typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
+    ] = "regrow",
     force: Force = False,
 ) -> None:
     """The paper's car-on-the-hill experiment: for each noise level demos, phase1, phase2, select,
@@ -271,6 +275,7 @@ def car_on_hill(
             samples=settings["samples"],
             grid=settings["grid"],
             jobs=jobs,
+            fqi=fqi,
         )
         evaluate.show(art, path["eval.h5"], None)
         groups.append(art["evaluate"])

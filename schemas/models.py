@@ -142,6 +142,7 @@ class CarEvaluateParams(Frozen):
     samples: int = Field(gt=0)
     grid: int = Field(gt=0)
     n_jobs: int = Field(gt=0)
+    fqi: Literal["refit", "regrow", "random-trees"] = "refit"  # files before --fqi: the reference
 
 
 class TabularEvaluateParams(Frozen):
@@ -164,6 +165,7 @@ class ContinuousEvaluateParams(Frozen):
     rollouts: int = Field(gt=0)
     max_steps: int = Field(gt=0)
     n_jobs: int = Field(gt=0)
+    fqi: Literal["refit", "regrow", "random-trees"] = "refit"
 
 
 EvaluateParams = Annotated[

@@ -4,18 +4,37 @@
 scikit-learn's ExtraTreesRegressor (50 trees, min_samples_split 5, min_samples_leaf 2, as in the
 literature) on the samples of each action separately. Shapes: states, next_states (n, d);
 action_index (n,) in 0..A-1; rewards, absorbing (n,).
+
+Two ways to grow the trees (`FQIConfig.structure`):
+
+- "refit" (the reference, the usual implementation): a new forest per action and iteration,
+  grown on that iteration's targets.
+- "frozen": each action's forest is grown once, on i.i.d. uniform targets, so its structure does
+  not depend on the outputs (Ernst et al. 2005, section 4: with output-independent trees FQI is a
+  kernel-based averager and converges). Each iteration then only refits the leaf values — the
+  mean target of the samples in each leaf, one sparse product of the (leaves x samples) incidence
+  matrix — and the next states' values are one sparse product of their (samples x leaves)
+  incidence, found once. No tree is grown after the first iteration.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
     from sklearn.ensemble import ExtraTreesRegressor
+
+
+LEARNERS = {  # `--fqi`: the name of each way to grow the trees (docs/choices.md, FQI)
+    "refit": {"structure": "refit", "regrow_every": 0},  # the reference: new trees every iteration
+    "regrow": {"structure": "frozen", "regrow_every": 10},  # trees regrown every 10 iterations
+    "random-trees": {"structure": "frozen", "regrow_every": 0},  # grown once, on noise
+}
 
 
 @dataclass(frozen=True)
@@ -26,6 +45,8 @@ class FQIConfig:
     min_samples_leaf: int = 2
     gamma: float = 0.95
     n_jobs: int = 1
+    structure: str = "refit"  # or "frozen": trees grown once, leaf values refitted (module docstring)
+    regrow_every: int = 0  # frozen: 0 grows once on noise; m > 0 regrows on the targets every m iterations
 
 
 class FlatForest:
@@ -55,13 +76,22 @@ class FlatForest:
         self.feature = np.concatenate([np.maximum(t.feature, 0) for t in trees])
         self.threshold = np.concatenate([t.threshold for t in trees])
         self.value = np.concatenate([t.value[:, 0, 0] for t in trees])
+        self.own_values = False  # True: `value` is not the forest's own (`with_values`)
         self.is_leaf = self.left == np.arange(len(self.left))
         self.roots = starts
         self.depth = max(t.max_depth for t in trees)
 
+    def with_values(self, value: np.ndarray) -> FlatForest:
+        """The same trees with other node values (the frozen structure's refitted leaves)."""
+        other = copy.copy(self)
+        other.value, other.own_values = value, True
+        return other
+
     def predict(self, x: np.ndarray) -> np.ndarray:
         """(B,) predictions for x (B, d)."""
         if len(x) > self.LARGE:
+            if self.own_values:
+                return self.value[self.forest.apply(x) + self.roots].mean(axis=1)
             return self.forest.predict(x)
         node = np.broadcast_to(self.roots, (len(x), len(self.roots))).copy()
         rows = np.arange(len(x))[:, None]
@@ -107,6 +137,20 @@ def fitted_q_iteration(
     """Run `config.iterations` iterations; `callback(k, Q_k)` after each (k = 1..iterations)."""
     if not (len(states) == len(action_index) == len(rewards) == len(next_states) == len(absorbing)):
         raise ValueError("FQI samples must all have the same length")
+    if config.structure == "frozen":
+        return _frozen_structure_fqi(
+            states,
+            action_index,
+            rewards,
+            next_states,
+            absorbing,
+            n_actions=n_actions,
+            config=config,
+            rng=rng,
+            callback=callback,
+        )
+    if config.structure != "refit":
+        raise ValueError(f"unknown FQI structure '{config.structure}': choose refit or frozen")
     from sklearn.ensemble import ExtraTreesRegressor  # imported where used: 50 MB less in every other stage
 
     masks = [action_index == a for a in range(n_actions)]
@@ -133,4 +177,107 @@ def fitted_q_iteration(
             callback(k, q)
         if k < config.iterations:
             targets = rewards + cont * q.values(next_states).max(axis=1)
+    return q
+
+
+def leaf_incidence(forest: ExtraTreesRegressor, x: np.ndarray, roots: np.ndarray, n_nodes: int):
+    """(m, n_nodes) CSR: row i has a 1 at the leaf x_i reaches in each tree (the trees' nodes
+    concatenated, tree t's from roots[t])."""
+    import scipy.sparse as sp
+
+    leaves = forest.apply(x) + roots  # (m, T)
+    m, T = leaves.shape
+    return sp.csr_matrix(
+        (np.ones(leaves.size), leaves.ravel(), np.arange(0, leaves.size + 1, T)), shape=(m, n_nodes)
+    )
+
+
+@dataclass
+class FrozenForest:
+    """One action's output-independent forest: its flattened trees, the (leaves x samples)
+    incidence of its training samples, their count per leaf, and the (next states x leaves)
+    incidence scaled by 1 / number of trees."""
+
+    flat: FlatForest
+    fit_rows: Any
+    counts: np.ndarray
+    next_rows: Any
+
+    def leaf_values(self, targets: np.ndarray) -> np.ndarray:
+        """Each leaf's mean target (internal nodes: 0, never reached by a prediction)."""
+        return (self.fit_rows @ targets) / self.counts
+
+
+def grow_frozen_forest(
+    states: np.ndarray,
+    next_states: np.ndarray,
+    config: FQIConfig,
+    rng: np.random.Generator,
+    targets: np.ndarray | None = None,
+) -> FrozenForest:
+    """Extra-trees with the reference settings grown on `targets` (n_a,), by default i.i.d.
+    uniform ones (then the splits depend on no output), and the incidences of `states` (n_a, d)
+    and `next_states` (n, d)."""
+    from sklearn.ensemble import ExtraTreesRegressor
+
+    reg = ExtraTreesRegressor(
+        n_estimators=config.n_estimators,
+        min_samples_split=config.min_samples_split,
+        min_samples_leaf=config.min_samples_leaf,
+        n_jobs=config.n_jobs,
+        random_state=int(rng.integers(2**31 - 1)),
+    )
+    reg.fit(states, rng.random(len(states)) if targets is None else targets)
+    flat = FlatForest(reg)
+    n_nodes, n_trees = len(flat.value), len(flat.roots)
+    fit_rows = leaf_incidence(reg, states, flat.roots, n_nodes).T.tocsr()
+    counts = np.maximum(np.asarray(fit_rows.sum(axis=1)).ravel(), 1.0)
+    next_rows = leaf_incidence(reg, next_states, flat.roots, n_nodes) / n_trees
+    return FrozenForest(flat, fit_rows, counts, next_rows)
+
+
+def _frozen_structure_fqi(
+    states: np.ndarray,
+    action_index: np.ndarray,
+    rewards: np.ndarray,
+    next_states: np.ndarray,
+    absorbing: np.ndarray,
+    *,
+    n_actions: int,
+    config: FQIConfig,
+    rng: np.random.Generator,
+    callback: Callable[[int, QFunction], None] | None,
+) -> QFunction:
+    """FQI on frozen trees (`grow_frozen_forest` per action: once on noise, or with
+    `regrow_every` m > 0 on the current targets at iterations 1, m + 1, 2m + 1, ...); every other
+    iteration only refits the leaf values, and the next states' values are one sparse product."""
+    masks = [action_index == a for a in range(n_actions)]
+    targets = rewards.astype(float).copy()
+    cont = config.gamma * (~absorbing.astype(bool))
+    q = QFunction([None] * n_actions)
+    forests: list[FrozenForest | None] = []
+    for k in range(1, config.iterations + 1):
+        if k == 1 or (config.regrow_every and (k - 1) % config.regrow_every == 0):
+            forests = [
+                grow_frozen_forest(
+                    states[m], next_states, config, rng, targets[m] if config.regrow_every else None
+                )
+                if m.any()
+                else None
+                for m in masks
+            ]
+        values = [
+            None if f is None else f.leaf_values(targets[m]) for f, m in zip(forests, masks, strict=True)
+        ]
+        q = QFunction(
+            [None if f is None else f.flat.with_values(v) for f, v in zip(forests, values, strict=True)]
+        )
+        if callback is not None:
+            callback(k, q)
+        if k < config.iterations:
+            nxt = np.zeros((len(next_states), n_actions))
+            for a, (f, v) in enumerate(zip(forests, values, strict=True)):
+                if f is not None:
+                    nxt[:, a] = f.next_rows @ v
+            targets = rewards + cont * nxt.max(axis=1)
     return q

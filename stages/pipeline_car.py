@@ -16,7 +16,7 @@ from stages import car_on_hill as car
 from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_features, fit_gaussian_expert
 from stages.car_experts import OptionExperts
 from stages.extend import RewardModel, median_neighbour_distance
-from stages.fqi import FQIConfig, fitted_q_iteration
+from stages.fqi import LEARNERS, FQIConfig, fitted_q_iteration
 from stages.parallel import parallel_map
 from stages.pipeline import Arrays, Progress, _noop, contrasts, control_values, phase1_basis
 from stages.points import NeighbourAggregation, at_rows
@@ -481,9 +481,11 @@ def evaluate_car(
     n_jobs: int,
     seed: int,
     progress: Progress = _noop,
+    fqi: str = "refit",
 ) -> tuple[Arrays, dict]:
     """FQI with the original reward and with each extended reward of `models` (label -> model: the
-    recovered reward first, then the controls); the expert and BC as references.
+    recovered reward first, then the controls); the expert and BC as references. `fqi` names
+    the way the trees are grown (`stages.fqi.LEARNERS`).
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
     horizon of the domain) from the start state and its mean over the grid of start states. Runs
@@ -497,7 +499,7 @@ def evaluate_car(
     labels = ["original", *models]
     ret_start = np.zeros((len(labels), runs, iterations))
     ret_grid = np.zeros((len(labels), runs, iterations))
-    config = FQIConfig(iterations=iterations, n_jobs=1, gamma=demos_info["domain"]["gamma"])
+    config = FQIConfig(iterations=iterations, n_jobs=1, gamma=demos_info["domain"]["gamma"], **LEARNERS[fqi])
     streams = np.random.SeedSequence(seed).spawn(runs)
     tasks = [(streams[r], samples, list(models.values()), config, starts, horizon) for r in range(runs)]
     finals = []

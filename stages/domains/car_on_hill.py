@@ -111,6 +111,7 @@ class CarOnHillDomain(Domain):
             "samples": options.samples,
             "grid": options.grid,
             "n_jobs": options.jobs,
+            "fqi": options.fqi,
         }
 
     def evaluate(
@@ -130,6 +131,7 @@ class CarOnHillDomain(Domain):
             n_jobs=p["n_jobs"],
             seed=seed,
             progress=progress,
+            fqi=p["fqi"],
         )
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:

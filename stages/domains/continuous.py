@@ -299,6 +299,7 @@ class ContinuousDomain(Domain):
             "rollouts": options.rollouts,
             "max_steps": options.max_steps,
             "n_jobs": options.jobs,
+            "fqi": options.fqi,
         }
 
     def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
@@ -416,9 +417,11 @@ def env_fqi_evaluation(
     n_jobs: int,
     seed: int,
     progress: Progress,
+    fqi: str = "refit",
 ) -> tuple[Arrays, dict]:
-    """FQI on the demonstrations' transitions and `samples` transitions of a uniformly random
-    policy in the gymnasium environment (drawn per run), with the environment's own rewards
+    """FQI (its trees grown as `fqi` names: `stages.fqi.LEARNERS`) on the demonstrations'
+    transitions and `samples` transitions of a uniformly random policy in the gymnasium
+    environment (drawn per run), with the environment's own rewards
     ("env reward") and with each reward model (label -> R(s, a), an absorbing next state worth
     its terminal value); after every iteration the greedy policy's mean return under the
     environment's reward over `rollouts` episodes (the same reset seeds for every reward).
@@ -426,14 +429,14 @@ def env_fqi_evaluation(
     import gymnasium as gym
 
     from stages.envs import greedy_returns, random_transitions
-    from stages.fqi import FQIConfig, fitted_q_iteration
+    from stages.fqi import LEARNERS, FQIConfig, fitted_q_iteration
 
     def make_env():
         return gym.make(env_id)
 
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, iterations))
-    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs)
+    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs, **LEARNERS[fqi])
     demo = demonstrated_transitions(demos)
     for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
         sample_seed, fqi_seed, eval_seed = stream.spawn(3)
