@@ -388,6 +388,29 @@ def greedy_act(q) -> Act:
     return lambda states, _ids: car.ACTIONS[q.greedy(states)]
 
 
+# Greedy policies rolled out together (one integrator call per step for all of them): as many as
+# memory allows — a refitted Q holds its own forests (tens of MB), a frozen one only leaf values.
+ROLLOUT_BATCH = {"refit": 4, "frozen": 20}
+
+
+def greedy_returns_batched(qs: list, starts: np.ndarray, *, horizon: int) -> np.ndarray:
+    """(P, B) the discounted returns of the greedy policies of qs (P Q-functions) from each of the
+    starts (B, 2), all P * B trajectories integrated in one batch (the integrator adapts its step
+    per trajectory, so each return is the one `rollout` gives it alone)."""
+    B = len(starts)
+
+    def act(states: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        actions = np.empty(len(ids))
+        policy = ids // B
+        for p in np.unique(policy):
+            mine = policy == p
+            actions[mine] = car.ACTIONS[qs[p].greedy(states[mine])]
+        return actions
+
+    returns, _, _ = rollout(act, np.tile(starts, (len(qs), 1)), horizon=horizon)
+    return returns.reshape(len(qs), B)
+
+
 def expert_act(experts: OptionExperts) -> Act:
     """The noise-free FQI expert in call-and-return (its options switch exactly in G1)."""
     option: dict[str, np.ndarray] = {}
@@ -455,16 +478,27 @@ def _car_run(task: tuple) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, int
     ret_start = np.zeros((len(rewards), config.iterations))
     ret_grid = np.zeros((len(rewards), config.iterations))
     final_q = None
+    pending: list[tuple[int, int, object]] = []  # (reward, iteration, Q) awaiting their rollouts
+    cap = ROLLOUT_BATCH[config.structure]
+
+    def flush() -> None:
+        returns = greedy_returns_batched([q for _, _, q in pending], starts, horizon=horizon)
+        for (m, k, _), ret in zip(pending, returns, strict=True):
+            ret_start[m, k - 1], ret_grid[m, k - 1] = ret[0], ret[1:].mean()
+        pending.clear()
+
     for m, reward in enumerate(rewards):
 
         def record(k: int, qk, m=m) -> None:
-            returns, _, _ = rollout(greedy_act(qk), starts, horizon=horizon)
-            ret_start[m, k - 1] = returns[0]
-            ret_grid[m, k - 1] = returns[1:].mean()
+            pending.append((m, k, qk))
+            if len(pending) >= cap:
+                flush()
 
         q = fitted_q_iteration(s, a, reward, s2, done, n_actions=2, config=config, rng=rng, callback=record)
         if m == 1:
             final_q = q
+    if pending:
+        flush()
     _, traj, length = rollout(greedy_act(final_q), starts[:1], horizon=horizon)
     return ret_start, ret_grid, (traj[0], int(length[0]))
 

@@ -180,3 +180,25 @@ def test_reward_model_against_naive_kernel_loop_and_bad_queries():
         model(np.zeros((3, 3)), np.zeros(3))
     with pytest.raises(ValueError, match="actions of shape"):
         model(np.zeros((3, 2)), np.zeros(4))
+
+
+def test_batched_greedy_rollouts_equal_one_policy_at_a_time():
+    """Several greedy policies rolled out in one integrator batch give each policy's own
+    returns (the integrator adapts its step per trajectory)."""
+    from stages.fqi import FQIConfig, fitted_q_iteration
+    from stages.pipeline_car import greedy_act, greedy_returns_batched, rollout, start_states
+
+    rng = np.random.default_rng(0)
+    s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(1500, 2))
+    a = rng.integers(2, size=1500)
+    s2, r, done = car.step(s, car.ACTIONS[a])
+    qs = []
+    config = FQIConfig(iterations=5, n_estimators=10, gamma=car.GAMMA)
+    fitted_q_iteration(
+        s, a, r, s2, done, n_actions=2, config=config, rng=rng, callback=lambda k, q: qs.append(q)
+    )
+    starts = start_states(3)
+    together = greedy_returns_batched(qs, starts, horizon=100)
+    alone = np.stack([rollout(greedy_act(q), starts, horizon=100)[0] for q in qs])
+    np.testing.assert_array_equal(together, alone)
+    assert len(np.unique(together.round(6))) > 1  # the policies differ
