@@ -40,18 +40,20 @@ class PlainQ:
         return np.argmax(np.stack([r.predict(states) for r in self.regs], axis=1), axis=1)
 
 
-def plain_fqi(s, a, r, s2, done, *, iterations, gamma, seed):
+def plain_fqi(s, a, r, s2, done, *, iterations, gamma, seed, callback=None):
     """The usual FQI loop: a new forest per action and iteration, scikit-learn's predict."""
     from sklearn.ensemble import ExtraTreesRegressor
 
     y, regs = r.copy(), []
-    for _ in range(iterations):
+    for k in range(1, iterations + 1):
         regs = [
             ExtraTreesRegressor(50, min_samples_split=5, min_samples_leaf=2, random_state=seed + u).fit(
                 s[a == u], y[a == u]
             )
             for u in (0, 1)
         ]
+        if callback is not None:
+            callback(k, PlainQ(regs))
         y = r + gamma * (~done) * np.max(np.stack([reg.predict(s2) for reg in regs], axis=1), axis=1)
     return PlainQ(regs)
 
@@ -64,11 +66,19 @@ def samples(n, seed):
     return s, a, r, s2, done
 
 
-def ours(data, *, iterations, structure, seed, regrow_every=0):
+def ours(data, *, iterations, structure, seed, regrow_every=0, callback=None):
     config = FQIConfig(
         iterations=iterations, n_jobs=1, gamma=car.GAMMA, structure=structure, regrow_every=regrow_every
     )
-    return fitted_q_iteration(*data, n_actions=2, config=config, rng=np.random.default_rng(seed))
+    return fitted_q_iteration(
+        *data, n_actions=2, config=config, rng=np.random.default_rng(seed), callback=callback
+    )
+
+
+def first_settled(curve, target):
+    """The first iteration from which the curve stays at or above target (len + 1: never)."""
+    ok = np.asarray(curve) >= target
+    return next((i + 1 for i in range(len(ok)) if ok[i:].all()), len(ok) + 1)
 
 
 def returns(q, starts):
@@ -85,6 +95,9 @@ def main() -> None:
     parser.add_argument("--returns", type=int, default=0)
     parser.add_argument("--returns-samples", type=int, default=20_000)
     parser.add_argument("--regrow-every", type=int, default=0)
+    parser.add_argument(
+        "--seed-base", type=int, default=100, help="run r draws its samples from seed-base + r"
+    )
     args = parser.parse_args()
     data = samples(args.samples, 0)
     times = {}
@@ -108,23 +121,37 @@ def main() -> None:
         starts = start_states(5)
         rows = []
         for run in range(args.returns):
-            d = samples(args.returns_samples, 100 + run)
-            p = returns(plain_fqi(*d, iterations=args.iterations, gamma=car.GAMMA, seed=run), starts)
-            f = returns(
-                ours(
-                    d,
-                    iterations=args.iterations,
-                    structure="frozen",
-                    seed=run,
-                    regrow_every=args.regrow_every,
-                ),
-                starts,
+            d = samples(args.returns_samples, args.seed_base + run)
+            cp, cf = [], []
+
+            def on_plain(k, q, cp=cp):
+                cp.append(returns(q, starts[:1])[0])
+
+            def on_frozen(k, q, cf=cf):
+                cf.append(returns(q, starts[:1])[0])
+
+            qp = plain_fqi(*d, iterations=args.iterations, gamma=car.GAMMA, seed=run, callback=on_plain)
+            qf = ours(
+                d,
+                iterations=args.iterations,
+                structure="frozen",
+                seed=run,
+                regrow_every=args.regrow_every,
+                callback=on_frozen,
             )
-            rows.append((*p, *f))
+            p, f = returns(qp, starts), returns(qf, starts)
+            its = (first_settled(cp, 0.9 * 0.397), first_settled(cf, 0.9 * 0.397))
+            rows.append((*p, *f, *its))
             print(
-                f"run {run}: plain start {p[0]:.3f} grid {p[1]:.3f}; frozen start {f[0]:.3f} grid {f[1]:.3f}"
+                f"run {run}: plain start {p[0]:.3f} grid {p[1]:.3f} settles {its[0]}; "
+                f"frozen start {f[0]:.3f} grid {f[1]:.3f} settles {its[1]}"
             )
         x = np.array(rows)
+        print(
+            f"iterations to stay at 90% of the expert from (-0.5, 0): plain {np.median(x[:, 4]):g}, "
+            f"frozen {np.median(x[:, 5]):g} (medians); frozen - plain {np.mean(x[:, 5] - x[:, 4]):+.2f} ± "
+            f"{np.std(x[:, 5] - x[:, 4], ddof=1) / np.sqrt(len(x)):.2f}"
+        )
         for j, what in ((0, "start (-0.5, 0)"), (1, "grid mean")):
             diff = x[:, 2 + j] - x[:, j]
             se = diff.std(ddof=1) / np.sqrt(len(diff))

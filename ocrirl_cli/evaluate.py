@@ -52,7 +52,7 @@ def evaluate_stage(
     mix: list[float] | None = None,
     env: str | None = None,
     rollouts: int = 10,
-    fqi: str = "regrow",
+    fqi: str = "refit",
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -228,14 +228,15 @@ def command(
         typer.Option(help="--env with continuous states: greedy episodes per FQI iteration.", min=1),
     ] = 10,
     fqi: Annotated[
-        Literal["regrow", "refit", "random-trees"],
+        Literal["refit", "regrow", "random-trees"],
         typer.Option(
-            help="Car and continuous --env: how FQI grows its extra-trees. regrow: on the targets "
-            "every 10 iterations, leaf values refitted in between (9x faster, returns equal); refit: "
-            "new trees every iteration (the usual method, the reference); random-trees: once, on "
-            "noise (fastest, slightly worse). docs/choices.md.",
+            help="Car and continuous --env: how FQI grows its extra-trees. refit (default): new trees "
+            "every iteration (the usual method, the reference); regrow: on the targets every 10 "
+            "iterations, leaf values refitted in between (9x faster, the same final returns, but "
+            "three iterations slower to converge on the original reward); random-trees: once, on "
+            "noise (fastest, worse). docs/choices.md.",
         ),
-    ] = "regrow",
+    ] = "refit",
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,

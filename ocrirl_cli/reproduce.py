@@ -319,9 +319,9 @@ def car_on_hill(
     seed: Seed = 0,
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
     fqi: Annotated[
-        Literal["regrow", "refit", "random-trees"],
+        Literal["refit", "regrow", "random-trees"],
         typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
-    ] = "regrow",
+    ] = "refit",
     force: Force = False,
 ) -> None:
     """Car on the hill: FQI with the recovered and the original reward, BC, for several noise levels."""

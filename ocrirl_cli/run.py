@@ -239,9 +239,9 @@ def car_on_hill(
     episodes: Annotated[int, typer.Option(help="Demonstrations per noise level.", min=1)] = 20,
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
     fqi: Annotated[
-        Literal["regrow", "refit", "random-trees"],
+        Literal["refit", "regrow", "random-trees"],
         typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
-    ] = "regrow",
+    ] = "refit",
     force: Force = False,
 ) -> None:
     """The paper's car-on-the-hill experiment: for each noise level demos, phase1, phase2, select,
