@@ -22,10 +22,9 @@ from stages.sarsa import SarsaConfig
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def discrete_sizes(env: gym.Env) -> tuple[int, int]:
-    """(S, A) of an environment with Discrete observation and action spaces starting at 0;
+def discrete_sizes(obs: gym.Space, act: gym.Space) -> tuple[int, int]:
+    """(S, A) of an environment's observation and action spaces, Discrete and starting at 0;
     ValueError otherwise."""
-    obs, act = env.observation_space, env.action_space
     for space, what in ((obs, "observation"), (act, "action")):
         if not isinstance(space, gym.spaces.Discrete) or int(space.start) != 0:
             raise ValueError(f"the environment's {what} space is {space}: tabular SARSA needs Discrete(n)")
@@ -42,7 +41,7 @@ class RecoveredReward(gym.Wrapper):
         super().__init__(env)
         table = getattr(reward, "table", None)
         if table is not None:
-            S, A = discrete_sizes(env)
+            S, A = discrete_sizes(env.observation_space, env.action_space)
             if table.shape != (S, A):
                 raise ValueError(
                     f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
@@ -80,7 +79,7 @@ def sarsa_on_env(
     for r, stream in enumerate(seed.spawn(config.runs)):
         rng = np.random.default_rng(stream)
         env = make_env()
-        S, A = discrete_sizes(env)
+        S, A = discrete_sizes(env.observation_space, env.action_space)
         q = np.zeros((S, A))
 
         def act(s: int, q=q, rng=rng, A=A) -> int:

@@ -122,6 +122,19 @@ class QFunction:
         return np.argmax(self.values(states), axis=1)
 
 
+def extra_trees(config: FQIConfig, rng: np.random.Generator) -> ExtraTreesRegressor:
+    """An unfitted ExtraTreesRegressor with the configuration's settings, seeded from rng."""
+    from sklearn.ensemble import ExtraTreesRegressor  # imported where used: 50 MB less in every other stage
+
+    return ExtraTreesRegressor(
+        n_estimators=config.n_estimators,
+        min_samples_split=config.min_samples_split,
+        min_samples_leaf=config.min_samples_leaf,
+        n_jobs=config.n_jobs,
+        random_state=int(rng.integers(2**31 - 1)),
+    )
+
+
 def fitted_q_iteration(
     states: np.ndarray,
     action_index: np.ndarray,
@@ -151,8 +164,6 @@ def fitted_q_iteration(
         )
     if config.structure != "refit":
         raise ValueError(f"unknown FQI structure '{config.structure}': choose refit or frozen")
-    from sklearn.ensemble import ExtraTreesRegressor  # imported where used: 50 MB less in every other stage
-
     masks = [action_index == a for a in range(n_actions)]
     targets = rewards.astype(float).copy()
     q = QFunction([None] * n_actions)
@@ -163,14 +174,7 @@ def fitted_q_iteration(
             if not masks[a].any():
                 regs.append(None)
                 continue
-            reg = ExtraTreesRegressor(
-                n_estimators=config.n_estimators,
-                min_samples_split=config.min_samples_split,
-                min_samples_leaf=config.min_samples_leaf,
-                n_jobs=config.n_jobs,
-                random_state=int(rng.integers(2**31 - 1)),
-            )
-            reg.fit(states[masks[a]], targets[masks[a]])
+            reg = extra_trees(config, rng).fit(states[masks[a]], targets[masks[a]])
             regs.append(FlatForest(reg))
         q = QFunction(regs)
         if callback is not None:
@@ -218,16 +222,7 @@ def grow_frozen_forest(
     """Extra-trees with the reference settings grown on `targets` (n_a,), by default i.i.d.
     uniform ones (then the splits depend on no output), and the incidences of `states` (n_a, d)
     and `next_states` (n, d)."""
-    from sklearn.ensemble import ExtraTreesRegressor
-
-    reg = ExtraTreesRegressor(
-        n_estimators=config.n_estimators,
-        min_samples_split=config.min_samples_split,
-        min_samples_leaf=config.min_samples_leaf,
-        n_jobs=config.n_jobs,
-        random_state=int(rng.integers(2**31 - 1)),
-    )
-    reg.fit(states, rng.random(len(states)) if targets is None else targets)
+    reg = extra_trees(config, rng).fit(states, rng.random(len(states)) if targets is None else targets)
     flat = FlatForest(reg)
     n_nodes, n_trees = len(flat.value), len(flat.roots)
     fit_rows = leaf_incidence(reg, states, flat.roots, n_nodes).T.tocsr()

@@ -107,6 +107,21 @@ def demos_car(
 # --- phase 1 ------------------------------------------------------------------------------------------
 
 
+def sample_arrivals(demos: Demonstrations, gamma: float) -> tuple[np.ndarray, ...]:
+    """The arrivals of a sample-indexed domain (every step a point): the steps t (r,) with a next
+    step in their trajectory, the option w_t (r,), the arrival state's sample index t + 1 (r,) and
+    mu1 = gamma^t / N (r,)."""
+    has_next = np.ones(len(demos.action), dtype=bool)
+    has_next[demos.offsets[1:] - 1] = False
+    t_arr = np.flatnonzero(has_next)
+    return (
+        t_arr,
+        demos.option[t_arr],
+        t_arr + 1,
+        gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories,
+    )
+
+
 def phase1_continuous(
     demos: Demonstrations,
     arrays: Arrays,
@@ -141,11 +156,7 @@ def phase1_continuous(
     # the (n, f) feature table is not held through the factorisation (0.3 GB at 10^5 points and
     # 401 features): the termination gradients recompute it (0.7 s), and it is not stored
     del policy, features
-    has_next = np.ones(T, dtype=bool)
-    has_next[demos.offsets[1:] - 1] = False
-    t_arr = np.flatnonzero(has_next)
-    w_arr, s_arr = demos.option[t_arr], t_arr + 1
-    mu1 = gamma ** demos.time[t_arr].astype(float) / demos.n_trajectories
+    t_arr, w_arr, s_arr, mu1 = sample_arrivals(demos, gamma)
     B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
     del nearest
 
@@ -201,7 +212,6 @@ def phase1_continuous(
 
 SUPPORT_RADIUS_FACTOR = 2.0  # the support radius in median neighbour distances (docs/choices.md)
 TERMINAL_RADIUS_FACTOR = 5.0  # the demonstrated absorbing states' radius, in support radii
-SUPPORT_SHARE = 1.0 / len(car.ACTIONS)  # an action's least share of a state's neighbours on the support
 
 
 def extend_car(
@@ -330,9 +340,6 @@ def kernel_reward_models(arrays: Arrays, info: dict) -> dict[str, RewardModel]:
     "negated"; none in files written before them), as models that differ only in their values."""
     keys = {"ocr-irl": "values"} | {c: f"controls/{c}" for c in info.get("controls", [])}
     return {label: reward_model(arrays, info, values=key) for label, key in keys.items()}
-
-
-reward_models = kernel_reward_models  # car on the hill's name for it
 
 
 def reward_model(arrays: Arrays, info: dict, *, values: str = "values") -> RewardModel:

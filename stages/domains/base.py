@@ -152,3 +152,67 @@ class Domain:
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         raise NotImplementedError
+
+
+# --- pieces several domains share ------------------------------------------------------------------
+
+
+def tabular_reward_models(extend: Any) -> dict[str, Any]:
+    """A tabular `/extend` group's merged tables as `TabularReward`s: the recovered one (under
+    its source, "ocr-irl" or a baseline's name) and each stored control."""
+    from stages.extend import TabularReward
+
+    models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
+    return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
+
+
+def training_tables(extend: Any) -> list[tuple[str, np.ndarray]]:
+    """(label, (S, A) table) of the rewards a tabular evaluation trains on: the recovered one,
+    then each control as "control: NAME"."""
+    rewards = [(extend.params.get("source", "ocr-irl"), extend["reward"])]
+    return rewards + [(f"control: {c}", extend[f"controls/{c}"]) for c in extend.info.get("controls", [])]
+
+
+def control_labelled(models: dict[str, Any]) -> dict[str, Any]:
+    """The reward models with each control's label as the evaluation shows it ("control: NAME")."""
+    return {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in models.items()}
+
+
+def require_env(options: EvaluateOptions, spaces: str) -> None:
+    """UserError unless an evaluation of imported demonstrations names an environment and asks
+    for nothing only four rooms has."""
+    if options.env is None:
+        raise UserError(
+            "evaluate: imported demonstrations have no built-in environment; name a gymnasium "
+            f"one with --env ID ({spaces}), or export the reward"
+        )
+    if options.compare or options.transfer:
+        raise UserError("--compare and --transfer are four-rooms experiments")
+
+
+def env_spaces(env_id: str) -> tuple[Any, Any]:
+    """(observation space, action space) of the gymnasium environment `env_id`; UserError when
+    gymnasium is missing or cannot make it."""
+    try:
+        import gymnasium as gym
+    except ImportError:
+        raise UserError("evaluate --env needs gymnasium: pip install -e '.[gym]'") from None
+    try:
+        env = gym.make(env_id)
+    except Exception as e:  # gymnasium raises several error types for an unknown or broken id
+        raise UserError(f"--env {env_id}: gymnasium cannot make it ({type(e).__name__}: {e})") from None
+    spaces = env.observation_space, env.action_space
+    env.close()
+    return spaces
+
+
+def contrasts_with_env(returns: np.ndarray, labels: list[str]) -> list[dict]:
+    """`stages.pipeline.contrasts` with "env reward" (labels[0]) in the place of the default
+    reward: the recovered reward (labels[1]) against every other condition."""
+    from stages.pipeline import contrasts
+
+    named = ["default", *labels[1:]]
+    found = contrasts(
+        returns, named, first=labels[1] if len(labels) > 1 else None, mix_of=dict.fromkeys(named, "")
+    )
+    return [c | {"b": labels[0] if c["b"] == "default" else c["b"]} for c in found]

@@ -6,11 +6,25 @@ from __future__ import annotations
 from typing import Any
 
 from stages.car_on_hill import ACTIONS
-from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    control_labelled,
+)
 from stages.errors import UserError
 from stages.extend import RewardModel
 from stages.pipeline import demos_from
-from stages.pipeline_car import evaluate_car, extend_car, phase1_continuous, reward_models, reward_on_grid
+from stages.pipeline_car import (
+    evaluate_car,
+    extend_car,
+    kernel_reward_models,
+    phase1_continuous,
+    reward_on_grid,
+)
 
 
 class CarOnHillDomain(Domain):
@@ -81,7 +95,7 @@ class CarOnHillDomain(Domain):
         )
 
     def reward_models(self, extend: Any) -> dict[str, RewardModel]:
-        return reward_models(extend.arrays, extend.info)
+        return kernel_reward_models(extend.arrays, extend.info)
 
     def reward_figure(self, art: Any) -> Figure:
         g = art["extend"]
@@ -118,12 +132,10 @@ class CarOnHillDomain(Domain):
         self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
     ) -> tuple[Arrays, dict]:
         p = self.evaluate_params(options)
-        found = self.reward_models(art["extend"])
-        models = {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in found.items()}
         return evaluate_car(
             art["demos"].arrays,
             art["demos"].info,
-            models,
+            control_labelled(self.reward_models(art["extend"])),
             runs=p["runs"],
             iterations=p["iterations"],
             samples=p["samples"],

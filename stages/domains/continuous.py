@@ -19,12 +19,23 @@ from typing import Any
 
 import numpy as np
 
-from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    contrasts_with_env,
+    control_labelled,
+    env_spaces,
+    require_env,
+)
 from stages.errors import UserError
 from stages.expert import termination_events
 from stages.fit import fit_max_likelihood
-from stages.pipeline import contrasts, demos_from, phase1_basis
-from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid
+from stages.pipeline import demos_from, phase1_basis
+from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid, sample_arrivals
 from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
@@ -159,11 +170,7 @@ def phase1_continuous_boltzmann(
     nearest = agg.nearest(coords)
     Pi, PiO = agg.operators(pi_omega, nearest)
     a1 = scaled_rows(policy.grad_log_prob(theta, d.option, idx, action).to_csr(), mu)
-    has_next = np.ones(T, dtype=bool)
-    has_next[d.offsets[1:] - 1] = False
-    t_arr = np.flatnonzero(has_next)
-    w_arr, s_arr = d.option[t_arr], t_arr + 1
-    mu1 = gamma ** d.time[t_arr].astype(float) / d.n_trajectories
+    t_arr, w_arr, s_arr, mu1 = sample_arrivals(d, gamma)
     B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
 
     def x2_factors() -> X2Factors:
@@ -284,13 +291,7 @@ class ContinuousDomain(Domain):
     has_figures = True
 
     def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
-        if options.env is None:
-            raise UserError(
-                "evaluate: imported demonstrations have no built-in environment; name a gymnasium "
-                "one with --env ID (box observations, discrete actions), or export the reward"
-            )
-        if options.compare or options.transfer:
-            raise UserError("--compare and --transfer are four-rooms experiments")
+        require_env(options, "box observations, discrete actions")
         return {
             "env": options.env,
             "runs": options.runs or 3,
@@ -310,12 +311,10 @@ class ContinuousDomain(Domain):
         self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
     ) -> tuple[Arrays, dict]:
         p = self.evaluate_params(options)
-        found = self.reward_models(art["extend"])
-        models = {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in found.items()}
         return env_fqi_evaluation(
             p["env"],
             demos_from(art["demos"].arrays),
-            models,
+            control_labelled(self.reward_models(art["extend"])),
             gamma=art["demos"].info["domain"]["gamma"],
             runs=p["runs"],
             iterations=p["iterations"],
@@ -367,16 +366,9 @@ class ContinuousDomain(Domain):
 def check_box_env(env_id: str, state_dim: int, n_actions: int) -> None:
     """UserError unless `env_id` makes a gymnasium environment with Box (d,) observations and
     Discrete(A) actions matching the demonstrations'."""
-    try:
-        import gymnasium as gym
-    except ImportError:
-        raise UserError("evaluate --env needs gymnasium: pip install -e '.[gym]'") from None
-    try:
-        env = gym.make(env_id)
-    except Exception as e:  # gymnasium raises several error types for an unknown or broken id
-        raise UserError(f"--env {env_id}: gymnasium cannot make it ({type(e).__name__}: {e})") from None
-    obs, act = env.observation_space, env.action_space
-    env.close()
+    obs, act = env_spaces(env_id)
+    import gymnasium as gym  # present: env_spaces made the environment
+
     if not isinstance(obs, gym.spaces.Box) or obs.shape != (state_dim,):
         raise UserError(f"--env {env_id} observes {obs}, the demonstrations {state_dim}-d states")
     if not isinstance(act, gym.spaces.Discrete) or int(act.start) != 0 or int(act.n) != n_actions:
@@ -470,15 +462,7 @@ def env_fqi_evaluation(
         "env": env_id,
         "final_return": {lab: float(out[i, :, -1].mean()) for i, lab in enumerate(labels)},
         "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
-        "contrasts": [
-            c | {"b": "env reward" if c["b"] == "default" else c["b"]}
-            for c in contrasts(
-                out,
-                ["default", *labels[1:]],
-                first=labels[1] if models else None,
-                mix_of=dict.fromkeys(["default", *labels[1:]], ""),
-            )
-        ],
+        "contrasts": contrasts_with_env(out, labels),
     }
     return {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1)}, info
 

@@ -6,9 +6,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    tabular_reward_models,
+    training_tables,
+)
 from stages.errors import UserError
-from stages.extend import TabularReward
 from stages.four_rooms import MOVES, wall_grid
 from stages.pipeline import (
     demos_from,
@@ -77,10 +85,8 @@ class FourRoomsDomain(Domain):
             completion=options["completion"],
         )
 
-    def reward_models(self, extend: Any) -> dict[str, TabularReward]:
-        label = extend.params.get("source", "ocr-irl")
-        models = {label: TabularReward(extend["reward"])}
-        return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
+    def reward_models(self, extend: Any) -> dict[str, Any]:
+        return tabular_reward_models(extend)
 
     def reward_figure(self, art: Any) -> Figure:
         g, env = art["extend"], env_from_demos(art["demos"].info)
@@ -125,9 +131,7 @@ class FourRoomsDomain(Domain):
             max_steps=p["max_steps"],
         )
         env = env_from_demos(art["demos"].info)
-        ext = art["extend"]
-        rewards = [(ext.params.get("source", "ocr-irl"), ext["reward"])]
-        rewards += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info.get("controls", [])]
+        rewards = training_tables(art["extend"])
         for path, other in zip(options.compare, options.others, strict=True):
             label = other["extend"].params.get("source", "ocr-irl")
             if label in [lab for lab, _ in rewards]:

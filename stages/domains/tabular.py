@@ -14,11 +14,23 @@ from typing import Any
 
 import numpy as np
 
-from stages.domains.base import Arrays, Domain, EvaluateOptions, ExtendDefaults, Figure, Progress
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    contrasts_with_env,
+    env_spaces,
+    require_env,
+    tabular_reward_models,
+    training_tables,
+)
 from stages.errors import UserError
 from stages.expert import fit_expert, tabular_expert
 from stages.extend import TabularReward
-from stages.pipeline import contrasts, demos_from, extend_four_rooms, phase1_tabular
+from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
 
@@ -132,15 +144,7 @@ def env_evaluation(
         "rescale": rescale,
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
-        "contrasts": [
-            c | {"b": "env reward" if c["b"] == "default" else c["b"]}
-            for c in contrasts(
-                ret,
-                ["default", *labels[1:]],
-                first=labels[1] if rewards else None,
-                mix_of=dict.fromkeys(["default", *labels[1:]], ""),
-            )
-        ],
+        "contrasts": contrasts_with_env(ret, labels),
     }
     return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
 
@@ -148,22 +152,12 @@ def env_evaluation(
 def check_env(env_id: str, n_states: int, n_actions: int) -> None:
     """UserError unless `env_id` makes a gymnasium environment with Discrete(S) observations and
     Discrete(A) actions matching the demonstrations' sizes."""
-    try:
-        import gymnasium as gym
-    except ImportError:
-        raise UserError("evaluate --env needs gymnasium: pip install -e '.[gym]'") from None
     from stages.envs import discrete_sizes
 
     try:
-        env = gym.make(env_id)
-    except Exception as e:  # gymnasium raises several error types for an unknown or broken id
-        raise UserError(f"--env {env_id}: gymnasium cannot make it ({type(e).__name__}: {e})") from None
-    try:
-        S, A = discrete_sizes(env)
+        S, A = discrete_sizes(*env_spaces(env_id))
     except ValueError as e:
         raise UserError(f"--env {env_id}: {e}") from None
-    finally:
-        env.close()
     if (S, A) != (n_states, n_actions):
         raise UserError(
             f"--env {env_id} has {S} states and {A} actions, the demonstrations {n_states} and {n_actions}"
@@ -252,21 +246,14 @@ class TabularDomain(Domain):
         )
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
-        models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
-        return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
+        return tabular_reward_models(extend)
 
     def reward_figure(self, art: Any) -> Figure:
         g = art["extend"]
         return Figure("reward_table", {"reward": g["reward"], "visited": g["visited"].any(axis=0)})
 
     def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
-        if options.env is None:
-            raise UserError(
-                "evaluate: imported demonstrations have no built-in environment; name a gymnasium "
-                "one with --env ID (discrete observations and actions), or export the reward"
-            )
-        if options.compare or options.transfer:
-            raise UserError("--compare and --transfer are four-rooms experiments")
+        require_env(options, "discrete observations and actions")
         return {
             "env": options.env,
             "runs": options.runs or 10,
@@ -293,10 +280,7 @@ class TabularDomain(Domain):
             gamma=p["gamma"],
             max_steps=p["max_steps"],
         )
-        ext = art["extend"]
-        rewards = [(ext.params.get("source", "ocr-irl"), ext["reward"])]
-        rewards += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info.get("controls", [])]
-        return env_evaluation(p["env"], rewards, config, seed=seed, progress=progress)
+        return env_evaluation(p["env"], training_tables(art["extend"]), config, seed=seed, progress=progress)
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         g = art["evaluate"]
