@@ -20,7 +20,7 @@ from typing import Annotated, Any
 import typer
 from pydantic import BaseModel, TypeAdapter, ValidationError
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from schemas.artifact import Artifact, Group, check_output, read_artifact, validate_datasets, write_artifact
@@ -42,6 +42,15 @@ OutPath = Annotated[
 ]
 Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existing output.")]
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
+Cluster = Annotated[
+    str | None,
+    typer.Option(
+        "--cluster",
+        help="Address of a Dask scheduler (e.g. tcp://HOST:8786): the independent runs go to its "
+        "workers instead of local processes, with the same results (pip install 'ocrirl[cluster]'; "
+        "docs/cluster.md).",
+    ),
+]
 
 
 def physical_memory() -> float | None:
@@ -110,10 +119,12 @@ def make_params(stage: str, **values: Any) -> BaseModel:
 
 
 @contextmanager
-def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
-    """A progress bar on stderr; when stderr is not a terminal (a log, a pipeline), plain lines
-    instead: one when the stage starts, one each time it passes a tenth of its work or 30 s
-    after the last line, one when it ends. Nothing with --no-progress."""
+def stage_progress(description: str) -> Iterator[Callable[..., None]]:
+    """A progress bar on stderr, `update(fraction, done="")`: the bar, what is done (e.g. '3/10
+    runs'), the time elapsed and the time left (from the pace so far). When stderr is not a
+    terminal (a log, a pipeline), plain lines instead: one when the stage starts, one each time it
+    passes a tenth of its work or 30 s after the last line (with what is done and the time
+    left), one when it ends. Nothing with --no-progress."""
     if State.progress and not sys.stderr.isatty():
         yield from _progress_lines(description)
         return
@@ -122,38 +133,48 @@ def stage_progress(description: str) -> Iterator[Callable[[float], None]]:
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         TextColumn("{task.percentage:>3.0f}%"),
+        TextColumn("{task.fields[done]}"),
         TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
         console=console,
         disable=not enabled,
         transient=False,
     ) as progress:
-        task = progress.add_task(description, total=1.0)
+        task = progress.add_task(description, total=1.0, done="")
 
-        def update(fraction: float) -> None:
-            progress.update(task, completed=min(max(fraction, 0.0), 1.0))
+        def update(fraction: float, done: str = "") -> None:
+            fields = {"done": done} if done else {}  # the last one stays to the end
+            progress.update(task, completed=min(max(fraction, 0.0), 1.0), **fields)
 
         yield update
         update(1.0)
 
 
-def _progress_lines(description: str) -> Iterator[Callable[[float], None]]:
+def _progress_lines(description: str) -> Iterator[Callable[..., None]]:
     start = last_time = time.perf_counter()
     last_tenth = 0  # tenths of the work reported so far
 
     def line(text: str) -> None:
         print(f"{description}: {text} ({time.perf_counter() - start:.0f} s)", file=sys.stderr, flush=True)
 
-    def update(fraction: float) -> None:
+    def update(fraction: float, done: str = "") -> None:
         nonlocal last_time, last_tenth
         fraction = min(max(fraction, 0.0), 1.0)
         tenth, now = int(10 * fraction), time.perf_counter()
         if last_tenth < tenth < 10 or now - last_time >= 30:
             last_tenth, last_time = max(last_tenth, tenth), now
-            line(f"{100 * fraction:.0f}%")
+            left = f", about {time_left(now - start, fraction):.0f} s left" if 0 < fraction < 1 else ""
+            line(f"{100 * fraction:.0f}%" + (f", {done}" if done else "") + left)
 
     line("started")
     yield update
     line("done")
+
+
+def time_left(elapsed: float, fraction: float) -> float:
+    """Seconds left if the rest of the work goes at the pace so far (fraction in (0, 1])."""
+    return elapsed * (1.0 - fraction) / fraction
 
 
 def load_input(stage: str, source: str | Artifact, *, out: str, force: bool) -> Artifact:
@@ -171,7 +192,7 @@ def run_stage(
     out: str,
     force: bool,
     params: BaseModel,
-    compute: Callable[[Artifact, Callable[[float], None]], tuple[dict, dict]],
+    compute: Callable[[Artifact, Callable[..., None]], tuple[dict, dict]],
     seed: int | None = None,
 ) -> Artifact:
     """Read, compute, record and write one stage; returns the new artifact."""

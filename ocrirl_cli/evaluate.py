@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 import typer
 
 from ocrirl_cli.common import (
+    Cluster,
     Force,
     InPath,
     OutPath,
@@ -47,6 +48,7 @@ def evaluate_stage(
     samples: int = 10_000,
     grid: int = 5,
     jobs: int = 1,
+    cluster: str | None = None,
     compare: list[str] | None = None,
     transfer: bool = False,
     mix: list[float] | None = None,
@@ -72,6 +74,7 @@ def evaluate_stage(
         samples=samples,
         grid=grid,
         jobs=jobs,
+        cluster=cluster,
         compare=list(compare or []),
         transfer=transfer,
         mix=list(mix or []),
@@ -196,6 +199,7 @@ def command(
             min=1,
         ),
     ] = 1,
+    cluster: Cluster = None,
     compare: Annotated[
         list[str] | None,
         typer.Option(
@@ -271,6 +275,7 @@ def command(
         samples=samples,
         grid=grid,
         jobs=jobs,
+        cluster=cluster,
         seed=seed,
         plot=plot,
         compare=compare,

@@ -11,7 +11,7 @@ import numpy as np
 import typer
 
 from ocrirl_cli import baseline, evaluate, extend, run
-from ocrirl_cli.common import Force, Seed, console, handles_errors
+from ocrirl_cli.common import Cluster, Force, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
 from schemas.artifact import Group, atomic_path, read_artifact
 from stages.domains import Domain
@@ -62,6 +62,7 @@ def four_rooms(
         int, typer.Option(help="Processes for the evaluations (same results for any number).", min=1)
     ] = 1,
     noise: Annotated[str, typer.Option(help="Noise levels of the noisy-expert experiment.")] = "0.1,0.2",
+    cluster: Cluster = None,
     force: Force = False,
 ) -> None:
     """Four rooms: the original task against ME-IRL, LPAL, CR-IRL and BC; transfer; noisy experts."""
@@ -75,6 +76,7 @@ def four_rooms(
         "gamma": 0.99,
         "max_steps": 1000,
         "jobs": jobs,
+        "cluster": cluster,
     }
 
     def rewards_in(folder: Path, eps: float) -> list[str]:
@@ -322,6 +324,7 @@ def car_on_hill(
         Literal["refit", "regrow", "random-trees"],
         typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
     ] = "refit",
+    cluster: Cluster = None,
     force: Force = False,
 ) -> None:
     """Car on the hill: FQI with the recovered and the original reward, BC, for several noise levels."""
@@ -347,6 +350,7 @@ def car_on_hill(
             samples=settings["samples"],
             grid=settings["grid"],
             jobs=jobs,
+            cluster=cluster,
             fqi=fqi,
         )["evaluate"]
     titles = [f"noise {e:g}" for e in groups]

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import typer
 
 from ocrirl_cli import demos, evaluate, extend, phase1, phase2, select
-from ocrirl_cli.common import Force, Seed, console, handles_errors
+from ocrirl_cli.common import Cluster, Force, Seed, console, handles_errors
 from schemas.artifact import Artifact
 from stages.errors import UserError
 
@@ -172,6 +172,7 @@ def four_rooms(
     jobs: Annotated[
         int, typer.Option(help="Processes for the evaluation (same results for any number).", min=1)
     ] = 1,
+    cluster: Cluster = None,
     force: Force = False,
 ) -> None:
     """The paper's four-rooms experiment: demos, phase1, phase2, select, extend, evaluate."""
@@ -201,6 +202,7 @@ def four_rooms(
         seed=seed,
         plot=path["eval.png"],
         jobs=jobs,
+        cluster=cluster,
     )
     evaluate.show(art, path["eval.h5"], path["eval.png"])
     console.print(f"[bold green]done[/]: artifacts in {directory}/ (inspect with `ocrirl inspect`)")
@@ -242,6 +244,7 @@ def car_on_hill(
         Literal["refit", "regrow", "random-trees"],
         typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
     ] = "refit",
+    cluster: Cluster = None,
     force: Force = False,
 ) -> None:
     """The paper's car-on-the-hill experiment: for each noise level demos, phase1, phase2, select,
@@ -275,6 +278,7 @@ def car_on_hill(
             samples=settings["samples"],
             grid=settings["grid"],
             jobs=jobs,
+            cluster=cluster,
             fqi=fqi,
         )
         evaluate.show(art, path["eval.h5"], None)

@@ -40,13 +40,13 @@ from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
 
 Arrays = dict[str, np.ndarray]
-Progress = Callable[[float], None]
+Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
 
 EXPERT_TEMPERATURE = 0.01  # option-critic's intra-option temperature (SPEC section 7)
 EXPERT_TEMPERATURE_OMEGA = 0.01  # and of its Boltzmann policy over options
 
 
-def _noop(_: float) -> None:
+def _noop(_: float, __: str = "") -> None:
     return None
 
 
@@ -653,6 +653,7 @@ def evaluate_four_rooms(
     bc: np.ndarray | None = None,
     transfer_alphas: list[float] | None = None,
     jobs: int = 1,
+    cluster: str | None = None,
     progress: Progress = _noop,
 ) -> tuple[Arrays, dict]:
     """SARSA learning curves under the default reward and each (rescaled) recovered reward.
@@ -662,7 +663,8 @@ def evaluate_four_rooms(
     cells for every reward) and each reward is trained as `(1 - alpha) R_default + alpha R` for
     every alpha (paper section 7.1). `bc` (S, A): the empirical expert policy, followed without
     learning, as a reference. Every condition draws from its own seed stream and the conditions go
-    to `jobs` processes: the results are the same for any number of processes.
+    to `jobs` processes or to the Dask cluster at `cluster` (`stages.parallel`): the results are
+    the same either way.
     """
     transfer = transfer_alphas is not None
     goal_seed, condition_seed, bc_seed = np.random.SeedSequence(seed).spawn(3)
@@ -701,10 +703,10 @@ def evaluate_four_rooms(
         )
         tasks.append((env, None, follow, bc_seed, goals, np.log(np.maximum(bc, 1e-300))))
     returns, steps = [], []
-    for i, (r, st) in enumerate(parallel_map(_sarsa_condition, tasks, jobs=jobs)):
+    for i, (r, st) in enumerate(parallel_map(_sarsa_condition, tasks, jobs=jobs, cluster=cluster)):
         returns.append(r)
         steps.append(st)
-        progress((i + 1) / len(tasks))
+        progress((i + 1) / len(tasks), f"{i + 1}/{len(tasks)} conditions")
     bc_ret = returns.pop() if bc is not None else None
     if bc is not None:
         steps.pop()

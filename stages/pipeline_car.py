@@ -523,6 +523,7 @@ def evaluate_car(
     seed: int,
     progress: Progress = _noop,
     fqi: str = "refit",
+    cluster: str | None = None,
 ) -> tuple[Arrays, dict]:
     """FQI with the original reward and with each extended reward of `models` (label -> model: the
     recovered reward first, then the controls); the expert and BC as references. `fqi` names
@@ -530,8 +531,8 @@ def evaluate_car(
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
     horizon of the domain) from the start state and its mean over the grid of start states. Runs
-    are independent, each with its own seed stream, and go to `n_jobs` processes: the results are
-    the same for any number of processes.
+    are independent, each with its own seed stream, and go to `n_jobs` processes or to the Dask
+    cluster at `cluster` (`stages.parallel`): the results are the same either way.
     """
     horizon = demos_info["domain"]["horizon"]
     experts = experts_from_demos(demos_arrays)
@@ -544,10 +545,10 @@ def evaluate_car(
     streams = np.random.SeedSequence(seed).spawn(runs)
     tasks = [(streams[r], samples, list(models.values()), config, starts, horizon) for r in range(runs)]
     finals = []
-    for r, (start_r, grid_r, final) in enumerate(parallel_map(_car_run, tasks, jobs=n_jobs)):
+    for r, (start_r, grid_r, final) in enumerate(parallel_map(_car_run, tasks, jobs=n_jobs, cluster=cluster)):
         ret_start[:, r], ret_grid[:, r] = start_r, grid_r
         finals.append(final)
-        progress((r + 1) / runs)
+        progress((r + 1) / runs, f"{r + 1}/{runs} runs")
     last = finals[-1]
     references = []
     trajectories, lengths = [], []

@@ -18,7 +18,7 @@ import numpy as np
 from stages.errors import UserError
 
 Arrays = dict[str, np.ndarray]
-Progress = Callable[[float], None]
+Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -53,6 +53,7 @@ class EvaluateOptions:
     samples: int = 10_000
     grid: int = 5
     jobs: int = 1
+    cluster: str | None = None  # a Dask scheduler's address: the runs go to its workers (stages.parallel)
     compare: list[str] = field(default_factory=list)
     others: list[Any] = field(default_factory=list)  # the --compare artifacts, read by the CLI
     transfer: bool = False

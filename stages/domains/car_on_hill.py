@@ -141,6 +141,7 @@ class CarOnHillDomain(Domain):
             samples=p["samples"],
             grid=p["grid"],
             n_jobs=p["n_jobs"],
+            cluster=options.cluster,
             seed=seed,
             progress=progress,
             fqi=p["fqi"],

@@ -456,7 +456,7 @@ def env_fqi_evaluation(
                 rng=np.random.default_rng(fqi_seed),
                 callback=record,
             )
-        progress((r + 1) / runs)
+        progress((r + 1) / runs, f"{r + 1}/{runs} runs")
     info = {
         "labels": labels,
         "env": env_id,

@@ -146,6 +146,7 @@ class FourRoomsDomain(Domain):
             bc=bc,
             transfer_alphas=p["mix"] if options.transfer else None,
             jobs=options.jobs,
+            cluster=options.cluster,
             progress=progress,
         )
 

@@ -129,13 +129,13 @@ def env_evaluation(
     streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
     labels = ["env reward", *[label for label, _ in rewards]]
     returns, rescale = [sarsa_on_env(lambda: gym.make(env_id), config, streams[0])], {}
-    progress(1 / len(labels))
+    progress(1 / len(labels), f"1/{len(labels)} rewards")
     for i, (label, table) in enumerate(rewards, 1):
         rescaled, lo, hi = rescale_to_default(table)
         rescale[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
         model = TabularReward(rescaled)
         returns.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, streams[i]))
-        progress((i + 1) / len(labels))
+        progress((i + 1) / len(labels), f"{i + 1}/{len(labels)} rewards")
     ret = np.stack(returns)
     tail = max(1, config.episodes // 10)
     info = {

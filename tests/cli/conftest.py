@@ -80,16 +80,28 @@ def pipeline(tmp_path_factory) -> Path:
     return run_pipeline(tmp_path_factory.mktemp("pipeline"))
 
 
-def assert_same_for_any_jobs(model: Path, folder: Path, options: list[str]) -> None:
-    """`evaluate` with --jobs 1 and --jobs 2 writes identical arrays."""
+@pytest.fixture(scope="session")
+def car_pipeline(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("car")
+    run_steps(folder, CAR_STEPS)
+    return folder
+
+
+def assert_same_for_any_jobs(
+    model: Path,
+    folder: Path,
+    options: list[str],
+    ways: tuple[list[str], ...] = (["--jobs", "1"], ["--jobs", "2"]),
+) -> None:
+    """`evaluate` run each of the `ways` (by default --jobs 1 and --jobs 2) writes identical arrays."""
     import numpy as np
 
     from schemas.artifact import read_artifact
 
     outs = []
-    for jobs in ("1", "2"):
-        out = folder / f"e{jobs}.h5"
-        result = invoke(["evaluate", "--in", str(model), "--out", str(out), *options, "--jobs", jobs], folder)
+    for i, way in enumerate(ways):
+        out = folder / f"e{i}.h5"
+        result = invoke(["evaluate", "--in", str(model), "--out", str(out), *options, *way], folder)
         assert result.exit_code == 0, result.stderr
         outs.append(read_artifact(out)["evaluate"])
     assert outs[0].arrays.keys() == outs[1].arrays.keys()

@@ -10,14 +10,7 @@ import pytest
 
 from schemas import ArtifactError, load_reward_model, read_artifact
 from stages.extend import fill_below
-from tests.cli.conftest import CAR_STEPS, assert_same_for_any_jobs, invoke, run_steps
-
-
-@pytest.fixture(scope="module")
-def car_pipeline(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("car")
-    run_steps(folder, CAR_STEPS)
-    return folder
+from tests.cli.conftest import assert_same_for_any_jobs, invoke
 
 
 def test_car_pipeline_artifacts(car_pipeline):

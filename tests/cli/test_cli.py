@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -727,8 +728,22 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_pat
     assert result.returncode == 0, result.stderr
     lines = [x for x in result.stderr.splitlines() if x.startswith("evaluate: ")]
     assert lines[0].startswith("evaluate: started") and lines[-1].startswith("evaluate: done")
-    percents = [int(x.split()[1].rstrip("%")) for x in lines[1:-1]]
+    middle = [
+        re.fullmatch(r"evaluate: (\d+)%, (\d+)/(\d+) conditions, about (\d+) s left \(\d+ s\)", x)
+        for x in lines[1:-1]
+    ]
+    assert all(middle), lines
+    percents = [int(m[1]) for m in middle]
     assert percents == sorted(percents) and all(0 < p < 100 for p in percents) and len(percents) >= 2
+    for m in middle:  # what is done agrees with the fraction: 100 * done / total, rounded
+        assert int(m[1]) == round(100 * int(m[2]) / int(m[3]))
+
+
+def test_the_time_left_is_the_rest_of_the_work_at_the_pace_so_far():
+    from ocrirl_cli.common import time_left
+
+    assert time_left(10.0, 0.25) == 30.0  # a quarter in 10 s: three quarters in 30 s
+    assert time_left(7.0, 1.0) == 0.0
 
 
 def test_the_four_rooms_reward_loads_as_a_checked_table(pipeline):
