@@ -1,19 +1,25 @@
 """FQI on car on the hill: a plain scikit-learn FQI loop against ours, time and returns (by hand).
 
-    python3 benchmarks/bench_fqi.py [--samples 56000] [--iterations 20] [--returns 10 --returns-samples 20000]
+    python3 benchmarks/bench_fqi.py [--samples 56000] [--iterations 20] [--fqi regrow]
+        [--regrow-every M] [--returns 10 --returns-samples 20000 --seed-base 300]
 
 Samples are one-step transitions from uniform states with random actions, original reward.
 
 - `plain`: the usual implementation's method — one ExtraTreesRegressor per action and iteration
   (50 trees, min_samples_split 5, min_samples_leaf 2), fitted on the targets, next states
   predicted by scikit-learn;
-- `refit`: ours with the same method (`FQIConfig(structure="refit")`, the reference);
-- `frozen`: ours with output-independent trees grown once (`structure="frozen"`).
+- `refit`: ours with the same method (`--fqi refit`, the reference);
+- `ours`: ours with the learner `--fqi` names (`stages.fqi.LEARNERS`; default regrow),
+  `--regrow-every` overriding its schedule.
 
-Prints the seconds of each on one core and the ratio plain / frozen. With `--returns R`: R runs
-(each its own samples and seeds) of plain and frozen, the greedy policy after the last iteration
-rolled out from (-0.5, 0) and over a 5 x 5 grid of starts; prints each mean and the paired
-difference frozen - plain ± its standard error over the runs (equal when within two).
+Prints the seconds of each on one core and the ratio plain / ours. With `--returns R`: R runs
+(run r: its own samples, seed-base + r) of plain and ours. For each: the iteration from which the
+greedy policy stays at 90% of the expert's return from (-0.5, 0); the return from there averaged
+over the iterations (the learning curve's area); the greedy policy after the last iteration from
+(-0.5, 0) and over a 5 x 5 grid of starts. Prints the paired differences ours - plain ± their
+standard error over the runs, and whether they pass the equivalence test (difference ± 2 s.e.
+inside ±1 iteration, ±0.02 in the area — about what a one-iteration shift of the curve makes —
+and ±0.01 in the last iteration's returns).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from stages import car_on_hill as car  # noqa: E402
-from stages.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
+from stages.fqi import LEARNERS, FQIConfig, fitted_q_iteration  # noqa: E402
 from stages.pipeline_car import rollout, start_states  # noqa: E402
 
 
@@ -66,10 +72,11 @@ def samples(n, seed):
     return s, a, r, s2, done
 
 
-def ours(data, *, iterations, structure, seed, regrow_every=0, callback=None):
-    config = FQIConfig(
-        iterations=iterations, n_jobs=1, gamma=car.GAMMA, structure=structure, regrow_every=regrow_every
-    )
+def ours(data, *, iterations, learner, seed, regrow_every=None, callback=None):
+    settings = dict(LEARNERS[learner])
+    if regrow_every is not None and settings["regrow_every"]:
+        settings["regrow_every"] = regrow_every
+    config = FQIConfig(iterations=iterations, n_jobs=1, gamma=car.GAMMA, **settings)
     return fitted_q_iteration(
         *data, n_actions=2, config=config, rng=np.random.default_rng(seed), callback=callback
     )
@@ -94,7 +101,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=20)
     parser.add_argument("--returns", type=int, default=0)
     parser.add_argument("--returns-samples", type=int, default=20_000)
-    parser.add_argument("--regrow-every", type=int, default=0)
+    parser.add_argument("--fqi", choices=sorted(LEARNERS), default="regrow")
+    parser.add_argument("--regrow-every", type=int, default=None)
     parser.add_argument(
         "--seed-base", type=int, default=100, help="run r draws its samples from seed-base + r"
     )
@@ -103,11 +111,11 @@ def main() -> None:
     times = {}
     for name, run in (
         ("plain", lambda: plain_fqi(*data, iterations=args.iterations, gamma=car.GAMMA, seed=0)),
-        ("refit", lambda: ours(data, iterations=args.iterations, structure="refit", seed=0)),
+        ("refit", lambda: ours(data, iterations=args.iterations, learner="refit", seed=0)),
         (
-            "frozen",
+            "ours",
             lambda: ours(
-                data, iterations=args.iterations, structure="frozen", seed=0, regrow_every=args.regrow_every
+                data, iterations=args.iterations, learner=args.fqi, seed=0, regrow_every=args.regrow_every
             ),
         ),
     ):
@@ -115,8 +123,8 @@ def main() -> None:
         run()
         times[name] = time.perf_counter() - start
         print(f"{name:>7}: {times[name]:7.2f} s ({args.samples:,} samples, {args.iterations} iterations)")
-    ratio = times["plain"] / times["frozen"]
-    print(f"plain / frozen: {ratio:.1f}x; plain / refit: {times['plain'] / times['refit']:.2f}x")
+    ratio = times["plain"] / times["ours"]
+    print(f"plain / ours ({args.fqi}): {ratio:.1f}x; plain / refit: {times['plain'] / times['refit']:.2f}x")
     if args.returns:
         starts = start_states(5)
         rows = []
@@ -134,31 +142,34 @@ def main() -> None:
             qf = ours(
                 d,
                 iterations=args.iterations,
-                structure="frozen",
+                learner=args.fqi,
                 seed=run,
                 regrow_every=args.regrow_every,
                 callback=on_frozen,
             )
             p, f = returns(qp, starts), returns(qf, starts)
             its = (first_settled(cp, 0.9 * 0.397), first_settled(cf, 0.9 * 0.397))
-            rows.append((*p, *f, *its))
+            rows.append((*p, *f, *its, np.mean(cp), np.mean(cf)))
             print(
                 f"run {run}: plain start {p[0]:.3f} grid {p[1]:.3f} settles {its[0]}; "
-                f"frozen start {f[0]:.3f} grid {f[1]:.3f} settles {its[1]}"
+                f"ours start {f[0]:.3f} grid {f[1]:.3f} settles {its[1]}",
+                flush=True,
             )
         x = np.array(rows)
-        print(
-            f"iterations to stay at 90% of the expert from (-0.5, 0): plain {np.median(x[:, 4]):g}, "
-            f"frozen {np.median(x[:, 5]):g} (medians); frozen - plain {np.mean(x[:, 5] - x[:, 4]):+.2f} ± "
-            f"{np.std(x[:, 5] - x[:, 4], ddof=1) / np.sqrt(len(x)):.2f}"
-        )
-        for j, what in ((0, "start (-0.5, 0)"), (1, "grid mean")):
-            diff = x[:, 2 + j] - x[:, j]
+        medians = f"plain {np.median(x[:, 4]):g}, ours {np.median(x[:, 5]):g}"
+        print(f"iterations to stay at 90% of the expert: {medians} (medians)")
+        for what, a, b, margin in (
+            ("iterations to stay at 90% of the expert", 4, 5, 1.0),
+            ("return from (-0.5, 0), mean over the iterations", 6, 7, 0.02),  # ~ one iteration's shift
+            ("return from (-0.5, 0), last iteration", 0, 2, 0.01),
+            ("grid mean, last iteration", 1, 3, 0.01),
+        ):
+            diff = x[:, b] - x[:, a]
             se = diff.std(ddof=1) / np.sqrt(len(diff))
+            equal = abs(diff.mean()) + 2 * se <= margin
             print(
-                f"{what}: plain {x[:, j].mean():.3f}, frozen {x[:, 2 + j].mean():.3f}, "
-                f"frozen - plain {diff.mean():+.3f} ± {se:.3f} "
-                f"({'equal' if abs(diff.mean()) <= 2 * se else 'differ'})"
+                f"{what}: plain {x[:, a].mean():.3f}, ours {x[:, b].mean():.3f}, ours - plain "
+                f"{diff.mean():+.3f} ± {se:.3f} ({'equal' if equal else 'not shown equal'}, ±{margin:g})"
             )
 
 

@@ -54,7 +54,7 @@ def evaluate_stage(
     mix: list[float] | None = None,
     env: str | None = None,
     rollouts: int = 10,
-    fqi: str = "refit",
+    fqi: str = "regrow",
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -234,13 +234,13 @@ def command(
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
         typer.Option(
-            help="Car and continuous --env: how FQI grows its extra-trees. refit (default): new trees "
-            "every iteration (the usual method, the reference); regrow: on the targets every 10 "
-            "iterations, leaf values refitted in between (9x faster, the same final returns, but "
-            "three iterations slower to converge on the original reward); random-trees: once, on "
-            "noise (fastest, worse). docs/choices.md.",
+            help="Car and continuous --env: how FQI grows its extra-trees. regrow (default): on the "
+            "targets every 7 iterations, split to the end, leaf values refitted in between (6x "
+            "faster; learning curves equal to refit's by our equivalence test); refit: new trees "
+            "every iteration (the usual method, the reference); random-trees: once, on noise "
+            "(fastest, converges later). docs/choices.md.",
         ),
-    ] = "refit",
+    ] = "regrow",
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,

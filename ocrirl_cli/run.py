@@ -242,8 +242,10 @@ def car_on_hill(
     jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
-        typer.Option(help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference."),
-    ] = "refit",
+        typer.Option(
+            help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 6x slower."
+        ),
+    ] = "regrow",
     cluster: Cluster = None,
     force: Force = False,
 ) -> None:

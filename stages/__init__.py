@@ -11,4 +11,4 @@ stage runs (the registry the command line dispatches through). Nothing here impo
 rich or h5py.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -15,6 +15,12 @@ Two ways to grow the trees (`FQIConfig.structure`):
   mean target of the samples in each leaf, one sparse product of the (leaves x samples) incidence
   matrix — and the next states' values are one sparse product of their (samples x leaves)
   incidence, found once. No tree is grown after the first iteration.
+  With `regrow_every` m > 0 the forests are instead grown on the current targets at iterations
+  1, m + 1, 2m + 1, ..., and with `jitter` > 0 on the targets plus i.i.d. uniform noise of that
+  fraction of their range: extra-trees stop splitting where the targets are equal, so a region
+  the values have not reached yet (all targets 0 at iteration 1) would stay one large leaf until
+  the next regrowth; the noise splits it down to `min_samples_split` as it splits everywhere
+  else, and is too small to move a split where the targets differ.
 """
 
 from __future__ import annotations
@@ -30,9 +36,10 @@ if TYPE_CHECKING:
     from sklearn.ensemble import ExtraTreesRegressor
 
 
+REGROW_EVERY = 7  # `--fqi regrow`: iterations between two growths (docs/choices.md, FQI)
 LEARNERS = {  # `--fqi`: the name of each way to grow the trees (docs/choices.md, FQI)
     "refit": {"structure": "refit", "regrow_every": 0},  # the reference: new trees every iteration
-    "regrow": {"structure": "frozen", "regrow_every": 10},  # trees regrown every 10 iterations
+    "regrow": {"structure": "frozen", "regrow_every": REGROW_EVERY, "jitter": 1e-6},  # see the docstring
     "random-trees": {"structure": "frozen", "regrow_every": 0},  # grown once, on noise
 }
 
@@ -47,6 +54,7 @@ class FQIConfig:
     n_jobs: int = 1
     structure: str = "refit"  # or "frozen": trees grown once, leaf values refitted (module docstring)
     regrow_every: int = 0  # frozen: 0 grows once on noise; m > 0 regrows on the targets every m iterations
+    jitter: float = 0.0  # frozen, m > 0: noise added to the targets the trees grow on, x their range
 
 
 class FlatForest:
@@ -93,12 +101,17 @@ class FlatForest:
             if self.own_values:
                 return self.value[self.forest.apply(x) + self.roots].mean(axis=1)
             return self.forest.predict(x)
+        return self.value[self.leaves(x)].mean(axis=1)
+
+    def leaves(self, x: np.ndarray) -> np.ndarray:
+        """(B, T) the global index of the leaf each x (B, d) reaches in each tree, by the
+        vectorised traversal (any batch size)."""
         node = np.broadcast_to(self.roots, (len(x), len(self.roots))).copy()
         rows = np.arange(len(x))[:, None]
         for _ in range(self.depth):
             go_left = x[rows, self.feature[node]] <= self.threshold[node]
             node = np.where(go_left, self.left[node], self.right[node])
-        return self.value[node].mean(axis=1)
+        return node
 
 
 @dataclass
@@ -120,6 +133,25 @@ class QFunction:
     def greedy(self, states: np.ndarray) -> np.ndarray:
         """(B,) index of the greedy action (ties to the lowest index)."""
         return np.argmax(self.values(states), axis=1)
+
+    def trees(self) -> tuple:
+        """What identifies this Q-function's tree structures: the Q-functions of a frozen FQI
+        between two growths share them and differ only in their leaf values."""
+        return tuple(None if reg is None else id(reg.left) for reg in self.regressors)
+
+    def leaves(self, states: np.ndarray) -> list[np.ndarray | None]:
+        """Per action, the (B, T) leaves the states reach (`FlatForest.leaves`), None for Q = 0."""
+        return [None if reg is None else reg.leaves(np.asarray(states, float)) for reg in self.regressors]
+
+    def values_at(self, leaves: list[np.ndarray | None]) -> np.ndarray:
+        """(B, A) Q-values from the leaves of `leaves` (of this Q-function's trees, or of
+        another's with the same `trees()`): the mean of the leaf values, as `values` computes it."""
+        n = next((len(x) for x in leaves if x is not None), 0)
+        out = np.zeros((n, len(self.regressors)))
+        for a, (reg, x) in enumerate(zip(self.regressors, leaves, strict=True)):
+            if reg is not None:
+                out[:, a] = reg.value[x].mean(axis=1)
+        return out
 
 
 def extra_trees(config: FQIConfig, rng: np.random.Generator) -> ExtraTreesRegressor:
@@ -212,6 +244,12 @@ class FrozenForest:
         return (self.fit_rows @ targets) / self.counts
 
 
+def jittered(targets: np.ndarray, jitter: float, rng: np.random.Generator) -> np.ndarray:
+    """targets (n,) plus i.i.d. uniform noise in [0, jitter x their range) (range 0: x 1)."""
+    span = float(np.ptp(targets)) if len(targets) else 0.0
+    return targets + jitter * (span if span > 0 else 1.0) * rng.random(len(targets))
+
+
 def grow_frozen_forest(
     states: np.ndarray,
     next_states: np.ndarray,
@@ -219,10 +257,14 @@ def grow_frozen_forest(
     rng: np.random.Generator,
     targets: np.ndarray | None = None,
 ) -> FrozenForest:
-    """Extra-trees with the reference settings grown on `targets` (n_a,), by default i.i.d.
-    uniform ones (then the splits depend on no output), and the incidences of `states` (n_a, d)
-    and `next_states` (n, d)."""
-    reg = extra_trees(config, rng).fit(states, rng.random(len(states)) if targets is None else targets)
+    """Extra-trees with the reference settings grown on `targets` (n_a,) — jittered when
+    `config.jitter` > 0 — by default on i.i.d. uniform ones (then the splits depend on no
+    output), and the incidences of `states` (n_a, d) and `next_states` (n, d)."""
+    if targets is None:
+        targets = rng.random(len(states))
+    elif config.jitter > 0:
+        targets = jittered(targets, config.jitter, rng)
+    reg = extra_trees(config, rng).fit(states, targets)
     flat = FlatForest(reg)
     n_nodes, n_trees = len(flat.value), len(flat.roots)
     fit_rows = leaf_incidence(reg, states, flat.roots, n_nodes).T.tocsr()

@@ -403,15 +403,24 @@ ROLLOUT_BATCH = {"refit": 4, "frozen": 20}
 def greedy_returns_batched(qs: list, starts: np.ndarray, *, horizon: int) -> np.ndarray:
     """(P, B) the discounted returns of the greedy policies of qs (P Q-functions) from each of the
     starts (B, 2), all P * B trajectories integrated in one batch (the integrator adapts its step
-    per trajectory, so each return is the one `rollout` gives it alone)."""
+    per trajectory, so each return is the one `rollout` gives it alone). Q-functions on the same
+    trees (a frozen FQI's iterations between two growths) share one traversal per step; each
+    takes the mean of its own leaf values, as it would alone (B <= FlatForest.LARGE)."""
     B = len(starts)
 
     def act(states: np.ndarray, ids: np.ndarray) -> np.ndarray:
         actions = np.empty(len(ids))
         policy = ids // B
+        groups: dict[tuple, list[int]] = {}
         for p in np.unique(policy):
-            mine = policy == p
-            actions[mine] = car.ACTIONS[qs[p].greedy(states[mine])]
+            groups.setdefault(qs[p].trees(), []).append(int(p))
+        for members in groups.values():
+            rows = np.flatnonzero(np.isin(policy, members))
+            leaves = qs[members[0]].leaves(states[rows])
+            for p in members:
+                mine = policy[rows] == p
+                values = qs[p].values_at([None if x is None else x[mine] for x in leaves])
+                actions[rows[mine]] = car.ACTIONS[np.argmax(values, axis=1)]
         return actions
 
     returns, _, _ = rollout(act, np.tile(starts, (len(qs), 1)), horizon=horizon)
@@ -522,7 +531,7 @@ def evaluate_car(
     n_jobs: int,
     seed: int,
     progress: Progress = _noop,
-    fqi: str = "refit",
+    fqi: str = "regrow",
     cluster: str | None = None,
 ) -> tuple[Arrays, dict]:
     """FQI with the original reward and with each extended reward of `models` (label -> model: the

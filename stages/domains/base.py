@@ -60,7 +60,7 @@ class EvaluateOptions:
     mix: list[float] = field(default_factory=list)
     env: str | None = None  # a gymnasium environment id (imported demonstrations)
     rollouts: int = 10  # greedy episodes per FQI iteration on a gymnasium environment
-    fqi: str = "refit"  # how FQI grows its trees (stages.fqi.LEARNERS)
+    fqi: str = "regrow"  # how FQI grows its trees (stages.fqi.LEARNERS)
 
 
 class Domain:

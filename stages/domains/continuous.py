@@ -409,7 +409,7 @@ def env_fqi_evaluation(
     n_jobs: int,
     seed: int,
     progress: Progress,
-    fqi: str = "refit",
+    fqi: str = "regrow",
 ) -> tuple[Arrays, dict]:
     """FQI (its trees grown as `fqi` names: `stages.fqi.LEARNERS`) on the demonstrations'
     transitions and `samples` transitions of a uniformly random policy in the gymnasium

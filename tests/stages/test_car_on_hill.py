@@ -192,13 +192,19 @@ def test_batched_greedy_rollouts_equal_one_policy_at_a_time():
     s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(1500, 2))
     a = rng.integers(2, size=1500)
     s2, r, done = car.step(s, car.ACTIONS[a])
-    qs = []
-    config = FQIConfig(iterations=5, n_estimators=10, gamma=car.GAMMA)
-    fitted_q_iteration(
-        s, a, r, s2, done, n_actions=2, config=config, rng=rng, callback=lambda k, q: qs.append(q)
-    )
     starts = start_states(3)
-    together = greedy_returns_batched(qs, starts, horizon=100)
-    alone = np.stack([rollout(greedy_act(q), starts, horizon=100)[0] for q in qs])
-    np.testing.assert_array_equal(together, alone)
-    assert len(np.unique(together.round(6))) > 1  # the policies differ
+    for config in (  # refitted trees; frozen ones, grown at iterations 1 and 3 (shared in between)
+        FQIConfig(iterations=5, n_estimators=10, gamma=car.GAMMA),
+        FQIConfig(
+            iterations=5, n_estimators=10, gamma=car.GAMMA, structure="frozen", regrow_every=2, jitter=1e-6
+        ),
+    ):
+        qs = []
+        fitted_q_iteration(
+            s, a, r, s2, done, n_actions=2, config=config, rng=rng, callback=lambda k, q, qs=qs: qs.append(q)
+        )
+        together = greedy_returns_batched(qs, starts, horizon=100)
+        alone = np.stack([rollout(greedy_act(q), starts, horizon=100)[0] for q in qs])
+        np.testing.assert_array_equal(together, alone)
+        assert len(np.unique(together.round(6))) > 1  # the policies differ
+    assert qs[0].trees() == qs[1].trees() != qs[2].trees()  # the frozen run shared its trees

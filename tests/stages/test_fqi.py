@@ -96,3 +96,63 @@ def test_frozen_structure_fqi_against_a_naive_loop_on_the_same_trees():
         nxt = np.stack([naive_forest_mean(forests[u], s[a == u], y[a == u], s2) for u in (0, 1)], 1)
         y = r + 0.8 * (~done) * nxt.max(axis=1)
     assert len(seen) == 4
+
+
+def test_regrow_grows_on_the_jittered_targets_at_its_schedule_and_refits_leaves_between():
+    """structure "frozen", regrow_every 2, jitter: forests grown on the (jittered) targets at
+    iterations 1 and 3, the leaf means refitted at 2 and 4; against the naive leaf means on the
+    same trees, grown again from the same generator in the same order."""
+    from stages.fqi import grow_frozen_forest
+
+    rng = np.random.default_rng(4)
+    s, s2 = rng.uniform(-1, 1, size=(300, 2)), rng.uniform(-1, 1, size=(300, 2))
+    a, r = rng.integers(0, 2, size=300), rng.normal(size=300)
+    done = rng.random(300) < 0.1
+    config = FQIConfig(
+        iterations=4, gamma=0.8, n_estimators=5, structure="frozen", regrow_every=2, jitter=1e-6
+    )
+    query = rng.uniform(-1, 1, size=(60, 2))
+    seen = []
+    fitted_q_iteration(
+        s,
+        a,
+        r,
+        s2,
+        done,
+        n_actions=2,
+        config=config,
+        rng=np.random.default_rng(5),
+        callback=lambda k, q: seen.append(q.values(query)),
+    )
+    again, y = np.random.default_rng(5), r.copy()
+    for k in range(4):
+        if k in (0, 2):
+            forests = [
+                grow_frozen_forest(s[a == u], s2, config, again, y[a == u]).flat.forest for u in (0, 1)
+            ]
+        expected = np.stack([naive_forest_mean(forests[u], s[a == u], y[a == u], query) for u in (0, 1)], 1)
+        assert_allclose(seen[k], expected, rtol=1e-10, atol=1e-12)
+        nxt = np.stack([naive_forest_mean(forests[u], s[a == u], y[a == u], s2) for u in (0, 1)], 1)
+        y = r + 0.8 * (~done) * nxt.max(axis=1)
+
+
+def test_the_jitter_splits_a_region_of_equal_targets_as_noise_would():
+    """Extra-trees stop at a node whose targets are all equal: on targets 0 except a corner, one
+    leaf keeps hundreds of samples. With the jitter the leaves are as small as those of trees
+    grown on pure noise (mean size within 10%; a leaf of a few samples also ends where no random
+    threshold leaves min_samples_leaf on both sides)."""
+    from stages.fqi import grow_frozen_forest, jittered
+
+    rng = np.random.default_rng(6)
+    s = rng.uniform(0, 1, size=(2000, 2))
+    y = (s[:, 0] > 0.9).astype(float)
+    sizes = {}
+    for jitter, targets in ((0.0, y), (1e-6, y), (None, None)):
+        config = FQIConfig(n_estimators=3, structure="frozen", regrow_every=5, jitter=jitter or 0.0)
+        forest = grow_frozen_forest(s, s, config, np.random.default_rng(7), targets)
+        sizes[jitter] = forest.counts[forest.flat.is_leaf]
+    assert sizes[0.0].max() > 500
+    assert 0.9 < sizes[1e-6].mean() / sizes[None].mean() < 1.1
+    noisy = jittered(y, 1e-6, np.random.default_rng(8))
+    assert np.all((noisy - y >= 0) & (noisy - y < 1e-6))  # the range of y is 1
+    assert np.all(jittered(np.zeros(5), 1e-3, np.random.default_rng(8)) < 1e-3)  # range 0: x 1
