@@ -42,6 +42,25 @@ OutPath = Annotated[
 ]
 Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existing output.")]
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+CORES = usable_cores()
+Jobs = Annotated[
+    int,
+    typer.Option(
+        help="Processes for the independent runs (four rooms: one per reward and weight; car: one "
+        "per run); default: this machine's cores. The results do not depend on it.",
+        min=1,
+    ),
+]
 Cluster = Annotated[
     str | None,
     typer.Option(

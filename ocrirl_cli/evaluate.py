@@ -12,9 +12,11 @@ from typing import Annotated, Literal
 import typer
 
 from ocrirl_cli.common import (
+    CORES,
     Cluster,
     Force,
     InPath,
+    Jobs,
     OutPath,
     Seed,
     existing_file,
@@ -191,14 +193,7 @@ def command(
     grid: Annotated[
         int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
     ] = 5,
-    jobs: Annotated[
-        int,
-        typer.Option(
-            help="Processes for the independent conditions (four rooms: one per reward) or runs (car); "
-            "the results do not depend on it.",
-            min=1,
-        ),
-    ] = 1,
+    jobs: Jobs = CORES,
     cluster: Cluster = None,
     compare: Annotated[
         list[str] | None,

@@ -11,7 +11,7 @@ import numpy as np
 import typer
 
 from ocrirl_cli import baseline, evaluate, extend, run
-from ocrirl_cli.common import Cluster, Force, Seed, console, handles_errors
+from ocrirl_cli.common import CORES, Cluster, Force, Jobs, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
 from schemas.artifact import Group, atomic_path, read_artifact
 from stages.domains import Domain
@@ -58,9 +58,7 @@ def four_rooms(
     runs: Annotated[int, typer.Option(help="SARSA repetitions per reward (the paper: 20).", min=2)] = 20,
     episodes: Annotated[int, typer.Option(help="Demonstrations (the paper: 50).", min=1)] = 50,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
-    jobs: Annotated[
-        int, typer.Option(help="Processes for the evaluations (same results for any number).", min=1)
-    ] = 1,
+    jobs: Jobs = CORES,
     noise: Annotated[str, typer.Option(help="Noise levels of the noisy-expert experiment.")] = "0.1,0.2",
     cluster: Cluster = None,
     force: Force = False,
@@ -319,7 +317,7 @@ def car_on_hill(
         str | None, typer.Option(help="Comma-separated noise levels (default: the profile's).")
     ] = None,
     seed: Seed = 0,
-    jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    jobs: Jobs = CORES,
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
         typer.Option(

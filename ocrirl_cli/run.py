@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import typer
 
 from ocrirl_cli import demos, evaluate, extend, phase1, phase2, select
-from ocrirl_cli.common import Cluster, Force, Seed, console, handles_errors
+from ocrirl_cli.common import CORES, Cluster, Force, Jobs, Seed, console, handles_errors
 from schemas.artifact import Artifact
 from stages.errors import UserError
 
@@ -169,9 +169,7 @@ def four_rooms(
     ] = "none",
     runs: Annotated[int, typer.Option(help="SARSA runs per reward.", min=1)] = 20,
     eval_episodes: Annotated[int, typer.Option(help="SARSA episodes per run.", min=1)] = 200,
-    jobs: Annotated[
-        int, typer.Option(help="Processes for the evaluation (same results for any number).", min=1)
-    ] = 1,
+    jobs: Jobs = CORES,
     cluster: Cluster = None,
     force: Force = False,
 ) -> None:
@@ -239,7 +237,7 @@ def car_on_hill(
     ] = None,
     seed: Seed = 0,
     episodes: Annotated[int, typer.Option(help="Demonstrations per noise level.", min=1)] = 20,
-    jobs: Annotated[int, typer.Option(help="Processes of the extra-trees fits.", min=1)] = 1,
+    jobs: Jobs = CORES,
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
         typer.Option(

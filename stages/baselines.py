@@ -87,13 +87,15 @@ def soft_policy(
 def feature_expectations_sa(
     P: np.ndarray, pi: np.ndarray, features: np.ndarray, *, gamma: float, terminal: np.ndarray
 ) -> np.ndarray:
-    """F (S, A, f) = discounted feature expectations from (s, a) under pi: dQ/dw."""
-    S, A, _ = P.shape
+    """F (S, A, f) = discounted feature expectations from (s, a) under pi: dQ/dw.
+
+    F(s, a) = phi(s) + gamma sum_t P_l(t | s, a) G(t) with G the state feature expectations,
+    G = sum_b pi(b | .) F(., b), which solve (I - gamma P_pi) G = Phi: one S x S system instead of
+    the (S A) x (S A) one of F itself (P_l: arrivals in terminal states end the episode)."""
     Pl = P * (~terminal)[None, None, :]
-    M = np.einsum("sat,tb->satb", Pl, pi).reshape(S * A, S * A)
-    Phi = np.repeat(features, A, axis=0)  # (S*A, f)
-    F = np.linalg.solve(np.eye(S * A) - gamma * M, Phi)
-    return F.reshape(S, A, -1)
+    P_pi = np.einsum("sa,sat->st", pi, Pl)
+    G = np.linalg.solve(np.eye(P.shape[0]) - gamma * P_pi, features)  # (S, f)
+    return features[:, None, :] + gamma * np.einsum("sat,tf->saf", Pl, G)
 
 
 def me_irl_objective(

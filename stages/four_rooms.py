@@ -134,7 +134,7 @@ class FourRooms:
         row of the model is never sampled and one model serves every goal.
         """
         u = rng.random(s.shape)
-        s2 = (self.cumulative_transitions[s, a] < u[:, None]).sum(axis=1)
+        s2 = np.count_nonzero(self.cumulative_transitions[s, a] < u[:, None], axis=1)
         done = s2 == (self.goal_state if goals is None else goals)
         return s2, np.where(done, 0.0, -1.0), done
 

@@ -38,13 +38,20 @@ def parallel_map(
         yield from map(fn, tasks)
         return
     context = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=min(jobs, len(tasks)),
         mp_context=context,
         initializer=_die_with_parent,
         initargs=(os.getpid(),),
-    ) as pool:
+    )
+    try:
         yield from pool.map(fn, tasks)
+    except BaseException:  # Ctrl-C, SIGTERM, an error, or the caller stopped early: stop the workers now
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def cluster_map(fn: Callable[[Any], Any], tasks: list[Any], address: str) -> Iterator[Any]:

@@ -37,7 +37,7 @@ from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
 from stages.report import compare_runs, per_run_mean
 from stages.rollouts import Demonstrations, call_and_return
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
-from stages.sarsa import SarsaConfig, rescale_to_default, sarsa_learning_curves
+from stages.sarsa import Condition, SarsaConfig, rescale_to_default, sarsa_conditions
 
 Arrays = dict[str, np.ndarray]
 Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
@@ -701,15 +701,27 @@ def evaluate_four_rooms(
             gamma=config.gamma,
             max_steps=config.max_steps,
         )
-        tasks.append((env, None, follow, bc_seed, goals, np.log(np.maximum(bc, 1e-300))))
+        # first: following BC never learns to shorten its episodes, the longest task by far, so
+        # started first it runs beside the others instead of after them (the same results)
+        tasks.insert(0, (env, None, follow, bc_seed, goals, np.log(np.maximum(bc, 1e-300))))
     returns, steps = [], []
-    for i, (r, st) in enumerate(parallel_map(_sarsa_condition, tasks, jobs=jobs, cluster=cluster)):
-        returns.append(r)
-        steps.append(st)
-        progress((i + 1) / len(tasks), f"{i + 1}/{len(tasks)} conditions")
-    bc_ret = returns.pop() if bc is not None else None
+    groups = condition_groups(len(tasks), jobs=jobs, cluster=cluster, first_alone=bc is not None)
+    batches, finished = [[tasks[i] for i in g] for g in groups], 0
+    if len(batches) == 1 and not cluster:  # in this process: progress from inside the batch, by episodes
+        results = [_sarsa_group(batches[0], progress=progress)]
+    else:  # progress by batches done
+        results = parallel_map(_sarsa_group, batches, jobs=jobs, cluster=cluster)
+    for group in results:
+        for r, st in group:
+            returns.append(r)
+            steps.append(st)
+        finished += len(group)
+        progress(finished / len(tasks), f"{finished}/{len(tasks)} conditions")
+    order = np.argsort(np.concatenate(groups), kind="stable")  # back to the order of the tasks
+    returns, steps = [returns[i] for i in order], [steps[i] for i in order]
+    bc_ret = returns.pop(0) if bc is not None else None
     if bc is not None:
-        steps.pop()
+        steps.pop(0)
     ret = np.stack(returns)
     labels = [label for label, _ in conditions]
     arrays = {
@@ -765,7 +777,29 @@ def contrasts(
     return out
 
 
-def _sarsa_condition(task: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """One evaluation condition (a training reward, or BC with q0), from its own seed stream."""
-    env, table, config, stream, goals, q0 = task
-    return sarsa_learning_curves(env, table, config, np.random.default_rng(stream), goals=goals, q0=q0)
+def condition_groups(n: int, *, jobs: int, cluster: str | None, first_alone: bool) -> list[list[int]]:
+    """How the n conditions of an evaluation are batched (`_sarsa_group`; the results do not
+    depend on it): on a cluster one per task; here one batch per process, the first condition
+    (following BC, the longest) alone in its own when there are several processes."""
+    if cluster:
+        return [[i] for i in range(n)]
+    if jobs <= 1 or n <= 1:
+        return [list(range(n))]
+    head = [[0]] if first_alone else []
+    rest = list(range(len(head), n))
+    k = max(1, jobs - len(head))
+    return head + [g for g in (rest[i::k] for i in range(k)) if g]
+
+
+def _sarsa_group(tasks: list[tuple], progress: Progress | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Evaluation conditions (training rewards, or BC with q0) run together, each from its own
+    seed stream (`stages.sarsa.sarsa_conditions`: the same results as one at a time)."""
+    env = tasks[0][0]
+    return sarsa_conditions(
+        env,
+        [
+            Condition(table, config, np.random.default_rng(stream), goals, q0)
+            for _, table, config, stream, goals, q0 in tasks
+        ],
+        progress=progress,
+    )

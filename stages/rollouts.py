@@ -53,7 +53,7 @@ class Demonstrations:
 def sample_rows(cumulative: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One categorical draw per row of a (B, C) cumulative-probability array."""
     u = rng.random(cumulative.shape[0])
-    return np.minimum((cumulative < u[:, None]).sum(axis=1), cumulative.shape[1] - 1)
+    return np.minimum(np.count_nonzero(cumulative < u[:, None], axis=1), cumulative.shape[1] - 1)
 
 
 def call_and_return(

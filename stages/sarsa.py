@@ -9,10 +9,10 @@ the default reward (-1 a step, 0 for the step reaching the goal).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import softmax
 
 from stages.four_rooms import FourRooms
 from stages.rollouts import sample_rows
@@ -28,9 +28,58 @@ class SarsaConfig:
     max_steps: int = 1000
 
 
-def boltzmann_actions(q: np.ndarray, temperature: float, rng: np.random.Generator) -> np.ndarray:
-    """One action per row of q (B, A) from softmax(q / T)."""
-    return sample_rows(np.cumsum(softmax(q / temperature, axis=1), axis=1), rng)
+def softmax_rows(x: np.ndarray) -> np.ndarray:
+    """softmax along the rows of x (B, A), shifted by the row maximum: the operations of
+    scipy.special.softmax(x, axis=1), without its array-API dispatch (a third of SARSA's time)."""
+    shifted = np.exp(x - x.max(axis=1, keepdims=True))
+    return shifted / shifted.sum(axis=1, keepdims=True)
+
+
+def boltzmann_actions(q: np.ndarray, temperature, rng) -> np.ndarray:
+    """One action per row of q (B, A) from softmax(q / T); T a number or (B, 1) per row."""
+    return sample_rows(np.cumsum(softmax_rows(q / temperature), axis=1), rng)
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One SARSA condition: its training reward, settings and seed stream.
+
+    reward_table: (S, A) for every run, (runs, S, A) one per run, or None for the default reward;
+    goals (runs,): each run's goal state (transfer), default the domain's; q0 (S, A): initial
+    values (with step size 0 and q0 = T log pi, the runs follow pi without learning)."""
+
+    reward_table: np.ndarray | None
+    config: SarsaConfig
+    rng: np.random.Generator
+    goals: np.ndarray | None = None
+    q0: np.ndarray | None = None
+
+
+class ConditionStreams:
+    """The generators of several conditions drawn as one: `at(runs).random(size)` draws, in
+    condition order, as many numbers from each condition's own generator as `runs` (sorted,
+    grouped by condition) holds runs of that condition, and concatenates them. So every
+    condition sees the draws it would see alone."""
+
+    def __init__(self, rngs: list[np.random.Generator], condition_of_run: np.ndarray) -> None:
+        self.rngs, self.condition_of_run = rngs, condition_of_run
+        self.counts = np.zeros(len(rngs), dtype=np.int64)
+
+    def at(self, runs: np.ndarray) -> ConditionStreams:
+        self.counts = np.bincount(self.condition_of_run[runs], minlength=len(self.rngs))
+        return self
+
+    def _draw(self, draw) -> np.ndarray:
+        parts = [draw(g, int(n)) for g, n in zip(self.rngs, self.counts, strict=True) if n]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def random(self, size) -> np.ndarray:
+        assert int(np.prod(size)) == int(self.counts.sum())
+        return self._draw(lambda g, n: g.random(n))
+
+    def choice(self, a: np.ndarray, size: int) -> np.ndarray:
+        assert size == int(self.counts.sum())
+        return self._draw(lambda g, n: g.choice(a, size=n))
 
 
 def sarsa_learning_curves(
@@ -42,38 +91,64 @@ def sarsa_learning_curves(
     goals: np.ndarray | None = None,
     q0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Returns (runs, episodes) default-reward returns and (runs, episodes) episode lengths.
+    """Returns (runs, episodes) default-reward returns and (runs, episodes) episode lengths of one
+    condition (`Condition` explains the arguments)."""
+    return sarsa_conditions(env, [Condition(reward_table, config, rng, goals, q0)])[0]
 
-    reward_table: (S, A) for every run, (runs, S, A) one per run, or None for the default reward;
-    goals (runs,): each run's goal state (transfer), default the domain's; q0 (S, A): initial
-    values (with step size 0 and q0 = T log pi, the runs follow pi without learning).
-    """
-    R, S, A = config.runs, env.n_states, env.n_actions
-    q = np.zeros((R, S, A)) if q0 is None else np.broadcast_to(q0, (R, S, A)).copy()
-    per_run = reward_table is not None and reward_table.ndim == 3
-    goal = np.full(R, env.goal_state) if goals is None else np.asarray(goals)
-    returns = np.zeros((R, config.episodes))
-    steps = np.zeros((R, config.episodes), dtype=np.int64)
+
+def sarsa_conditions(
+    env: FourRooms, conditions: list[Condition], *, progress: Callable[..., None] | None = None
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """SARSA for several conditions at once: all their runs advance together, one numpy
+    operation per time step for all of them, each condition drawing from its own generator
+    (`ConditionStreams`), so each returns exactly what it returns alone. Per condition:
+    (runs, episodes) default-reward returns and episode lengths. The conditions must share the
+    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended."""
+    episodes = {c.config.episodes for c in conditions}
+    if len(episodes) != 1:
+        raise ValueError("conditions run together must have the same number of episodes")
+    E, S, A = episodes.pop(), env.n_states, env.n_actions
+    sizes = [c.config.runs for c in conditions]
+    R = sum(sizes)
+    cond = np.repeat(np.arange(len(conditions)), sizes)
+    per = lambda f, dtype=float: np.repeat(np.array([f(c) for c in conditions], dtype=dtype), sizes)  # noqa: E731
+    alpha, temperature = per(lambda c: c.config.alpha), per(lambda c: c.config.temperature)
+    gamma, max_steps = per(lambda c: c.config.gamma), per(lambda c: c.config.max_steps, np.int64)
+    default = per(lambda c: c.reward_table is None, bool)
+    table = np.zeros((R, S, A))
+    q = np.zeros((R, S, A))
+    goal = np.full(R, env.goal_state)
+    for c, start in zip(conditions, np.cumsum([0, *sizes[:-1]]), strict=True):
+        rows = slice(start, start + c.config.runs)
+        if c.reward_table is not None:
+            table[rows] = c.reward_table  # (S, A) broadcast, or (runs, S, A)
+        if c.q0 is not None:
+            q[rows] = c.q0
+        if c.goals is not None:
+            goal[rows] = c.goals
+    learning = bool(np.any(alpha > 0))
+    streams = ConditionStreams([c.rng for c in conditions], cond)
+    returns = np.zeros((R, E))
+    steps = np.zeros((R, E), dtype=np.int64)
     episode = np.zeros(R, dtype=np.int64)
     ep_return = np.zeros(R)
     ep_steps = np.zeros(R, dtype=np.int64)
     runs = np.arange(R)
-    s = env.sample_start(R, rng)
-    a = boltzmann_actions(q[runs, s], config.temperature, rng)
+    s = env.sample_start(R, streams.at(runs))
+    a = boltzmann_actions(q[runs, s], temperature[:, None], streams.at(runs))
     active = runs
+    total, tick = R * E, 0
     while len(active):
         s_act, a_act = s[active], a[active]
-        s2, r_default, done = env.step(s_act, a_act, rng, goals=goal[active])
-        if reward_table is None:
-            r = r_default
-        else:
-            r = reward_table[active, s_act, a_act] if per_run else reward_table[s_act, a_act]
-        a2 = boltzmann_actions(q[active, s2], config.temperature, rng)
-        target = r + config.gamma * np.where(done, 0.0, q[active, s2, a2])
-        q[active, s_act, a_act] += config.alpha * (target - q[active, s_act, a_act])
+        s2, r_default, done = env.step(s_act, a_act, streams.at(active), goals=goal[active])
+        r = np.where(default[active], r_default, table[active, s_act, a_act])
+        a2 = boltzmann_actions(q[active, s2], temperature[active, None], streams.at(active))
+        if learning:  # step size 0 (following a policy): Q never changes
+            target = r + gamma[active] * np.where(done, 0.0, q[active, s2, a2])
+            q[active, s_act, a_act] += alpha[active] * (target - q[active, s_act, a_act])
         ep_return[active] += r_default
         ep_steps[active] += 1
-        end = done | (ep_steps[active] >= config.max_steps)
+        end = done | (ep_steps[active] >= max_steps[active])
         s[active], a[active] = s2, a2
         if end.any():
             ended = active[end]
@@ -82,10 +157,14 @@ def sarsa_learning_curves(
             episode[ended] += 1
             ep_return[ended] = 0.0
             ep_steps[ended] = 0
-            s[ended] = env.sample_start(len(ended), rng)
-            a[ended] = boltzmann_actions(q[ended, s[ended]], config.temperature, rng)
-            active = active[episode[active] < config.episodes]
-    return returns, steps
+            s[ended] = env.sample_start(len(ended), streams.at(ended))
+            a[ended] = boltzmann_actions(q[ended, s[ended]], temperature[ended, None], streams.at(ended))
+            active = active[episode[active] < E]
+            if progress is not None and (done_now := int(episode.sum())) * 20 >= (tick + 1) * total:
+                tick = done_now * 20 // total
+                progress(done_now / total, f"{done_now}/{total} episodes")
+    bounds = np.cumsum([0, *sizes])
+    return [(returns[i:j], steps[i:j]) for i, j in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def rescale_to_default(reward: np.ndarray) -> tuple[np.ndarray, float, float]:

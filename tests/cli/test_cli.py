@@ -717,10 +717,13 @@ def test_an_edit_with_a_recomputed_digest_breaks_the_upstream_link(pipeline, tmp
     assert good.exit_code == 0 and "verified" in good.stdout
 
 
-def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_path):
+@pytest.mark.parametrize(("jobs", "unit", "at_least"), [("1", "episodes", 2), ("2", "conditions", 1)])
+def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_path, jobs, unit, at_least):
+    """In one process the progress comes from inside the SARSA batch (episodes ended); with two,
+    from the batches done (conditions)."""
     result = subprocess.run(
         [sys.executable, "-m", "ocrirl_cli.app", "evaluate", "--in", str(pipeline / "model.h5")]
-        + ["--out", "e.h5", "--runs", "2", "--episodes", "3"],
+        + ["--out", "e.h5", "--runs", "2", "--episodes", "3", "--jobs", jobs],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -729,12 +732,12 @@ def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(pipeline, tmp_pat
     lines = [x for x in result.stderr.splitlines() if x.startswith("evaluate: ")]
     assert lines[0].startswith("evaluate: started") and lines[-1].startswith("evaluate: done")
     middle = [
-        re.fullmatch(r"evaluate: (\d+)%, (\d+)/(\d+) conditions, about (\d+) s left \(\d+ s\)", x)
+        re.fullmatch(rf"evaluate: (\d+)%, (\d+)/(\d+) {unit}, about (\d+) s left \(\d+ s\)", x)
         for x in lines[1:-1]
     ]
     assert all(middle), lines
     percents = [int(m[1]) for m in middle]
-    assert percents == sorted(percents) and all(0 < p < 100 for p in percents) and len(percents) >= 2
+    assert percents == sorted(percents) and all(0 < p < 100 for p in percents) and len(percents) >= at_least
     for m in middle:  # what is done agrees with the fraction: 100 * done / total, rounded
         assert int(m[1]) == round(100 * int(m[2]) / int(m[3]))
 

@@ -76,6 +76,12 @@ def test_me_irl_gradient_matches_finite_differences(seed):
             - soft_policy(P, features @ (w - e), gamma=0.9, terminal=terminal)[0]
         ) / 2e-6
         assert_allclose(F[:, :, j], dq, atol=1e-6)
+    # and against the (S A) x (S A) system of F itself, F = Phi + gamma M F, M[(s,a),(t,b)] = P_l pi
+    pi = soft_policy(P, features @ w, gamma=0.9, terminal=terminal)[1]
+    Pl = P * (~terminal)[None, None, :]
+    M = np.einsum("sat,tb->satb", Pl, pi).reshape(15, 15)
+    direct = np.linalg.solve(np.eye(15) - 0.9 * M, np.repeat(features, 3, axis=0)).reshape(5, 3, 3)
+    assert_allclose(F, direct, rtol=1e-12, atol=1e-12)
 
 
 def test_state_visitation_against_monte_carlo_of_the_soft_optimal_policy():

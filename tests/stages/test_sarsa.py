@@ -72,3 +72,45 @@ def test_rescale_to_default():
     assert_allclose(out, -1.0 + (r + 1.0) / 4.0)
     const, _, _ = rescale_to_default(np.full((2, 2), 0.3))
     assert_allclose(const, -1.0)
+
+
+def test_softmax_rows_is_scipys_softmax_bit_for_bit():
+    from scipy.special import softmax
+
+    from stages.sarsa import softmax_rows
+
+    rng = np.random.default_rng(0)
+    for scale in (0.01, 1.0, 30.0, 1e3):
+        x = rng.normal(size=(57, 4)) * scale
+        np.testing.assert_array_equal(softmax_rows(x), softmax(x, axis=1))
+
+
+def test_conditions_run_together_return_what_each_returns_alone():
+    """sarsa_conditions batches the runs of several conditions (a table reward, the default
+    reward, per-run tables with moved goals, a policy followed with step size 0) while each
+    draws from its own generator: bitwise the arrays of one condition at a time."""
+    from stages.sarsa import Condition, sarsa_conditions
+
+    env = FourRooms()
+    rng = np.random.default_rng(2)
+    table = -rng.random((env.n_states, env.n_actions))
+    goals = rng.choice(env.transfer_goals, size=3)
+    per_run = np.stack([env.default_reward_for(int(g)) for g in goals])
+    learn = SarsaConfig(runs=3, episodes=6, max_steps=300)
+    follow = SarsaConfig(runs=3, episodes=6, alpha=0.0, temperature=1.0, max_steps=300)
+    pi = rng.dirichlet(np.ones(env.n_actions), size=env.n_states)
+    specs = [
+        (table, learn, None, None),
+        (None, learn, None, None),
+        (per_run, learn, goals, None),
+        (None, follow, None, np.log(pi)),
+    ]
+    conditions = [
+        Condition(t, c, np.random.default_rng(10 + i), g, q0) for i, (t, c, g, q0) in enumerate(specs)
+    ]
+    together = sarsa_conditions(env, conditions)
+    for i, (t, c, g, q0) in enumerate(specs):
+        alone = sarsa_learning_curves(env, t, c, np.random.default_rng(10 + i), goals=g, q0=q0)
+        np.testing.assert_array_equal(together[i][0], alone[0])
+        np.testing.assert_array_equal(together[i][1], alone[1])
+    assert len({float(r.mean()) for r, _ in together}) == 4  # the conditions differ
