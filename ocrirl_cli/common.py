@@ -27,6 +27,7 @@ from schemas.artifact import Artifact, Group, check_output, read_artifact, valid
 from schemas.models import META, NEEDS, PARAMS
 from stages import __version__
 from stages.errors import UserError
+from stages.parallel import usable_cores
 
 console = Console(stderr=True)
 
@@ -42,14 +43,6 @@ OutPath = Annotated[
 ]
 Force = Annotated[bool, typer.Option("--force", "-f", help="Overwrite an existing output.")]
 Seed = Annotated[int, typer.Option("--seed", help="Seed of the one random generator of this stage.", min=0)]
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity; else the machine's count)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 CORES = usable_cores()

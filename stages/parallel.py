@@ -79,6 +79,16 @@ def cluster_map(fn: Callable[[Any], Any], tasks: list[Any], address: str) -> Ite
 
 
 CONNECT_TIMEOUT = "10s"  # how long to wait for the scheduler before giving up
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 PR_SET_PDEATHSIG = 1
 
 

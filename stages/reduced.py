@@ -32,6 +32,7 @@ Three ways to apply P_Psi (`phase2 --projection`, measured on the tests' artifac
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,7 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
+from stages.parallel import usable_cores
 from stages.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.row_space import FactoredConstraints, row_space_by_blocks
 from stages.select import TrajectoryHessians
@@ -213,16 +215,52 @@ REFINE_ABOVE = 4 * np.finfo(float).eps  # backward error of the solves beyond wh
 SOLVE_COLUMNS = 32  # right-hand sides per SuperLU solve call
 
 
-def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray) -> np.ndarray:
+def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray, *, threads: int | None = None) -> np.ndarray:
     """lu.solve(rhs) for Fortran rhs (m, c), SOLVE_COLUMNS columns at a time: SuperLU's
     multiple-right-hand-side solve slows down with many columns (266 at 10^5 car points: 4.3 s at
     once, 2.1 s in chunks of 32). The chunks are fixed, so the result does not depend on anything
-    but rhs (a column's rounding depends on the columns solved with it)."""
+    but rhs (a column's rounding depends on the columns solved with it). The chunks are solved
+    by `threads` threads (default: the usable cores; SuperLU's solve releases the GIL), each
+    writing its own columns, so the result does not depend on the threads either."""
     out = np.empty(rhs.shape, order="F")
-    for start in range(0, rhs.shape[1], SOLVE_COLUMNS):
-        cs = slice(start, start + SOLVE_COLUMNS)
+
+    def solve(cs: slice) -> None:
         out[:, cs] = lu.solve(rhs[:, cs])
+
+    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, rhs.shape[1], SOLVE_COLUMNS)]
+    workers = min(len(chunks), threads or usable_cores())
+    if workers <= 1:
+        for cs in chunks:
+            solve(cs)
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(solve, chunks))
     return out
+
+
+GRAM_COND_LIMIT = 1e-10  # smallest / largest eigenvalue of B^T B below which SVQB is not trusted
+ROW_BLOCK = 65_536  # rows per block of the in-place products of `orthonormal_columns`
+
+
+def orthonormal_columns(B: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of range(B) for B (n, c) of full column rank, in B's memory: two
+    passes of SVQB (Stathopoulos & Wu 2002) — the Gram matrix G = B^T B, its eigenpairs
+    G = V diag(lam) V^T, B <- B V diag(lam)^-1/2 — whose products are BLAS-3 and blocked, about
+    three times faster than a Householder QR of a tall matrix. One pass leaves an orthogonality
+    error of about eps cond(B)^2, the second removes it. When cond(B)^2 exceeds 1 /
+    GRAM_COND_LIMIT the Gram matrix has lost B's smallest directions, and a Householder QR is
+    used instead."""
+    if B.shape[1] == 0:
+        return B
+    for _ in range(2):
+        lam, V = np.linalg.eigh(B.T @ B)
+        if not lam[0] > GRAM_COND_LIMIT * lam[-1]:
+            return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
+        M = V / np.sqrt(lam)
+        for start in range(0, B.shape[0], ROW_BLOCK):
+            rows = slice(start, start + ROW_BLOCK)
+            B[rows] = B[rows] @ M
+    return B
 
 
 def subtract_product(K: sp.spmatrix, x: np.ndarray, out: np.ndarray) -> None:
@@ -258,9 +296,9 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     - Y, Lambda with L^T Y + E Lambda = Q, E^T Y = 0: Lambda C = 0 exactly for the combinations
       C with Q C orthogonal to null(L) = range(L^T)^perp, and then L^T (Y C) = Q C;
     - S, the stationary distributions: K [S; 0] = [0; I].
-    null(P L^T) = span([Y C, S]), orthonormalised by QR. Cost: one sparse LU (with the fill of
-    L^T's), r + d sparse solves (refined once if their backward error is above rounding level)
-    and O(n (r + d)^2); no n x n dense matrix.
+    null(P L^T) = span([Y C, S]), orthonormalised (`orthonormal_columns`). Cost: one sparse LU
+    (with the fill of L^T's), r + d sparse solves (refined once if their backward error is above
+    rounding level) and O(n (r + d)^2); no n x n dense matrix.
 
     This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
     of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
@@ -306,7 +344,7 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     else:
         basis = np.asfortranarray(sol[:n])
     del sol
-    W = scipy.linalg.qr(basis, mode="economic", overwrite_a=True, check_finite=False)[0]
+    W = orthonormal_columns(basis)
     del basis
     residual = 0.0  # ||P L^T W||_F, by column blocks
     for start in range(0, W.shape[1], 64):

@@ -501,3 +501,34 @@ def test_chunked_solve_and_residual_against_dense_algebra(monkeypatch):
         residual = b.copy(order="F")
         rd.subtract_product(K, x, residual)
         assert_allclose(residual, b - K.toarray() @ x, rtol=0, atol=1e-13)
+
+
+def test_threaded_chunked_solves_equal_one_thread_bit_for_bit(monkeypatch):
+    import scipy.sparse.linalg as spla
+
+    rng = np.random.default_rng(14)
+    m, c = 400, 70
+    K = sp.random(m, m, density=0.02, random_state=5, format="csc") + sp.eye(m, format="csc") * 3.0
+    b = np.asfortranarray(rng.normal(size=(m, c)))
+    lu = spla.splu(K)
+    monkeypatch.setattr(rd, "SOLVE_COLUMNS", 8)
+    one = rd.solve_by_chunks(lu, b, threads=1)
+    for threads in (2, 3):
+        np.testing.assert_array_equal(rd.solve_by_chunks(lu, b, threads=threads), one)
+    assert_allclose(one, np.linalg.solve(K.toarray(), b), rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("condition", [1e2, 1e4, 1e8])
+def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition):
+    """SVQB (and its Householder fallback beyond the Gram matrix's reach, cond 1e8): against the
+    projector of a Householder QR, with singular values spread over `condition`."""
+    rng = np.random.default_rng(15)
+    n, c = 3000, 12
+    U = np.linalg.qr(rng.normal(size=(n, c)))[0]
+    V = np.linalg.qr(rng.normal(size=(c, c)))[0]
+    B = np.asfortranarray(U @ np.diag(np.geomspace(1.0, 1.0 / condition, c)) @ V.T)
+    Qr = np.linalg.qr(B)[0]
+    W = rd.orthonormal_columns(B.copy(order="F"))
+    assert W.shape == (n, c)
+    assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
+    assert_allclose(W @ (W.T @ U), Qr @ (Qr.T @ U), atol=1e-10)
