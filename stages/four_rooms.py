@@ -119,6 +119,26 @@ class FourRooms:
         c[..., -1] = 1.0
         return c
 
+    @cached_property
+    def compact_transitions(self) -> tuple[np.ndarray, np.ndarray]:
+        """(S, A, K) positions and cumulative probabilities of the only next states a draw can
+        land on: 0, those of positive probability and the last (the row's steps), padded with
+        the last. Since the cumulative row is flat between its steps, the number of its entries
+        below u is the position of the first step at or above u: `step`'s draw, from K entries
+        instead of S."""
+        c = self.cumulative_transitions
+        S, A, n = c.shape
+        keep = self.transitions > 0
+        keep[..., 0] = keep[..., -1] = True
+        K = int(keep.sum(axis=2).max())
+        positions = np.full((S, A, K), n - 1)
+        values = np.ones((S, A, K))
+        rank = np.cumsum(keep, axis=2) - 1  # slot of each kept position in its row
+        s, a, j = np.nonzero(keep)
+        positions[s, a, rank[s, a, j]] = j
+        values[s, a, rank[s, a, j]] = c[s, a, j]
+        return positions, values
+
     def default_reward_table(self) -> np.ndarray:
         """(S, A) expected default reward: -1 a step, 0 for the step that reaches the goal."""
         return -1.0 + self.transitions[:, :, self.goal_state]
@@ -134,7 +154,8 @@ class FourRooms:
         row of the model is never sampled and one model serves every goal.
         """
         u = rng.random(s.shape)
-        s2 = np.count_nonzero(self.cumulative_transitions[s, a] < u[:, None], axis=1)
+        positions, values = self.compact_transitions
+        s2 = positions[s, a, np.count_nonzero(values[s, a] < u[:, None], axis=1)]
         done = s2 == (self.goal_state if goals is None else goals)
         return s2, np.where(done, 0.0, -1.0), done
 

@@ -46,3 +46,23 @@ def test_vectorised_step_samples_the_model():
     s2, r, done = env.step(np.full(n, near_goal), np.full(n, 1), rng)
     assert_allclose(done.mean(), env.transitions[near_goal, 1, env.goal_state], atol=0.01)
     assert (r[done] == 0).all() and (r[~done] == -1).all()
+
+
+def test_the_compact_transition_draw_equals_the_full_rows():
+    """`step` draws from K = 6 entries per (s, a) instead of S: the same next state as counting
+    the full cumulative row, for random u and for u exactly at, just above every cumulative
+    value, and at 0."""
+    env = FourRooms()
+    positions, values = env.compact_transitions
+    c = env.cumulative_transitions
+    S, A = env.n_states, env.n_actions
+    s, a, j = (x.ravel() for x in np.meshgrid(np.arange(S), np.arange(A), np.arange(S), indexing="ij"))
+    rng = np.random.default_rng(0)
+    top = np.nextafter(1.0, 0.0)  # the largest value rng.random can return
+    for u in (rng.random(len(s)), c[s, a, j], np.nextafter(c[s, a, j], 2.0), np.zeros(len(s))):
+        u = np.minimum(u, top)
+        full = np.count_nonzero(c[s, a] < u[:, None], axis=1)
+        np.testing.assert_array_equal(
+            positions[s, a, np.count_nonzero(values[s, a] < u[:, None], axis=1)], full
+        )
+    assert positions.shape[2] < S / 10
