@@ -6,12 +6,15 @@ phase-1 artifact (run by hand):
 The phase-1 file comes from `ocrirl phase1 --path reduced` (e.g. car demonstrations of 37,000
 episodes for 935,289 points: benchmarks/bench_reduced.py builds them). Prints the time of the
 shaping operator, the bordered matrix, the sparse LU, the solves on one thread and on all usable
-cores (checked equal), the residual, the basis, SVQB and the a-posteriori check.
+cores (checked equal), the residual, the basis, SVQB and the a-posteriori check, each with the
+process's peak resident memory so far. It follows range_complement's steps with whole arrays
+(the right-hand sides and the residual held at once), as the stage did before 0.2.0.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import time
 from pathlib import Path
@@ -35,11 +38,17 @@ def main() -> None:
     parser.add_argument("--shaping", default="paper")
     args = parser.parse_args()
     times: dict[str, float] = {}
+    peaks: dict[str, float] = {}
+
+    def peak(step: str) -> None:  # the process's peak resident MiB so far, after each step
+        peaks[step] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
     start = time.perf_counter()
     g = read_artifact(args.source)["phase1"]
     L = sp.csr_matrix(pipeline.shaping_operator_of(g, args.shaping))
     Q = np.asarray(g["row_space"])
     times["read, shaping operator"] = time.perf_counter() - start
+    peak("read, shaping operator")
     n, r = Q.shape
     start = time.perf_counter()
     P_eff = sp.eye(n, format="csr") - L
@@ -48,9 +57,11 @@ def main() -> None:
     d = E.shape[1]
     K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
     times["closed classes, bordered K"] = time.perf_counter() - start
+    peak("closed classes, bordered K")
     start = time.perf_counter()
     lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True})
     times["sparse LU"] = time.perf_counter() - start
+    peak("sparse LU")
     rhs = np.zeros((n + d, r + d), order="F")
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
@@ -58,15 +69,18 @@ def main() -> None:
     start = time.perf_counter()
     sol = rd.solve_by_chunks(lu, rhs, threads=1)
     times["solves, one thread"] = time.perf_counter() - start
+    peak("solves, one thread")
     start = time.perf_counter()
     again = rd.solve_by_chunks(lu, rhs)
     times[f"solves, {rd.usable_cores()} threads"] = time.perf_counter() - start
+    peak(f"solves, {rd.usable_cores()} threads")
     assert np.array_equal(sol, again)
     del again
     start = time.perf_counter()
     rd.subtract_product(K, sol, rhs)
     error = rd.backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm)
     times["residual"] = time.perf_counter() - start
+    peak("residual")
     del rhs
     start = time.perf_counter()
     _, sv, Vt = np.linalg.svd(sol[n:, :r])
@@ -76,16 +90,19 @@ def main() -> None:
     basis[:, C.shape[1] :] = sol[:n, r:]
     del sol
     times["basis"] = time.perf_counter() - start
+    peak("basis")
     start = time.perf_counter()
     W = rd.orthonormal_columns(basis)
     times["SVQB"] = time.perf_counter() - start
+    peak("SVQB")
     start = time.perf_counter()
     for first in range(0, W.shape[1], 64):
         LtW = L.T @ W[:, first : first + 64]
         LtW -= Q @ (Q.T @ LtW)
     times["a-posteriori check"] = time.perf_counter() - start
+    peak("a-posteriori check")
     for step, seconds in times.items():
-        print(f"{step:>28}: {seconds:6.1f} s")
+        print(f"{step:>28}: {seconds:6.1f} s, peak so far {peaks[step]:,.0f} MiB")
     print(
         f"n {n}, columns {r + d}, nnz(K) {K.nnz:,}, nnz(L + U) {lu.L.nnz + lu.U.nnz:,}, "
         f"backward error {error:.1e}"

@@ -253,7 +253,11 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
     if B.shape[1] == 0:
         return B
     for _ in range(2):
-        lam, V = np.linalg.eigh(B.T @ B)
+        G = np.zeros((B.shape[1], B.shape[1]))
+        for start in range(0, B.shape[0], ROW_BLOCK):
+            block = B[start : start + ROW_BLOCK]
+            G += block.T @ block
+        lam, V = np.linalg.eigh(G)
         if not lam[0] > GRAM_COND_LIMIT * lam[-1]:
             return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
         M = V / np.sqrt(lam)
@@ -261,6 +265,54 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
             rows = slice(start, start + ROW_BLOCK)
             B[rows] = B[rows] @ M
     return B
+
+
+def solve_refined(
+    lu: spla.SuperLU,
+    K: sp.spmatrix,
+    rhs_columns: Callable[[slice], np.ndarray],
+    n_columns: int,
+    *,
+    threads: int | None = None,
+) -> np.ndarray:
+    """(m, n_columns) Fortran x with K x = b, b's columns built SOLVE_COLUMNS at a time by
+    `rhs_columns(slice)`: each chunk solved, its residual formed and, when its backward error is
+    above rounding level, refined once — so no whole b or residual is ever held beside x (at
+    935,289 points each is 0.9 GB). Chunks go to `threads` threads (default: the usable cores);
+    each writes its own columns, so the result depends on nothing but K and b."""
+    k_norm = float(spla.norm(K, np.inf))
+    x = np.empty((K.shape[0], n_columns), order="F")
+
+    def solve(cs: slice) -> None:
+        b = rhs_columns(cs)
+        b_norm = np.abs(b).max(axis=0)
+        xc = lu.solve(b)
+        b -= K @ xc  # the residual, in place
+        if backward_error(k_norm, xc, b, b_norm) > REFINE_ABOVE:
+            xc += lu.solve(b)  # one step of iterative refinement
+        x[:, cs] = xc
+
+    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, n_columns, SOLVE_COLUMNS)]
+    workers = min(len(chunks), threads or usable_cores())
+    if workers <= 1:
+        for cs in chunks:
+            solve(cs)
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(solve, chunks))
+    return x
+
+
+def combine_in_place(sol: np.ndarray, C: np.ndarray, *, n: int, r: int) -> np.ndarray:
+    """[sol[:n, :r] C, sol[:n, r:]] (n, c + d) written over sol's first columns, row block by row
+    block (C is (r, c), c <= r), and returned as a view of sol: no second n x (r + d) array."""
+    c, d = C.shape[1], sol.shape[1] - r
+    for start in range(0, n, ROW_BLOCK):
+        rows = slice(start, min(start + ROW_BLOCK, n))
+        sol[rows, :c] = sol[rows, :r] @ C
+    for j in range(d):  # left to right: the source column r + j is never left of its target c + j
+        sol[:n, c + j] = sol[:n, r + j]
+    return sol[:n, : c + d]
 
 
 def subtract_product(K: sp.spmatrix, x: np.ndarray, out: np.ndarray) -> None:
@@ -324,26 +376,25 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
         raise UserError(
             f"the bordered shaping operator is singular ({err}): use phase2 --projection truncated"
         ) from None
-    rhs = np.zeros((n + d, r + d), order="F")
-    rhs[:n, :r] = Q
-    rhs[n + np.arange(d), r + np.arange(d)] = 1.0
-    b_norm = np.abs(rhs).max(axis=0)
-    sol = solve_by_chunks(lu, rhs)
-    subtract_product(K, sol, rhs)  # the residual, in place
-    if backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm) > REFINE_ABOVE:
-        sol += solve_by_chunks(lu, rhs)  # one step of iterative refinement
-    del rhs
-    lam = sol[n:, :r]
+
+    def rhs_columns(cs: slice) -> np.ndarray:  # columns cs of [[Q, 0], [0, I]]
+        b = np.zeros((n + d, len(range(*cs.indices(r + d)))), order="F")
+        for k, j in enumerate(range(*cs.indices(r + d))):
+            if j < r:
+                b[:n, k] = Q[:, j]
+            else:
+                b[n + j - r, k] = 1.0
+        return b
+
+    sol = solve_refined(lu, K, rhs_columns, r + d)
+    del lu, K  # the factor (0.8 GB at 935,289 points) is not needed any more
     if r and d:
-        _, sv, Vt = np.linalg.svd(lam)
+        _, sv, Vt = np.linalg.svd(sol[n:, :r])
         tol = 1e-12 * max(1.0, sv[0] if len(sv) else 0.0)
         C = Vt[int(np.sum(sv > tol)) :].T  # the combinations with Lambda C = 0
-        basis = np.empty((n, C.shape[1] + d), order="F")
-        np.matmul(sol[:n, :r], C, out=basis[:, : C.shape[1]])
-        basis[:, C.shape[1] :] = sol[:n, r:]
+        basis = combine_in_place(sol, C, n=n, r=r)
     else:
-        basis = np.asfortranarray(sol[:n])
-    del sol
+        basis = sol[:n]
     W = orthonormal_columns(basis)
     del basis
     residual = 0.0  # ||P L^T W||_F, by column blocks

@@ -532,3 +532,42 @@ def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition):
     assert W.shape == (n, c)
     assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
     assert_allclose(W @ (W.T @ U), Qr @ (Qr.T @ U), atol=1e-10)
+
+
+def test_solve_refined_builds_solves_and_refines_chunk_by_chunk(monkeypatch):
+    """Against a dense solve, for any chunk size and number of threads (bitwise equal across
+    threads), with the right-hand sides built column by column on demand."""
+    import scipy.sparse.linalg as spla
+
+    rng = np.random.default_rng(16)
+    m, c = 300, 45
+    K = (sp.random(m, m, density=0.03, random_state=6, format="csc") + sp.eye(m, format="csc") * 2.0).tocsc()
+    b = rng.normal(size=(m, c))
+    lu = spla.splu(K)
+    exact = np.linalg.solve(K.toarray(), b)
+    built = []
+
+    def columns(cs):
+        built.append(cs)
+        return np.asfortranarray(b[:, cs])
+
+    for chunk in (1, 7, 32):
+        monkeypatch.setattr(rd, "SOLVE_COLUMNS", chunk)
+        one = rd.solve_refined(lu, K, columns, c, threads=1)
+        assert one.flags.f_contiguous and one.shape == (m, c)
+        assert_allclose(one, exact, rtol=1e-12, atol=1e-13)
+        np.testing.assert_array_equal(rd.solve_refined(lu, K, columns, c, threads=3), one)
+    assert max(len(range(*cs.indices(c))) for cs in built) <= 32
+
+
+@pytest.mark.parametrize(("r", "c", "d"), [(10, 4, 3), (10, 9, 5), (6, 6, 2), (5, 0, 4)])
+def test_combine_in_place_equals_the_product_beside_the_stationary_columns(monkeypatch, r, c, d):
+    """[sol[:n, :r] C, sol[:n, r:]] written over sol (also when the target and source columns
+    overlap, c + d > r), in row blocks smaller than n."""
+    monkeypatch.setattr(rd, "ROW_BLOCK", 7)
+    rng = np.random.default_rng(17)
+    n = 40
+    sol = np.asfortranarray(rng.normal(size=(n + d, r + d)))
+    C = rng.normal(size=(r, c))
+    expected = np.hstack([sol[:n, :r] @ C, sol[:n, r:]])
+    assert_allclose(rd.combine_in_place(sol, C, n=n, r=r), expected, rtol=1e-13, atol=1e-13)
