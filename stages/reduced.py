@@ -227,15 +227,22 @@ def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray, *, threads: int | None = 
     def solve(cs: slice) -> None:
         out[:, cs] = lu.solve(rhs[:, cs])
 
-    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, rhs.shape[1], SOLVE_COLUMNS)]
+    over_column_chunks(solve, rhs.shape[1], threads=threads)
+    return out
+
+
+def over_column_chunks(work: Callable[[slice], None], n_columns: int, *, threads: int | None) -> None:
+    """work(cs) for the column chunks cs of SOLVE_COLUMNS columns (the last one shorter), on
+    `threads` threads (default: the usable cores); each call is meant to write its own columns,
+    so the result does not depend on the threads."""
+    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, n_columns, SOLVE_COLUMNS)]
     workers = min(len(chunks), threads or usable_cores())
     if workers <= 1:
         for cs in chunks:
-            solve(cs)
+            work(cs)
     else:
         with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(solve, chunks))
-    return out
+            list(pool.map(work, chunks))
 
 
 GRAM_COND_LIMIT = 1e-10  # smallest / largest eigenvalue of B^T B below which SVQB is not trusted
@@ -292,14 +299,7 @@ def solve_refined(
             xc += lu.solve(b)  # one step of iterative refinement
         x[:, cs] = xc
 
-    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, n_columns, SOLVE_COLUMNS)]
-    workers = min(len(chunks), threads or usable_cores())
-    if workers <= 1:
-        for cs in chunks:
-            solve(cs)
-    else:
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(solve, chunks))
+    over_column_chunks(solve, n_columns, threads=threads)
     return x
 
 
