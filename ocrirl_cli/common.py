@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 from pydantic import BaseModel, TypeAdapter, ValidationError
@@ -52,6 +52,12 @@ Jobs = Annotated[
         help="Processes for the independent runs (four rooms: one per reward and weight; car: one "
         "per run); default: this machine's cores. The results do not depend on it.",
         min=1,
+    ),
+]
+Fqi = Annotated[  # `run` and `reproduce` (evaluate explains each choice in its own help)
+    Literal["refit", "regrow", "random-trees"],
+    typer.Option(
+        help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 6x slower."
     ),
 ]
 Cluster = Annotated[

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
 import typer
 
 from ocrirl_cli import baseline, evaluate, extend, run
-from ocrirl_cli.common import CORES, Cluster, Force, Jobs, Seed, console, handles_errors
+from ocrirl_cli.common import CORES, Cluster, Force, Fqi, Jobs, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
 from schemas.artifact import Group, atomic_path, read_artifact
 from stages.domains import Domain
@@ -318,12 +318,7 @@ def car_on_hill(
     ] = None,
     seed: Seed = 0,
     jobs: Jobs = CORES,
-    fqi: Annotated[
-        Literal["refit", "regrow", "random-trees"],
-        typer.Option(
-            help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 6x slower."
-        ),
-    ] = "regrow",
+    fqi: Fqi = "regrow",
     cluster: Cluster = None,
     force: Force = False,
 ) -> None:

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 import typer
 
 from ocrirl_cli import demos, evaluate, extend, phase1, phase2, select
-from ocrirl_cli.common import CORES, Cluster, Force, Jobs, Seed, console, handles_errors
+from ocrirl_cli.common import CORES, Cluster, Force, Fqi, Jobs, Seed, console, handles_errors
 from schemas.artifact import Artifact
 from stages.errors import UserError
 
@@ -238,12 +238,7 @@ def car_on_hill(
     seed: Seed = 0,
     episodes: Annotated[int, typer.Option(help="Demonstrations per noise level.", min=1)] = 20,
     jobs: Jobs = CORES,
-    fqi: Annotated[
-        Literal["refit", "regrow", "random-trees"],
-        typer.Option(
-            help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 6x slower."
-        ),
-    ] = "regrow",
+    fqi: Fqi = "regrow",
     cluster: Cluster = None,
     force: Force = False,
 ) -> None:
