@@ -57,7 +57,7 @@ Jobs = Annotated[
 Fqi = Annotated[  # `run` and `reproduce` (evaluate explains each choice in its own help)
     Literal["refit", "regrow", "random-trees"],
     typer.Option(
-        help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 6x slower."
+        help="How FQI grows its trees (see `ocrirl evaluate --help`); refit: the reference, 4x slower."
     ),
 ]
 Cluster = Annotated[

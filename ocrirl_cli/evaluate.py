@@ -230,7 +230,7 @@ def command(
         Literal["refit", "regrow", "random-trees"],
         typer.Option(
             help="Car and continuous --env: how FQI grows its extra-trees. regrow (default): on the "
-            "targets every 7 iterations, split to the end, leaf values refitted in between (6x "
+            "targets every 7 iterations, split to the end, leaf values refitted in between (3.9x "
             "faster; learning curves equal to refit's by our equivalence test); refit: new trees "
             "every iteration (the usual method, the reference); random-trees: once, on noise "
             "(fastest, converges later). docs/choices.md.",
