@@ -245,30 +245,45 @@ def over_column_chunks(work: Callable[[slice], None], n_columns: int, *, threads
             list(pool.map(work, chunks))
 
 
-GRAM_COND_LIMIT = 1e-10  # smallest / largest eigenvalue of B^T B below which SVQB is not trusted
+GRAM_COND_LIMIT = 1e-10  # smallest / largest eigenvalue of the Gram matrix below which SVQB is not trusted
 ROW_BLOCK = 65_536  # rows per block of the in-place products of `orthonormal_columns`
 
 
 def orthonormal_columns(B: np.ndarray) -> np.ndarray:
-    """An orthonormal basis of range(B) for B (n, c) of full column rank, in B's memory: two
-    passes of SVQB (Stathopoulos & Wu 2002) — the Gram matrix G = B^T B, its eigenpairs
-    G = V diag(lam) V^T, B <- B V diag(lam)^-1/2 — whose products are BLAS-3 and blocked, about
-    three times faster than a Householder QR of a tall matrix. One pass leaves an orthogonality
-    error of about eps cond(B)^2, the second removes it. When cond(B)^2 exceeds 1 /
-    GRAM_COND_LIMIT the Gram matrix has lost B's smallest directions, and a Householder QR is
-    used instead."""
-    if B.shape[1] == 0:
+    """An orthonormal basis of range(B) for B (n, c) of full column rank, in B's memory, by
+    passes of SVQB (Stathopoulos & Wu 2002): the Gram matrix of the unit-scaled columns,
+    G = D B^T B D with D = diag(B^T B)^-1/2, its eigenpairs G = V diag(lam) V^T, and
+    B <- B D V diag(lam)^-1/2 — BLAS-3 products, blocked, about three times faster than a
+    Householder QR of a tall matrix. One pass leaves an orthogonality error of about
+    eps cond(B D)^2, a second removes it. When cond(B D)^2 exceeds 1 / GRAM_COND_LIMIT (the Gram
+    matrix has lost B's smallest directions; phase 2's solutions at 935,289 car points have
+    cond(B D) = 3e8 and column norms from 0.1 to 3e10), the first pass is shifted, lam -> lam + s
+    with s = 11 (n c + c (c + 1)) eps lam_max — shifted Cholesky QR (Fukaya, Kannan, Nakatsukasa,
+    Yamamoto & Yanagisawa 2020), whose result has cond about (11 n c eps)^-1/2 and a residual
+    ||B - W W^T B|| of rounding level — and two plain passes follow. Should a Gram matrix still
+    be out of reach after that (B numerically rank-deficient), a Householder QR is used."""
+    n, c = B.shape
+    if c == 0:
         return B
-    for _ in range(2):
-        G = np.zeros((B.shape[1], B.shape[1]))
-        for start in range(0, B.shape[0], ROW_BLOCK):
+    plain, shifted = 0, False
+    while plain < 2:
+        G = np.zeros((c, c))
+        for start in range(0, n, ROW_BLOCK):
             block = B[start : start + ROW_BLOCK]
             G += block.T @ block
-        lam, V = np.linalg.eigh(G)
-        if not lam[0] > GRAM_COND_LIMIT * lam[-1]:
+        d = np.sqrt(np.diag(G))
+        if not np.all(d > 0):
             return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
-        M = V / np.sqrt(lam)
-        for start in range(0, B.shape[0], ROW_BLOCK):
+        lam, V = np.linalg.eigh(G / np.outer(d, d))
+        if lam[0] > GRAM_COND_LIMIT * lam[-1]:
+            plain += 1
+        elif not shifted and plain == 0:
+            lam = lam + 11 * (n * c + c * (c + 1)) * np.finfo(float).eps * lam[-1]
+            shifted = True
+        else:
+            return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
+        M = V / np.sqrt(lam) / d[:, None]
+        for start in range(0, n, ROW_BLOCK):
             rows = slice(start, start + ROW_BLOCK)
             B[rows] = B[rows] @ M
     return B

@@ -520,8 +520,9 @@ def test_threaded_chunked_solves_equal_one_thread_bit_for_bit(monkeypatch):
 
 @pytest.mark.parametrize("condition", [1e2, 1e4, 1e8])
 def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition):
-    """SVQB (and its Householder fallback beyond the Gram matrix's reach, cond 1e8): against the
-    projector of a Householder QR, with singular values spread over `condition`."""
+    """SVQB (shifted first beyond the Gram matrix's reach, cond 1e8): against the projector of a
+    Householder QR, with singular values spread over `condition`, to eps * condition (how well
+    any backward-stable basis fixes the direction of the smallest singular value)."""
     rng = np.random.default_rng(15)
     n, c = 3000, 12
     U = np.linalg.qr(rng.normal(size=(n, c)))[0]
@@ -531,7 +532,46 @@ def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition):
     W = rd.orthonormal_columns(B.copy(order="F"))
     assert W.shape == (n, c)
     assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
-    assert_allclose(W @ (W.T @ U), Qr @ (Qr.T @ U), atol=1e-10)
+    assert_allclose(W @ (W.T @ U), Qr @ (Qr.T @ U), atol=max(1e-12, 50 * np.finfo(float).eps * condition))
+
+
+@pytest.mark.parametrize("condition", [1e6, 1e9, 1e12])
+def test_orthonormal_columns_of_badly_scaled_ill_conditioned_columns_without_householder(
+    condition, monkeypatch
+):
+    """Columns scaled from 1e-1 to 1e10 (as phase 2's solutions at 935,289 car points) over
+    singular values spread across `condition` (beyond the Gram matrix's reach from 1e5 on): the
+    scaled and shifted passes give W orthonormal to rounding level with every column of B in
+    its span to rounding level (the backward error of a Householder QR), without falling back
+    to Householder (made to fail here)."""
+    rng = np.random.default_rng(17)
+    n, c = 4000, 14
+    U = np.linalg.qr(rng.normal(size=(n, c)))[0]
+    V = np.linalg.qr(rng.normal(size=(c, c)))[0]
+    scales = np.geomspace(1e-1, 1e10, c)[rng.permutation(c)]
+    B = np.asfortranarray(U @ np.diag(np.geomspace(1.0, 1.0 / condition, c)) @ V.T * scales)
+
+    def no_householder(*args, **kwargs):
+        raise AssertionError("Householder fallback used")
+
+    monkeypatch.setattr(rd.scipy.linalg, "qr", no_householder)
+    W = rd.orthonormal_columns(B.copy(order="F"))
+    assert W.shape == (n, c)
+    assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
+    leftover = np.linalg.norm(B - W @ (W.T @ B), axis=0) / np.linalg.norm(B, axis=0)
+    assert leftover.max() < 1e-13
+
+
+def test_orthonormal_columns_fall_back_to_householder_for_rank_deficient_columns():
+    """A column that repeats another one (B numerically rank-deficient): the Gram matrix stays
+    out of reach after the shifted pass, and the Householder QR of B gives W, orthonormal with
+    B's columns in its span."""
+    rng = np.random.default_rng(18)
+    B = rng.normal(size=(500, 6))
+    B[:, 4] = B[:, 1] * 3.0
+    W = rd.orthonormal_columns(np.asfortranarray(B))
+    assert_allclose(W.T @ W, np.eye(6), atol=1e-13)
+    assert np.linalg.norm(B - W @ (W.T @ B)) < 1e-12 * np.linalg.norm(B)
 
 
 def test_solve_refined_builds_solves_and_refines_chunk_by_chunk(monkeypatch):
