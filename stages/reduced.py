@@ -211,8 +211,11 @@ def closed_classes(P: sp.spmatrix) -> sp.csc_matrix:
     return sp.csc_matrix((np.ones(len(member)), (member, column[labels[member]])), shape=(n, len(closed)))
 
 
+CHECK_COLUMNS = 16  # columns of W per block of range_complement's a-posteriori check
 REFINE_ABOVE = 4 * np.finfo(float).eps  # backward error of the solves beyond which they are refined
-SOLVE_COLUMNS = 32  # right-hand sides per SuperLU solve call
+SOLVE_COLUMNS = 16  # right-hand sides per SuperLU solve call (at 935,289 car points 16 solve as fast
+# as 32 — 26.5 and 28.8 s against 29.4 and 29.2 s for 121 columns, interleaved — with half the
+# temporaries of each solving thread, which set phase 2's peak there)
 
 
 def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray, *, threads: int | None = None) -> np.ndarray:
@@ -382,6 +385,7 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
             "outside [0, 1]?): use phase2 --projection truncated"
         )
     E = closed_classes(P_eff)
+    del P_eff
     d = E.shape[1]
     K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
     try:
@@ -412,9 +416,9 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
         basis = sol[:n]
     W = orthonormal_columns(basis)
     del basis
-    residual = 0.0  # ||P L^T W||_F, by column blocks
-    for start in range(0, W.shape[1], 64):
-        LtW = L.T @ W[:, start : start + 64]
+    residual = 0.0  # ||P L^T W||_F, by column blocks (at 64 columns their temporaries set the
+    for start in range(0, W.shape[1], CHECK_COLUMNS):  # stage's peak at 935,289 points: +1.4 GB)
+        LtW = L.T @ W[:, start : start + CHECK_COLUMNS]
         LtW -= Q @ (Q.T @ LtW)
         residual += float(np.sum(LtW**2))
     residual = np.sqrt(residual)
