@@ -27,7 +27,7 @@ import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import h5py
@@ -161,6 +161,9 @@ class Group:
     # whose digests also hashed the wall time and are neither verified nor passed on
     stored_scheme: int | None = None
     origin: h5py.Group | None = field(default=None, compare=False, repr=False)  # the group read
+    # the digest of the content as read (`group_digest`, in the pass that checked it): verifying
+    # the stored digest then costs no second read of the file
+    content_digest: str | None = field(default=None, compare=False, repr=False)
 
     @property
     def params(self) -> dict:
@@ -204,18 +207,38 @@ class Artifact:
         return Artifact(groups=groups, source=self.source)
 
 
-def group_digest(group: Group) -> str:
+def group_digest(group: Group, *, finite: frozenset[str] = frozenset(), where: str = "") -> str:
     """SHA-256 over the group's metadata JSON without the wall time (stage, version, parameters,
     upstream digests, seed, info) and every dataset's name, dtype, shape and C-order bytes
-    (hashed slab by slab: no copy of a whole array). Identical runs give identical digests."""
+    (hashed slab by slab: no copy of a whole array). Identical runs give identical digests.
+    The float datasets named in `finite` are checked finite in the same pass (reading a group
+    reads each slab from the file once for both): the first that is not raises the
+    ArtifactError of `check_finite`."""
     h = hashlib.sha256()
     h.update(group.meta.model_dump_json(exclude={"wall_time"}).encode())
     for key in sorted(group.arrays):
         dtype, shape = dtype_and_shape(group.arrays, key)
         h.update(f"{key}|{dtype.str}|{shape}".encode())
+        check = key in finite and dtype.kind == "f"
         for slab in array_slabs(group.arrays, key):
+            if check and not np.isfinite(slab).all():
+                raise not_finite(f"{where}/{key}")
             h.update(slab.tobytes() if slab.ndim == 0 else slab.data)
     return h.hexdigest()
+
+
+def not_finite(where: str) -> ArtifactError:
+    return ArtifactError(f"{where} holds NaN or Inf; the file is corrupt or was edited")
+
+
+def check_finite(group: Group, keys: frozenset[str], where: str) -> None:
+    """Raise an ArtifactError naming the first of the float datasets `keys` (in sorted order)
+    that holds NaN or Inf."""
+    for key in sorted(keys):
+        if dtype_and_shape(group.arrays, key)[0].kind == "f" and not all(
+            np.isfinite(s).all() for s in array_slabs(group.arrays, key)
+        ):
+            raise not_finite(f"{where}/{key}")
 
 
 # --- reading ---------------------------------------------------------------------------------------
@@ -282,7 +305,8 @@ def verify_digests(artifact: Artifact, names: tuple[str, ...] | None = None) -> 
 
     def content(stage: str) -> str:
         if stage not in actual:
-            actual[stage] = group_digest(artifact.groups[stage])
+            group = artifact.groups[stage]
+            actual[stage] = group.content_digest or group_digest(group)
         return actual[stage]
 
     where = f"'{artifact.source}'" if artifact.source else "the artifact"
@@ -359,7 +383,11 @@ def _read_group(g: h5py.Group, stage: str, name: str, domain: str) -> Group:
     group = Group(
         meta=meta, arrays=StoredArrays(datasets), stored_digest=stored, stored_scheme=scheme, origin=g
     )
-    validate_datasets(group, stage, where, domain or group.params.get("domain", ""))
+    finite = validate_datasets(group, stage, where, domain or group.params.get("domain", ""), scan=False)
+    if scheme == DIGEST_SCHEME:  # one pass over the file: finiteness and the content's digest
+        group = replace(group, content_digest=group_digest(group, finite=finite, where=where))
+    else:
+        check_finite(group, finite, where)
     if stage == "demos":
         validate_demos_content(group, where)
     return group
@@ -424,18 +452,29 @@ def _first_bad(where: str, key: str, bad: np.ndarray, values, rule: str, shift: 
         raise ArtifactError(f"{where}/{key} entry {i + shift} is {np.asarray(values)[i].item()}: {rule}")
 
 
-def validate_datasets(group: Group, stage: str, where: str, domain: str) -> None:
+def validate_datasets(
+    group: Group, stage: str, where: str, domain: str, *, scan: bool = True
+) -> frozenset[str]:
     """Check every dataset the stage and domain require (for the path and projection the group's
-    info records): present, dtype kind, consistent shape, finite."""
+    info records): present, dtype kind, consistent shape, and, with `scan`, finite. Returns the
+    datasets that must be finite (for a caller that checks them in its own pass over the data)."""
     bound: dict[str, int] = {}
+    finite: set[str] = set()
     path, projection = group.info.get("path", "dense"), group.info.get("projection")
     for key, spec in dataset_specs(stage, domain, path, projection).items():
         if key not in group.arrays:
             raise ArtifactError(f"{where} lacks dataset '{key}'")
         _check_dataset(group.arrays, key, spec, bound, f"{where}/{key}")
+        if spec.finite:
+            finite.add(key)
     for key, spec in OPTIONAL_DATASETS.get((stage, domain), {}).items():
         if key in group.arrays:
             _check_dataset(group.arrays, key, spec, bound, f"{where}/{key}")
+            if spec.finite:
+                finite.add(key)
+    if scan:
+        check_finite(group, frozenset(finite), where)
+    return frozenset(finite)
 
 
 def _check_dataset(arrays: Mapping, key: str, spec: DatasetSpec, bound: dict[str, int], where: str) -> None:
@@ -461,8 +500,6 @@ def _check_dataset(arrays: Mapping, key: str, spec: DatasetSpec, bound: dict[str
             raise ArtifactError(
                 f"{where} axis {axis} has size {size}, but '{want}' is {bound[want]} elsewhere"
             )
-    if spec.finite and dtype.kind == "f" and not all(np.isfinite(s).all() for s in array_slabs(arrays, key)):
-        raise ArtifactError(f"{where} holds NaN or Inf; the file is corrupt or was edited")
 
 
 # --- writing ---------------------------------------------------------------------------------------

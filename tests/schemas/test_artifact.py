@@ -217,6 +217,43 @@ def test_a_nan_in_a_late_slab_is_found(tmp_path, monkeypatch):
         read_artifact(path)
 
 
+def test_reading_checks_and_verifies_a_group_with_one_read_of_each_slab(tmp_path, monkeypatch):
+    """read_artifact checks every float dataset finite and every group's content against its
+    digest in one pass: each slab of each dataset is read from the file once (counted at
+    h5py's reads), and the digest of that pass is the in-memory arrays' digest."""
+    import schemas.artifact as artifact
+
+    monkeypatch.setattr(artifact, "SLAB_BYTES", 64)
+    monkeypatch.setattr(artifact, "COMPRESS_BELOW", 1000)
+    psi = np.random.default_rng(1).standard_normal((300, 5))
+    art = artifact_with(phase2_group(n=300, p=5, value=psi))
+    path = tmp_path / "a.h5"
+    write_artifact(art, path)
+    reads: list[tuple[str, str]] = []
+    real = artifact.read_stored
+
+    def counted(ds, selection):
+        reads.append((ds.name, repr(selection)))
+        return real(ds, selection)
+
+    monkeypatch.setattr(artifact, "read_stored", counted)
+    back = read_artifact(path)
+    assert len(reads) == len(set(reads))  # no slab read twice
+    assert sum(name == "/phase2/psi" for name, _ in reads) == len(list(artifact.slabs((300, 5), 8)))
+    assert back["phase2"].content_digest == group_digest(art["phase2"])
+
+
+def test_a_nan_in_a_group_without_a_current_digest_is_found(tmp_path):
+    """Groups written before content digests are not hashed on reading, but still checked."""
+    path = tmp_path / "a.h5"
+    write_artifact(artifact_with(phase2_group(n=50, p=4)), path)
+    with h5py.File(path, "r+") as f:
+        del f["phase2"].attrs["digest_scheme"]
+        f["phase2"]["psi"][7, 1] = np.nan
+    with pytest.raises(ArtifactError, match="phase2/psi holds NaN or Inf"):
+        read_artifact(path)
+
+
 def test_an_artifact_that_passes_on_its_file_is_that_file_copied_with_the_new_group(tmp_path, monkeypatch):
     """When every group of the input file is passed on unchanged, the output is the input copied
     by the operating system plus the new group: the same content as writing every group anew,
