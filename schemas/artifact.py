@@ -26,6 +26,7 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -213,17 +214,27 @@ def group_digest(group: Group, *, finite: frozenset[str] = frozenset(), where: s
     (hashed slab by slab: no copy of a whole array). Identical runs give identical digests.
     The float datasets named in `finite` are checked finite in the same pass (reading a group
     reads each slab from the file once for both): the first that is not raises the
-    ArtifactError of `check_finite`."""
+    ArtifactError of `check_finite`. Each slab is hashed in a second thread while the next one
+    is read and checked (hashlib releases the GIL; one slab in flight, so at most two in
+    memory): the hash, about 0.9 GB/s here, bounds the pass instead of adding to the read."""
     h = hashlib.sha256()
     h.update(group.meta.model_dump_json(exclude={"wall_time"}).encode())
-    for key in sorted(group.arrays):
-        dtype, shape = dtype_and_shape(group.arrays, key)
-        h.update(f"{key}|{dtype.str}|{shape}".encode())
-        check = key in finite and dtype.kind == "f"
-        for slab in array_slabs(group.arrays, key):
-            if check and not np.isfinite(slab).all():
-                raise not_finite(f"{where}/{key}")
-            h.update(slab.tobytes() if slab.ndim == 0 else slab.data)
+    with ThreadPoolExecutor(1) as hasher:
+        pending = hasher.submit(lambda: None)
+        for key in sorted(group.arrays):
+            dtype, shape = dtype_and_shape(group.arrays, key)
+            header = f"{key}|{dtype.str}|{shape}".encode()
+            pending.result()
+            pending = hasher.submit(h.update, header)
+            check = key in finite and dtype.kind == "f"
+            for slab in array_slabs(group.arrays, key):
+                if check and not np.isfinite(slab).all():
+                    pending.result()
+                    raise not_finite(f"{where}/{key}")
+                data = slab.tobytes() if slab.ndim == 0 else slab.data
+                pending.result()  # in order, one slab at a time
+                pending = hasher.submit(h.update, data)
+        pending.result()
     return h.hexdigest()
 
 
