@@ -26,7 +26,7 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Iterator, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -208,34 +208,69 @@ class Artifact:
         return Artifact(groups=groups, source=self.source)
 
 
+class BackgroundHash:
+    """SHA-256 fed in order by the calling thread and computed in a second one (hashlib releases
+    the GIL), so that hashing a slab overlaps reading, checking or writing the next one; one
+    update in flight at a time, so order is kept and at most two slabs are held. Use as a
+    context manager; `hexdigest` once fed."""
+
+    def __init__(self, first: bytes) -> None:
+        self._h = hashlib.sha256(first)
+        self._pool = ThreadPoolExecutor(1)
+        self._pending: Future | None = None
+
+    def update(self, data: bytes | memoryview) -> None:
+        self.wait()
+        self._pending = self._pool.submit(self._h.update, data)
+
+    def update_array(self, arr: np.ndarray) -> None:
+        """The array's C-order bytes (a C-contiguous slab, or a whole small array)."""
+        self.update(arr.tobytes() if arr.ndim == 0 else np.ascontiguousarray(arr).data)
+
+    def wait(self) -> None:
+        if self._pending is not None:
+            self._pending.result()
+            self._pending = None
+
+    def hexdigest(self) -> str:
+        self.wait()
+        return self._h.hexdigest()
+
+    def __enter__(self) -> BackgroundHash:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._pool.shutdown(wait=True)
+
+
+def digest_start(group: Group) -> bytes:
+    """What a group's digest hashes first: its metadata JSON without the wall time."""
+    return group.meta.model_dump_json(exclude={"wall_time"}).encode()
+
+
+def digest_header(key: str, dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    """What a group's digest hashes before a dataset's bytes: its name, dtype and shape."""
+    return f"{key}|{dtype.str}|{shape}".encode()
+
+
 def group_digest(group: Group, *, finite: frozenset[str] = frozenset(), where: str = "") -> str:
     """SHA-256 over the group's metadata JSON without the wall time (stage, version, parameters,
     upstream digests, seed, info) and every dataset's name, dtype, shape and C-order bytes
     (hashed slab by slab: no copy of a whole array). Identical runs give identical digests.
     The float datasets named in `finite` are checked finite in the same pass (reading a group
     reads each slab from the file once for both): the first that is not raises the
-    ArtifactError of `check_finite`. Each slab is hashed in a second thread while the next one
-    is read and checked (hashlib releases the GIL; one slab in flight, so at most two in
-    memory): the hash, about 0.9 GB/s here, bounds the pass instead of adding to the read."""
-    h = hashlib.sha256()
-    h.update(group.meta.model_dump_json(exclude={"wall_time"}).encode())
-    with ThreadPoolExecutor(1) as hasher:
-        pending = hasher.submit(lambda: None)
+    ArtifactError of `check_finite`. Each slab is hashed while the next one is read and checked
+    (`BackgroundHash`): the hash, about 0.9 GB/s here, bounds the pass instead of adding to it."""
+    with BackgroundHash(digest_start(group)) as h:
         for key in sorted(group.arrays):
             dtype, shape = dtype_and_shape(group.arrays, key)
-            header = f"{key}|{dtype.str}|{shape}".encode()
-            pending.result()
-            pending = hasher.submit(h.update, header)
+            h.update(digest_header(key, dtype, shape))
             check = key in finite and dtype.kind == "f"
             for slab in array_slabs(group.arrays, key):
                 if check and not np.isfinite(slab).all():
-                    pending.result()
                     raise not_finite(f"{where}/{key}")
-                data = slab.tobytes() if slab.ndim == 0 else slab.data
-                pending.result()  # in order, one slab at a time
-                pending = hasher.submit(h.update, data)
-        pending.result()
-    return h.hexdigest()
+                h.update_array(slab)
+        return h.hexdigest()
 
 
 def not_finite(where: str) -> ArtifactError:
@@ -647,30 +682,41 @@ def _write_open_file(f: h5py.File, artifact: Artifact, skip: tuple[str, ...] = (
         g.attrs["meta"] = group.meta.model_dump_json()
         g.attrs["stage"] = stage
         g.attrs["program_version"] = group.meta.program_version
-        g.attrs["digest"] = (
-            group.stored_digest if group.stored_scheme == DIGEST_SCHEME else group_digest(group)
-        )
+        if group.stored_scheme == DIGEST_SCHEME:
+            g.attrs["digest"] = group.stored_digest
+            for key in sorted(group.arrays):
+                _write_dataset(g, key, group.arrays)
+        else:  # hashed in the pass that writes it (`group_digest`'s order: sorted keys)
+            with BackgroundHash(digest_start(group)) as h:
+                for key in sorted(group.arrays):
+                    _write_dataset(g, key, group.arrays, h)
+                g.attrs["digest"] = h.hexdigest()
         g.attrs["digest_scheme"] = DIGEST_SCHEME
-        for key in sorted(group.arrays):
-            _write_dataset(g, key, group.arrays)
 
 
-def _write_dataset(g: h5py.Group, key: str, arrays: Mapping) -> None:
+def _write_dataset(g: h5py.Group, key: str, arrays: Mapping, digest: BackgroundHash | None = None) -> None:
     """One dataset: small float arrays with gzip (level 1) + shuffle, large ones and unread
-    stored ones written slab by slab (no whole copy in memory, whatever the array's order)."""
+    stored ones written slab by slab (no whole copy in memory, whatever the array's order);
+    with `digest`, its header and bytes are hashed on the way (as `group_digest` hashes them)."""
     dtype, shape = dtype_and_shape(arrays, key)
+    if digest is not None:
+        digest.update(digest_header(key, dtype, shape))
     size = int(np.prod(shape, dtype=np.int64))
-    if dtype.kind == "f" and COMPRESS_ABOVE < size <= COMPRESS_BELOW:
-        g.create_dataset(
-            key, data=array_value(arrays, key), compression="gzip", compression_opts=1, shuffle=True
-        )
-    elif size <= COMPRESS_ABOVE or not shape:
-        g.create_dataset(key, data=array_value(arrays, key))
+    if size <= COMPRESS_ABOVE or not shape or (dtype.kind == "f" and size <= COMPRESS_BELOW):
+        value = array_value(arrays, key)
+        if dtype.kind == "f" and size > COMPRESS_ABOVE:
+            g.create_dataset(key, data=value, compression="gzip", compression_opts=1, shuffle=True)
+        else:
+            g.create_dataset(key, data=value)
+        if digest is not None:
+            digest.update_array(value)
     else:
         ds = g.create_dataset(key, shape=shape, dtype=dtype)
         start = 0
         for slab in array_slabs(arrays, key):
             ds[start : start + len(slab)] = slab
+            if digest is not None:
+                digest.update_array(slab)
             start += len(slab)
 
 

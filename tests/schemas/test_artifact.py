@@ -201,8 +201,9 @@ def test_stored_groups_are_read_on_demand_and_copied_unread(tmp_path, monkeypatc
     assert group_digest(back["phase2"]) == in_memory == again.digest("phase2")
     c_ordered = Group(art["phase2"].meta, {**art["phase2"].arrays, "psi": np.ascontiguousarray(psi)})
     assert group_digest(c_ordered) == in_memory
-    with h5py.File(second) as f:
-        assert f["phase2"].attrs["digest"] == in_memory
+    for written in (first, second):  # hashed while written (first), passed on (second)
+        with h5py.File(written) as f:
+            assert f["phase2"].attrs["digest"] == in_memory
 
 
 def test_a_nan_in_a_late_slab_is_found(tmp_path, monkeypatch):
