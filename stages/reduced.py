@@ -196,19 +196,136 @@ def project_truncated(
     return np.column_stack(U) @ (Ub[:, keep] @ (norm_v * Ub[0, keep]))
 
 
+@dataclass(frozen=True)
+class ChainComponents:
+    """The strongly connected components of a Markov chain's graph (edges i -> j where P_ij != 0)."""
+
+    labels: np.ndarray  # (n,) component of each state
+    order: np.ndarray  # (n_comp,) the components, every edge from one to itself or a later one
+    closed: np.ndarray  # (n_comp,) bool: no edge leaves the component (they come last in order)
+
+
+def chain_components(P: sp.spmatrix) -> ChainComponents:
+    """The components of P (n, n) in a topological order of their condensation, closed classes
+    last (Kahn's algorithm over the components; O(nnz) plus one Python step per edge between
+    components)."""
+    P = sp.csr_matrix(P)
+    n = P.shape[0]
+    n_comp, labels = csgraph.connected_components(P, directed=True, connection="strong")
+    rows = np.repeat(np.arange(n), np.diff(P.indptr))
+    src, dst = labels[rows], labels[P.indices]
+    cross = (src != dst) & (P.data != 0)
+    edges = np.unique(src[cross].astype(np.int64) * n_comp + dst[cross])
+    src, dst = edges // n_comp, edges % n_comp  # sorted by source
+    closed = np.ones(n_comp, dtype=bool)
+    closed[src] = False
+    indegree = np.bincount(dst, minlength=n_comp).tolist()
+    start = np.searchsorted(src, np.arange(n_comp + 1)).tolist()
+    targets = dst.tolist()
+    ready = [c for c in range(n_comp) if indegree[c] == 0 and not closed[c]]
+    order: list[int] = []
+    while ready:
+        c = ready.pop()
+        order.append(c)
+        for t in targets[start[c] : start[c + 1]]:
+            indegree[t] -= 1
+            if indegree[t] == 0 and not closed[t]:
+                ready.append(t)
+    order.extend(np.flatnonzero(closed).tolist())  # sinks: nothing after them depends on them
+    return ChainComponents(labels=labels, order=np.asarray(order, dtype=np.int64), closed=closed)
+
+
 def closed_classes(P: sp.spmatrix) -> sp.csc_matrix:
     """(n, d) indicators of the closed classes of the Markov chain with transition matrix P:
     the strongly connected components of its graph that no edge leaves (O(nnz))."""
-    P = sp.csr_matrix(P)
-    n = P.shape[0]
-    _, labels = csgraph.connected_components(P, directed=True, connection="strong")
-    rows = np.repeat(np.arange(n), np.diff(P.indptr))
-    leaving = (labels[rows] != labels[P.indices]) & (P.data != 0)
-    closed = np.setdiff1d(np.unique(labels), np.unique(labels[rows[leaving]]))
-    column = np.full(labels.max() + 1, -1)
+    return class_indicators(chain_components(P))
+
+
+def class_indicators(components: ChainComponents) -> sp.csc_matrix:
+    """(n, d) indicators of the closed components, in their order in `components.order`."""
+    n = len(components.labels)
+    closed = components.order[components.closed[components.order]]
+    column = np.full(len(components.closed), -1)
     column[closed] = np.arange(len(closed))
+    labels = components.labels
     member = np.flatnonzero(column[labels] >= 0)
     return sp.csc_matrix((np.ones(len(member)), (member, column[labels[member]])), shape=(n, len(closed)))
+
+
+BLOCK_ALONE = 10_000  # states from which a component is factored on its own; smaller ones are merged
+
+
+class BlockTriangularLU:
+    """The sparse LU of the bordered K = [[L^T, E], [E^T, 0]] (m = n + d) by the chain's
+    components. In their topological order (`chain_components`) L^T = I - P^T is block lower
+    triangular (row j of L^T holds j's predecessors), and E and E^T touch only the closed
+    classes, which come last. With K's rows and columns in that order (`perm`; the border stays
+    last), K x = b is solved block by block, x_g = K_gg^-1 (b_g - K_g,<g x_<g), with one SuperLU
+    factor per diagonal block: components of at least BLOCK_ALONE states alone, consecutive
+    smaller ones merged, the closed classes with the border. The fill stays inside the blocks (a
+    single LU orders K + K^T, where the edges between blocks become two-way: at 935,289 car
+    points, whose two options' components hold 736,798 and 195,881 states, 59.2 million
+    non-zeros against 65.9), and the blocks are factored on `threads` threads (default: the
+    usable cores; SuperLU releases the GIL). Everything is in the permuted order: `matrix` is
+    K[perm][:, perm], and `solve` takes and returns (m, c) arrays in that order."""
+
+    def __init__(self, K: sp.spmatrix, components: ChainComponents, *, threads: int | None = None) -> None:
+        m = K.shape[0]
+        n = len(components.labels)
+        sizes = np.bincount(components.labels, minlength=len(components.closed))
+        rank = np.empty(len(components.order), dtype=np.int64)
+        rank[components.order] = np.arange(len(components.order))
+        self.perm = np.concatenate([np.argsort(rank[components.labels], kind="stable"), np.arange(n, m)])
+        bounds, end = [0], 0  # group boundaries in the permuted order
+        for c in components.order[~components.closed[components.order]]:
+            if sizes[c] >= BLOCK_ALONE and end > bounds[-1]:
+                bounds.append(end)  # the small components before a large one: one group
+            end += int(sizes[c])
+            if sizes[c] >= BLOCK_ALONE or end - bounds[-1] >= BLOCK_ALONE:
+                bounds.append(end)
+        if bounds[-1] != m:
+            bounds.append(m)  # the small components left, the closed classes and the border
+        self.groups = list(zip(bounds[:-1], bounds[1:], strict=True))
+        rows = sp.csr_matrix(K)[self.perm][:, self.perm]
+        self.couplings = []  # (columns, K[g, columns]) of the earlier blocks each block depends on
+        for first, last in self.groups:
+            before = rows[first:last, :first]
+            columns = np.unique(before.indices) if first else np.zeros(0, dtype=np.int64)
+            self.couplings.append((columns, sp.csr_matrix(before[:, columns]) if len(columns) else None))
+        diagonal = [sp.csc_matrix(rows[first:last, first:last]) for first, last in self.groups]
+        self.matrix = sp.csc_matrix(rows)
+        del rows
+
+        def factor(block: sp.csc_matrix) -> spla.SuperLU:
+            # a symmetric minimum-degree ordering of block + block^T: half COLAMD's fill on car points
+            return spla.splu(
+                block, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True}
+            )
+
+        largest_first = sorted(range(len(diagonal)), key=lambda g: -diagonal[g].shape[0])
+        workers = max(min(len(diagonal), threads or usable_cores()), 1)
+        with ThreadPoolExecutor(workers) as pool:
+            factors = dict(
+                zip(largest_first, pool.map(factor, [diagonal[g] for g in largest_first]), strict=True)
+            )
+        self.lus = [factors[g] for g in range(len(diagonal))]
+
+    @property
+    def nnz(self) -> int:
+        """Non-zeros of the blocks' factors."""
+        return sum(lu.L.nnz + lu.U.nnz for lu in self.lus)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """x (m, c) Fortran with matrix x = b for b (m, c), by block forward substitution."""
+        if len(self.lus) == 1:
+            return np.asfortranarray(self.lus[0].solve(b))
+        x = np.empty(b.shape, order="F")
+        for (first, last), lu, (columns, coupling) in zip(self.groups, self.lus, self.couplings, strict=True):
+            rhs = b[first:last]
+            if coupling is not None:
+                rhs = rhs - coupling @ x[columns]
+            x[first:last] = lu.solve(np.asfortranarray(rhs))
+        return x
 
 
 CHECK_COLUMNS = 16  # columns of W per block of range_complement's a-posteriori check
@@ -367,8 +484,9 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
       C with Q C orthogonal to null(L) = range(L^T)^perp, and then L^T (Y C) = Q C;
     - S, the stationary distributions: K [S; 0] = [0; I].
     null(P L^T) = span([Y C, S]), orthonormalised (`orthonormal_columns`). Cost: one sparse LU
-    (with the fill of L^T's), r + d sparse solves (refined once if their backward error is above
-    rounding level) and O(n (r + d)^2); no n x n dense matrix.
+    of K by the blocks of the chain's components (`BlockTriangularLU`), r + d sparse solves
+    (refined once if their backward error is above rounding level) and O(n (r + d)^2); no
+    n x n dense matrix.
 
     This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
     of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
@@ -384,29 +502,33 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
             "the shaping operator is not I minus a stochastic matrix (a termination probability "
             "outside [0, 1]?): use phase2 --projection truncated"
         )
-    E = closed_classes(P_eff)
+    components = chain_components(P_eff)
     del P_eff
+    E = class_indicators(components)
     d = E.shape[1]
     K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
     try:
-        # a symmetric minimum-degree ordering of K + K^T: half the fill of COLAMD on car points
-        lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True})
+        lu = BlockTriangularLU(K, components)
     except RuntimeError as err:
         raise UserError(
             f"the bordered shaping operator is singular ({err}): use phase2 --projection truncated"
         ) from None
+    del K
+    order = lu.perm[:n]  # the system is solved with its rows in the components' order
 
-    def rhs_columns(cs: slice) -> np.ndarray:  # columns cs of [[Q, 0], [0, I]]
-        b = np.zeros((n + d, len(range(*cs.indices(r + d)))), order="F")
-        for k, j in enumerate(range(*cs.indices(r + d))):
-            if j < r:
-                b[:n, k] = Q[:, j]
-            else:
+    def rhs_columns(cs: slice) -> np.ndarray:  # columns cs of [[Q, 0], [0, I]], rows in that order
+        columns = range(*cs.indices(r + d))
+        b = np.zeros((n + d, len(columns)), order="F")
+        of_q = [j for j in columns if j < r]
+        if of_q:  # Q's rows gathered for the chunk's columns at once (a column at a time: 8x slower)
+            b[:n, : len(of_q)] = Q[order, of_q[0] : of_q[-1] + 1]
+        for k, j in enumerate(columns):
+            if j >= r:
                 b[n + j - r, k] = 1.0
         return b
 
-    sol = solve_refined(lu, K, rhs_columns, r + d)
-    del lu, K  # the factor (0.8 GB at 935,289 points) is not needed any more
+    sol = solve_refined(lu, lu.matrix, rhs_columns, r + d)
+    del lu  # the factors (0.7 GB at 935,289 points) are not needed any more
     if r and d:
         _, sv, Vt = np.linalg.svd(sol[n:, :r])
         tol = 1e-12 * max(1.0, sv[0] if len(sv) else 0.0)
@@ -415,6 +537,10 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     else:
         basis = sol[:n]
     W = orthonormal_columns(basis)
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = np.arange(n)
+    for j in range(W.shape[1]):  # back to the points' order, column by column in W's memory
+        W[:, j] = W[:, j][inverse]
     del basis
     residual = 0.0  # ||P L^T W||_F, by column blocks (at 64 columns their temporaries set the
     for start in range(0, W.shape[1], CHECK_COLUMNS):  # stage's peak at 935,289 points: +1.4 GB)

@@ -274,6 +274,95 @@ def test_closed_classes_against_reachability():
     assert frozenset(range(5)) in got and frozenset([7]) in got
 
 
+def layered_chain(rng, sizes, n_transient, shuffle):
+    """(n, n) sparse row-stochastic P: components of `sizes` states, each strongly connected (a
+    ring plus random edges inside); the first `n_transient` also move to random states of later
+    components, the others are closed; states in the order `shuffle` (a permutation)."""
+    import scipy.sparse as sp
+
+    n, starts = sum(sizes), np.cumsum([0, *sizes])
+    P = np.zeros((n, n))
+    for k, size in enumerate(sizes):
+        block = slice(starts[k], starts[k + 1])
+        inner = np.roll(np.eye(size), 1, axis=1) + (rng.random((size, size)) < 0.3) * rng.random((size, size))
+        P[block, block] = inner
+        if k < n_transient:
+            later = rng.integers(starts[k + 1], n, size=(size, 2))
+            P[np.repeat(np.arange(starts[k], starts[k + 1]), 2), later.ravel()] += 0.5
+    P /= P.sum(axis=1, keepdims=True)
+    return sp.csr_matrix(P[np.ix_(shuffle, shuffle)])
+
+
+def test_chain_components_in_topological_order_against_reachability():
+    """Components, their order and closedness against the transitive closure: every edge goes
+    from a component to itself or a later one, and the closed ones (no edge leaves) come last."""
+    rng = np.random.default_rng(20)
+    sizes = [7, 1, 12, 3, 9, 1, 5, 4]
+    n = sum(sizes)
+    P = layered_chain(rng, sizes, n_transient=5, shuffle=rng.permutation(n))
+    reach = (P.toarray() > 0).astype(int) + np.eye(n, dtype=int)
+    for _ in range(n):
+        reach = ((reach @ reach) > 0).astype(int)
+    comp = rd.chain_components(P)
+    same = reach.astype(bool) & reach.T.astype(bool)
+    assert np.array_equal(same, comp.labels[:, None] == comp.labels[None, :])
+    rank = np.empty(len(comp.order), dtype=int)
+    rank[comp.order] = np.arange(len(comp.order))
+    i, j = P.nonzero()
+    assert np.all(rank[comp.labels[i]] <= rank[comp.labels[j]])
+    leaves = {comp.labels[a] for a, b in zip(i, j, strict=True) if comp.labels[a] != comp.labels[b]}
+    assert set(np.flatnonzero(comp.closed)) == set(range(len(comp.order))) - leaves
+    assert not comp.closed[comp.order[:-3]].any() and comp.closed[comp.order[-3:]].all()
+
+
+def test_block_triangular_lu_solves_the_bordered_system(monkeypatch):
+    """With components factored alone from 6 states (so several blocks, small ones merged): the
+    permuted K is block lower triangular over the groups, and solve gives K x = b's dense
+    solution in that order."""
+    import scipy.sparse as sp
+
+    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
+    rng = np.random.default_rng(21)
+    sizes = [2, 8, 1, 1, 3, 9, 2, 4, 5]
+    n = sum(sizes)
+    P = layered_chain(rng, sizes, n_transient=6, shuffle=rng.permutation(n))
+    L = sp.eye(n, format="csr") - P
+    comp = rd.chain_components(P)
+    E = rd.class_indicators(comp)
+    K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
+    lu = rd.BlockTriangularLU(K, comp, threads=2)
+    assert len(lu.groups) >= 4
+    Kp = lu.matrix.toarray()
+    assert np.array_equal(Kp, K.toarray()[np.ix_(lu.perm, lu.perm)])
+    for first, last in lu.groups:
+        assert not Kp[first:last, last:].any()
+    b = rng.normal(size=(K.shape[0], 5))
+    x = lu.solve(np.asfortranarray(b[lu.perm]))
+    assert_allclose(x, np.linalg.solve(Kp, b[lu.perm]), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("alone", [6, 10**9])
+def test_range_complement_of_a_chain_with_transient_components(alone, monkeypatch):
+    """A shaping operator whose chain has transient components feeding three closed ones:
+    W against the dense left null space of L P, factored by blocks (components alone from 6
+    states) and as one block."""
+    monkeypatch.setattr(rd, "BLOCK_ALONE", alone)
+    rng = np.random.default_rng(22)
+    sizes = [6, 2, 9, 1, 7, 5, 3, 6]
+    n = sum(sizes)
+    shuffle = rng.permutation(n)
+    pi = layered_chain(rng, sizes, n_transient=5, shuffle=shuffle)
+    pi_omega = layered_chain(rng, sizes, n_transient=5, shuffle=shuffle)
+    L = rd.shaping_operator(pi, pi_omega, rng.random(n), "paper")
+    Q = np.linalg.qr(rng.normal(size=(n, 4)))[0]
+    U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
+    rank = int(np.sum(sv > 1e-10 * sv[0]))
+    W = rd.range_complement(L, Q)
+    assert W.shape[1] == n - rank
+    assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
+    assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
+
+
 def option_constraints(seed: int, *, terminations: bool = True, zero_x1: bool = False):
     """A factory of car-like factored constraints: 3 options with 5 parameters each, every
     sample's gradient on its option's block (some samples without gradient, option 2 with fewer
