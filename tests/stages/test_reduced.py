@@ -274,6 +274,26 @@ def test_closed_classes_against_reachability():
     assert frozenset(range(5)) in got and frozenset([7]) in got
 
 
+@pytest.mark.parametrize("fmt", ["csr", "csc", "coo"])
+def test_line_sum_norm_against_scipy(fmt):
+    """||A||_1 and ||A||_inf against scipy's norm, with empty first and last rows and columns."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    A = sp.random(30, 20, density=0.2, random_state=7, format="lil") * 2.0 - sp.random(
+        30, 20, density=0.2, random_state=8, format="lil"
+    )
+    A = sp.lil_matrix(A)
+    A[0, :] = 0
+    A[-1, :] = 0
+    A[:, 0] = 0
+    A[:, -1] = 0
+    A = A.asformat(fmt)
+    for ord in (1, np.inf):
+        assert rd.line_sum_norm(A, ord) == pytest.approx(spla.norm(A, ord), rel=1e-14)
+    assert rd.line_sum_norm(sp.csr_matrix((4, 3)), 1) == 0.0
+
+
 def layered_chain(rng, sizes, n_transient, shuffle):
     """(n, n) sparse row-stochastic P: components of `sizes` states, each strongly connected (a
     ring plus random edges inside); the first `n_transient` also move to random states of later
