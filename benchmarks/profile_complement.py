@@ -5,10 +5,12 @@ phase-1 artifact (run by hand):
 
 The phase-1 file comes from `ocrirl phase1 --path reduced` (e.g. car demonstrations of 37,000
 episodes for 935,289 points: benchmarks/bench_reduced.py builds them). Prints the time of the
-shaping operator, the bordered matrix, the sparse LU, the solves on one thread and on all usable
-cores (checked equal), the residual, the basis, SVQB and the a-posteriori check, each with the
-process's peak resident memory so far. It follows range_complement's steps with whole arrays
-(the right-hand sides and the residual held at once), as the stage did before 0.2.0.
+shaping operator, the bordered matrix, the stage's LU by the chain's components
+(`BlockTriangularLU`) and one sparse LU of the whole K, the solves over the latter on one thread
+and on all usable cores (checked equal), the residual, the basis, the orthonormalisation and
+the a-posteriori check, each with the process's peak resident memory so far. After the LUs it
+follows range_complement's steps with whole arrays (the right-hand sides and the residual held
+at once), as the stage did before 0.2.0.
 """
 
 from __future__ import annotations
@@ -59,9 +61,16 @@ def main() -> None:
     times["closed classes, bordered K"] = time.perf_counter() - start
     peak("closed classes, bordered K")
     start = time.perf_counter()
+    components = rd.chain_components(P_eff)
+    blocks = rd.BlockTriangularLU(K, components)
+    times["LU by components (stage)"] = time.perf_counter() - start
+    peak("LU by components (stage)")
+    block_nnz, sizes = blocks.nnz, [last - first for first, last in blocks.groups]
+    del blocks
+    start = time.perf_counter()
     lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True})
-    times["sparse LU"] = time.perf_counter() - start
-    peak("sparse LU")
+    times["one sparse LU of K"] = time.perf_counter() - start
+    peak("one sparse LU of K")
     rhs = np.zeros((n + d, r + d), order="F")
     rhs[:n, :r] = Q
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
@@ -93,8 +102,8 @@ def main() -> None:
     peak("basis")
     start = time.perf_counter()
     W = rd.orthonormal_columns(basis)
-    times["SVQB"] = time.perf_counter() - start
-    peak("SVQB")
+    times["orthonormal basis"] = time.perf_counter() - start
+    peak("orthonormal basis")
     start = time.perf_counter()
     for first in range(0, W.shape[1], 64):
         LtW = L.T @ W[:, first : first + 64]
@@ -104,8 +113,8 @@ def main() -> None:
     for step, seconds in times.items():
         print(f"{step:>28}: {seconds:6.1f} s, peak so far {peaks[step]:,.0f} MiB")
     print(
-        f"n {n}, columns {r + d}, nnz(K) {K.nnz:,}, nnz(L + U) {lu.L.nnz + lu.U.nnz:,}, "
-        f"backward error {error:.1e}"
+        f"n {n}, columns {r + d}, nnz(K) {K.nnz:,}, nnz(L + U) {lu.L.nnz + lu.U.nnz:,} in one LU, "
+        f"{block_nnz:,} by components (blocks of {sizes} rows), backward error {error:.1e}"
     )
 
 
