@@ -324,7 +324,7 @@ class BlockTriangularLU:
             rhs = b[first:last]
             if coupling is not None:
                 rhs = rhs - coupling @ x[columns]
-            x[first:last] = lu.solve(np.asfortranarray(rhs))
+            x[first:last] = lu.solve(rhs)  # SuperLU copies its right-hand side to Fortran order itself
         return x
 
 
