@@ -55,13 +55,13 @@ def main() -> None:
     start = time.perf_counter()
     P_eff = sp.eye(n, format="csr") - L
     P_eff.eliminate_zeros()
-    E = rd.closed_classes(P_eff)
+    components = rd.chain_components(P_eff)
+    E = rd.class_indicators(components)
     d = E.shape[1]
     K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
-    times["closed classes, bordered K"] = time.perf_counter() - start
-    peak("closed classes, bordered K")
+    times["components, bordered K"] = time.perf_counter() - start
+    peak("components, bordered K")
     start = time.perf_counter()
-    components = rd.chain_components(P_eff)
     blocks = rd.BlockTriangularLU(K, components)
     times["LU by components (stage)"] = time.perf_counter() - start
     peak("LU by components (stage)")
