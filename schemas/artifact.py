@@ -27,7 +27,7 @@ import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -682,15 +682,13 @@ def _write_open_file(f: h5py.File, artifact: Artifact, skip: tuple[str, ...] = (
         g.attrs["meta"] = group.meta.model_dump_json()
         g.attrs["stage"] = stage
         g.attrs["program_version"] = group.meta.program_version
-        if group.stored_scheme == DIGEST_SCHEME:
-            g.attrs["digest"] = group.stored_digest
+        stored = group.stored_digest if group.stored_scheme == DIGEST_SCHEME else None
+        # a group without a current digest is hashed in the pass that writes it (sorted keys, as
+        # `group_digest` hashes them)
+        with nullcontext() if stored else BackgroundHash(digest_start(group)) as h:
             for key in sorted(group.arrays):
-                _write_dataset(g, key, group.arrays)
-        else:  # hashed in the pass that writes it (`group_digest`'s order: sorted keys)
-            with BackgroundHash(digest_start(group)) as h:
-                for key in sorted(group.arrays):
-                    _write_dataset(g, key, group.arrays, h)
-                g.attrs["digest"] = h.hexdigest()
+                _write_dataset(g, key, group.arrays, h)
+            g.attrs["digest"] = stored or h.hexdigest()
         g.attrs["digest_scheme"] = DIGEST_SCHEME
 
 
