@@ -221,6 +221,19 @@ def operator_with_blocks(rng, n, blocks):
     return rd.shaping_operator(pi, pi_omega, rng.random(n), "paper")
 
 
+def assert_complement_is_the_dense_left_null_space(L, Q):
+    """range_complement(L, Q) against the left null space of L P (P = I - Q Q^T) by a dense SVD:
+    as many columns, orthonormal, the same projector. Returns (W, U, rank) of the SVD."""
+    n = L.shape[0]
+    U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
+    rank = int(np.sum(sv > 1e-10 * sv[0]))
+    W = rd.range_complement(L, Q)
+    assert W.shape[1] == n - rank
+    assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
+    assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
+    return W, U, rank
+
+
 @pytest.mark.parametrize("r", [0, 1, 4])
 @pytest.mark.parametrize("blocks", [1, 3])
 def test_range_complement_against_a_dense_left_null_space(r, blocks):
@@ -231,12 +244,7 @@ def test_range_complement_against_a_dense_left_null_space(r, blocks):
     L = operator_with_blocks(rng, n, blocks)
     assert np.sum(np.linalg.svd(L.toarray(), compute_uv=False) < 1e-12) == blocks
     Q = np.linalg.qr(rng.normal(size=(n, r)))[0] if r else np.zeros((n, 0))
-    U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
-    rank = int(np.sum(sv > 1e-10 * sv[0]))
-    W = rd.range_complement(L, Q)
-    assert W.shape[1] == n - rank
-    assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
-    assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
+    W, U, rank = assert_complement_is_the_dense_left_null_space(L, Q)
     v = rng.normal(size=n)
     assert_allclose(rd.complement_projection(W)(v), U[:, :rank] @ (U[:, :rank].T @ v), atol=1e-9)
 
@@ -374,13 +382,7 @@ def test_range_complement_of_a_chain_with_transient_components(alone, monkeypatc
     pi = layered_chain(rng, sizes, n_transient=5, shuffle=shuffle)
     pi_omega = layered_chain(rng, sizes, n_transient=5, shuffle=shuffle)
     L = rd.shaping_operator(pi, pi_omega, rng.random(n), "paper")
-    Q = np.linalg.qr(rng.normal(size=(n, 4)))[0]
-    U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
-    rank = int(np.sum(sv > 1e-10 * sv[0]))
-    W = rd.range_complement(L, Q)
-    assert W.shape[1] == n - rank
-    assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
-    assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
+    assert_complement_is_the_dense_left_null_space(L, np.linalg.qr(rng.normal(size=(n, 4)))[0])
 
 
 def option_constraints(seed: int, *, terminations: bool = True, zero_x1: bool = False):
