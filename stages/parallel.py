@@ -10,6 +10,8 @@ With `cluster=ADDRESS` the tasks go to the workers of a running Dask distributed
 so the same results as the local run, bit for bit. The tasks travel to the workers pickled (as
 they do to local processes), so use only a scheduler you trust; no file of the user is
 unpickled.
+
+`touched_zeros` makes arrays that multi-threaded BLAS calls then fill.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import signal
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
+
+import numpy as np
 
 from stages.errors import UserError
 
@@ -79,6 +83,18 @@ def cluster_map(fn: Callable[[Any], Any], tasks: list[Any], address: str) -> Ite
 
 
 CONNECT_TIMEOUT = "10s"  # how long to wait for the scheduler before giving up
+
+
+def touched_zeros(shape: int | tuple[int, ...], *, order: str = "C") -> np.ndarray:
+    """A float64 array of zeros whose pages this thread has written. `np.zeros` returns memory
+    the kernel maps only on first write; when that write is a multi-threaded BLAS or LAPACK call,
+    its threads fault the pages in concurrently, which is slow on some machines (at 935,289 car
+    points the ormqr that forms phase 1's row space into such an array took 4.3 s, and 1.1 s
+    once the array was written here first). Arrays a BLAS call fills, and buffers it reuses
+    (`np.matmul(..., out=)`), are made this way."""
+    out = np.empty(shape, order=order)
+    out.fill(0.0)
+    return out
 
 
 def usable_cores() -> int:

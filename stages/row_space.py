@@ -33,6 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 from scipy.linalg import lapack
 
+from stages.parallel import touched_zeros
 from stages.phase1 import singular_values_from_gram, termination_gradient_condition
 from stages.policies import SparseRows
 
@@ -354,7 +355,7 @@ def row_space_by_blocks(
     Y = U[:, :rank]
 
     # q = Q_total [Y]: Q_D on the rest rows, then each Q_c on its block's rows
-    z_rest = np.zeros((n_rest, rank), order="F")
+    z_rest = touched_zeros((n_rest, rank), order="F")  # Q_D below writes all of it, in its threads
     z_rest[:p_d] = Y[n_top:]
     z_rest = _ormqr(qr_d, tau_d, z_rest, "N")
     del qr_d
