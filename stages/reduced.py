@@ -42,7 +42,7 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
-from stages.parallel import usable_cores
+from stages.parallel import touched_zeros, usable_cores
 from stages.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.row_space import FactoredConstraints, row_space_by_blocks
 from stages.select import TrajectoryHessians
@@ -386,6 +386,7 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
     if c == 0:
         return B
     plain, shifted = 0, False
+    product = None  # one buffer for the row blocks' products (`touched_zeros`)
     while plain < 2:
         G = np.zeros((c, c))
         for start in range(0, n, ROW_BLOCK):
@@ -403,9 +404,13 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
         else:
             return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
         M = V / np.sqrt(lam) / d[:, None]
+        if product is None:
+            product = touched_zeros((min(ROW_BLOCK, n), c))
         for start in range(0, n, ROW_BLOCK):
             rows = slice(start, start + ROW_BLOCK)
-            B[rows] = B[rows] @ M
+            out = product[: min(ROW_BLOCK, n - start)]
+            np.matmul(B[rows], M, out=out)
+            B[rows] = out
     return B
 
 
@@ -442,9 +447,12 @@ def combine_in_place(sol: np.ndarray, C: np.ndarray, *, n: int, r: int) -> np.nd
     """[sol[:n, :r] C, sol[:n, r:]] (n, c + d) written over sol's first columns, row block by row
     block (C is (r, c), c <= r), and returned as a view of sol: no second n x (r + d) array."""
     c, d = C.shape[1], sol.shape[1] - r
+    product = touched_zeros((min(ROW_BLOCK, n), c))  # one buffer for the row blocks' products
     for start in range(0, n, ROW_BLOCK):
         rows = slice(start, min(start + ROW_BLOCK, n))
-        sol[rows, :c] = sol[rows, :r] @ C
+        out = product[: rows.stop - start]
+        np.matmul(sol[rows, :r], C, out=out)
+        sol[rows, :c] = out
     for j in range(d):  # left to right: the source column r + j is never left of its target c + j
         sol[:n, c + j] = sol[:n, r + j]
     return sol[:n, : c + d]
@@ -557,9 +565,12 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
         W[:, j] = W[:, j][inverse]
     del basis
     residual = 0.0  # ||P L^T W||_F, by column blocks (at 64 columns their temporaries set the
-    for start in range(0, W.shape[1], CHECK_COLUMNS):  # stage's peak at 935,289 points: +1.4 GB)
+    in_range = touched_zeros((n, min(CHECK_COLUMNS, W.shape[1])))  # stage's peak at 935,289: +1.4 GB)
+    for start in range(0, W.shape[1], CHECK_COLUMNS):
         LtW = L.T @ W[:, start : start + CHECK_COLUMNS]
-        LtW -= Q @ (Q.T @ LtW)
+        out = in_range[:, : LtW.shape[1]]
+        np.matmul(Q, Q.T @ LtW, out=out)
+        LtW -= out
         residual += float(np.sum(LtW**2))
     residual = np.sqrt(residual)
     bound = line_sum_norm(L, 1) * np.sqrt(max(W.shape[1], 1))

@@ -630,10 +630,12 @@ def test_threaded_chunked_solves_equal_one_thread_bit_for_bit(monkeypatch):
 
 
 @pytest.mark.parametrize("condition", [1e2, 1e4, 1e8])
-def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition):
+def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition, monkeypatch):
     """SVQB (shifted first beyond the Gram matrix's reach, cond 1e8): against the projector of a
     Householder QR, with singular values spread over `condition`, to eps * condition (how well
-    any backward-stable basis fixes the direction of the smallest singular value)."""
+    any backward-stable basis fixes the direction of the smallest singular value); in row blocks
+    of 700, the last one shorter."""
+    monkeypatch.setattr(rd, "ROW_BLOCK", 700)
     rng = np.random.default_rng(15)
     n, c = 3000, 12
     U = np.linalg.qr(rng.normal(size=(n, c)))[0]
@@ -722,3 +724,13 @@ def test_combine_in_place_equals_the_product_beside_the_stationary_columns(monke
     C = rng.normal(size=(r, c))
     expected = np.hstack([sol[:n, :r] @ C, sol[:n, r:]])
     assert_allclose(rd.combine_in_place(sol, C, n=n, r=r), expected, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_touched_zeros_are_writable_zeros_of_the_shape_and_order(order):
+    from stages.parallel import touched_zeros
+
+    z = touched_zeros((37, 5), order=order)
+    assert z.shape == (37, 5) and z.dtype == np.float64 and z.flags.writeable and z.flags.owndata
+    assert z.flags.c_contiguous if order == "C" else z.flags.f_contiguous
+    assert not np.any(z) and not np.signbit(z).any()
