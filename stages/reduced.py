@@ -260,7 +260,8 @@ class BlockTriangularLU:
     components. In their topological order (`chain_components`) L^T = I - P^T is block lower
     triangular (row j of L^T holds j's predecessors), and E and E^T touch only the closed
     classes, which come last. With K's rows and columns in that order (`perm`; the border stays
-    last), K x = b is solved block by block, x_g = K_gg^-1 (b_g - K_g,<g x_<g), with one SuperLU
+    last), K x = b is solved block by block, x_g = K_gg^-1 (b_g - K_g,<g x_<g) (x_g = 0 without a
+    solve where that right-hand side is zero: the border's columns [0; I]), with one SuperLU
     factor per diagonal block: components of at least BLOCK_ALONE states alone, consecutive
     smaller ones merged, the closed classes with the border. The fill stays inside the blocks (a
     single LU orders K + K^T, where the edges between blocks become two-way: at 935,289 car
@@ -324,6 +325,9 @@ class BlockTriangularLU:
             rhs = b[first:last]
             if coupling is not None:
                 rhs = rhs - coupling @ x[columns]
+            if not rhs.any():  # x_g = 0 exactly (the border's columns before the closed classes)
+                x[first:last] = 0.0
+                continue
             x[first:last] = lu.solve(rhs)  # SuperLU copies its right-hand side to Fortran order itself
         return x
 
@@ -351,11 +355,19 @@ def solve_by_chunks(lu: spla.SuperLU, rhs: np.ndarray, *, threads: int | None = 
     return out
 
 
-def over_column_chunks(work: Callable[[slice], None], n_columns: int, *, threads: int | None) -> None:
-    """work(cs) for the column chunks cs of SOLVE_COLUMNS columns (the last one shorter), on
-    `threads` threads (default: the usable cores); each call is meant to write its own columns,
-    so the result does not depend on the threads."""
-    chunks = [slice(start, start + SOLVE_COLUMNS) for start in range(0, n_columns, SOLVE_COLUMNS)]
+def over_column_chunks(
+    work: Callable[[slice], None], n_columns: int, *, threads: int | None, split_at: int | None = None
+) -> None:
+    """work(cs) for the column chunks cs of SOLVE_COLUMNS columns (the last one shorter; with
+    `split_at`, the columns before it and from it on are chunked apart), on `threads` threads
+    (default: the usable cores); each call is meant to write its own columns, so the result does
+    not depend on the threads."""
+    parts = [(0, n_columns)] if split_at is None else [(0, split_at), (split_at, n_columns)]
+    chunks = [
+        slice(start, min(start + SOLVE_COLUMNS, stop))
+        for first, stop in parts
+        for start in range(first, stop, SOLVE_COLUMNS)
+    ]
     workers = min(len(chunks), threads or usable_cores())
     if workers <= 1:
         for cs in chunks:
@@ -421,12 +433,14 @@ def solve_refined(
     n_columns: int,
     *,
     threads: int | None = None,
+    split_at: int | None = None,
 ) -> np.ndarray:
     """(m, n_columns) Fortran x with K x = b, b's columns built SOLVE_COLUMNS at a time by
     `rhs_columns(slice)`: each chunk solved, its residual formed and, when its backward error is
     above rounding level, refined once — so no whole b or residual is ever held beside x (at
     935,289 points each is 0.9 GB). Chunks go to `threads` threads (default: the usable cores);
-    each writes its own columns, so the result depends on nothing but K and b."""
+    each writes its own columns, so the result depends on nothing but K and b (and `split_at`,
+    `over_column_chunks`)."""
     k_norm = line_sum_norm(K, np.inf)
     x = np.empty((K.shape[0], n_columns), order="F")
 
@@ -439,7 +453,7 @@ def solve_refined(
             xc += lu.solve(b)  # one step of iterative refinement
         x[:, cs] = xc
 
-    over_column_chunks(solve, n_columns, threads=threads)
+    over_column_chunks(solve, n_columns, threads=threads, split_at=split_at)
     return x
 
 
@@ -549,7 +563,8 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
                 b[n + j - r, k] = 1.0
         return b
 
-    sol = solve_refined(lu, lu.matrix, rhs_columns, r + d)
+    # the border's columns chunked apart from Q's: zero outside the last block, they skip the others
+    sol = solve_refined(lu, lu.matrix, rhs_columns, r + d, split_at=r)
     del lu  # the factors (0.7 GB at 935,289 points) are not needed any more
     if r and d:
         _, sv, Vt = np.linalg.svd(sol[n:, :r])

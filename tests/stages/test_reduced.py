@@ -369,6 +369,63 @@ def test_block_triangular_lu_solves_the_bordered_system(monkeypatch):
     assert_allclose(x, np.linalg.solve(Kp, b[lu.perm]), rtol=1e-10, atol=1e-12)
 
 
+class CountingSolves:
+    """A block factor that counts its solves."""
+
+    def __init__(self, lu):
+        self.lu, self.calls = lu, 0
+
+    def solve(self, rhs):
+        self.calls += 1
+        return self.lu.solve(rhs)
+
+
+def test_block_triangular_lu_skips_the_blocks_a_border_column_leaves_at_zero(monkeypatch):
+    """b = [0; I] (the stationary distributions' columns): every block before the last has a zero
+    right-hand side and is not solved, and x is still the dense solution (zero on those blocks,
+    the classes' stationary distributions on the last); a b with rows in every block solves them
+    all."""
+    import scipy.sparse as sp
+
+    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
+    rng = np.random.default_rng(23)
+    sizes = [2, 8, 1, 1, 3, 9, 2, 4, 5]
+    n = sum(sizes)
+    P = layered_chain(rng, sizes, n_transient=6, shuffle=rng.permutation(n))
+    L = sp.eye(n, format="csr") - P
+    comp = rd.chain_components(P)
+    E = rd.class_indicators(comp)
+    d = E.shape[1]
+    K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
+    lu = rd.BlockTriangularLU(K, comp, threads=1)
+    assert len(lu.groups) >= 3
+    lu.lus = [CountingSolves(f) for f in lu.lus]
+    b = np.zeros((n + d, d), order="F")
+    b[n:] = np.eye(d)
+    x = lu.solve(b)
+    assert [f.calls for f in lu.lus] == [0] * (len(lu.lus) - 1) + [1]
+    assert_allclose(x, np.linalg.solve(lu.matrix.toarray(), b), rtol=1e-10, atol=1e-12)
+    assert not x[: lu.groups[-1][0]].any()
+    lu.solve(np.asfortranarray(rng.normal(size=(n + d, 2))))
+    assert [f.calls for f in lu.lus] == [1] * (len(lu.lus) - 1) + [2]
+
+
+@pytest.mark.parametrize(
+    ("n_columns", "split_at"), [(40, None), (40, 13), (40, 16), (40, 0), (40, 40), (5, 3)]
+)
+def test_over_column_chunks_covers_every_column_once_without_straddling_the_split(
+    monkeypatch, n_columns, split_at
+):
+    monkeypatch.setattr(rd, "SOLVE_COLUMNS", 8)
+    seen = []
+    rd.over_column_chunks(seen.append, n_columns, threads=1, split_at=split_at)
+    columns = [j for cs in seen for j in range(*cs.indices(n_columns))]
+    assert sorted(columns) == list(range(n_columns))
+    assert all(0 < cs.stop - cs.start <= 8 for cs in seen)
+    if split_at is not None:
+        assert not any(cs.start < split_at < cs.stop for cs in seen)
+
+
 @pytest.mark.parametrize("alone", [6, 10**9])
 def test_range_complement_of_a_chain_with_transient_components(alone, monkeypatch):
     """A shaping operator whose chain has transient components feeding three closed ones:
