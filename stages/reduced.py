@@ -268,7 +268,7 @@ class BlockTriangularLU:
     points, whose two options' components hold 736,798 and 195,881 states, 59.2 million
     non-zeros against 65.9), and the blocks are factored on `threads` threads (default: the
     usable cores; SuperLU releases the GIL). Everything is in the permuted order: `matrix` is
-    K[perm][:, perm], and `solve` takes and returns (m, c) arrays in that order."""
+    K[perm][:, perm] (CSR), and `solve` takes and returns (m, c) arrays in that order."""
 
     def __init__(self, K: sp.spmatrix, components: ChainComponents, *, threads: int | None = None) -> None:
         m = K.shape[0]
@@ -294,8 +294,7 @@ class BlockTriangularLU:
             columns = np.unique(before.indices) if first else np.zeros(0, dtype=np.int64)
             self.couplings.append((columns, sp.csr_matrix(before[:, columns]) if len(columns) else None))
         diagonal = [sp.csc_matrix(rows[first:last, first:last]) for first, last in self.groups]
-        self.matrix = sp.csc_matrix(rows)
-        del rows
+        self.matrix = rows  # CSR: the residuals' K x (16 columns at 935,289 points: 0.42 s, CSC 0.52 s)
 
         def factor(block: sp.csc_matrix) -> spla.SuperLU:
             # a symmetric minimum-degree ordering of block + block^T: half COLAMD's fill on car points
