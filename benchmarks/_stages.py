@@ -30,12 +30,31 @@ def stage_times(folder: Path) -> dict[str, float]:
 
 def timed(args: list[str]) -> tuple[float, float]:
     """Wall time (s) and peak RSS (MiB) of one child process running `ocrirl args`."""
+    wall, _, peak = timed_usage(args)
+    return wall, peak
+
+
+def timed_usage(args: list[str], *, tree: Path | None = None) -> tuple[float, float, float]:
+    """Wall time (s), CPU time (user + system, s) and peak RSS (MiB) of one child process running
+    `ocrirl args`, with the code of the checkout `tree` when given (its folder first on the path)."""
+    env = None if tree is None else dict(os.environ, PYTHONPATH=str(tree))
     start = time.perf_counter()
-    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tree, env=env
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{' '.join(args)} failed: {proc.stderr.read().decode()}")
-    return time.perf_counter() - start, usage.ru_maxrss / 1024
+    return time.perf_counter() - start, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
+
+
+def steal_seconds() -> float:
+    """CPU time this virtual machine has lost to its host so far (/proc/stat's steal; 0 elsewhere)."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
 
 
 def car_demos(out: Path, *, episodes: int, noise: float = 0.1, rbf_per_dim: int = 5) -> int:
