@@ -343,21 +343,27 @@ def test_chain_components_in_topological_order_against_reachability():
     assert not comp.closed[comp.order[:-3]].any() and comp.closed[comp.order[-3:]].all()
 
 
-def test_block_triangular_lu_solves_the_bordered_system(monkeypatch):
-    """With components factored alone from 6 states (so several blocks, small ones merged): the
-    permuted K is block lower triangular over the groups, and solve gives K x = b's dense
-    solution in that order."""
+def layered_bordered_system(rng):
+    """(K, components): the bordered K = [[L^T, E], [E^T, 0]] of a shuffled layered chain with
+    transient components feeding closed ones (L = I - P)."""
     import scipy.sparse as sp
 
-    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
-    rng = np.random.default_rng(21)
     sizes = [2, 8, 1, 1, 3, 9, 2, 4, 5]
     n = sum(sizes)
     P = layered_chain(rng, sizes, n_transient=6, shuffle=rng.permutation(n))
     L = sp.eye(n, format="csr") - P
     comp = rd.chain_components(P)
     E = rd.class_indicators(comp)
-    K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
+    return sp.bmat([[L.T, E], [E.T, None]], format="csc"), comp
+
+
+def test_block_triangular_lu_solves_the_bordered_system(monkeypatch):
+    """With components factored alone from 6 states (so several blocks, small ones merged): the
+    permuted K is block lower triangular over the groups, and solve gives K x = b's dense
+    solution in that order."""
+    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
+    rng = np.random.default_rng(21)
+    K, comp = layered_bordered_system(rng)
     lu = rd.BlockTriangularLU(K, comp, threads=2)
     assert len(lu.groups) >= 4
     Kp = lu.matrix.toarray()
@@ -385,18 +391,11 @@ def test_block_triangular_lu_skips_the_blocks_a_border_column_leaves_at_zero(mon
     right-hand side and is not solved, and x is still the dense solution (zero on those blocks,
     the classes' stationary distributions on the last); a b with rows in every block solves them
     all."""
-    import scipy.sparse as sp
-
     monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
     rng = np.random.default_rng(23)
-    sizes = [2, 8, 1, 1, 3, 9, 2, 4, 5]
-    n = sum(sizes)
-    P = layered_chain(rng, sizes, n_transient=6, shuffle=rng.permutation(n))
-    L = sp.eye(n, format="csr") - P
-    comp = rd.chain_components(P)
-    E = rd.class_indicators(comp)
-    d = E.shape[1]
-    K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
+    K, comp = layered_bordered_system(rng)
+    n = len(comp.labels)
+    d = K.shape[0] - n
     lu = rd.BlockTriangularLU(K, comp, threads=1)
     assert len(lu.groups) >= 3
     lu.lus = [CountingSolves(f) for f in lu.lus]
