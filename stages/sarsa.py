@@ -73,12 +73,18 @@ class ConditionStreams:
         parts = [draw(g, int(n)) for g, n in zip(self.rngs, self.counts, strict=True) if n]
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
+    def _check_size(self, size: int) -> None:
+        """A draw must be one number per run of `at` (else the conditions' streams would shift);
+        a ValueError, not an assert, so that `python -O` does not skip it."""
+        if size != int(self.counts.sum()):
+            raise ValueError(f"draw of {size} numbers for {int(self.counts.sum())} runs")
+
     def random(self, size) -> np.ndarray:
-        assert int(np.prod(size)) == int(self.counts.sum())
+        self._check_size(int(np.prod(size)))
         return self._draw(lambda g, n: g.random(n))
 
     def choice(self, a: np.ndarray, size: int) -> np.ndarray:
-        assert size == int(self.counts.sum())
+        self._check_size(size)
         return self._draw(lambda g, n: g.choice(a, size=n))
 
 

@@ -114,3 +114,23 @@ def test_conditions_run_together_return_what_each_returns_alone():
         np.testing.assert_array_equal(together[i][0], alone[0])
         np.testing.assert_array_equal(together[i][1], alone[1])
     assert len({float(r.mean()) for r, _ in together}) == 4  # the conditions differ
+
+
+def test_condition_streams_draw_each_conditions_own_numbers_and_refuse_a_wrong_size():
+    """at(runs) draws, in condition order, as many numbers from each condition's generator as
+    runs holds runs of it: the same numbers as each generator alone; a draw of another size is
+    refused (a ValueError, which `python -O` keeps)."""
+    import pytest
+
+    from stages.sarsa import ConditionStreams
+
+    streams = ConditionStreams(
+        [np.random.default_rng(1), np.random.default_rng(2)], np.array([0, 0, 1, 1, 1])
+    )
+    drawn = streams.at(np.array([0, 1, 3])).random(3)
+    alone = [np.random.default_rng(1).random(2), np.random.default_rng(2).random(1)]
+    assert np.array_equal(drawn, np.concatenate(alone))
+    with pytest.raises(ValueError, match="draw of 4 numbers for 3 runs"):
+        streams.at(np.array([0, 1, 3])).random(4)
+    with pytest.raises(ValueError, match="draw of 2 numbers for 1 runs"):
+        streams.at(np.array([2])).choice(np.arange(4), 2)
