@@ -377,7 +377,20 @@ def over_column_chunks(
 
 
 GRAM_COND_LIMIT = 1e-10  # smallest / largest eigenvalue of the Gram matrix below which SVQB is not trusted
-ROW_BLOCK = 65_536  # rows per block of the in-place products of `orthonormal_columns`
+ROW_BLOCK = 65_536  # rows per block of the in-place products (`multiply_row_blocks`)
+
+
+def multiply_row_blocks(A: np.ndarray, M: np.ndarray, out: np.ndarray, buffer: np.ndarray) -> None:
+    """out = A M (A (n, r), M (r, c), out (n, c), which may share A's memory: each row block is
+    read before it is written), ROW_BLOCK rows at a time through `buffer` (at least
+    (min(ROW_BLOCK, n), c), from `touched_zeros`): no fresh temporary per block for OpenBLAS's
+    threads to fault in."""
+    n = A.shape[0]
+    for start in range(0, n, ROW_BLOCK):
+        rows = slice(start, min(start + ROW_BLOCK, n))
+        product = buffer[: rows.stop - start, : M.shape[1]]
+        np.matmul(A[rows], M, out=product)
+        out[rows] = product
 
 
 def orthonormal_columns(B: np.ndarray) -> np.ndarray:
@@ -397,7 +410,7 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
     if c == 0:
         return B
     plain, shifted = 0, False
-    product = None  # one buffer for the row blocks' products (`touched_zeros`)
+    buffer = touched_zeros((min(ROW_BLOCK, n), c))
     while plain < 2:
         G = np.zeros((c, c))
         for start in range(0, n, ROW_BLOCK):
@@ -414,14 +427,7 @@ def orthonormal_columns(B: np.ndarray) -> np.ndarray:
             shifted = True
         else:
             return scipy.linalg.qr(B, mode="economic", overwrite_a=True, check_finite=False)[0]
-        M = V / np.sqrt(lam) / d[:, None]
-        if product is None:
-            product = touched_zeros((min(ROW_BLOCK, n), c))
-        for start in range(0, n, ROW_BLOCK):
-            rows = slice(start, start + ROW_BLOCK)
-            out = product[: min(ROW_BLOCK, n - start)]
-            np.matmul(B[rows], M, out=out)
-            B[rows] = out
+        multiply_row_blocks(B, V / np.sqrt(lam) / d[:, None], B, buffer)
     return B
 
 
@@ -460,12 +466,7 @@ def combine_in_place(sol: np.ndarray, C: np.ndarray, *, n: int, r: int) -> np.nd
     """[sol[:n, :r] C, sol[:n, r:]] (n, c + d) written over sol's first columns, row block by row
     block (C is (r, c), c <= r), and returned as a view of sol: no second n x (r + d) array."""
     c, d = C.shape[1], sol.shape[1] - r
-    product = touched_zeros((min(ROW_BLOCK, n), c))  # one buffer for the row blocks' products
-    for start in range(0, n, ROW_BLOCK):
-        rows = slice(start, min(start + ROW_BLOCK, n))
-        out = product[: rows.stop - start]
-        np.matmul(sol[rows, :r], C, out=out)
-        sol[rows, :c] = out
+    multiply_row_blocks(sol[:n, :r], C, sol[:n, :c], touched_zeros((min(ROW_BLOCK, n), c)))
     for j in range(d):  # left to right: the source column r + j is never left of its target c + j
         sol[:n, c + j] = sol[:n, r + j]
     return sol[:n, : c + d]
@@ -578,8 +579,10 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     for j in range(W.shape[1]):  # back to the points' order, column by column in W's memory
         W[:, j] = W[:, j][inverse]
     del basis
-    residual = 0.0  # ||P L^T W||_F, by column blocks (at 64 columns their temporaries set the
-    in_range = touched_zeros((n, min(CHECK_COLUMNS, W.shape[1])))  # stage's peak at 935,289: +1.4 GB)
+    # ||P L^T W||_F by column blocks (at 64 columns their temporaries set the stage's peak at
+    # 935,289 points: +1.4 GB), Q Q^T L^T W into one buffer
+    residual = 0.0
+    in_range = touched_zeros((n, min(CHECK_COLUMNS, W.shape[1])))
     for start in range(0, W.shape[1], CHECK_COLUMNS):
         LtW = L.T @ W[:, start : start + CHECK_COLUMNS]
         out = in_range[:, : LtW.shape[1]]
