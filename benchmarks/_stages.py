@@ -57,6 +57,18 @@ def steal_seconds() -> float:
         return 0.0
 
 
+def reduced_path_steps(demos: Path, folder: Path) -> list[list[str]]:
+    """The reduced path's three stages as `ocrirl` arguments, from `demos` to p1.h5, p2.h5 and
+    r.h5 in `folder`: phase1 `--path reduced`, phase2 `--projection complement`, select
+    `--hessian theta` (each `--force`, so a folder can be reused)."""
+    p1, p2, r = (str(folder / name) for name in ("p1.h5", "p2.h5", "r.h5"))
+    return [
+        ["phase1", "--in", str(demos), "--out", p1, "--path", "reduced", "--force"],
+        ["phase2", "--in", p1, "--out", p2, "--projection", "complement", "--force"],
+        ["select", "--in", p2, "--out", r, "--hessian", "theta", "--force"],
+    ]
+
+
 def car_demos(out: Path, *, episodes: int, noise: float = 0.1, rbf_per_dim: int = 5) -> int:
     """Write noisy car-on-the-hill demonstrations to `out`; the number of points n."""
     subprocess.run(

@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _stages import car_demos, timed  # noqa: E402
+from _stages import car_demos, reduced_path_steps, timed  # noqa: E402
 
 from schemas.artifact import read_artifact  # noqa: E402
 
@@ -32,12 +32,7 @@ STAGES = ("phase1", "phase2", "select")
 def run_size(folder: Path, episodes: int, per_dim: int) -> tuple[int, int, list[tuple[float, float]], float]:
     """(n, k, [(seconds, peak MiB) per stage], recorded compute seconds) for one demonstration set."""
     car_demos(folder / "d.h5", episodes=episodes, rbf_per_dim=per_dim)
-    steps = [
-        ["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"],
-        ["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"],
-        ["select", "--in", "p2.h5", "--out", "r.h5", "--hessian", "theta"],
-    ]
-    results = [timed([a if not a.endswith(".h5") else str(folder / a) for a in s]) for s in steps]
+    results = [timed(step) for step in reduced_path_steps(folder / "d.h5", folder)]
     art = read_artifact(folder / "r.h5")
     compute = sum(art[stage].meta.wall_time for stage in STAGES)
     return len(art["phase1"]["points/mu"]), art["phase1"].info["n_theta"], results, compute

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _stages import car_demos, steal_seconds, timed_usage  # noqa: E402
+from _stages import car_demos, reduced_path_steps, steal_seconds, timed_usage  # noqa: E402
 
 
 def main() -> None:
@@ -44,15 +44,8 @@ def main() -> None:
             for name, tree in versions:
                 out = Path(scratch) / name
                 out.mkdir(exist_ok=True)
-                demos, p1, p2, r = (
-                    str(p) for p in (args.demos.resolve(), out / "p1.h5", out / "p2.h5", out / "r.h5")
-                )
-                steps = [
-                    ["phase1", "--in", demos, "--out", p1, "--path", "reduced", "--force"],
-                    ["phase2", "--in", p1, "--out", p2, "--projection", "complement", "--force"],
-                    ["select", "--in", p2, "--out", r, "--hessian", "theta", "--force"],
-                ]
                 steal = steal_seconds()
+                steps = reduced_path_steps(args.demos.resolve(), out)
                 results = [timed_usage(step, tree=tree) for step in steps]
                 wall, cpu = sum(x[0] for x in results), sum(x[1] for x in results)
                 totals[name].append(wall)
