@@ -15,13 +15,19 @@ Arrays (T steps in N episodes, stored episode after episode):
 - `actions` (T,) int: action indices 0..A-1 (discrete actions only);
 - `options` (T,) int, optional: the option executing at each step, 0..K-1; without it every step
   belongs to one option (the CR-IRL case);
-- `option_terminations` (T,) bool, optional: true where an option was (re)chosen at that step
-  (true at each episode's first step); without it, true where `options` changes and at each
-  episode's first step (a re-choice of the same option is then invisible);
+- `option_terminations` (T,) bool, optional: true where an option was (re)chosen at that step;
+  each episode's first step always chooses one, so the flag there carries no information and is
+  taken as true whatever it says (recorders write false at reset, where no option ran before);
+  without it, true where `options` changes and at each episode's first step (a re-choice of the
+  same option is then invisible);
 - `rewards` (T,) float, optional: the environment's rewards (kept for reference, never used);
 - `final_states` (N,) int, optional: the state after each episode's last step (default: its last
   state); `terminated` (N,) bool, optional: the episode ended in an absorbing state (default
   false: truncated);
+- `terminations`, `truncations` (T,) bool, optional: Minari's (and gymnasium's) per-step episode
+  ends, in place of `offsets` and `terminated`: an episode ends at each step where either is
+  true (the last step must be one), and it ended in an absorbing state where `terminations` is
+  true there; given beside `offsets`, they must agree with it;
 - `state_features` (S, f) float, optional: features of each state; the expert's policies and
   terminations are then fitted linear in them (a smaller policy class than tabular, which with a
   near-deterministic expert leaves no compatible Q-feature: docs/choices.md, Phase 1);
@@ -40,8 +46,12 @@ import numpy as np
 from schemas.artifact import ArtifactError
 from stages.rollouts import Demonstrations
 
-REQUIRED = ("offsets", "states", "actions")
+REQUIRED = ("states", "actions")
+EPISODE_ENDS = ("offsets", "terminations", "truncations")  # offsets, or the per-step ends
 OPTIONAL = (
+    "offsets",
+    "terminations",
+    "truncations",
     "options",
     "option_terminations",
     "rewards",
@@ -223,11 +233,45 @@ def _size(arrays: dict, name: str, given: int | None, largest: int) -> int:
     return size
 
 
+def episode_ends(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`offsets` (N + 1,) and `terminated` (N,) from Minari's per-step `terminations` and
+    `truncations` (T,) bool, when the arrays hold either: an episode ends at every step where one
+    is true, and ended in an absorbing state where `terminations` is. Beside `offsets` they
+    must agree with it. {} when neither is given; ArtifactError for the first problem."""
+    given = [k for k in ("terminations", "truncations") if k in arrays]
+    if not given:
+        if "offsets" not in arrays:
+            raise ArtifactError(
+                "the demonstrations have no array 'offsets': give offsets (N + 1,), or Minari's "
+                "per-step terminations and truncations (T,)"
+            )
+        return {}
+    T = len(arrays["actions"]) if np.ndim(arrays["actions"]) >= 1 else 0
+    ends = {k: _bools(k, arrays[k], (T,)) for k in given}
+    absorbing = ends.get("terminations", np.zeros(T, bool))
+    end = absorbing | ends.get("truncations", np.zeros(T, bool))
+    if T == 0 or not end[-1]:
+        raise ArtifactError(
+            f"{' and '.join(given)}: the last step ({T - 1}) must end an episode (terminated or truncated)"
+        )
+    offsets = np.concatenate([[0], np.flatnonzero(end) + 1]).astype(np.int64)
+    if "offsets" in arrays and not np.array_equal(np.asarray(arrays["offsets"]), offsets):
+        raise ArtifactError(
+            f"offsets disagree with {' and '.join(given)}: give one of them, or make the episodes' "
+            "last steps the steps where an episode ends"
+        )
+    terminated = absorbing[offsets[1:] - 1]
+    if "terminated" in arrays and not np.array_equal(np.asarray(arrays["terminated"]), terminated):
+        raise ArtifactError("terminated disagrees with terminations at the episodes' last steps: give one")
+    return {"offsets": offsets, "terminated": terminated}
+
+
 def tabular_demonstrations(
     arrays: dict[str, np.ndarray], *, n_states: int | None = None, n_actions: int | None = None
 ) -> tuple[Demonstrations, int, int, bool]:
     """(demonstrations, S, A, whether option labels were given) from the arrays of `read_npz`;
     ArtifactError for the first problem found."""
+    arrays = arrays | episode_ends(arrays)
     offsets = arrays["offsets"]
     if offsets.dtype.kind not in "iu" or offsets.ndim != 1 or len(offsets) < 2:
         raise ArtifactError(
@@ -248,13 +292,8 @@ def tabular_demonstrations(
     if "option_terminations" in arrays:
         if not labelled:
             raise ArtifactError("option_terminations without options: add the options array or drop both")
-        termination = _bools("option_terminations", arrays["option_terminations"], (T,))
-        _first_bad(
-            "option_terminations",
-            ~termination & first,
-            termination,
-            "an episode's first step chooses an option",
-        )
+        # an episode's first step always chooses an option: the flag there is implied
+        termination = _bools("option_terminations", arrays["option_terminations"], (T,)) | first
     else:
         termination = first | np.concatenate([[True], option[1:] != option[:-1]])
     final_state = (

@@ -156,9 +156,9 @@ def _bad_inputs(good: dict[str, np.ndarray]):
         good | {"offsets": np.concatenate([[0, 0], good["offsets"][1:]])},
         "offsets must increase",
     )
-    first = good["option_terminations"].copy()
-    first[0] = False
-    yield "no first choice", good | {"option_terminations": first}, "first step chooses an option"
+    ends = np.zeros(T, bool)
+    ends[good["offsets"][1:-1] - 1] = True  # every episode's end but the last
+    yield "open last episode", good | {"truncations": ends}, "the last step"
     yield (
         "bad terminated",
         good | {"terminated": np.zeros(N + 1, bool)},
