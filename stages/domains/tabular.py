@@ -29,10 +29,20 @@ from stages.domains.base import (
 )
 from stages.errors import UserError
 from stages.expert import fit_expert, tabular_expert
-from stages.extend import TabularReward
+from stages.extend import TabularReward, demonstrated_ranking
 from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
+from stages.tabular_support import (
+    STEP_MARGIN,
+    demonstrated_counts,
+    expert_log_probability,
+    expert_policy,
+    expert_termination,
+    generalise_rows,
+    share_support,
+    termination_scaled,
+)
 
 TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
 
@@ -110,6 +120,103 @@ def imported_tabular_demos(
     return arrays, info
 
 
+def extend_imported_tabular(
+    art: Any, *, fill: str, k: int, sigma_s: float, sigma_a: float, share: float | None
+) -> tuple[Arrays, dict]:
+    """The recovered reward and its controls over every (s, a) of imported tabular data, support-
+    aware (stages.tabular_support): the share test drops the noisy expert's rare actions from the
+    points (`share`, default 1/|A|; 0 keeps every visited pair; --fill min only), the option
+    tables are filled and merged as in four rooms (`extend_four_rooms`: the support indicator and
+    -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the
+    expert's state features (k, sigma_s; when the file has state_features), the expert's own
+    log-probability joins the controls, and every merged table is placed against the absorbing
+    value as the demonstrations show termination (`termination_scaled`). "reward_option" keeps
+    the filled option tables before generalisation and scaling."""
+    d = art["demos"].info["domain"]
+    S, A = d["n_states"], d["n_actions"]
+    phase1 = art["phase1"].arrays
+    K = art["phase1"].info["policy"]["n_options"]
+    demos = demos_from(art["demos"].arrays)
+    share = (1.0 / A if share is None else share) if fill == "min" else 0.0
+    counts = demonstrated_counts(
+        demos.option, demos.state, demos.action, n_options=K, n_states=S, n_actions=A
+    )
+    support = share_support(counts, share)
+    keep = support[phase1["points/option"], phase1["points/state"], phase1["points/action"]]
+    kept = {name: phase1[name][keep] for name in ("points/option", "points/state", "points/action")}
+    arrays, info = extend_four_rooms(
+        TabularSpace(S, A),
+        kept | {"pi_omega_table": phase1["pi_omega_table"]},
+        art["select"]["reward"][keep],
+        n_options=K,
+        fill=fill,
+        k=k,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+    )
+    on_support = support.any(axis=0)
+    demonstrated_states = counts.sum(axis=(0, 2)) > 0
+    e = art["demos"].info["expert"]
+    pi_hat = expert_policy(
+        art["demos"]["expert/theta"],
+        art["demos"]["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+    log_pi = expert_log_probability(
+        art["demos"]["expert/theta"],
+        art["demos"]["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+    features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
+    relation = expert_termination(demos.absorbed)
+    nearest = np.where(demonstrated_states, 0.0, np.inf)
+    if features is not None:
+        spread, nearest = generalise_rows(
+            on_support.astype(float), demonstrated_states, features, k=k, sigma=sigma_s
+        )
+        on_support = spread >= 0.5
+    tables = {"reward": arrays["reward"]} | {
+        f"controls/{c}": arrays[f"controls/{c}"] for c in info["controls"]
+    }
+    for name, table in tables.items():
+        if features is not None:
+            table = generalise_rows(table, demonstrated_states, features, k=k, sigma=sigma_s)[0]
+        arrays[name] = termination_scaled(table, on_support, relation)
+    arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
+    info["controls"] = [*info["controls"], "log-likelihood"]
+    demonstrated = np.zeros((S, A), dtype=bool)
+    demonstrated[kept["points/state"], kept["points/action"]] = True
+    info["ranking"] = {
+        label: dict(zip(("strict", "tie"), demonstrated_ranking(arrays[name], demonstrated), strict=True))
+        for label, name in (("ocr-irl", "reward"), *((c, f"controls/{c}") for c in info["controls"]))
+    }
+    info |= {
+        "support_share": float(share),
+        "support_pairs": {"visited": int((counts > 0).sum()), "kept": int(support.sum())},
+        "generalised": "state features"
+        if features is not None
+        else "none: undemonstrated states keep the fill",
+        "coverage": {
+            "demonstrated_states": int(demonstrated_states.sum()),
+            "states": S,
+            "median_distance_undemonstrated": (
+                float(np.median(nearest[~demonstrated_states]))
+                if features is not None and (~demonstrated_states).any()
+                else None
+            ),
+        },
+        "termination": {
+            "relation": relation,
+            "absorbed": int(demos.absorbed.sum()),
+            "episodes": demos.n_trajectories,
+            "step_margin": STEP_MARGIN,
+        },
+    }
+    return arrays, info
+
+
 def env_evaluation(
     env_id: str,
     rewards: list[tuple[str, np.ndarray]],
@@ -117,9 +224,11 @@ def env_evaluation(
     *,
     seed: int,
     progress: Progress,
+    rescale: bool = True,
 ) -> tuple[Arrays, dict]:
     """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
-    each (label, (S, A) table) reward, rescaled onto [-1, 0] and put in by `RecoveredReward`;
+    each (label, (S, A) table) reward, rescaled onto [-1, 0] (unless `rescale` is False: tables
+    already placed against the absorbing value, `termination_scaled`) and put in by `RecoveredReward`;
     every episode scored by the environment's own return. Conditions draw from their own seed
     streams: returns (m, runs, episodes), mean and std over runs (m, episodes)."""
     import gymnasium as gym
@@ -128,11 +237,15 @@ def env_evaluation(
 
     streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
     labels = ["env reward", *[label for label, _ in rewards]]
-    returns, rescale = [sarsa_on_env(lambda: gym.make(env_id), config, streams[0])], {}
+    returns, scaling = [sarsa_on_env(lambda: gym.make(env_id), config, streams[0])], {}
     progress(1 / len(labels), f"1/{len(labels)} rewards")
     for i, (label, table) in enumerate(rewards, 1):
-        rescaled, lo, hi = rescale_to_default(table)
-        rescale[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+        if rescale:
+            rescaled, lo, hi = rescale_to_default(table)
+            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+        else:
+            rescaled, lo, hi = table, float(table.min()), float(table.max())
+            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi}
         model = TabularReward(rescaled)
         returns.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, streams[i]))
         progress((i + 1) / len(labels), f"{i + 1}/{len(labels)} rewards")
@@ -141,7 +254,7 @@ def env_evaluation(
     info = {
         "labels": labels,
         "env": env_id,
-        "rescale": rescale,
+        "rescale": scaling,
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
         "contrasts": contrasts_with_env(ret, labels),
@@ -231,18 +344,23 @@ class TabularDomain(Domain):
             raise UserError("--policy-features given: the imported file held no state_features")
         return demos["state_features"]
 
+    def check_extend(
+        self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
+    ) -> None:
+        super().check_extend(fill=fill, completion=completion, support_radius=None, support_share=None)
+        if support_radius is not None:
+            raise ValueError("--support-radius: tabular states have no distance; the share test applies")
+        if support_share is not None and fill != "min":
+            raise ValueError("--support-share is the support test of --fill min")
+
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
-        d = art["demos"].info["domain"]
-        return extend_four_rooms(
-            TabularSpace(d["n_states"], d["n_actions"]),
-            art["phase1"].arrays,
-            art["select"]["reward"],
-            n_options=art["phase1"].info["policy"]["n_options"],
+        return extend_imported_tabular(
+            art,
             fill=options["fill"],
             k=options["k"],
             sigma_s=options["sigma_s"],
             sigma_a=options["sigma_a"],
-            completion=options["completion"],
+            share=options.get("support_share"),
         )
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
@@ -280,7 +398,14 @@ class TabularDomain(Domain):
             gamma=p["gamma"],
             max_steps=p["max_steps"],
         )
-        return env_evaluation(p["env"], training_tables(art["extend"]), config, seed=seed, progress=progress)
+        return env_evaluation(
+            p["env"],
+            training_tables(art["extend"]),
+            config,
+            seed=seed,
+            progress=progress,
+            rescale="termination" not in art["extend"].info,
+        )
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         g = art["evaluate"]

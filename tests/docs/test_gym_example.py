@@ -51,7 +51,7 @@ def test_the_example_writes_every_artifact(taxi):
         assert set(np.unique(f["demos/option"][()])) == {0, 1}
     with h5py.File(taxi / "eval.h5") as f:
         returns = f["evaluate/returns"][()]
-    assert returns.shape == (4, 5, 200)  # env reward, recovered, two controls
+    assert returns.shape == (5, 5, 200)  # env reward, recovered, three controls
 
 
 def test_export_and_wrapper_agree_with_the_artifact(taxi):

@@ -1,0 +1,144 @@
+"""The support-aware extension of imported tabular rewards (docs/choices.md, "Held-out tasks").
+
+Three extensions of the method, each applied alike to the recovered reward and to its controls so
+that the report can say what the method's own values add (SPEC section 6):
+
+- **The share test** (`share_support`): a noisy expert's random actions are not its support. A
+  demonstrated pair (w, s, a) stays on the support only where a's share of the demonstrated steps
+  of option w at s is at least `share` (default 1/|A|, as often as a uniformly random policy
+  would take it) — the tabular form of car on the hill's k-NN share test.
+- **Generalisation through state features** (`generalise_rows`): at a state no demonstration
+  visited, the reward row (every action) is the kernel k-NN average of the rows of the nearest
+  demonstrated states in the expert's state-feature space (the features its policy was fitted
+  linear in), as car's k-NN does over states. Without features those rows keep the fill.
+- **Termination as the expert shows it** (`expert_termination`, `termination_scaled`): whether
+  the demonstrations end at absorbing states (the expert seeks termination: a goal) or are all
+  truncated (it avoids termination: balancing) is read off the data, and the reward is placed
+  relative to the absorbing state's value 0 accordingly: every step below 0 for a seeker (so no
+  loop on the support is as good as the goal), the support above 0 and the rest below for an
+  avoider (so ending the episode is never a way out). A reward of one sign on every step is
+  otherwise biased about termination whatever the task ("reward bias", Kostrikov et al. 2019).
+
+And a third control that generalises by construction: the fitted expert's own log-probability
+`log sum_w pi_Omega(w|s) pi_w(a|s)` (`expert_log_probability`), a reward under which an
+entropy-regularised optimal expert is optimal up to shaping. If the recovered reward does not
+beat it, the method adds nothing over behavioural cloning's likelihood.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import log_softmax, softmax
+
+STEP_MARGIN = 0.1  # the distance of every step's reward from the absorbing value 0, on a unit range
+
+
+def demonstrated_counts(
+    option: np.ndarray,
+    state: np.ndarray,
+    action: np.ndarray,
+    *,
+    n_options: int,
+    n_states: int,
+    n_actions: int,
+) -> np.ndarray:
+    """(K, S, A) the number of demonstrated steps of each (option, state, action): option, state,
+    action (T,) int."""
+    flat = np.ravel_multi_index((option, state, action), (n_options, n_states, n_actions))
+    return np.bincount(flat, minlength=n_options * n_states * n_actions).reshape(
+        n_options, n_states, n_actions
+    )
+
+
+def share_support(counts: np.ndarray, share: float) -> np.ndarray:
+    """(K, S, A) bool: a pair's demonstrated share `counts[w, s, a] / sum_a' counts[w, s, a']` is
+    at least `share` (and positive). counts (K, S, A) int."""
+    total = counts.sum(axis=2, keepdims=True)
+    frac = np.divide(counts, total, out=np.zeros(counts.shape), where=total > 0)
+    return (counts > 0) & (frac >= share - 1e-12)
+
+
+def generalise_rows(
+    table: np.ndarray, demonstrated: np.ndarray, features: np.ndarray, *, k: int, sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of undemonstrated states by kernel k-NN over the demonstrated states' rows.
+
+    table (S, A), demonstrated (S,) bool (a demonstration visited the state), features (S, f):
+    returns the table with each undemonstrated row replaced by
+    `sum_j K(s, s_j) table[s_j] / sum_j K(s, s_j)` over the k demonstrated states s_j nearest in
+    feature space, `K = exp(-||x - x_j||^2 / (2 sigma^2))` (relative to the nearest, so far
+    states do not underflow), and the (S,) distance of each state to its nearest demonstrated
+    state (0 at the demonstrated ones).
+    """
+    out, dist = table.copy(), np.zeros(len(table))
+    todo = np.flatnonzero(~demonstrated)
+    known = np.flatnonzero(demonstrated)
+    if len(todo) == 0 or len(known) == 0:
+        return out, np.where(demonstrated, 0.0, np.inf)
+    kk = min(k, len(known))
+    d, idx = cKDTree(features[known] / sigma).query(features[todo] / sigma, k=kk)
+    d, idx = d.reshape(len(todo), kk), idx.reshape(len(todo), kk)
+    weight = np.exp(-0.5 * (d**2 - d[:, :1] ** 2))
+    out[todo] = np.einsum("qk,qka->qa", weight, table[known[idx]]) / weight.sum(axis=1)[:, None]
+    dist[todo] = d[:, 0] * sigma
+    return out, dist
+
+
+def expert_termination(absorbed: np.ndarray) -> str:
+    """ "seeks" when at least half the demonstrations (absorbed (N,) bool) ended in an absorbing
+    state, "avoids" when none did, else "mixed" (treated as seeking: the expert did end episodes,
+    and an absorbing state it never reached is still off the support)."""
+    frac = float(np.mean(absorbed)) if len(absorbed) else 0.0
+    if frac == 0.0:
+        return "avoids"
+    return "seeks" if frac >= 0.5 else "mixed"
+
+
+def _onto(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Affine map of values onto [lo, hi]; a constant maps to lo."""
+    vmin, vmax = float(values.min()), float(values.max())
+    if vmax - vmin <= 1e-12 * max(1.0, abs(vmin), abs(vmax)):
+        return np.full_like(values, lo)
+    return lo + (hi - lo) * (values - vmin) / (vmax - vmin)
+
+
+def termination_scaled(table: np.ndarray, on_support: np.ndarray, relation: str) -> np.ndarray:
+    """The reward the learner trains on, placed against the absorbing value 0.
+
+    table (S, A), on_support (S, A) bool. "seeks"/"mixed": the whole table affinely onto
+    [-1, -STEP_MARGIN] (every step costs, so ending at the goal beats any loop). "avoids": the
+    support's values onto [STEP_MARGIN, 1] and the rest onto [-1, -STEP_MARGIN] (staying on the
+    support beats ending, ending beats leaving it). Order within each part is kept.
+    """
+    if relation in ("seeks", "mixed"):
+        return _onto(table, -1.0, -STEP_MARGIN)
+    if relation != "avoids":
+        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+    out = np.empty_like(table)
+    if on_support.any():
+        out[on_support] = _onto(table[on_support], STEP_MARGIN, 1.0)
+    if (~on_support).any():
+        out[~on_support] = _onto(table[~on_support], -1.0, -STEP_MARGIN)
+    return out
+
+
+def expert_policy(
+    theta: np.ndarray, q_omega: np.ndarray, *, temperature: float, temperature_omega: float
+) -> np.ndarray:
+    """(S, A) the fitted expert's action distribution `sum_w pi_Omega(w|s) pi_w(a|s)` from its
+    logits theta (K, S, A) and q_omega (S, K) (Boltzmann at the given temperatures)."""
+    pi = softmax(theta / temperature, axis=2)
+    pi_omega = softmax(q_omega / temperature_omega, axis=1)
+    return np.einsum("sw,wsa->sa", pi_omega, pi)
+
+
+def expert_log_probability(
+    theta: np.ndarray, q_omega: np.ndarray, *, temperature: float, temperature_omega: float
+) -> np.ndarray:
+    """(S, A) `log sum_w pi_Omega(w|s) pi_w(a|s)`, computed in log space (no underflow)."""
+    log_pi = log_softmax(theta / temperature, axis=2)
+    log_omega = log_softmax(q_omega / temperature_omega, axis=1)
+    z = log_omega.T[:, :, None] + log_pi  # (K, S, A)
+    top = z.max(axis=0)
+    return top + np.log(np.exp(z - top).sum(axis=0))
