@@ -21,7 +21,8 @@ and D_A (A,) of the canonicalisation, the coverage D (S, A, S) over transitions 
 
 D_rho is computed as half the D-weighted Euclidean distance of the standardised variables,
 ||X~ - Y~||_D / 2 (the same number, since ||X~ - Y~||^2 = 2 (1 - rho)): rewards equal up to shaping
-then give ~1e-16, where sqrt(1 - rho) of a rho rounded below 1 would give ~1e-8.
+then give ~1e-14 (measured on four rooms), where sqrt(1 - rho) of a rho rounded below 1 gives
+~1e-8.
 
 Undefined correlation: a variable constant on the coverage's support (a constant reward, or one
 that is a constant plus potential shaping, or a coverage of a single transition) has no
