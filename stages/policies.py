@@ -4,9 +4,10 @@ Every member answers for a batch of samples `(w, s, a)` (option, state, choice),
 - `log_prob(params, w, s, a) -> (n,)`;
 - `grad_log_prob(params, w, s, a) -> SparseRows`: row i is grad_params log p(a_i | w_i, s_i);
 - `hess_log_prob(params, w, s, a) -> HessianBlocks | RankOneHessians`: sample i's Hessian,
-  supported on the same small index set as its gradient (a `(m, m)` block at `idx[i]`, or for the
-  linear Gaussian and sigmoid classes the rank-one `coef_i v_i v_i^T`), so no `(n, k, k)` tensor
-  exists and the linear classes keep O(n m) numbers.
+  supported on the same small index set as its gradient: for the linear Boltzmann class the
+  Kronecker product `kron(phi phi^T, cov_i)` of its two factors, for the linear Gaussian and
+  sigmoid classes the rank-one `coef_i v_i v_i^T` (`HessianBlocks` holds general dense blocks), so
+  no `(n, k, k)` tensor and no `(n, m, m)` blocks exist: O(n (m A + A^2)) numbers.
 
 Members (SPEC sections 3 and 7):
 - `LinearBoltzmann`: intra-option policies `pi_w(a|s) = softmax_a(phi(s) . theta[w, :, a] / T)`,
@@ -211,6 +212,84 @@ class RankOneHessians:
             self.idx.ravel(), weights=(self.vecs * proj[:, None]).ravel(), minlength=self.n_params
         )
 
+    def gram_factors(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """(idx, vecs, k, coef (n, 1)): <H_i, H_j>_F = (v_i . v_j)^2 coef_i coef_j."""
+        return self.idx, self.vecs, self.n_params, self.coef[:, None]
+
+    def dense(self, i: int) -> np.ndarray:
+        return self.weighted_sum(np.eye(len(self.idx))[i])
+
+
+@dataclass(frozen=True)
+class KroneckerHessians:
+    """Sample i's Hessian is `kron(v_i v_i^T, cov[i])` (m A, m A) at rows and columns `idx[i]`
+    (m A,) of a k x k matrix, entry (j A + b, j' A + c) = v_ij v_ij' cov[i, b, c]: the Hessian
+    -(diag(pi) - pi pi^T) (x) phi phi^T / T^2 of the linear Boltzmann class (SPEC section 5,
+    H_tau = sum_t hess log pi), stored in O(n (m A + A^2)) numbers instead of the O(n m^2 A^2) of
+    dense blocks. `feat` (n, m) places v_i on a feature grid of `n_feat` columns that `remapped`
+    leaves alone (the Frobenius norms' Gram matrices use it). Shapes: idx (n, m A); vecs, feat
+    (n, m); cov (n, A, A)."""
+
+    idx: np.ndarray
+    vecs: np.ndarray
+    cov: np.ndarray
+    feat: np.ndarray
+    n_feat: int
+    n_params: int
+
+    @property
+    def n_actions(self) -> int:
+        return self.cov.shape[1]
+
+    def block_slice(self, sl: slice) -> np.ndarray:
+        """(len, m A, m A) the dense blocks of the samples in `sl`."""
+        v, c = self.vecs[sl], self.cov[sl]
+        n, m, A = len(v), v.shape[1], self.n_actions
+        return np.einsum("ni,nj,nbc->nibjc", v, v, c).reshape(n, m * A, m * A)
+
+    def touched(self) -> np.ndarray:
+        """(n, m A) bool: the entries of idx a non-zero Hessian entry sits on."""
+        rows = (self.vecs != 0)[:, :, None] & np.any(self.cov != 0, axis=2)[:, None, :]
+        return rows.reshape(len(self.vecs), -1) & np.any(self.vecs != 0, axis=1)[:, None]
+
+    def remapped(self, remap: np.ndarray, n_params: int) -> KroneckerHessians:
+        return KroneckerHessians(remap[self.idx], self.vecs, self.cov, self.feat, self.n_feat, n_params)
+
+    def _local(self, x: np.ndarray) -> np.ndarray:
+        """(n, A) y_i = sum_j v_ij x_i[j, :] for local vectors x (n, m A) on idx."""
+        return np.einsum("nm,nma->na", self.vecs, x.reshape(len(self.vecs), -1, self.n_actions))
+
+    def weighted_sum(self, d: np.ndarray) -> np.ndarray:
+        """sum_i d[i] * H_i = sum_{b,c} V_b^T diag(d cov[:, b, c]) V_c as a dense (k, k) matrix,
+        V_b (n, k) holding v_i at the columns idx[i, b::A] of action b; d (n,)."""
+        A, k = self.n_actions, self.n_params
+        V = [SparseRows(self.idx[:, b::A], self.vecs, k).to_csr() for b in range(A)]
+        out = np.zeros((k, k))
+        for b in range(A):
+            for c in range(A):
+                out += (V[b].T @ sp.diags(d * self.cov[:, b, c]) @ V[c]).toarray()
+        return out
+
+    def traces(self) -> np.ndarray:
+        """(n,) ||v_i||^2 tr(cov_i) (repeated indices inside a block are not used)."""
+        return np.einsum("nm,nm->n", self.vecs, self.vecs) * np.einsum("nbb->n", self.cov)
+
+    def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
+        """(n,) x_i^T H_i x_i = y_i^T cov_i y_i, y_i = `_local(x)`, for local vectors x (n, m A)."""
+        y = self._local(x)
+        return np.einsum("na,nab,nb->n", y, self.cov, y)
+
+    def matvec(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(sum_i d[i] H_i) v for v (k,) -> (k,): O(n m A)."""
+        z = np.einsum("nab,nb->na", self.cov, self._local(v[self.idx])) * d[:, None]
+        local = self.vecs[:, :, None] * z[:, None, :]
+        return np.bincount(self.idx.ravel(), weights=local.ravel(), minlength=self.n_params)
+
+    def gram_factors(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """(feat, vecs, n_feat, c (n, A^2)): <H_i, H_j>_F = (v_i . v_j)^2 (c_i . c_j) with v_i
+        on the feature grid (`TrajectoryHessians.hessian_frobenius_sq`)."""
+        return self.feat, self.vecs, self.n_feat, self.cov.reshape(len(self.cov), -1)
+
     def dense(self, i: int) -> np.ndarray:
         return self.weighted_sum(np.eye(len(self.idx))[i])
 
@@ -293,15 +372,17 @@ class LinearBoltzmann:
         vals = fval[:, :, None] * (onehot - pi)[:, None, :] / self.temperature
         return SparseRows(idx, vals.reshape(len(w), -1), self.n_params)
 
-    def hess_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> HessianBlocks:
-        """-phi phi^T (x) (diag(pi) - pi pi^T) / T^2, independent of the action taken."""
+    def hess_log_prob(
+        self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> KroneckerHessians:
+        """-phi phi^T (x) (diag(pi) - pi pi^T) / T^2, independent of the action taken: the two
+        factors, never the (n, m A, m A) blocks."""
         pi = self.probs(params, w, s)
         idx, fval = self._support(w, s)
-        cov = np.einsum("nb,bc->nbc", pi, np.eye(self.n_actions)) - pi[:, :, None] * pi[:, None, :]
-        outer = fval[:, :, None] * fval[:, None, :]
-        blocks = -np.einsum("nij,nbc->nibjc", outer, cov) / self.temperature**2
-        m = idx.shape[1]
-        return HessianBlocks(idx, blocks.reshape(len(w), m, m), self.n_params)
+        cov = pi[:, :, None] * pi[:, None, :] - pi[:, :, None] * np.eye(self.n_actions)
+        cov /= self.temperature**2
+        feat = w[:, None] * self.n_features + self._sparse[0][s]
+        return KroneckerHessians(idx, fval, cov, feat, self.n_options * self.n_features, self.n_params)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
-from stages.policies import HessianBlocks, RankOneHessians, SparseRows
+from stages.policies import HessianBlocks, KroneckerHessians, RankOneHessians, SparseRows
+
+StepHessians = HessianBlocks | KroneckerHessians | RankOneHessians
 
 DENSE_EIG_MAX = 400  # active parameters up to which H_i is formed densely for its eigenvalues
 STACK_MAX = 50_000_000  # entries of the (N, k_a, k_a) stack formed just for Frobenius norms
@@ -55,7 +57,9 @@ class TrajectoryHessians:
     """The N per-trajectory matrices M_tau = g_tau g_tau^T + H_tau over the active parameters."""
 
     g: np.ndarray  # (N, k_a)
-    hess: HessianBlocks | RankOneHessians  # per step, indices into the k_a active parameters
+    hess: (
+        HessianBlocks | KroneckerHessians | RankOneHessians
+    )  # per step, indices into the k_a active parameters
     step_traj: np.ndarray  # (T',) trajectory of each step
 
     @property
@@ -87,9 +91,11 @@ class TrajectoryHessians:
 
     def hessian_frobenius_sq(self) -> np.ndarray:
         """(N,) ||H_tau||_F^2. Dense blocks: summed sparsely into an (N, k_a^2) matrix. Rank-one
-        Hessians (H_tau = V^T diag(c) V over the steps' vectors V): sum_{t,t'} c_t c_t' (v_t.v_t')^2
-        from the steps' Gram matrices, trajectories of similar length batched and padded, in
-        O(sum_tau T_tau^2 k_a) with no k_a x k_a matrix per trajectory."""
+        (H_tau = V^T diag(c) V over the steps' vectors V) and Kronecker Hessians (H_tau =
+        sum_t kron(v_t v_t^T, C_t)): sum_{t,t'} (v_t . v_t')^2 <C_t, C_t'> from the steps' Gram
+        matrices (`gram_factors`), trajectories of similar length batched and padded and the Gram
+        matrices formed a block of rows at a time (CHUNK_ENTRIES entries each), in
+        O(sum_tau T_tau^2 (f + A^2)) with no k_a x k_a matrix per trajectory."""
         N, k = self.g.shape
         h = self.hess
         if isinstance(h, HessianBlocks):
@@ -99,25 +105,29 @@ class TrajectoryHessians:
             Hs = sp.csr_matrix((blocks.ravel(), (rows, cols.ravel())), shape=(N, k * k))
             Hs.sum_duplicates()
             return np.asarray(Hs.multiply(Hs).sum(axis=1)).ravel()
+        feat, vecs, width, coef = h.gram_factors()
         lengths = np.bincount(self.step_traj, minlength=N)
         first = np.concatenate([[0], np.cumsum(lengths)[:-1]])
         by_traj = np.argsort(self.step_traj, kind="stable")
         pos = np.empty(len(by_traj), dtype=np.int64)  # each step's place in its trajectory
         pos[by_traj] = np.arange(len(by_traj)) - first[self.step_traj[by_traj]]
         out = np.zeros(N)
-        for batch in length_batches(lengths, k):
+        for batch in length_batches(lengths, width):
             t_max = max(int(lengths[batch].max()), 1)
             local = np.full(N, -1)
             local[batch] = np.arange(len(batch))
             mine = np.flatnonzero(local[self.step_traj] >= 0)
             b, t = local[self.step_traj[mine]], pos[mine]
-            flat = ((b * t_max + t)[:, None] * k + h.idx[mine]).ravel()
-            D = np.bincount(flat, weights=h.vecs[mine].ravel(), minlength=len(batch) * t_max * k)
-            D = D.reshape(len(batch), t_max, k)  # the steps' vectors, padded with zero rows
-            c = np.zeros((len(batch), t_max))
-            c[b, t] = h.coef[mine]
-            gram = np.matmul(D, D.transpose(0, 2, 1))
-            out[batch] = np.einsum("bs,bst,bt->b", c, gram**2, c)
+            flat = ((b * t_max + t)[:, None] * width + feat[mine]).ravel()
+            D = np.bincount(flat, weights=vecs[mine].ravel(), minlength=len(batch) * t_max * width)
+            D = D.reshape(len(batch), t_max, width)  # the steps' vectors, padded with zero rows
+            c = np.zeros((len(batch), t_max, coef.shape[1]))
+            c[b, t] = coef[mine]
+            rows = max(CHUNK_ENTRIES // (len(batch) * t_max), 1)
+            for lo in range(0, t_max, rows):
+                gram = np.matmul(D[:, lo : lo + rows], D.transpose(0, 2, 1))  # (batch, rows, t_max)
+                inner = np.matmul(c[:, lo : lo + rows], c.transpose(0, 2, 1))
+                out[batch] += np.einsum("bst,bst->b", gram**2, inner)
         return out
 
     @cached_property
@@ -216,7 +226,10 @@ def mark_columns(mask: np.ndarray, idx: np.ndarray, where: np.ndarray) -> None:
 
 
 def trajectory_hessians(
-    grads: SparseRows, hess: HessianBlocks | RankOneHessians, step_traj: np.ndarray, n_traj: int
+    grads: SparseRows,
+    hess: HessianBlocks | KroneckerHessians | RankOneHessians,
+    step_traj: np.ndarray,
+    n_traj: int,
 ) -> TrajectoryHessians:
     """Sum per-step gradients into g_tau and restrict everything to the active parameters."""
     mask = np.zeros(grads.n_cols, dtype=bool)  # a mask, not a sort of n m indices

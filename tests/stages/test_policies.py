@@ -9,10 +9,12 @@ from numpy.testing import assert_allclose
 
 from stages.policies import (
     HessianBlocks,
+    KroneckerHessians,
     LinearBoltzmann,
     LinearGaussian,
     LinearSigmoid,
     RankOneHessians,
+    SparseRows,
     boltzmann_over_q,
     padded_sparse_features,
     rbf_features,
@@ -151,6 +153,50 @@ def test_rank_one_hessians_against_naive_loops():
     blocks = H1.block_slice(slice(2, 5))
     for j, i in enumerate(range(2, 5)):
         assert_allclose(HessianBlocks(idx[i : i + 1], blocks[j : j + 1], k).dense(0), dense[i], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["linear-boltzmann", "sparse-features-boltzmann", "boltzmann-over-q"])
+def test_boltzmann_kronecker_hessians_against_dense_blocks(name):
+    """The Boltzmann class's two factors against the dense blocks -phi phi^T (x) (diag(pi) -
+    pi pi^T) / T^2 formed per sample by loops, and every container operation against those."""
+    model = MEMBERS[name]
+    rng = np.random.default_rng(13)
+    x = rng.normal(size=model.n_params)
+    w, s, a = samples(model, rng, n=7)
+    H = model.hess_log_prob(x, w, s, a)
+    assert isinstance(H, KroneckerHessians)
+    pi = model.probs(x, w, s)
+    k, f, nA = model.n_params, model.n_features, model.n_actions
+    dense = np.zeros((len(w), k, k))
+    for i in range(len(w)):
+        phi = model.features[s[i]]
+        for j in range(f):
+            for jj in range(f):
+                for b in range(nA):
+                    for c in range(nA):
+                        cov = pi[i, b] * (b == c) - pi[i, b] * pi[i, c]
+                        row, col = (w[i] * f + j) * nA + b, (w[i] * f + jj) * nA + c
+                        dense[i, row, col] = -phi[j] * phi[jj] * cov / model.temperature**2
+    for i in range(len(w)):
+        assert_allclose(H.dense(i), dense[i], atol=1e-13)
+    d, v = rng.normal(size=len(w)), rng.normal(size=k)
+    assert_allclose(H.weighted_sum(d), np.einsum("i,ijk->jk", d, dense), atol=1e-12)
+    assert_allclose(H.matvec(d, v), np.einsum("i,ijk->jk", d, dense) @ v, atol=1e-12)
+    assert_allclose(H.traces(), np.trace(dense, axis1=1, axis2=2), atol=1e-12)
+    x_full = rng.normal(size=(len(w), k))
+    gathered = np.take_along_axis(x_full, H.idx, axis=1)
+    assert_allclose(H.quadratic_forms(gathered), np.einsum("ij,ijk,ik->i", x_full, dense, x_full), atol=1e-10)
+    blocks = H.block_slice(slice(2, 5))
+    for j, i in enumerate(range(2, 5)):
+        assert_allclose(HessianBlocks(H.idx[i : i + 1], blocks[j : j + 1], k).dense(0), dense[i], atol=1e-13)
+    touched = np.zeros((len(w), k), dtype=bool)  # the rows a non-zero entry sits on
+    for i in range(len(w)):
+        touched[i, H.idx[i][H.touched()[i]]] = True
+    np.testing.assert_array_equal(touched, np.any(dense != 0, axis=2))
+    feat, vecs, width, c = H.gram_factors()  # <H_i, H_j>_F = (v_i . v_j)^2 (c_i . c_j)
+    V = SparseRows(feat, vecs, width).dense()
+    inner = (V @ V.T) ** 2 * (c @ c.T)
+    assert_allclose(inner, np.einsum("ijk,ljk->il", dense, dense), rtol=1e-12, atol=1e-14)
 
 
 def test_gaussian_hessian_does_not_depend_on_the_action():

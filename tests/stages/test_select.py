@@ -18,6 +18,7 @@ from stages.policies import (
     tabular_boltzmann,
     uniform_grid,
 )
+from tests.exact import finite_difference_gradient, finite_difference_hessian
 
 
 def naive_matrices(model, x, w, s, a, traj, N):
@@ -208,3 +209,53 @@ def test_stacked_matrices_and_chunked_eigenvalues_against_naive(monkeypatch):
         ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", coef[:, i], Ms))
         expected = [0.0, 0.0] if i == 4 else [ev[0], ev[-1]]
         assert_allclose(many[i], expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("chunk_entries", [4_000_000, 12])  # 12: batches of one, Gram row blocks
+def test_boltzmann_rbf_trajectory_sums_against_per_point_loop_and_finite_differences(
+    chunk_entries, monkeypatch
+):
+    """One option, two actions, RBF features (the continuous imported case): the per-trajectory
+    matrices M_tau = g g^T + H_tau that select accumulates from the Hessians' closed-form factors
+    (never a per-point block) equal (a) a naive loop summing each point's dense
+    -(diag(pi) - pi pi^T) (x) phi phi^T and (b) finite differences of sum_t log pi(a_t|s_t) over
+    each trajectory; traces, Frobenius norms (by the Gram matrices, tiled) and extreme
+    eigenvalues likewise, with trajectories of unequal length."""
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", chunk_entries)
+    monkeypatch.setattr(sel, "STACK_MAX", 0)  # Frobenius norms by the Gram matrices
+    rng = np.random.default_rng(21)
+    phi = rbf_features(rng.uniform(-1, 1, (14, 2)), uniform_grid(2), 0.8)  # (14, 5): a point per step
+    model = LinearBoltzmann(phi, 1, 2, 0.9)
+    x = rng.normal(size=model.n_params)
+    traj = np.repeat(np.arange(4), [2, 7, 1, 4])
+    N, T = 4, len(traj)
+    w, s, a = np.zeros(T, dtype=int), np.arange(T), rng.integers(2, size=T)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    assert th.n_params == model.n_params
+    pi = model.probs(x, w, s)
+    loop, fd = [], []
+    for tau in range(N):
+        steps = np.flatnonzero(traj == tau)
+        H, g = np.zeros((10, 10)), np.zeros(10)
+        for t in steps:  # parameter (j, b) at 2 j + b
+            cov = np.diag(pi[t]) - np.outer(pi[t], pi[t])
+            H -= np.kron(np.outer(phi[t], phi[t]), cov) / 0.9**2
+            g += np.kron(phi[t], np.eye(2)[a[t]] - pi[t]) / 0.9
+        loop.append(np.outer(g, g) + H)
+
+        def loglik(y, steps=steps):
+            return model.log_prob(y, w[steps], s[steps], a[steps]).sum()
+
+        g_fd = finite_difference_gradient(loglik, x)
+        fd.append(np.outer(g_fd, g_fd) + finite_difference_hessian(loglik, x))
+    loop, fd = np.array(loop), np.array(fd)
+    assert_allclose(loop, fd, atol=1e-6)
+    assert_allclose(th.stack, loop, atol=1e-12)
+    assert_allclose(th.traces(), np.trace(loop, axis1=1, axis2=2), rtol=1e-12)
+    assert_allclose(th.frobenius_sq(), (loop**2).sum(axis=(1, 2)), rtol=1e-12)
+    H_only = loop - np.einsum("ti,tj->tij", th.g, th.g)
+    assert_allclose(th.hessian_frobenius_sq(), (H_only**2).sum(axis=(1, 2)), rtol=1e-12)
+    c = rng.normal(size=N)
+    ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", c, loop))
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", 0)  # Lanczos on the implicit operator
+    assert_allclose(th.extreme_eigenvalues(c), [ev[0], ev[-1]], atol=1e-8)
