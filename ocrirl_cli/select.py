@@ -12,12 +12,14 @@ from ocrirl_cli.common import (
     OutPath,
     console,
     handles_errors,
+    load_input,
     make_params,
     run_stage,
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages.pipeline import demos_from, select_features
+from stages.errors import UserError
+from stages.pipeline import demos_from, hessian_in_use, select_features
 from stages.select import CLASS_NAMES
 
 
@@ -43,6 +45,12 @@ def select_stage(
         lambda_vartheta=lambda_vartheta,
     )
 
+    artifact = load_input("select", source, out=out, force=force)
+    try:
+        hessian_in_use(artifact["phase1"].info, hessian)
+    except UserError as err:  # a usage error (exit 2), before any work
+        raise typer.BadParameter(str(err).removeprefix("--hessian "), param_hint="--hessian") from None
+
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         demos, p1 = art["demos"], art["phase1"]
         gamma = demos.info["domain"]["gamma"]
@@ -64,7 +72,7 @@ def select_stage(
             complement=art["phase2"].arrays.get("range_complement"),
         )
 
-    return run_stage("select", source=source, out=out, force=force, params=params, compute=compute)
+    return run_stage("select", source=artifact, out=out, force=force, params=params, compute=compute)
 
 
 def show(art: Artifact, out: str, *, features: int = 12) -> None:
@@ -74,6 +82,7 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
             "select (reduced path)",
             [
                 ("Hessian test", i["hessian_test"]),
+                *([("note", i["hessian_note"])] if i.get("hessian_note") else []),
                 ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
                 ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
                 ("written", out),
@@ -89,6 +98,7 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
             ("kept", i["kept"]),
             ("sign flipped", i["flipped"]),
             ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
+            *([("note", i["hessian_note"])] if i.get("hessian_note") else []),
             ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
             ("written", out),
         ],

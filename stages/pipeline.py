@@ -443,6 +443,29 @@ def reduced_selection(
     return {"reward": reward, "trace_vector_theta": u_t, "trace_vector_vartheta": u_v}, info
 
 
+ONE_OPTION_NOTE = "one option: no termination parameters, so --hessian both uses theta alone"
+
+
+def has_termination_parameters(phase1_info: dict) -> bool:
+    """Whether the options have termination parameters select can test: not with fixed
+    terminations, nor with one option (it is re-chosen, never left: every b_t is 0 and
+    P(b_t | w_{t-1}, s_t) of SPEC section 5 carries no choice)."""
+    return phase1_info["termination"]["kind"] != "fixed" and phase1_info["policy"]["n_options"] > 1
+
+
+def hessian_in_use(phase1_info: dict, hessian: str) -> tuple[str, str | None]:
+    """(the Hessians select's test uses, a note when that is not `hessian`): without termination
+    parameters `both` is theta alone and `vartheta` is refused (a UserError naming --hessian)."""
+    if has_termination_parameters(phase1_info):
+        return hessian, None
+    if hessian == "vartheta":
+        raise UserError(
+            "--hessian vartheta needs termination parameters, and these demonstrations have none "
+            "(one option, or fixed terminations): use --hessian theta"
+        )
+    return "theta", ONE_OPTION_NOTE if hessian == "both" else None
+
+
 def select_features(
     demos: Demonstrations,
     phase1: Arrays,
@@ -470,6 +493,7 @@ def select_features(
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).
     """
+    hessian, hessian_note = hessian_in_use(phase1_info, hessian)
     policy, term = models_from_phase1(phase1, phase1_info, demos.state)
     theta, vartheta = phase1["theta"], phase1["vartheta"]
     N, n = demos.n_trajectories, len(phase1["points/mu"])
@@ -489,7 +513,7 @@ def select_features(
     )
     ev = (
         np.flatnonzero(time >= 1)
-        if phase1_info["termination"]["kind"] != "fixed" and use_vartheta
+        if has_termination_parameters(phase1_info) and use_vartheta
         else np.zeros(0, dtype=int)
     )
     ev_traj, w_prev, s_ev, b_ev = traj[ev], w[ev - 1], s[ev], demos.termination[ev]
@@ -501,7 +525,7 @@ def select_features(
     )
     progress(0.1)
     if psi is None:  # the reduced path: every feature kept, no basis formed (SPEC section 8)
-        return reduced_selection(
+        arrays, info = reduced_selection(
             phase1,
             th,
             tv,
@@ -514,6 +538,11 @@ def select_features(
             range_tol=range_tol,
             complement=complement,
         )
+        return arrays, {
+            "hessian": hessian,
+            **({"hessian_note": hessian_note} if hessian_note else {}),
+            **info,
+        }
     returns, returns_hat = C0 @ psi, C1 @ psi
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
     progress(0.55)
@@ -551,6 +580,8 @@ def select_features(
         for code, name in sel.CLASS_NAMES.items()
     }
     info = {
+        "hessian": hessian,
+        **({"hessian_note": hessian_note} if hessian_note else {}),
         "kept": int(choice.kept.sum()),
         "flipped": int(np.sum(choice.sign < 0)),
         "p2": int(psi.shape[1]),

@@ -361,7 +361,7 @@ class LinearBoltzmann:
         fidx, fval = self._sparse[0][s], self._sparse[1][s]
         A = self.n_actions
         base = (w[:, None] * self.n_features + fidx) * A  # (n, m)
-        idx = (base[:, :, None] + np.arange(A)[None, None, :]).reshape(len(w), -1)
+        idx = (base[:, :, None] + np.arange(A)[None, None, :]).reshape(len(w), base.shape[1] * A)
         return idx, fval
 
     def grad_log_prob(self, params: np.ndarray, w: np.ndarray, s: np.ndarray, a: np.ndarray) -> SparseRows:
