@@ -41,7 +41,7 @@ def phase1_stage(
     l2: float,
     knn: int = 10,
     max_memory: float | None = None,
-    path: str = "dense",
+    path: str = "auto",
 ) -> Artifact:
     max_bytes = (max_memory * 2**30) if max_memory is not None else default_memory_limit()
     if policy_features is not None and fit_expert is False:
@@ -139,9 +139,10 @@ def command(
         typer.Option(
             help="dense: the Q-feature basis Phi (the reference path); reduced: only the "
             "constraints' row space, phase 2 forms no Psi and select keeps every feature "
-            "(SPEC section 8); auto: dense up to 3,000 points, else reduced (recorded in the artifact)."
+            "(SPEC section 8); auto (the default): dense up to 3,000 points and within --max-memory, "
+            "else reduced (the choice is recorded in the artifact)."
         ),
-    ] = "dense",
+    ] = "auto",
     max_memory: Annotated[
         float | None,
         typer.Option(
