@@ -201,10 +201,12 @@ class RewardModel:
 
     With `support_radius` (in state units scaled by `state_scale`, before 1/sigma_S), a query
     (s, a) whose nearest support point of the same action lies farther away is off the support
-    and gets `fill_below(values)` instead of the kernel average. With `support_share` as well, a
-    query is also off the support when action a holds less than that share of the `support_k`
-    nearest support points of s (any action): an action the expert took there less often than
-    the share (by default 1/|A|, as often as a uniformly random policy would) is a noisy one.
+    and gets `fill_below(values)` instead of the kernel average; so does a state outside
+    `state_bounds` (the box scales the features, it does not limit the queries). With
+    `support_share` as well, a query is also off the support when action a holds less than that
+    share of the `support_k` nearest support points of s (any action): an action the expert took
+    there less often than the share (by default 1/|A|, as often as a uniformly random policy
+    would) is a noisy one.
     With `terminal_states` (the absorbing states the demonstrations ended in) and
     `terminal_radius`, `terminal_value` gives an absorbing next state that no demonstration
     reached the value of staying off the support for ever, `fill / (1 - gamma)`, and 0 to the
@@ -294,9 +296,8 @@ class RewardModel:
         idx = np.asarray(idx).reshape(len(actions), k)
         return (self._support_actions[idx] == np.asarray(actions, float)[:, None]).mean(axis=1)
 
-    def check(self, states: np.ndarray, actions: np.ndarray) -> None:
-        """ValueError for an action outside `admissible_actions` or a state outside `state_bounds`
-        (d, 2), naming the first bad entry."""
+    def check(self, actions: np.ndarray) -> None:
+        """ValueError for an action outside `admissible_actions`, naming the first bad entry."""
         if self.admissible_actions is not None:
             bad = ~np.isin(np.asarray(actions, float), self.admissible_actions)
             if bad.any():
@@ -305,21 +306,30 @@ class RewardModel:
                     f"actions[{i}] = {np.asarray(actions)[i]:g} is not an action of the domain "
                     f"({self.admissible_actions.tolist()})"
                 )
+
+    def inside_box(self, states: np.ndarray) -> np.ndarray:
+        """(m,) bool: the state is finite and lies in `state_bounds` (d, 2), the demonstrations'
+        box (finite is enough without bounds). Outside it a state is off the support, not an
+        error: the environment goes there (random transitions, FQI's samples) and the reward
+        must be defined."""
+        s = np.asarray(states, float)
+        inside = np.isfinite(s).all(axis=1)
         if self.state_bounds is not None:
-            s = np.asarray(states, float)
-            bad = ((s < self.state_bounds[:, 0]) | (s > self.state_bounds[:, 1])).any(axis=1)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                raise ValueError(
-                    f"states[{i}] = {s[i].tolist()} lies outside the state space "
-                    f"{self.state_bounds.tolist()}, where the reward is not defined"
-                )
+            inside &= ((s >= self.state_bounds[:, 0]) & (s <= self.state_bounds[:, 1])).all(axis=1)
+        return inside
 
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(m,) R(s, a): the kernel average on the support, `fill` off it, a state outside the
+        box included (only the states inside are queried)."""
         coordinates = self.coordinates(states, actions)
-        self.check(states, actions)
-        r = _kernel_average(self._tree, self.values, coordinates, self.k)
-        return np.where(self.on_support(states, actions), r, self.fill)
+        self.check(actions)
+        out = np.full(len(coordinates), self.fill)
+        keep = np.flatnonzero(self.inside_box(states))
+        if len(keep):
+            r = _kernel_average(self._tree, self.values, coordinates[keep], self.k)
+            s, a = np.asarray(states, float)[keep], np.asarray(actions, float)[keep]
+            out[keep] = np.where(self.on_support(s, a), r, self.fill)
+        return out
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
         """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`

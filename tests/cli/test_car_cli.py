@@ -47,8 +47,8 @@ def test_reward_model_loads_and_evaluates(car_pipeline):
     for bad in (0.0, 1.0, 1e9):  # the actions are -4 and 4
         with pytest.raises(ValueError, match=r"actions\[1\] = .* is not an action of the domain"):
             model(states[:2], np.array([4.0, bad]))
-    with pytest.raises(ValueError, match=r"states\[0\] = \[5.0, 0.0\] lies outside the state space"):
-        model(np.array([[5.0, 0.0]]), np.array([4.0]))
+    # outside the state box: off the support (the fill value), not an error
+    np.testing.assert_array_equal(model(np.array([[5.0, 0.0]]), np.array([4.0])), [model.fill])
     with pytest.raises(ArtifactError, match="needs /extend"):
         load_reward_model(car_pipeline / "reward.h5")
 

@@ -233,8 +233,8 @@ def test_continuous_import_runs_every_stage_and_exports_the_kernel_model(continu
     np.testing.assert_array_equal(model(states, actions)[on], values[on])
     with pytest.raises(ValueError, match=r"actions\[0\] = 3 is not an action"):
         model(states[:1], np.array([3.0]))
-    with pytest.raises(ValueError, match="lies outside the state space"):
-        model(bounds[:, 1][None] + 0.1, np.array([0.0]))
+    # a state outside the box is off the support (the fill value), not an error
+    np.testing.assert_array_equal(model(bounds[:, 1][None] + 0.1, np.array([0.0])), [model.fill])
 
 
 def test_continuous_bad_inputs_are_refused(tmp_path):
