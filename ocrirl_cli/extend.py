@@ -18,9 +18,25 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
+from ocrirl_cli.phase1 import MaxMemory, check_memory
 from ocrirl_cli.plots import draw
 from schemas.artifact import Artifact
 from stages.domains import domain_named
+
+
+def extend_memory(art: Artifact, k: int) -> int:
+    """Estimated peak of extend (bytes) from the sizes: per point (n) its coordinates and k-d trees
+    (8 (d + 2) numbers) and k neighbours' distances and indices; per option, state and action
+    (tabular: the pi_Omega table's rows S) twelve tables (the reward, its two controls, their
+    merges and fills)."""
+    p1 = art["phase1"]
+    n = len(p1["points/mu"])
+    state = art["demos"]["state"]
+    d = state.shape[1] if state.ndim == 2 else 1
+    table = p1.arrays.get("pi_omega_table")
+    rows, K = table.shape if table is not None and table.ndim == 2 else (0, 0)
+    A = int(art["demos"].info["domain"].get("n_actions") or 2)
+    return 8 * (n * (8 * (d + 2) + 2 * k) + 12 * rows * K * A)
 
 
 def extend_stage(
@@ -36,6 +52,7 @@ def extend_stage(
     support_radius: float | None = None,
     support_share: float | None = None,
     plot: str | None = None,
+    max_memory: float | None = None,
 ) -> Artifact:
     artifact = load_input("extend", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
@@ -62,6 +79,8 @@ def extend_stage(
         support_radius=support_radius,
         support_share=support_share,
     )
+
+    check_memory(extend_memory(artifact, k), max_memory, "extend", "a smaller --k")
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         return domain.extend(
@@ -184,6 +203,7 @@ def command(
     plot: Annotated[
         str | None, typer.Option(help="Write the figure of the extended reward to this PNG file.")
     ] = None,
+    max_memory: MaxMemory = None,
     force: Force = False,
 ) -> None:
     """The reward at unvisited (option, state, action) and merged over options (paper 6, 7.2).
@@ -205,6 +225,7 @@ def command(
             support_radius=support_radius,
             support_share=support_share,
             plot=plot,
+            max_memory=max_memory,
         ),
         out,
     )

@@ -19,6 +19,7 @@ from ocrirl_cli.common import (
 )
 from schemas.artifact import Artifact
 from stages.domains import domain_named
+from stages.errors import UserError
 
 Features = Literal["tabular", "rooms", "rooms-xy", "rbf", "given"]
 
@@ -28,6 +29,32 @@ def default_memory_limit() -> float:
     when the memory cannot be read)."""
     have = physical_memory()
     return 0.6 * have if have is not None else 8.0 * 2**30
+
+
+def memory_budget(max_memory: float | None) -> float:
+    """--max-memory in bytes: the given GiB, else `default_memory_limit`."""
+    return max_memory * 2**30 if max_memory is not None else default_memory_limit()
+
+
+def check_memory(need: float, max_memory: float | None, what: str, fix: str) -> None:
+    """Refuse, before any large allocation, a stage whose estimated peak `need` (bytes) exceeds the
+    budget: one line (a UserError) naming what needs it and the options that fit."""
+    budget = memory_budget(max_memory)
+    if need > budget:
+        raise UserError(
+            f"{what} needs about {need / 2**30:.3g} GiB, more than --max-memory {budget / 2**30:.3g} GiB: "
+            f"{fix} or a larger --max-memory"
+        )
+
+
+MaxMemory = Annotated[
+    float | None,
+    typer.Option(
+        help="Memory budget in GiB (default: 60% of this machine's): a stage whose estimated peak "
+        "is larger is refused before any large allocation.",
+        min=0,
+    ),
+]
 
 
 def phase1_stage(
@@ -43,7 +70,7 @@ def phase1_stage(
     max_memory: float | None = None,
     path: str = "auto",
 ) -> Artifact:
-    max_bytes = (max_memory * 2**30) if max_memory is not None else default_memory_limit()
+    max_bytes = memory_budget(max_memory)
     if policy_features is not None and fit_expert is False:
         raise typer.BadParameter("--policy-features chooses the class of a fitted expert: drop --own-expert")
 

@@ -6,8 +6,19 @@ from typing import Annotated, Literal
 
 import typer
 
-from ocrirl_cli.common import Force, InPath, OutPath, handles_errors, make_params, run_stage, summary_table
+from ocrirl_cli.common import (
+    Force,
+    InPath,
+    OutPath,
+    handles_errors,
+    load_input,
+    make_params,
+    run_stage,
+    summary_table,
+)
+from ocrirl_cli.phase1 import MaxMemory, check_memory
 from schemas.artifact import Artifact
+from stages import phase2 as p2
 from stages.pipeline import phase2_features
 
 
@@ -19,8 +30,21 @@ def phase2_stage(
     shaping: str,
     range_tol: float,
     projection: str = "auto",
+    max_memory: float | None = None,
 ) -> Artifact:
     params = make_params("phase2", shaping=shaping, range_tol=range_tol, projection=projection)
+    artifact = load_input("phase2", source, out=out, force=force)
+    p1 = artifact["phase1"]
+    n, reduced = len(p1["points/mu"]), p1.info.get("path", "dense") == "reduced"
+    need = p2.memory_bytes(
+        n,
+        p1["phi"].shape[1] if not reduced else 0,
+        reduced=reduced,
+        nnz=n + len(p1["pi/data"]) + len(p1["pi_omega/data"]),
+        rank=p1["row_space"].shape[1] if reduced else 0,
+    )
+    fix = "phase1 --path reduced (linear in n)" if not reduced else "fewer demonstrations"
+    check_memory(need, max_memory, f"phase 2 on {n:,} points", fix)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         path = art["phase1"].info.get("path", "dense")
@@ -28,7 +52,7 @@ def phase2_stage(
             art["phase1"].arrays, shaping=shaping, range_tol=range_tol, path=path, projection=projection
         )
 
-    return run_stage("phase2", source=source, out=out, force=force, params=params, compute=compute)
+    return run_stage("phase2", source=artifact, out=out, force=force, params=params, compute=compute)
 
 
 def show(art: Artifact, out: str) -> None:
@@ -89,12 +113,19 @@ def command(
             "points or where complement refuses."
         ),
     ] = "auto",
+    max_memory: MaxMemory = None,
     force: Force = False,
 ) -> None:
     """Reward features from the Q-features by option reward shaping (Algorithm 1, steps 8-9)."""
     show(
         phase2_stage(
-            source, out=out, force=force, shaping=shaping, range_tol=range_tol, projection=projection
+            source,
+            out=out,
+            force=force,
+            shaping=shaping,
+            range_tol=range_tol,
+            projection=projection,
+            max_memory=max_memory,
         ),
         out,
     )

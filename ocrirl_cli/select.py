@@ -17,10 +17,11 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
+from ocrirl_cli.phase1 import MaxMemory, check_memory
 from schemas.artifact import Artifact
 from stages.errors import UserError
 from stages.pipeline import demos_from, hessian_in_use, select_features
-from stages.select import CLASS_NAMES
+from stages.select import CLASS_NAMES, memory_bytes
 
 
 def select_stage(
@@ -34,6 +35,7 @@ def select_stage(
     definiteness_tol: float,
     lambda_theta: float | None,
     lambda_vartheta: float | None,
+    max_memory: float | None = None,
 ) -> Artifact:
     params = make_params(
         "select",
@@ -50,6 +52,9 @@ def select_stage(
         hessian_in_use(artifact["phase1"].info, hessian)
     except UserError as err:  # a usage error (exit 2), before any work
         raise typer.BadParameter(str(err).removeprefix("--hessian "), param_hint="--hessian") from None
+    dense = "psi" in artifact["phase2"].arrays
+    fix = "phase1 --path reduced (no Psi)" if dense else "fewer demonstrations"
+    check_memory(select_memory(artifact), max_memory, "select", fix)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:
         demos, p1 = art["demos"], art["phase1"]
@@ -73,6 +78,27 @@ def select_stage(
         )
 
     return run_stage("select", source=artifact, out=out, force=force, params=params, compute=compute)
+
+
+def select_memory(art: Artifact) -> int:
+    """`stages.select.memory_bytes` from the artifact's sizes (k: phase 1's theta size, the
+    largest of the active parameters; a step's gradient width: k / K for one option's block)."""
+    p1, p2g = art["phase1"], art["phase2"]
+    pol = p1.info["policy"]
+    k = max(int(p1.info["n_theta"]), int(p1.info["n_vartheta"]))
+    psi = p2g.arrays.get("psi")
+    basis = p2g.arrays.get("range_complement")
+    if psi is None and basis is None:  # the truncated projection: bidiagonalisation vectors
+        basis = p1["row_space"]
+    return memory_bytes(
+        n_points=len(p1["points/mu"]),
+        p=0 if psi is None else psi.shape[1],
+        n_traj=len(art["demos"]["offsets"]) - 1,
+        n_steps=len(art["demos"]["action"]),
+        width=max(k // max(int(pol["n_options"]), 1), 1),
+        k=k,
+        basis=0 if basis is None else 2 * basis.shape[1],
+    )
 
 
 def show(art: Artifact, out: str, *, features: int = 12) -> None:
@@ -154,6 +180,7 @@ def command(
     lambda_vartheta: Annotated[
         float | None, typer.Option(help="Weight of tr_vartheta (default 1/||tr_vartheta||).")
     ] = None,
+    max_memory: MaxMemory = None,
     force: Force = False,
 ) -> None:
     """Hessian test and trace weights: the option-wise reward (Algorithm 1, steps 10-12).
@@ -172,6 +199,7 @@ def command(
             definiteness_tol=definiteness_tol,
             lambda_theta=lambda_theta,
             lambda_vartheta=lambda_vartheta,
+            max_memory=max_memory,
         ),
         out,
     )

@@ -23,6 +23,17 @@ from stages.phase1 import numerical_rank
 ABSOLUTE_FLOOR = 1e-10
 
 
+def memory_bytes(n: int, p: int, *, reduced: bool, nnz: int = 0, rank: int = 0) -> int:
+    """Estimated peak memory of phase 2 for n points and p Q-features, from the sizes alone.
+    Dense: Phi (n, p) as read, Pi Phi, Psi_raw and the SVD's U with its workspace, about five
+    n x p float64 arrays. Reduced (no Psi): the row space Q (n, r) read, the complement's
+    n x (r + 64) columns four times over, and the sparse LU of L (nnz non-zeros) at a tenfold fill
+    of 12-byte entries."""
+    if reduced:
+        return 8 * n * (rank + 4 * (rank + 64)) + 120 * nnz
+    return 5 * 8 * n * p
+
+
 def shaped_reward_features(
     phi: np.ndarray, *, pi: sp.spmatrix, pi_omega: sp.spmatrix, beta: np.ndarray, shaping: str
 ) -> np.ndarray:

@@ -31,6 +31,21 @@ STACK_MAX = 50_000_000  # entries of the (N, k_a, k_a) stack formed just for Fro
 CHUNK_ENTRIES = 4_000_000  # block entries (steps x m x m, or steps x k_a) materialised at once
 
 ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
+
+
+def memory_bytes(
+    *, n_points: int, p: int, n_traj: int, n_steps: int, width: int, k: int, basis: int = 0
+) -> int:
+    """Estimated peak memory of select from the sizes alone (bytes): the features Psi (n, p) or the
+    reduced path's basis (n, `basis`) as read, with the returns (N, p) twice; per step the gradients'
+    and Hessian factors' indices and values and the gathered gradients, five (T', width) arrays
+    (width: the entries of a step's gradient, m A); when k <= DENSE_EIG_MAX the (N, k, k) stack of
+    the M_tau and two chunks of 64 k x k combinations, else Lanczos vectors; the Gram buffers of
+    the Frobenius norms, three CHUNK_ENTRIES arrays."""
+    eig = 8 * (n_traj + 128) * k * k if k <= DENSE_EIG_MAX else 8 * 40 * k
+    return 8 * (n_points * (p + basis) + 2 * n_traj * p + 5 * n_steps * width + 3 * CHUNK_ENTRIES) + eig
+
+
 CLASS_NAMES = {ZERO: "zero", NSD: "nsd", PSD: "psd", INDEFINITE: "indefinite"}
 
 
