@@ -104,6 +104,8 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
             str(tmp_path / "p.h5"),
             "--max-memory",
             "0.00001",
+            "--path",
+            "dense",
         ],
         tmp_path,
     )
@@ -116,6 +118,11 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
         and "--path reduced" in lines[0]
     )
     assert not (tmp_path / "p.h5").exists()
+    # the default, --path auto, takes the reduced path where the dense one would not fit
+    args = ["phase1", "--in", str(car_pipeline / "demos.h5"), "--out", str(tmp_path / "p.h5")]
+    result = invoke([*args, "--max-memory", "0.00001"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    assert read_artifact(tmp_path / "p.h5")["phase1"].info["path"] == "reduced"
 
 
 def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, tmp_path):
