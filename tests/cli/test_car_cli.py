@@ -47,8 +47,8 @@ def test_reward_model_loads_and_evaluates(car_pipeline):
     for bad in (0.0, 1.0, 1e9):  # the actions are -4 and 4
         with pytest.raises(ValueError, match=r"actions\[1\] = .* is not an action of the domain"):
             model(states[:2], np.array([4.0, bad]))
-    with pytest.raises(ValueError, match=r"states\[0\] = \[5.0, 0.0\] lies outside the state space"):
-        model(np.array([[5.0, 0.0]]), np.array([4.0]))
+    # outside the state box: off the support (the fill value), not an error
+    np.testing.assert_array_equal(model(np.array([[5.0, 0.0]]), np.array([4.0])), [model.fill])
     with pytest.raises(ArtifactError, match="needs /extend"):
         load_reward_model(car_pipeline / "reward.h5")
 
@@ -104,6 +104,8 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
             str(tmp_path / "p.h5"),
             "--max-memory",
             "0.00001",
+            "--path",
+            "dense",
         ],
         tmp_path,
     )
@@ -116,6 +118,11 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
         and "--path reduced" in lines[0]
     )
     assert not (tmp_path / "p.h5").exists()
+    # the default, --path auto, takes the reduced path where the dense one would not fit
+    args = ["phase1", "--in", str(car_pipeline / "demos.h5"), "--out", str(tmp_path / "p.h5")]
+    result = invoke([*args, "--max-memory", "0.00001"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    assert read_artifact(tmp_path / "p.h5")["phase1"].info["path"] == "reduced"
 
 
 def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, tmp_path):
