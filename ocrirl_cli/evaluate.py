@@ -158,9 +158,17 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
         rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
         rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
         rows += [
-            (f"{lab}: rescaled to [-1, 0] from", f"[{r['from_min']:.4g}, {r['from_max']:.4g}]")
+            (
+                f"{lab}: " + ("rescaled to [-1, 0] from" if r["to_min"] == -1.0 else "trained as extended"),
+                f"[{r['from_min']:.4g}, {r['from_max']:.4g}]",
+            )
             for lab, r in i["rescale"].items()
         ]
+        for coverage, distances in i.get("epic", {}).items():
+            rows += [
+                (f"{lab}: EPIC distance to the env's reward ({coverage})", "n/a" if d is None else f"{d:.3f}")
+                for lab, d in distances.items()
+            ]
         if "bc_mean_return" in i:
             rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
     rows += contrast_rows(i)

@@ -262,6 +262,52 @@ def env_evaluation(
     return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
 
 
+def next_states(demos: Demonstrations) -> np.ndarray:
+    """(T,) the state after each demonstrated step: the next step's state, or the episode's final
+    state after its last step."""
+    nxt = np.empty_like(demos.state)
+    nxt[:-1] = demos.state[1:]
+    last = demos.offsets[1:] - 1
+    nxt[last] = demos.final_state
+    return nxt
+
+
+def finite_or_none(x: float) -> float | None:
+    """x, or None where it is nan (an EPIC distance of a constant reward: JSON has no nan)."""
+    return None if np.isnan(x) else float(x)
+
+
+def env_epic(
+    env_id: str, rewards: list[tuple[str, np.ndarray]], demos: Demonstrations, *, gamma: float
+) -> dict | None:
+    """The EPIC distance (stages.epic) of each (label, (S, A) table) reward to the environment's
+    own expected reward R(s, a), under uniform coverage and under the demonstrations' own
+    transitions; None when the environment exposes no transition table (`unwrapped.P`)."""
+    import gymnasium as gym
+
+    from stages.epic import empirical_coverage, epic_distance, reward_table_of
+
+    env = gym.make(env_id)
+    model = getattr(env.unwrapped, "P", None)
+    S, A = env.observation_space.n, env.action_space.n
+    env.close()
+    if model is None:
+        return None
+    P, R = reward_table_of(model, S, A)
+    own = (P * R).sum(axis=2)
+    coverages = {
+        "uniform": None,
+        "demonstrations": empirical_coverage(demos.state, demos.action, next_states(demos), S, A),
+    }
+    return {
+        name: {
+            label: finite_or_none(epic_distance(table, own, gamma=gamma, coverage=c))
+            for label, table in rewards
+        }
+        for name, c in coverages.items()
+    }
+
+
 def check_env(env_id: str, n_states: int, n_actions: int) -> None:
     """UserError unless `env_id` makes a gymnasium environment with Discrete(S) observations and
     Discrete(A) actions matching the demonstrations' sizes."""
@@ -398,14 +444,19 @@ class TabularDomain(Domain):
             gamma=p["gamma"],
             max_steps=p["max_steps"],
         )
-        return env_evaluation(
+        tables = training_tables(art["extend"])
+        arrays, info = env_evaluation(
             p["env"],
-            training_tables(art["extend"]),
+            tables,
             config,
             seed=seed,
             progress=progress,
             rescale="termination" not in art["extend"].info,
         )
+        epic = env_epic(
+            p["env"], tables, demos_from(art["demos"].arrays), gamma=art["demos"].info["domain"]["gamma"]
+        )
+        return arrays, info | ({"epic": epic} if epic is not None else {})
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         g = art["evaluate"]

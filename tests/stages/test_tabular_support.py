@@ -144,3 +144,32 @@ def test_scaling_keeps_the_order_within_the_support_and_off_it():
             assert (np.diff(out[part][order]) >= -1e-15).all()
     seeks = termination_scaled(table, support, "seeks")
     assert seeks.max() == pytest.approx(-STEP_MARGIN) and seeks.min() == pytest.approx(-1.0)
+
+
+def test_env_epic_measures_against_the_environments_own_expected_reward():
+    import gymnasium as gym
+
+    from stages.domains.tabular import env_epic, next_states
+    from stages.rollouts import Demonstrations
+
+    env = gym.make("FrozenLake-v1")
+    P = env.unwrapped.P
+    own = np.array([[sum(p * r for p, _, r, _ in P[s][a]) for a in range(4)] for s in range(16)])
+    rng = np.random.default_rng(4)
+    state = rng.integers(0, 16, 40)
+    demos = Demonstrations(
+        offsets=np.array([0, 25, 40]),
+        option=np.zeros(40, np.int64),
+        state=state,
+        action=rng.integers(0, 4, 40),
+        termination=np.isin(np.arange(40), [0, 25]),
+        reward=np.zeros(40),
+        final_state=np.array([15, 3]),
+        absorbed=np.array([True, False]),
+    )
+    np.testing.assert_array_equal(next_states(demos)[[23, 24, 39]], [state[24], 15, 3])
+    shaped = 3.0 * own + 2.0  # a positive affine copy: distance 0
+    found = env_epic("FrozenLake-v1", [("copy", shaped), ("negated", -own)], demos, gamma=0.99)
+    for coverage in ("uniform", "demonstrations"):
+        assert found[coverage]["copy"] == pytest.approx(0.0, abs=1e-10)
+        assert found[coverage]["negated"] == pytest.approx(1.0, abs=1e-10)
