@@ -198,9 +198,7 @@ def record(task: Task, seed: int, folder: Path, *, episodes: int, noise: float) 
             self.option = option
             return obs, r, terminated, truncated, info
 
-    env = DataCollector(
-        Options(base) if expert.option else base, record_infos=True, data_format="hdf5"
-    )
+    env = DataCollector(Options(base) if expert.option else base, record_infos=True, data_format="hdf5")
     rng = np.random.default_rng(seed)
     n_actions = int(base.action_space.n)
     seeds = [episode_seed(seed, e) for e in range(episodes)]
@@ -304,9 +302,7 @@ def bc_policy(demos_file: Path):
         info = json.loads(g.attrs["meta"])["info"]
         domain = info["domain"]
         if domain["name"] == "tabular":
-            return EmpiricalPolicy(
-                g["state"][()], g["action"][()], domain["n_states"], domain["n_actions"]
-            )
+            return EmpiricalPolicy(g["state"][()], g["action"][()], domain["n_states"], domain["n_actions"])
         e = info["expert"]
         return FittedOptionPolicy(
             g["expert/theta"][()],
