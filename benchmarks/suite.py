@@ -32,7 +32,8 @@ the per-seed differences.
 Settings of the suite (SETTINGS below): noise 0.1; demonstrations per seed as each task says
 (suite_tasks.TASKS); evaluate SARSA 5 runs x 200 episodes (tabular), FQI 3 runs x 20 iterations
 (continuous: evaluate's defaults for samples and rollouts). Acrobot is imported with
---rbf-per-dim 3: the default 5 gives 5^6 RBF centres, which demos import refuses. --small shrinks
+--rbf-per-dim 2: the default 5 gives 5^6 RBF centres, which demos import refuses, and 3 makes
+select ask for 28.7 GiB; `--rbf TASK=N` sets it for any continuous task. --small shrinks
 every size for a smoke run (see SMALL). Writes OUT/results.json (every number, every failure) and
 OUT/report.md (the tables).
 """
@@ -58,6 +59,7 @@ from _stages import CLI, FILES  # noqa: E402
 from suite_tasks import ROOT, TASKS, RandomPolicy, Task, bc_policy, record, rollout_returns  # noqa: E402
 
 RECOVERED = "ocr-irl"
+FRAME = " \t│┃╭╮╰╯─━┌┐└┘├┤┬┴┼"  # rich's table and panel borders
 BC = "bc"
 
 
@@ -109,8 +111,10 @@ def seeds_of(text: str) -> list[int]:
 
 
 def last_line(text: str) -> str:
-    """The last non-empty line of a child's standard error ('' when it wrote none)."""
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    """The last line of a child's standard error with text in it, the frame of a table or of a
+    usage error's panel stripped ('' when it wrote none)."""
+    lines = [line.strip(FRAME).strip() for line in text.splitlines()]
+    lines = [line for line in lines if line]
     return lines[-1] if lines else ""
 
 
@@ -149,10 +153,15 @@ def run_stage(args: list[str], log: Path, *, timeout: float | None, memory_gib: 
     }
 
 
-def stage_commands(task: Task, folder: Path, rec: dict, seed: int, settings: Settings, jobs: int | None):
-    """(stage, ocrirl arguments) of the default chain in `folder`, in order."""
+def stage_commands(
+    task: Task, folder: Path, rec: dict, seed: int, settings: Settings, jobs: int | None, rbf: dict[str, int]
+):
+    """(stage, ocrirl arguments) of the default chain in `folder`, in order; `rbf` maps a task to
+    the --rbf-per-dim of its import (the last one given wins over the task's own)."""
     f = {name: str(folder / file) for name, file in FILES.items()}
     demos = ["demos", "import", rec["dataset"], "--out", f["demos"], "--force", *task.import_options]
+    if task.name in rbf:
+        demos += ["--rbf-per-dim", str(rbf[task.name])]
     if rec["features"]:
         demos += ["--state-features", rec["features"]]
     chain = [("demos", demos)]
@@ -239,11 +248,11 @@ def run_one(task: Task, seed: int, out: Path, settings: Settings, options: argpa
         flush=True,
     )
     scores: dict = {}
-    for stage, args in stage_commands(task, folder, rec, seed, settings, options.jobs):
+    for stage, args in stage_commands(task, folder, rec, seed, settings, options.jobs, options.rbf):
         status = run_stage(
             args, folder / f"{stage}.log", timeout=options.timeout, memory_gib=options.memory_gib
         )
-        result["stages"][stage] = status
+        result["stages"][stage] = status | {"command": ["ocrirl", *args]}
         print(
             f"  {stage}: {'ok' if status['ok'] else 'FAILED ' + repr(status['error'])} "
             f"({status['seconds']:.1f} s)",
@@ -357,14 +366,15 @@ def markdown(summary: dict, settings: Settings, seeds: list[int]) -> str:
         ]
         for lab, c in s["conditions"].items():
             out.append(f"| {lab} | {fmt(c['final'])} | {fmt(c['mean'])} | {c['final'][2]} |")
-        if s["recovered_minus"]:
+        if any(c["final"][2] for c in s["recovered_minus"].values()):
             out += [
                 "",
                 f"| {RECOVERED} minus | final | mean over training | seeds |",
                 "| --- | --- | --- | --- |",
             ]
             for lab, c in s["recovered_minus"].items():
-                out.append(f"| {lab} | {fmt(c['final'])} | {fmt(c['mean'])} | {c['final'][2]} |")
+                if c["final"][2]:
+                    out.append(f"| {lab} | {fmt(c['final'])} | {fmt(c['mean'])} | {c['final'][2]} |")
         if s["failures"]:
             out += ["", "Failures:", ""]
             out += [
@@ -397,7 +407,18 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, help="evaluate --jobs (default: evaluate's own)")
     parser.add_argument("--timeout", type=float, help="seconds before a stage is stopped (a failure)")
     parser.add_argument("--memory-gib", type=float, help="address-space limit of each stage's process")
+    parser.add_argument(
+        "--rbf",
+        action="append",
+        default=[],
+        metavar="TASK=N",
+        help="demos import --rbf-per-dim N for a continuous task (repeatable), e.g. cartpole=3",
+    )
     args = parser.parse_args()
+    try:
+        args.rbf = {name: int(n) for name, n in (item.split("=") for item in args.rbf)}
+    except ValueError:
+        parser.error("--rbf takes TASK=N, e.g. cartpole=3")
     unknown = [t for t in args.tasks.split(",") if t not in TASKS]
     if unknown:
         parser.error(f"unknown task(s) {', '.join(unknown)}: choose from {', '.join(TASKS)}")
