@@ -264,7 +264,11 @@ def run_one(task: Task, seed: int, out: Path, settings: Settings, options: argpa
         if stage == "demos":
             with h5py.File(folder / FILES["demos"], "r") as f:
                 result["demos"]["steps"] = json.loads(f["demos"].attrs["meta"])["info"]["n_steps"]
-            bc = rollout_returns(task, bc_policy(folder / FILES["demos"]), rec["reset_seeds"], rng)
+            try:
+                bc = rollout_returns(task, bc_policy(folder / FILES["demos"]), rec["reset_seeds"], rng)
+            except Exception as e:  # behavioural cloning is this suite's code: recorded, the chain goes on
+                result["bc_error"] = f"{type(e).__name__}: {e}"
+                continue
             r_bc = float(normalised(bc.mean(), r_random, r_expert))
             scores[BC] = {
                 "final": r_bc,
