@@ -17,8 +17,8 @@ as a new user would record their own demonstrations:
 - CartPole-v1: a linear controller, push right when theta + 0.5 theta_dot > 0; one option.
 
 Option labels go into the step infos as `option` (the option acting at the step the info comes
-with) and `option_terminated` (an option was chosen there; True at reset, where the first option
-is chosen). Returns of the uniformly random policy and of behavioural cloning (`bc_policy`) are
+with) and `option_terminated` (an option was chosen there; False at reset, as recorders write it
+where no option ran before: `demos import` takes the first step's choice as implied). Returns of the uniformly random policy and of behavioural cloning (`bc_policy`) are
 measured by `rollout_returns` on the same reset seeds as the demonstrations.
 """
 
@@ -190,7 +190,7 @@ def record(task: Task, seed: int, folder: Path, *, episodes: int, noise: float) 
         def reset(self, **kwargs):
             obs, info = self.env.reset(**kwargs)
             self.option = expert.option(obs)
-            return obs, info | {"option": self.option, "option_terminated": True}
+            return obs, info | {"option": self.option, "option_terminated": False}
 
         def step(self, action):
             obs, r, terminated, truncated, info = self.env.step(action)
