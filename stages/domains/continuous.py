@@ -322,6 +322,7 @@ class ContinuousDomain(Domain):
             rollouts=p["rollouts"],
             max_steps=p["max_steps"],
             n_jobs=p["n_jobs"],
+            fqi=p["fqi"],
             seed=seed,
             progress=progress,
         )

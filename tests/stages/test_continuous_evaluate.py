@@ -1,0 +1,37 @@
+"""`evaluate --env` of imported continuous demonstrations hands every learner option to FQI."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import stages.domains.continuous as continuous
+from stages.domains.base import EvaluateOptions
+
+
+class Group(SimpleNamespace):
+    def __getitem__(self, key):
+        return self.arrays[key]
+
+
+@pytest.mark.parametrize("fqi", ["refit", "regrow"])
+def test_the_fqi_option_reaches_the_learner(monkeypatch, fqi):
+    seen = {}
+
+    def fake(env_id, demos, models, **kwargs):
+        seen.update(kwargs)
+        return {}, {}
+
+    monkeypatch.setattr(continuous, "env_fqi_evaluation", fake)
+    monkeypatch.setattr(continuous, "demos_from", lambda arrays: arrays)
+    monkeypatch.setattr(continuous.ContinuousDomain, "reward_models", lambda self, extend: {})
+    art = {
+        "demos": Group(arrays={}, info={"domain": {"gamma": 0.9}}),
+        "extend": Group(arrays={}, info={}),
+    }
+    options = EvaluateOptions(env="MountainCar-v0", fqi=fqi, iterations=3, runs=2)
+    continuous.ContinuousDomain().evaluate(art, options, seed=0, progress=lambda *a: None)
+    assert seen["fqi"] == fqi and seen["iterations"] == 3 and seen["runs"] == 2
+    assert np.isclose(seen["gamma"], 0.9)
