@@ -18,6 +18,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from scipy.special import softmax
 
 from stages.domains.base import (
     Arrays,
@@ -33,7 +34,7 @@ from stages.domains.base import (
 )
 from stages.errors import UserError
 from stages.expert import termination_events
-from stages.fit import fit_max_likelihood
+from stages.fit import METHOD, maximise_likelihood, method_summary
 from stages.pipeline import demos_from, phase1_basis
 from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid, sample_arrivals
 from stages.points import NeighbourAggregation, at_rows
@@ -69,23 +70,34 @@ def fit_continuous_expert(
     """The fitted expert: expert/theta (K, f, A), expert/vartheta (K, f), expert/omega (f, K)
     (the policy over options, linear in the features, fitted on the steps where an option was
     chosen) and expert/pi_omega (T, K) at every sample."""
+    return fitted_continuous_expert(demos, features, n_options=n_options, n_actions=n_actions, l2=l2)[0]
+
+
+def fitted_continuous_expert(
+    demos: Demonstrations, features: np.ndarray, *, n_options: int, n_actions: int, l2: float
+) -> tuple[Arrays, dict]:
+    """`fit_continuous_expert`'s arrays and the fits' record for info: the optimiser and its
+    tolerance (`stages.fit.METHOD`) and each fit's Newton steps and final gradient norm."""
     d = by_sample(demos)
     idx, f = d.state, features.shape[1]
     policy = LinearBoltzmann(features, n_options, n_actions, 1.0)
-    theta = fit_max_likelihood(policy, d.option, idx, d.action, l2=l2)
+    theta = maximise_likelihood(policy, d.option, idx, d.action, l2=l2)
     _, _, w_prev, s_ev, b_ev = termination_events(d)
-    vartheta = fit_max_likelihood(LinearSigmoid(features, n_options), w_prev, s_ev, b_ev, l2=l2)
+    vartheta = maximise_likelihood(LinearSigmoid(features, n_options), w_prev, s_ev, b_ev, l2=l2)
     over = LinearBoltzmann(features, 1, n_options, 1.0)
     chosen = d.termination.astype(bool)
-    omega = fit_max_likelihood(
+    omega = maximise_likelihood(
         over, np.zeros(int(chosen.sum()), np.int64), idx[chosen], d.option[chosen], l2=l2
     )
-    return {
-        "expert/theta": theta.reshape(n_options, f, n_actions),
-        "expert/vartheta": vartheta.reshape(n_options, f),
-        "expert/omega": omega.reshape(f, n_options),
-        "expert/pi_omega": over.probs(omega, np.zeros(len(idx), np.int64), idx),
+    arrays = {
+        "expert/theta": theta.params.reshape(n_options, f, n_actions),
+        "expert/vartheta": vartheta.params.reshape(n_options, f),
+        "expert/omega": omega.params.reshape(f, n_options),
+        # over.probs at every sample, as one (T, f) x (f, K) product
+        "expert/pi_omega": softmax(np.asarray(features, float) @ omega.params.reshape(f, n_options), axis=1),
     }
+    fits = {"policy": theta.info(), "termination": vartheta.info(), "policy_over_options": omega.info()}
+    return arrays, METHOD | {"fits": fits}
 
 
 def imported_continuous_demos(
@@ -108,9 +120,8 @@ def imported_continuous_demos(
         )
     n_options = int(demos.option.max()) + 1
     features = state_features(demos.state, bounds, rbf_per_dim, rbf_width)
-    arrays = demos.as_arrays() | fit_continuous_expert(
-        demos, features, n_options=n_options, n_actions=n_actions, l2=l2
-    )
+    expert, fit = fitted_continuous_expert(demos, features, n_options=n_options, n_actions=n_actions, l2=l2)
+    arrays = demos.as_arrays() | expert
     arrays["state_bounds"] = np.asarray(bounds, float)
     info = {
         "domain": {
@@ -129,6 +140,7 @@ def imported_continuous_demos(
             "rbf_width": rbf_width,
             "l2": l2,
             "n_options": n_options,
+            "fit": fit,
         },
         "terminations_recorded": bool(source.get("option_labels")),
         "noise": 0.0,
@@ -236,6 +248,7 @@ class ContinuousDomain(Domain):
             ("steps per option", info["steps_per_option"]),
             ("ended in an absorbing state", info["absorbed"]),
             ("expert", f"Boltzmann, linear in {e['rbf_per_dim']}^{d['state_dim']} RBF features, fitted"),
+            *([("expert fit", method_summary(e["fit"]))] if "fit" in e else []),
         ]
 
     def phase1_choices(
