@@ -159,10 +159,7 @@ TASKS: dict[str, Task] = {
         Task("taxi", taxi.ENV_ID, True, 200, _taxi, taxi.state_features),
         Task("cliffwalking", "CliffWalking-v1", True, 100, _cliff, _grid_of),
         Task("mountaincar", mountain_car.ENV_ID, False, 20, lambda env: Expert(mountain_car.pump)),
-        # RBF centres per dimension: the default 5 gives 5^6 = 15,625 > 4,096, refused by demos
-        # import; 3 (729) is imported but select then asks for 28.7 GiB (T x 730 x 3 x 730 x 3).
-        Task("acrobot", "Acrobot-v1", False, 20, lambda env: Expert(lambda o: 2 if o[5] > 0 else 0),
-             import_options=("--rbf-per-dim", "2")),
+        Task("acrobot", "Acrobot-v1", False, 20, lambda env: Expert(lambda o: 2 if o[5] > 0 else 0)),
         Task("cartpole", "CartPole-v1", False, 6, lambda env: Expert(lambda o: int(o[2] + 0.5 * o[3] > 0))),
     )
 }  # fmt: skip

@@ -31,7 +31,7 @@ from schemas.shipped import (
 from stages.car_demos import GaussianExpertSpec
 from stages.car_experts import learn_experts
 from stages.domains import domain_named
-from stages.domains.continuous import RBF_PER_DIM, RBF_WIDTH, imported_continuous_demos
+from stages.domains.continuous import RBF_WIDTH, default_rbf_per_dim, imported_continuous_demos
 from stages.domains.tabular import imported_tabular_demos
 from stages.four_rooms import FourRooms
 from stages.option_critic import OptionCriticConfig, learn_options
@@ -296,7 +296,7 @@ def import_demos(
     common = {"source": str(path), "format": fmt, "gamma": gamma, "l2": l2, "n_actions": n_actions}
     if imported.continuous:
         if rbf_per_dim is None:
-            rbf_per_dim = RBF_PER_DIM
+            rbf_per_dim = default_rbf_per_dim(demos.state.shape[1])
         rbf_width = RBF_WIDTH if rbf_width is None else rbf_width
         params = make_params(
             "demos", domain="continuous", rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, **common
@@ -373,7 +373,9 @@ def import_command(
     rbf_per_dim: Annotated[
         int | None,
         typer.Option(
-            help="Continuous states: RBF centres per dimension of the fitted policies (default 5).", min=2
+            help="Continuous states: RBF centres per dimension of the fitted policies (default 5, fewer "
+            "from 5 dimensions on: at most 1,024 centres, 3 for 6-d states).",
+            min=2,
         ),
     ] = None,
     rbf_width: Annotated[

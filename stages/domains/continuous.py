@@ -42,7 +42,20 @@ from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 
-RBF_PER_DIM = 5
+RBF_PER_DIM = 5  # the most centres per dimension a default grid takes
+DEFAULT_FEATURES = 1024  # a default grid has at most this many centres (at least 2 per dimension)
+
+
+def default_rbf_per_dim(state_dim: int) -> int:
+    """Centres per dimension of the default RBF grid for d-dimensional states: the most, up to
+    RBF_PER_DIM, whose grid of n^d centres stays within DEFAULT_FEATURES, and at least 2 (5 for
+    d <= 4, 4 for d = 5, 3 for d = 6, 2 beyond: Acrobot's 6-d observations get 3^6 = 729)."""
+    n = RBF_PER_DIM
+    while n > 2 and n**state_dim > DEFAULT_FEATURES:
+        n -= 1
+    return n
+
+
 RBF_WIDTH = 0.5  # in scaled units, as car on the hill's
 MAX_FEATURES = 4096  # rbf_per_dim ** d above this is refused: choose fewer centres per dimension
 

@@ -1,4 +1,5 @@
-"""`evaluate --env` of imported continuous demonstrations hands every learner option to FQI."""
+"""`evaluate --env` of imported continuous demonstrations hands every learner option to FQI; the
+default RBF grid of continuous imports by dimension."""
 
 from __future__ import annotations
 
@@ -35,3 +36,12 @@ def test_the_fqi_option_reaches_the_learner(monkeypatch, fqi):
     continuous.ContinuousDomain().evaluate(art, options, seed=0, progress=lambda *a: None)
     assert seen["fqi"] == fqi and seen["iterations"] == 3 and seen["runs"] == 2
     assert np.isclose(seen["gamma"], 0.9)
+
+
+def test_the_default_rbf_grid_is_the_largest_within_its_budget():
+    for d in range(1, 14):
+        n = continuous.default_rbf_per_dim(d)
+        assert 2 <= n <= continuous.RBF_PER_DIM
+        assert n**d <= continuous.DEFAULT_FEATURES or n == 2
+        assert n == continuous.RBF_PER_DIM or (n + 1) ** d > continuous.DEFAULT_FEATURES
+    assert [continuous.default_rbf_per_dim(d) for d in (2, 4, 6)] == [5, 5, 3]
