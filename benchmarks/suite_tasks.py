@@ -18,8 +18,9 @@ as a new user would record their own demonstrations:
 
 Option labels go into the step infos as `option` (the option acting at the step the info comes
 with) and `option_terminated` (an option was chosen there; False at reset, as recorders write it
-where no option ran before: `demos import` takes the first step's choice as implied). Returns of the uniformly random policy and of behavioural cloning (`bc_policy`) are
-measured by `rollout_returns` on the same reset seeds as the demonstrations.
+where no option ran before: `demos import` takes the first step's choice as implied). Returns of
+the uniformly random policy and of behavioural cloning (`bc_policy`) are measured by
+`rollout_returns` on the same reset seeds as the demonstrations.
 """
 
 from __future__ import annotations
