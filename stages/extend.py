@@ -248,7 +248,8 @@ class RewardModel:
         self.support_share, self.support_k = support_share, support_k
         self._scaled_tree, self._support_actions = cKDTree(scaled), actions
         self.terminal_radius = terminal_radius
-        self._terminal = None
+        self._terminal: cKDTree | None = None
+        self._none_reached = terminal_states is not None and len(terminal_states) == 0
         if terminal_states is not None and len(terminal_states):
             self._terminal = cKDTree(np.asarray(terminal_states, float) / self.state_scale)
 
@@ -333,9 +334,14 @@ class RewardModel:
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
         """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`
-        of a demonstrated absorbing state, `fill / (1 - gamma)` elsewhere (0 everywhere without
-        terminal states)."""
-        if self._terminal is None or self.terminal_radius is None:
+        of a demonstrated absorbing state, `fill / (1 - gamma)` elsewhere — everywhere when no
+        demonstration ended in one (an expert that avoids termination: every absorbing state is
+        off its support); 0 everywhere without a terminal radius or terminal states."""
+        if self.terminal_radius is None:
+            return np.zeros(len(states))
+        if self._none_reached:
+            return np.full(len(states), self.fill / (1.0 - gamma))
+        if self._terminal is None:
             return np.zeros(len(states))
         d = self._terminal.query(np.asarray(states, float) / self.state_scale)[0]
         return np.where(d <= self.terminal_radius, 0.0, self.fill / (1.0 - gamma))

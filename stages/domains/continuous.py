@@ -41,6 +41,7 @@ from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
+from stages.support import STEP_MARGIN, expert_termination, placed_point_values
 
 RBF_PER_DIM = 5  # the most centres per dimension a default grid takes
 DEFAULT_FEATURES = 1024  # a default grid has at most this many centres (at least 2 per dimension)
@@ -296,8 +297,9 @@ class ContinuousDomain(Domain):
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
         demos, bounds = art["demos"], art["demos"]["state_bounds"]
         A = demos.info["domain"]["n_actions"]
-        return extend_kernel(
-            demos_from(demos.arrays),
+        steps = demos_from(demos.arrays)
+        arrays, info = extend_kernel(
+            steps,
             art["select"]["reward"],
             k=options["k"],
             sigma_s=options["sigma_s"],
@@ -310,6 +312,16 @@ class ContinuousDomain(Domain):
             actions=np.arange(A, dtype=float),
             state_bounds=bounds,
         )
+        relation = expert_termination(steps.absorbed)
+        for key in ("values", *(f"controls/{c}" for c in info["controls"])):
+            arrays[key] = placed_point_values(arrays[key], relation)
+        info["termination"] = {
+            "relation": relation,
+            "absorbed": int(steps.absorbed.sum()),
+            "episodes": steps.n_trajectories,
+            "step_margin": STEP_MARGIN,
+        }
+        return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, Any]:
         return kernel_reward_models(extend.arrays, extend.info)

@@ -33,7 +33,7 @@ from stages.extend import TabularReward, demonstrated_ranking
 from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
-from stages.tabular_support import (
+from stages.support import (
     STEP_MARGIN,
     demonstrated_counts,
     expert_log_probability,
@@ -124,7 +124,7 @@ def extend_imported_tabular(
     art: Any, *, fill: str, k: int, sigma_s: float, sigma_a: float, share: float | None
 ) -> tuple[Arrays, dict]:
     """The recovered reward and its controls over every (s, a) of imported tabular data, support-
-    aware (stages.tabular_support): the share test drops the noisy expert's rare actions from the
+    aware (stages.support): the share test drops the noisy expert's rare actions from the
     points (`share`, default 1/|A|; 0 keeps every visited pair; --fill min only), the option
     tables are filled and merged as in four rooms (`extend_four_rooms`: the support indicator and
     -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the

@@ -1,4 +1,4 @@
-"""The support-aware extension of imported tabular rewards (stages/tabular_support.py): the share
+"""The support-aware extension of imported tabular rewards (stages.support.py): the share
 test against a brute-force count, the feature kernel against a naive loop, the expert's
 log-probability against a direct sum, and termination handling on tiny MDPs solved exactly."""
 
@@ -9,7 +9,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from stages.tabular_support import (
+from stages.support import (
     STEP_MARGIN,
     demonstrated_counts,
     expert_log_probability,
@@ -56,7 +56,7 @@ def test_generalised_rows_against_a_naive_loop():
             continue
         d = np.linalg.norm(features[known] - features[s], axis=1)
         near = known[np.argsort(d)[:k]]
-        w = np.exp(-np.linalg.norm(features[near] - features[s], axis=1) ** 2 / (2 * sigma**2))
+        w = np.exp(-(np.linalg.norm(features[near] - features[s], axis=1) ** 2) / (2 * sigma**2))
         np.testing.assert_allclose(out[s], w @ table[near] / w.sum(), rtol=1e-10)
         np.testing.assert_allclose(dist[s], d.min(), rtol=1e-12)
 
@@ -76,7 +76,9 @@ def test_expert_log_probability_against_the_mixture_of_option_policies():
     np.testing.assert_allclose(pi.sum(axis=1), 1.0, rtol=1e-12)
     log_pi = expert_log_probability(theta, q_omega, temperature=2.0, temperature_omega=0.5)
     np.testing.assert_allclose(np.exp(log_pi), direct, rtol=1e-10)
-    assert np.isfinite(expert_log_probability(theta * 1e4, q_omega, temperature=1.0, temperature_omega=1.0)).all()
+    assert np.isfinite(
+        expert_log_probability(theta * 1e4, q_omega, temperature=1.0, temperature_omega=1.0)
+    ).all()
 
 
 @pytest.mark.parametrize(
@@ -173,3 +175,39 @@ def test_env_epic_measures_against_the_environments_own_expected_reward():
     for coverage in ("uniform", "demonstrations"):
         assert found[coverage]["copy"] == pytest.approx(0.0, abs=1e-10)
         assert found[coverage]["negated"] == pytest.approx(1.0, abs=1e-10)
+
+
+@pytest.mark.parametrize("relation", ["seeks", "avoids"])
+def test_placed_point_values_put_the_kernel_fill_against_the_absorbing_value(relation):
+    from stages.extend import fill_below
+    from stages.support import placed_point_values
+
+    values = np.random.default_rng(5).normal(size=50) * 7 + 3
+    placed = placed_point_values(values, relation)
+    np.testing.assert_array_equal(np.argsort(placed, kind="stable"), np.argsort(values, kind="stable"))
+    if relation == "seeks":  # every step below 0, the fill at -1
+        assert placed.max() == pytest.approx(-STEP_MARGIN) and fill_below(placed) == pytest.approx(-1.0)
+    else:  # the support above 0, the fill below
+        assert placed.min() == pytest.approx(STEP_MARGIN) and placed.max() == pytest.approx(1.0)
+        assert fill_below(placed) < 0
+    constant = placed_point_values(np.zeros(4), relation)  # the support indicator
+    assert (constant < 0).all() if relation == "seeks" else (constant > 0).all()
+    assert fill_below(constant) < 0
+
+
+def test_with_no_absorbing_state_demonstrated_every_absorbing_arrival_is_off_the_support():
+    from stages.extend import RewardModel
+
+    rng = np.random.default_rng(6)
+    states, actions = rng.uniform(-1, 1, (40, 2)), rng.integers(0, 2, 40).astype(float)
+    common = dict(state_scale=np.ones(2), action_scale=1.0, sigma_s=0.5, sigma_a=1.0, k=4, support_radius=0.5)
+    values = rng.normal(size=40)
+    none = RewardModel(
+        states, actions, values, terminal_states=np.zeros((0, 2)), terminal_radius=0.1, **common
+    )
+    far = rng.uniform(-1, 1, (5, 2))
+    np.testing.assert_allclose(none.terminal_value(far, gamma=0.9), none.fill / 0.1)
+    some = RewardModel(states, actions, values, terminal_states=far[:1], terminal_radius=0.1, **common)
+    assert some.terminal_value(far[:1], gamma=0.9)[0] == 0.0
+    unknown = RewardModel(states, actions, values, **common)  # no terminal handling asked for
+    np.testing.assert_array_equal(unknown.terminal_value(far, gamma=0.9), 0.0)

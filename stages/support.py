@@ -1,4 +1,4 @@
-"""The support-aware extension of imported tabular rewards (docs/choices.md, "Held-out tasks").
+"""The support-aware extensions of imported rewards (docs/choices.md, "Held-out tasks").
 
 Three extensions of the method, each applied alike to the recovered reward and to its controls so
 that the report can say what the method's own values add (SPEC section 6):
@@ -18,6 +18,9 @@ that the report can say what the method's own values add (SPEC section 6):
   loop on the support is as good as the goal), the support above 0 and the rest below for an
   avoider (so ending the episode is never a way out). A reward of one sign on every step is
   otherwise biased about termination whatever the task ("reward bias", Kostrikov et al. 2019).
+
+Continuous point values (a kernel model's, whose off-support fill lies one range below them) are
+placed against the absorbing value the same way by `placed_point_values`.
 
 And a third control that generalises by construction: the fitted expert's own log-probability
 `log sum_w pi_Omega(w|s) pi_w(a|s)` (`expert_log_probability`), a reward under which an
@@ -142,3 +145,21 @@ def expert_log_probability(
     z = log_omega.T[:, :, None] + log_pi  # (K, S, A)
     top = z.max(axis=0)
     return top + np.log(np.exp(z - top).sum(axis=0))
+
+
+def placed_point_values(values: np.ndarray, relation: str) -> np.ndarray:
+    """Point values (n,) of a kernel reward model placed against the absorbing value 0, so that
+    the model's fill `min - (max - min)` (`stages.extend.fill_below`) lands at -1 for a seeker
+    and below 0 for an avoider: "seeks"/"mixed" onto [-(1 + m) / 2, -m], "avoids" onto [m, 1]
+    (the fill then at 2 m - 1), m = STEP_MARGIN; constant values go to -m or m (the fill one
+    below). A positive affine map: the order of the values, and so every ranking, is kept."""
+    if relation in ("seeks", "mixed"):
+        lo, hi = -(1.0 + STEP_MARGIN) / 2.0, -STEP_MARGIN
+    elif relation == "avoids":
+        lo, hi = STEP_MARGIN, 1.0
+    else:
+        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+    vmin, vmax = float(values.min()), float(values.max())
+    if vmax - vmin <= 1e-12 * max(1.0, abs(vmin), abs(vmax)):
+        return np.full_like(values, hi if relation != "avoids" else lo)
+    return lo + (hi - lo) * (values - vmin) / (vmax - vmin)
