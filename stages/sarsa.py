@@ -5,12 +5,17 @@ All runs advance together, one numpy operation per time step: each run plays its
 The agent learns from `reward_table[s, a]` (the transition's own (s, a), SPEC section 10) or, with
 `reward_table=None`, from the default reward; performance is always the undiscounted return under
 the default reward (-1 a step, 0 for the step reaching the goal).
+
+The same learner runs on any `TabularTask` (a model with vectorised steps): four rooms, or a
+gymnasium toy-text environment's transition table (`stages.envs.ToyTextTable`), whose own
+reward is then the "default" one.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -38,6 +43,26 @@ def softmax_rows(x: np.ndarray) -> np.ndarray:
 def boltzmann_actions(q: np.ndarray, temperature, rng) -> np.ndarray:
     """One action per row of q (B, A) from softmax(q / T); T a number or (B, 1) per row."""
     return sample_rows(np.cumsum(softmax_rows(q / temperature), axis=1), rng)
+
+
+class TabularTask(Protocol):
+    """What `sarsa_conditions` needs of a domain: its sizes, a vectorised step of states (B,) and
+    actions (B,) to next states (B,), the task's own ("default") rewards (B,) and terminations
+    (B,), drawing from `rng`, and `sample_start(size, rng)` (size,) start states. Only a task
+    with goals (four rooms) is passed `goals` (B,), and only when a condition sets them; it then
+    has a `goal_state`."""
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+    def step(
+        self, s: np.ndarray, a: np.ndarray, rng, goals: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def sample_start(self, size: int, rng) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -103,13 +128,15 @@ def sarsa_learning_curves(
 
 
 def sarsa_conditions(
-    env: FourRooms, conditions: list[Condition], *, progress: Callable[..., None] | None = None
+    env: TabularTask, conditions: list[Condition], *, progress: Callable[..., None] | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """SARSA for several conditions at once: all their runs advance together, one numpy
     operation per time step for all of them, each condition drawing from its own generator
     (`ConditionStreams`), so each returns exactly what it returns alone. Per condition:
     (runs, episodes) default-reward returns and episode lengths. The conditions must share the
-    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended."""
+    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended.
+    `env`: four rooms or any `TabularTask`; goals are passed to its step only when a condition
+    sets them."""
     episodes = {c.config.episodes for c in conditions}
     if len(episodes) != 1:
         raise ValueError("conditions run together must have the same number of episodes")
@@ -123,7 +150,7 @@ def sarsa_conditions(
     default = per(lambda c: c.reward_table is None, bool)
     table = np.zeros((R, S, A))
     q = np.zeros((R, S, A))
-    goal = np.full(R, env.goal_state)
+    goal = np.full(R, env.goal_state) if any(c.goals is not None for c in conditions) else None
     for c, start in zip(conditions, np.cumsum([0, *sizes[:-1]]), strict=True):
         rows = slice(start, start + c.config.runs)
         if c.reward_table is not None:
@@ -146,7 +173,8 @@ def sarsa_conditions(
     total, tick = R * E, 0
     while len(active):
         s_act, a_act = s[active], a[active]
-        s2, r_default, done = env.step(s_act, a_act, streams.at(active), goals=goal[active])
+        goals = None if goal is None else goal[active]
+        s2, r_default, done = env.step(s_act, a_act, streams.at(active), goals=goals)
         r = np.where(default[active], r_default, table[active, s_act, a_act])
         a2 = boltzmann_actions(q[active, s2], temperature[active, None], streams.at(active))
         if learning:  # step size 0 (following a policy): Q never changes
