@@ -4,20 +4,30 @@
 model at the state the action was taken in (the environment's own reward goes to
 `info["env_reward"]`). `sarsa_on_env` trains tabular SARSA with a Boltzmann policy — the
 learner of four rooms (`stages.sarsa`), here stepping a gymnasium environment with discrete
-observations — and scores every episode by the environment's own undiscounted return.
-Environments are stepped one at a time: their `step` is Python, there is nothing to vectorise.
+observations — and scores every episode by the environment's own undiscounted return; it
+steps the environment one at a time (its `step` is Python).
+
+Gymnasium's toy-text environments (FrozenLake, CliffWalking, Taxi without the fickle passenger)
+step by sampling their transition table `P[s][a]` = [(probability, next state, reward,
+terminated), ...] and reset by sampling `initial_state_distrib`. `toy_text_table` reads both into
+a `ToyTextTable`, a model on which four rooms' vectorised SARSA (`stages.sarsa.sarsa_conditions`)
+runs every run of every reward condition in one numpy step; `sarsa_rewards_on_env` takes that
+path where it can and steps the environment otherwise.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from scipy.special import softmax
 
-from stages.sarsa import SarsaConfig
+from stages.sarsa import Condition, SarsaConfig, sarsa_conditions
 
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -148,3 +158,182 @@ def greedy_returns(
     for env in envs:
         env.close()
     return returns
+
+
+@dataclass(frozen=True)
+class ToyTextTable:
+    """A toy-text environment's dynamics as arrays, outcome by outcome: from (s, a) the k-th
+    outcome of positive probability has probability[s, a, k] and leads to next_state[s, a, k]
+    with the environment's reward reward[s, a, k] and termination terminated[s, a, k] (all
+    (S, A, K), in the order of P[s][a]; a row with fewer outcomes is padded with its last outcome
+    at probability 0). Episodes start in start_states (n,) with probabilities start_probability
+    (n,) (the positive entries of `initial_state_distrib`); `max_episode_steps` is the
+    TimeLimit's cap (None without one).
+
+    A draw u ~ U[0, 1) picks the first outcome whose cumulative probability (np.cumsum, as
+    gymnasium sums) exceeds u: gymnasium's `categorical_sample`, so with the same uniforms `step`
+    and `sample_start` land where the environment's `step` and `reset` land (but when a row's sum
+    rounds below 1 and u falls above it: gymnasium then takes the first outcome, this the last)."""
+
+    next_state: np.ndarray
+    probability: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    start_states: np.ndarray
+    start_probability: np.ndarray
+    max_episode_steps: int | None = None
+
+    @property
+    def n_states(self) -> int:
+        return int(self.next_state.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.next_state.shape[1])
+
+    @cached_property
+    def cumulative(self) -> np.ndarray:
+        """(S, A, K) cumulative probabilities, +inf on the padding (never drawn)."""
+        return np.where(self.probability > 0, np.cumsum(self.probability, axis=2), np.inf)
+
+    def step(
+        self, s: np.ndarray, a: np.ndarray, rng, goals: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """states (B,), actions (B,) -> next states (B,), the environment's rewards (B,) and
+        terminations (B,), one uniform of `rng` per row. There are no goals to move (ValueError)."""
+        if goals is not None:
+            raise ValueError("a toy-text table has no goal to move")
+        u = rng.random(s.shape)
+        k = np.count_nonzero(self.cumulative[s, a] <= u[:, None], axis=1)
+        k = np.minimum(k, self.next_state.shape[2] - 1)
+        return self.next_state[s, a, k], self.reward[s, a, k], self.terminated[s, a, k]
+
+    @cached_property
+    def start_cumulative(self) -> np.ndarray:
+        return np.cumsum(self.start_probability)
+
+    def sample_start(self, size: int, rng) -> np.ndarray:
+        """(size,) start states, one uniform of `rng` each (the environment's reset)."""
+        k = np.searchsorted(self.start_cumulative, rng.random(size), side="right")
+        return self.start_states[np.minimum(k, len(self.start_states) - 1)]
+
+    def transitions(self) -> np.ndarray:
+        """P[s, a, s'] (S, A, S), summed over the outcomes that lead to s'."""
+        S, A, _ = self.next_state.shape
+        P = np.zeros((S, A, S))
+        s, a = np.meshgrid(np.arange(S), np.arange(A), indexing="ij")
+        np.add.at(P, (s[..., None], a[..., None], self.next_state), self.probability)
+        return P
+
+    def expected_reward(self) -> np.ndarray:
+        """(S, A) the environment's expected reward of each (s, a)."""
+        return (self.probability * self.reward).sum(axis=2)
+
+
+def _toy_text_classes() -> tuple[type, ...]:
+    from gymnasium.envs.toy_text import CliffWalkingEnv, FrozenLakeEnv, TaxiEnv
+
+    return CliffWalkingEnv, FrozenLakeEnv, TaxiEnv
+
+
+# Wrappers `gym.make` adds that leave a toy-text environment's dynamics and rewards as they are.
+_NEUTRAL_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
+
+
+def toy_text_table(env: gym.Env) -> ToyTextTable | None:
+    """The `ToyTextTable` of `env` (as `gym.make` returns it) when its dynamics are its table's:
+    an instance of gymnasium's FrozenLake, CliffWalking or Taxi (without the fickle passenger,
+    whose change of destination is not in P) using their own `step` and `reset`, under no wrapper
+    but TimeLimit (its cap kept), OrderEnforcing and PassiveEnvChecker; None otherwise. A table
+    whose probabilities do not sum to 1 (to 1e-9) or whose next states are not states is
+    refused (ValueError)."""
+    base, max_steps = env, None
+    while isinstance(base, gym.Wrapper):
+        if type(base).__name__ not in _NEUTRAL_WRAPPERS:
+            return None
+        if type(base).__name__ == "TimeLimit":
+            max_steps = int(base._max_episode_steps)
+        base = base.env
+    cls = next((c for c in _toy_text_classes() if type(base) is c), None)
+    if cls is None or getattr(base, "fickle_passenger", False):
+        return None
+    S, A = discrete_sizes(base.observation_space, base.action_space)
+    rows = [base.P[s][a] for s in range(S) for a in range(A)]
+    K = max(len(r) for r in rows)
+    prob, nxt, rew = np.zeros((S * A, K)), np.zeros((S * A, K), np.int64), np.zeros((S * A, K))
+    term = np.zeros((S * A, K), bool)
+    for i, row in enumerate(rows):  # the table is Python lists: read once, S x A rows
+        for k, (p, s2, r, t) in enumerate(row):
+            prob[i, k], nxt[i, k], rew[i, k], term[i, k] = p, s2, r, t
+    if np.abs(prob.sum(axis=1) - 1.0).max() > 1e-9 or nxt.min() < 0 or nxt.max() >= S:
+        raise ValueError(f"{type(base).__name__}.P is not a transition table of {S} states")
+    keep = prob > 0
+    n_kept = keep.sum(axis=1)
+    K = int(n_kept.max())
+    order = np.argsort(~keep, axis=1, kind="stable")  # the outcomes of positive probability first
+    pick = np.take_along_axis(order, np.minimum(np.arange(K), n_kept[:, None] - 1), axis=1)
+    kept = np.arange(K) < n_kept[:, None]  # beyond a row's last outcome: the last, at probability 0
+
+    def outcomes(x: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(x, pick, axis=1).reshape(S, A, K)
+
+    isd = np.asarray(base.initial_state_distrib, float)
+    starts = np.flatnonzero(isd > 0)
+    return ToyTextTable(
+        next_state=outcomes(nxt),
+        probability=np.where(kept, np.take_along_axis(prob, pick, axis=1), 0.0).reshape(S, A, K),
+        reward=outcomes(rew),
+        terminated=outcomes(term),
+        start_states=starts,
+        start_probability=isd[starts],
+        max_episode_steps=max_steps,
+    )
+
+
+def sarsa_rewards_on_env(
+    env_id: str,
+    rewards: list[np.ndarray | None],
+    config: SarsaConfig,
+    seeds: list[np.random.SeedSequence],
+    *,
+    progress: Callable[..., None] | None = None,
+    use_table: bool = True,
+) -> tuple[list[np.ndarray], str]:
+    """SARSA on the gymnasium environment `env_id` trained with each reward — None for the
+    environment's own, or an (S, A) table — condition i from seeds[i]; every episode scored by the
+    environment's own undiscounted return. Returns (runs, episodes) per reward and the path taken:
+
+    - "transition table" (toy-text environments, `toy_text_table`, unless `use_table` is False):
+      `sarsa_conditions` on the table, all runs of all rewards in one numpy step, condition i
+      drawing from default_rng(seeds[i]); an episode ends on termination or after the smaller of
+      `config.max_steps` and the TimeLimit's steps (SARSA bootstraps through the cut, as on the
+      environment);
+    - "stepped" (any other): `sarsa_on_env` per reward, the table put in by `RecoveredReward`.
+
+    The two paths draw differently (the environment samples its own transitions) and so give
+    other numbers for the same seed; their distributions are the same.
+    `progress(fraction, what)` as the episodes (table) or the rewards (stepped) complete."""
+    from stages.extend import TabularReward
+
+    table = None
+    if use_table:
+        env = gym.make(env_id)
+        table = toy_text_table(env)
+        env.close()
+    if table is not None:
+        cap = min(config.max_steps, table.max_episode_steps or config.max_steps)
+        capped = dataclasses.replace(config, max_steps=cap)
+        conditions = [
+            Condition(r, capped, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)
+        ]
+        return [ret for ret, _ in sarsa_conditions(table, conditions, progress=progress)], "transition table"
+    out = []
+    for i, (reward, seed) in enumerate(zip(rewards, seeds, strict=True)):
+        if reward is None:
+            out.append(sarsa_on_env(lambda: gym.make(env_id), config, seed))
+        else:
+            model = TabularReward(reward)
+            out.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed))
+        if progress is not None:
+            progress((i + 1) / len(rewards), f"{i + 1}/{len(rewards)} rewards")
+    return out, "stepped"
