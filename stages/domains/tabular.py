@@ -119,28 +119,29 @@ def env_evaluation(
     progress: Progress,
 ) -> tuple[Arrays, dict]:
     """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
-    each (label, (S, A) table) reward, rescaled onto [-1, 0] and put in by `RecoveredReward`;
-    every episode scored by the environment's own return. Conditions draw from their own seed
-    streams: returns (m, runs, episodes), mean and std over runs (m, episodes)."""
-    import gymnasium as gym
-
-    from stages.envs import RecoveredReward, sarsa_on_env
+    each (label, (S, A) table) reward, rescaled onto [-1, 0]; every episode scored by the
+    environment's own return (`stages.envs.sarsa_rewards_on_env`: on a toy-text environment's
+    transition table, all conditions in one vectorised SARSA; otherwise stepping the environment
+    with the table put in by `RecoveredReward`; info["dynamics"] says which). Conditions draw
+    from their own seed streams: returns (m, runs, episodes), mean and std over runs
+    (m, episodes)."""
+    from stages.envs import sarsa_rewards_on_env
 
     streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
     labels = ["env reward", *[label for label, _ in rewards]]
-    returns, rescale = [sarsa_on_env(lambda: gym.make(env_id), config, streams[0])], {}
-    progress(1 / len(labels), f"1/{len(labels)} rewards")
-    for i, (label, table) in enumerate(rewards, 1):
+    tables: list[np.ndarray | None] = [None]
+    rescale = {}
+    for label, table in rewards:
         rescaled, lo, hi = rescale_to_default(table)
         rescale[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
-        model = TabularReward(rescaled)
-        returns.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, streams[i]))
-        progress((i + 1) / len(labels), f"{i + 1}/{len(labels)} rewards")
+        tables.append(rescaled)
+    returns, dynamics = sarsa_rewards_on_env(env_id, tables, config, streams, progress=progress)
     ret = np.stack(returns)
     tail = max(1, config.episodes // 10)
     info = {
         "labels": labels,
         "env": env_id,
+        "dynamics": dynamics,
         "rescale": rescale,
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},

@@ -10,6 +10,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.special import softmax
 
+from stages.domains.tabular import env_evaluation
 from stages.envs import RecoveredReward, sarsa_on_env, sarsa_rewards_on_env, toy_text_table
 from stages.extend import TabularReward
 from stages.sarsa import SarsaConfig
@@ -187,3 +188,19 @@ def test_environments_without_their_tables_dynamics_are_stepped():
     assert taken == "stepped"  # spawn changes a SeedSequence: a fresh one for the same streams
     expected = sarsa_on_env(lambda: gym.make(env_id), config, np.random.SeedSequence(3).spawn(1)[0])
     assert_array_equal(got[0], expected)
+
+
+def test_env_evaluation_on_a_toy_text_environment_runs_on_its_table():
+    reward = np.random.default_rng(2).normal(size=(16, 4))
+    config = SarsaConfig(runs=3, episodes=20)
+    calls = []
+    arrays, info = env_evaluation(
+        "FrozenLake-v1", [("recovered", reward)], config, seed=4, progress=lambda *a: calls.append(a)
+    )
+    assert info["dynamics"] == "transition table"
+    assert arrays["returns"].shape == (2, 3, 20) and calls and calls[-1][0] == 1.0
+    seeds = np.random.SeedSequence(4).spawn(2)
+    from stages.sarsa import rescale_to_default
+
+    again, _ = sarsa_rewards_on_env("FrozenLake-v1", [None, rescale_to_default(reward)[0]], config, seeds)
+    assert_array_equal(arrays["returns"], np.stack(again))
