@@ -13,6 +13,7 @@ reward is then the "default" one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -88,24 +89,24 @@ class ConditionStreams:
 
     def __init__(self, rngs: list[np.random.Generator], condition_of_run: np.ndarray) -> None:
         self.rngs, self.condition_of_run = rngs, condition_of_run
-        self.counts = np.zeros(len(rngs), dtype=np.int64)
+        self.counts = [0] * len(rngs)
 
     def at(self, runs: np.ndarray) -> ConditionStreams:
-        self.counts = np.bincount(self.condition_of_run[runs], minlength=len(self.rngs))
+        self.counts = np.bincount(self.condition_of_run[runs], minlength=len(self.rngs)).tolist()
         return self
 
     def _draw(self, draw) -> np.ndarray:
-        parts = [draw(g, int(n)) for g, n in zip(self.rngs, self.counts, strict=True) if n]
+        parts = [draw(g, n) for g, n in zip(self.rngs, self.counts, strict=True) if n]
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def _check_size(self, size: int) -> None:
         """A draw must be one number per run of `at` (else the conditions' streams would shift);
         a ValueError, not an assert, so that `python -O` does not skip it."""
-        if size != int(self.counts.sum()):
-            raise ValueError(f"draw of {size} numbers for {int(self.counts.sum())} runs")
+        if size != sum(self.counts):
+            raise ValueError(f"draw of {size} numbers for {sum(self.counts)} runs")
 
     def random(self, size) -> np.ndarray:
-        self._check_size(int(np.prod(size)))
+        self._check_size(size if isinstance(size, int | np.integer) else math.prod(size))
         return self._draw(lambda g, n: g.random(n))
 
     def choice(self, a: np.ndarray, size: int) -> np.ndarray:
@@ -167,22 +168,41 @@ def sarsa_conditions(
     ep_return = np.zeros(R)
     ep_steps = np.zeros(R, dtype=np.int64)
     runs = np.arange(R)
+    q_flat, q_rows, table_flat = q.reshape(-1), q.reshape(R * S, A), table.reshape(-1)
+
+    def of_active(active: np.ndarray) -> tuple:
+        """What a time step reads of the active runs' settings (they change only when runs end)."""
+        goals = None if goal is None else goal[active]
+        return (
+            active * S,
+            active * (S * A),
+            temperature[active, None],
+            alpha[active],
+            gamma[active],
+            max_steps[active],
+            default[active],
+            goals,
+        )
+
     s = env.sample_start(R, streams.at(runs))
     a = boltzmann_actions(q[runs, s], temperature[:, None], streams.at(runs))
     active = runs
+    row, sa_row, temperature_a, alpha_a, gamma_a, max_steps_a, default_a, goals = of_active(active)
     total, tick = R * E, 0
     while len(active):
+        rng = streams.at(active)
         s_act, a_act = s[active], a[active]
-        goals = None if goal is None else goal[active]
-        s2, r_default, done = env.step(s_act, a_act, streams.at(active), goals=goals)
-        r = np.where(default[active], r_default, table[active, s_act, a_act])
-        a2 = boltzmann_actions(q[active, s2], temperature[active, None], streams.at(active))
+        s2, r_default, done = env.step(s_act, a_act, rng, goals=goals)
+        sa = sa_row + s_act * A + a_act  # q[active, s_act, a_act] is q_flat[sa]
+        r = np.where(default_a, r_default, table_flat[sa])
+        a2 = boltzmann_actions(q_rows[row + s2], temperature_a, rng)
         if learning:  # step size 0 (following a policy): Q never changes
-            target = r + gamma[active] * np.where(done, 0.0, q[active, s2, a2])
-            q[active, s_act, a_act] += alpha[active] * (target - q[active, s_act, a_act])
+            q_sa = q_flat[sa]
+            target = r + gamma_a * np.where(done, 0.0, q_flat[sa_row + s2 * A + a2])
+            q_flat[sa] = q_sa + alpha_a * (target - q_sa)
         ep_return[active] += r_default
         ep_steps[active] += 1
-        end = done | (ep_steps[active] >= max_steps[active])
+        end = done | (ep_steps[active] >= max_steps_a)
         s[active], a[active] = s2, a2
         if end.any():
             ended = active[end]
@@ -193,7 +213,11 @@ def sarsa_conditions(
             ep_steps[ended] = 0
             s[ended] = env.sample_start(len(ended), streams.at(ended))
             a[ended] = boltzmann_actions(q[ended, s[ended]], temperature[ended, None], streams.at(ended))
-            active = active[episode[active] < E]
+            if (episode[ended] >= E).any():
+                active = active[episode[active] < E]
+                row, sa_row, temperature_a, alpha_a, gamma_a, max_steps_a, default_a, goals = of_active(
+                    active
+                )
             if progress is not None and (done_now := int(episode.sum())) * 20 >= (tick + 1) * total:
                 tick = done_now * 20 // total
                 progress(done_now / total, f"{done_now}/{total} episodes")
