@@ -245,8 +245,8 @@ def toy_text_table(env: gym.Env) -> ToyTextTable | None:
     an instance of gymnasium's FrozenLake, CliffWalking or Taxi (without the fickle passenger,
     whose change of destination is not in P) using their own `step` and `reset`, under no wrapper
     but TimeLimit (its cap kept), OrderEnforcing and PassiveEnvChecker; None otherwise. A table
-    whose probabilities do not sum to 1 (to 1e-9) or whose next states are not states is
-    refused (ValueError)."""
+    with a negative probability, a row not summing to 1 (to 1e-9) or a next state that is not a
+    state is refused (ValueError)."""
     base, max_steps = env, None
     while isinstance(base, gym.Wrapper):
         if type(base).__name__ not in _NEUTRAL_WRAPPERS:
@@ -265,7 +265,7 @@ def toy_text_table(env: gym.Env) -> ToyTextTable | None:
     for i, row in enumerate(rows):  # the table is Python lists: read once, S x A rows
         for k, (p, s2, r, t) in enumerate(row):
             prob[i, k], nxt[i, k], rew[i, k], term[i, k] = p, s2, r, t
-    if np.abs(prob.sum(axis=1) - 1.0).max() > 1e-9 or nxt.min() < 0 or nxt.max() >= S:
+    if prob.min() < 0 or np.abs(prob.sum(axis=1) - 1.0).max() > 1e-9 or nxt.min() < 0 or nxt.max() >= S:
         raise ValueError(f"{type(base).__name__}.P is not a transition table of {S} states")
     keep = prob > 0
     n_kept = keep.sum(axis=1)
@@ -310,8 +310,9 @@ def sarsa_rewards_on_env(
       environment);
     - "stepped" (any other): `sarsa_on_env` per reward, the table put in by `RecoveredReward`.
 
-    The two paths draw differently (the environment samples its own transitions) and so give
-    other numbers for the same seed; their distributions are the same.
+    The two paths draw differently (the environment samples its transitions from its own
+    generator) and so give other numbers for the same seed, from the same distribution: given the
+    same uniforms, the table lands where gymnasium's `step` and `reset` land.
     `progress(fraction, what)` as the episodes (table) or the rewards (stepped) complete."""
     from stages.extend import TabularReward
 

@@ -204,3 +204,13 @@ def test_env_evaluation_on_a_toy_text_environment_runs_on_its_table():
 
     again, _ = sarsa_rewards_on_env("FrozenLake-v1", [None, rescale_to_default(reward)[0]], config, seeds)
     assert_array_equal(arrays["returns"], np.stack(again))
+
+
+def test_a_table_that_is_not_a_distribution_is_refused():
+    from gymnasium.envs.toy_text import FrozenLakeEnv
+
+    for bad in ((0.9, 1, 0.0, False), (1.0, 16, 0.0, False), (-0.5, 1, 0.0, False)):
+        env = FrozenLakeEnv()
+        env.P[3][1] = [bad] if bad[0] != -0.5 else [bad, (1.5, 2, 0.0, False)]
+        with pytest.raises(ValueError, match="is not a transition table of 16 states"):
+            toy_text_table(env)
