@@ -5,12 +5,18 @@ All runs advance together, one numpy operation per time step: each run plays its
 The agent learns from `reward_table[s, a]` (the transition's own (s, a), SPEC section 10) or, with
 `reward_table=None`, from the default reward; performance is always the undiscounted return under
 the default reward (-1 a step, 0 for the step reaching the goal).
+
+The same learner runs on any `TabularTask` (a model with vectorised steps): four rooms, or a
+gymnasium toy-text environment's transition table (`stages.envs.ToyTextTable`), whose own
+reward is then the "default" one.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -40,6 +46,26 @@ def boltzmann_actions(q: np.ndarray, temperature, rng) -> np.ndarray:
     return sample_rows(np.cumsum(softmax_rows(q / temperature), axis=1), rng)
 
 
+class TabularTask(Protocol):
+    """What `sarsa_conditions` needs of a domain: its sizes, a vectorised step of states (B,) and
+    actions (B,) to next states (B,), the task's own ("default") rewards (B,) and terminations
+    (B,), drawing from `rng`, and `sample_start(size, rng)` (size,) start states. Only a task
+    with goals (four rooms) is passed `goals` (B,), and only when a condition sets them; it then
+    has a `goal_state`."""
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+    def step(
+        self, s: np.ndarray, a: np.ndarray, rng, goals: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def sample_start(self, size: int, rng) -> np.ndarray: ...
+
+
 @dataclass(frozen=True)
 class Condition:
     """One SARSA condition: its training reward, settings and seed stream.
@@ -63,24 +89,24 @@ class ConditionStreams:
 
     def __init__(self, rngs: list[np.random.Generator], condition_of_run: np.ndarray) -> None:
         self.rngs, self.condition_of_run = rngs, condition_of_run
-        self.counts = np.zeros(len(rngs), dtype=np.int64)
+        self.counts = [0] * len(rngs)
 
     def at(self, runs: np.ndarray) -> ConditionStreams:
-        self.counts = np.bincount(self.condition_of_run[runs], minlength=len(self.rngs))
+        self.counts = np.bincount(self.condition_of_run[runs], minlength=len(self.rngs)).tolist()
         return self
 
     def _draw(self, draw) -> np.ndarray:
-        parts = [draw(g, int(n)) for g, n in zip(self.rngs, self.counts, strict=True) if n]
+        parts = [draw(g, n) for g, n in zip(self.rngs, self.counts, strict=True) if n]
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def _check_size(self, size: int) -> None:
         """A draw must be one number per run of `at` (else the conditions' streams would shift);
         a ValueError, not an assert, so that `python -O` does not skip it."""
-        if size != int(self.counts.sum()):
-            raise ValueError(f"draw of {size} numbers for {int(self.counts.sum())} runs")
+        if size != sum(self.counts):
+            raise ValueError(f"draw of {size} numbers for {sum(self.counts)} runs")
 
     def random(self, size) -> np.ndarray:
-        self._check_size(int(np.prod(size)))
+        self._check_size(size if isinstance(size, int | np.integer) else math.prod(size))
         return self._draw(lambda g, n: g.random(n))
 
     def choice(self, a: np.ndarray, size: int) -> np.ndarray:
@@ -103,13 +129,15 @@ def sarsa_learning_curves(
 
 
 def sarsa_conditions(
-    env: FourRooms, conditions: list[Condition], *, progress: Callable[..., None] | None = None
+    env: TabularTask, conditions: list[Condition], *, progress: Callable[..., None] | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """SARSA for several conditions at once: all their runs advance together, one numpy
     operation per time step for all of them, each condition drawing from its own generator
     (`ConditionStreams`), so each returns exactly what it returns alone. Per condition:
     (runs, episodes) default-reward returns and episode lengths. The conditions must share the
-    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended."""
+    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended.
+    `env`: four rooms or any `TabularTask`; goals are passed to its step only when a condition
+    sets them."""
     episodes = {c.config.episodes for c in conditions}
     if len(episodes) != 1:
         raise ValueError("conditions run together must have the same number of episodes")
@@ -123,7 +151,7 @@ def sarsa_conditions(
     default = per(lambda c: c.reward_table is None, bool)
     table = np.zeros((R, S, A))
     q = np.zeros((R, S, A))
-    goal = np.full(R, env.goal_state)
+    goal = np.full(R, env.goal_state) if any(c.goals is not None for c in conditions) else None
     for c, start in zip(conditions, np.cumsum([0, *sizes[:-1]]), strict=True):
         rows = slice(start, start + c.config.runs)
         if c.reward_table is not None:
@@ -140,21 +168,41 @@ def sarsa_conditions(
     ep_return = np.zeros(R)
     ep_steps = np.zeros(R, dtype=np.int64)
     runs = np.arange(R)
+    q_flat, q_rows, table_flat = q.reshape(-1), q.reshape(R * S, A), table.reshape(-1)
+
+    def of_active(active: np.ndarray) -> tuple:
+        """What a time step reads of the active runs' settings (they change only when runs end)."""
+        goals = None if goal is None else goal[active]
+        return (
+            active * S,
+            active * (S * A),
+            temperature[active, None],
+            alpha[active],
+            gamma[active],
+            max_steps[active],
+            default[active],
+            goals,
+        )
+
     s = env.sample_start(R, streams.at(runs))
     a = boltzmann_actions(q[runs, s], temperature[:, None], streams.at(runs))
     active = runs
+    row, sa_row, temperature_a, alpha_a, gamma_a, max_steps_a, default_a, goals = of_active(active)
     total, tick = R * E, 0
     while len(active):
+        rng = streams.at(active)
         s_act, a_act = s[active], a[active]
-        s2, r_default, done = env.step(s_act, a_act, streams.at(active), goals=goal[active])
-        r = np.where(default[active], r_default, table[active, s_act, a_act])
-        a2 = boltzmann_actions(q[active, s2], temperature[active, None], streams.at(active))
+        s2, r_default, done = env.step(s_act, a_act, rng, goals=goals)
+        sa = sa_row + s_act * A + a_act  # q[active, s_act, a_act] is q_flat[sa]
+        r = np.where(default_a, r_default, table_flat[sa])
+        a2 = boltzmann_actions(q_rows[row + s2], temperature_a, rng)
         if learning:  # step size 0 (following a policy): Q never changes
-            target = r + gamma[active] * np.where(done, 0.0, q[active, s2, a2])
-            q[active, s_act, a_act] += alpha[active] * (target - q[active, s_act, a_act])
+            q_sa = q_flat[sa]
+            target = r + gamma_a * np.where(done, 0.0, q_flat[sa_row + s2 * A + a2])
+            q_flat[sa] = q_sa + alpha_a * (target - q_sa)
         ep_return[active] += r_default
         ep_steps[active] += 1
-        end = done | (ep_steps[active] >= max_steps[active])
+        end = done | (ep_steps[active] >= max_steps_a)
         s[active], a[active] = s2, a2
         if end.any():
             ended = active[end]
@@ -165,7 +213,11 @@ def sarsa_conditions(
             ep_steps[ended] = 0
             s[ended] = env.sample_start(len(ended), streams.at(ended))
             a[ended] = boltzmann_actions(q[ended, s[ended]], temperature[ended, None], streams.at(ended))
-            active = active[episode[active] < E]
+            if (episode[ended] >= E).any():
+                active = active[episode[active] < E]
+                row, sa_row, temperature_a, alpha_a, gamma_a, max_steps_a, default_a, goals = of_active(
+                    active
+                )
             if progress is not None and (done_now := int(episode.sum())) * 20 >= (tick + 1) * total:
                 tick = done_now * 20 // total
                 progress(done_now / total, f"{done_now}/{total} episodes")
