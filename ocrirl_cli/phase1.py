@@ -166,8 +166,9 @@ def command(
         typer.Option(
             help="dense: the Q-feature basis Phi (the reference path); reduced: only the "
             "constraints' row space, phase 2 forms no Psi and select keeps every feature "
-            "(SPEC section 8); auto (the default): dense up to 3,000 points and within --max-memory, "
-            "else reduced (the choice is recorded in the artifact)."
+            "(SPEC section 8); auto (the default): dense up to 3,000 points, within --max-memory and "
+            "while the dense Hessian test's work n k^3 (k policy parameters) is at most 1e11, else "
+            "reduced (the choice is recorded in the artifact)."
         ),
     ] = "auto",
     max_memory: Annotated[

@@ -98,6 +98,10 @@ def basis_info(spaces: p1.NullSpace | reduced.RowSpace, n: int, rank_tol: float,
 
 
 AUTO_DENSE_MAX = 3000  # points up to which --path auto keeps the dense reference path
+# ... and the work of the dense path's Hessian test, about n k^3 (one k x k eigenproblem per
+# feature, about n of them), up to which it does: 1e11 is about a minute here. A continuous
+# import of 2,744 steps with 5^4 RBFs and 2 actions (k = 1,252) is 5e12: hours on the dense path.
+AUTO_DENSE_WORK = 1e11
 
 
 def phase1_basis(
@@ -111,14 +115,18 @@ def phase1_basis(
 ) -> tuple[Arrays, dict]:
     """Phase 1's basis: Phi (dense path, refused beyond max_bytes) or the constraints' row space
     (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics.
-    `auto` takes the dense path up to AUTO_DENSE_MAX points (and within max_bytes), else reduced.
+    `auto` takes the dense path up to AUTO_DENSE_MAX points, within max_bytes and while the
+    dense Hessian test's work n k^3 stays within AUTO_DENSE_WORK (k policy parameters), else
+    reduced.
 
     `constraints` holds X1 and X2 by their factors; the reduced path empties it as it copies them
     into its factorisation, so that they are freed early when the caller keeps no other
     reference."""
     n = constraints.a1.shape[0]
     if path == "auto":
-        path = "dense" if n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes else "reduced"
+        k = constraints.a1.shape[1]
+        fits = n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes
+        path = "dense" if fits and n * float(k) ** 3 <= AUTO_DENSE_WORK else "reduced"
     if path == "reduced":
         rs = reduced.row_space_of(constraints, rank_tol=rank_tol)
         return basis_arrays("row_space", rs.q, rs, pi, pi_omega), basis_info(rs, n, rank_tol, "reduced")
