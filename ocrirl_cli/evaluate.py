@@ -159,7 +159,8 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
         rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
         rows += [
             (
-                f"{lab}: " + ("rescaled to [-1, 0] from" if r["to_min"] == -1.0 else "trained as extended"),
+                f"{lab}: "
+                + ("trained as extended, in" if r.get("as_extended") else "rescaled to [-1, 0] from"),
                 f"[{r['from_min']:.4g}, {r['from_max']:.4g}]",
             )
             for lab, r in i["rescale"].items()

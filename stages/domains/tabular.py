@@ -246,7 +246,7 @@ def env_evaluation(
             scaling[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
         else:
             rescaled, lo, hi = table, float(table.min()), float(table.max())
-            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi}
+            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
         tables.append(rescaled)
     returns, dynamics = sarsa_rewards_on_env(env_id, tables, config, streams, progress=progress)
     ret = np.stack(returns)
