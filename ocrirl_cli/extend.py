@@ -51,6 +51,7 @@ def extend_stage(
     completion: str = "none",
     support_radius: float | None = None,
     support_share: float | None = None,
+    env: str | None = None,
     plot: str | None = None,
     max_memory: float | None = None,
 ) -> Artifact:
@@ -67,6 +68,8 @@ def extend_stage(
         domain.check_extend(
             fill=method, completion=completion, support_radius=support_radius, support_share=support_share
         )
+        if env is not None or (completion != "none" and domain.name == "tabular"):
+            domain.check_completion_env(completion, env)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     params = make_params(
@@ -78,6 +81,7 @@ def extend_stage(
         completion=completion,
         support_radius=support_radius,
         support_share=support_share,
+        env=env,
     )
 
     check_memory(extend_memory(artifact, k), max_memory, "extend", "a smaller --k")
@@ -92,6 +96,7 @@ def extend_stage(
             completion=completion,
             support_radius=support_radius,
             support_share=support_share,
+            env=env,
         )
 
     art = run_stage("extend", source=artifact, out=out, force=force, params=params, compute=compute)
@@ -157,9 +162,9 @@ def command(
         Literal["none", "optimal-value"],
         typer.Option(
             "--complete",
-            help="Four rooms: optimal-value shapes the merged reward R by its own optimal value on "
-            "the known model (Q*_R - V*_R: the same optimal policies, dense guidance); the "
-            "controls alike.",
+            help="Four rooms, or imported tabular data with --env: optimal-value shapes the merged "
+            "reward R by its own optimal value on the known model (Q*_R - V*_R: the same optimal "
+            "policies, dense guidance); the controls alike.",
         ),
     ] = "none",
     support_radius: Annotated[
@@ -174,9 +179,10 @@ def command(
     support_share: Annotated[
         float | None,
         typer.Option(
-            help="Car, --fill min: a query (s, a) is also off the support when action a holds less "
-            "than this share of the k demonstrations nearest to s (a noisy expert's rare actions); "
-            "default 1/|A| = 0.5, 0 turns the test off.",
+            help="--fill min: a pair (s, a) is also off the support when action a holds less than "
+            "this share of the demonstrations at s (tabular: of option w's steps at s; car and "
+            "continuous: of the k demonstrations nearest to s) — a noisy expert's rare actions; "
+            "default 1/|A|, 0 turns the test off.",
             min=0,
             max=1,
         ),
@@ -198,6 +204,13 @@ def command(
             help="Kernel width in action coordinates: one-hot (default 1) or scaled to [-1, 1] "
             "(default 0.25).",
             min=0,
+        ),
+    ] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(
+            help="Imported tabular data: a gymnasium toy-text environment (FrozenLake, CliffWalking, "
+            "Taxi) whose transition table is the model of --complete optimal-value.",
         ),
     ] = None,
     plot: Annotated[
@@ -224,6 +237,7 @@ def command(
             completion=completion,
             support_radius=support_radius,
             support_share=support_share,
+            env=env,
             plot=plot,
             max_memory=max_memory,
         ),

@@ -115,7 +115,8 @@ class ExtendParams(Frozen):
     method: Literal["min", "zero", "knn", "state-reward"]  # the fill of unvisited pairs (`--fill`)
     completion: Literal["none", "optimal-value"] = "none"
     support_radius: float | None = Field(default=None, ge=0)  # car: off-support test, scaled units
-    support_share: float | None = Field(default=None, ge=0, le=1)  # car: an action's least share
+    support_share: float | None = Field(default=None, ge=0, le=1)  # an action's least share
+    env: str | None = None  # imported tabular: the environment whose table completes the reward
     k: int | None = Field(default=None, gt=0)
     sigma_s: float | None = Field(default=None, gt=0)
     sigma_a: float | None = Field(default=None, gt=0)

@@ -16,7 +16,8 @@ that the report can say what the method's own values add (SPEC section 6):
   truncated (it avoids termination: balancing) is read off the data, and the reward is placed
   relative to the absorbing state's value 0 accordingly: every step below 0 for a seeker (so no
   loop on the support is as good as the goal), the support above 0 and the rest below for an
-  avoider (so ending the episode is never a way out). A reward of one sign on every step is
+  avoider (so ending the episode is never a way out); the support in a narrow band next to 0,
+  far above the rest. A reward of one sign on every step is
   otherwise biased about termination whatever the task ("reward bias", Kostrikov et al. 2019).
 
 Continuous point values (a kernel model's, whose off-support fill lies one range below them) are
@@ -34,7 +35,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import log_softmax, softmax
 
-STEP_MARGIN = 0.1  # the distance of every step's reward from the absorbing value 0, on a unit range
+# The support's band next to the absorbing value 0, on a unit range: the support's values go to
+# [-2 m, -m] (an expert that ends episodes) or [m, 2 m] (one that never does), the rest to
+# [-1, -3 m]. Chosen on the suite's seeds 0-9 (benchmarks/suite.py; docs/choices.md): with the
+# whole table spread over [-1, -0.1] SARSA ended at 0.0 of FrozenLake's expert and -286 on Taxi,
+# with m = 0.003, 0.01, 0.02 at 0.71-0.74 (raw) and -12 to -21 (Taxi's own reward: -50).
+STEP_MARGIN = 0.01
 
 
 def demonstrated_counts(
@@ -109,20 +115,24 @@ def _onto(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def termination_scaled(table: np.ndarray, on_support: np.ndarray, relation: str) -> np.ndarray:
     """The reward the learner trains on, placed against the absorbing value 0.
 
-    table (S, A), on_support (S, A) bool. "seeks"/"mixed": the whole table affinely onto
-    [-1, -STEP_MARGIN] (every step costs, so ending at the goal beats any loop). "avoids": the
-    support's values onto [STEP_MARGIN, 1] and the rest onto [-1, -STEP_MARGIN] (staying on the
-    support beats ending, ending beats leaving it). Order within each part is kept.
+    table (S, A), on_support (S, A) bool; m = STEP_MARGIN. The support's values go affinely to a
+    narrow band next to 0 — [-2 m, -m] for "seeks"/"mixed" (every step costs a little, so ending
+    at the goal beats any loop), [m, 2 m] for "avoids" (staying on the support beats ending) —
+    and the rest to [-1, -3 m], far below: leaving the support costs far more than any choice
+    within it, where the recovered values order the actions. Order within each part is kept.
     """
+    m = STEP_MARGIN
     if relation in ("seeks", "mixed"):
-        return _onto(table, -1.0, -STEP_MARGIN)
-    if relation != "avoids":
+        band = (-2.0 * m, -m)
+    elif relation == "avoids":
+        band = (m, 2.0 * m)
+    else:
         raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
     out = np.empty_like(table)
     if on_support.any():
-        out[on_support] = _onto(table[on_support], STEP_MARGIN, 1.0)
+        out[on_support] = _onto(table[on_support], *band)
     if (~on_support).any():
-        out[~on_support] = _onto(table[~on_support], -1.0, -STEP_MARGIN)
+        out[~on_support] = _onto(table[~on_support], -1.0, -3.0 * m)
     return out
 
 

@@ -118,6 +118,10 @@ class Domain:
             if value is not None and not self.support_test:
                 raise ValueError(f"{name}: {self.name} is tabular, its support is the visited set")
 
+    def check_completion_env(self, completion: str, env: str | None) -> None:
+        """ValueError unless `extend --env` applies: imported tabular data completing its reward."""
+        raise ValueError(f"--env: {self.name} needs no environment to extend its reward")
+
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
         raise NotImplementedError
 

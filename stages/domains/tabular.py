@@ -29,7 +29,7 @@ from stages.domains.base import (
 )
 from stages.errors import UserError
 from stages.expert import fit_expert, tabular_expert
-from stages.extend import TabularReward, demonstrated_ranking
+from stages.extend import TabularReward, demonstrated_ranking, optimal_value_completion
 from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
@@ -120,8 +120,42 @@ def imported_tabular_demos(
     return arrays, info
 
 
+def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+    """The transitions P[s, a, s'] (S, A, S) and the absorbing states (S,) bool (those a
+    terminating outcome reaches) of a toy-text environment's table (`stages.envs.toy_text_table`);
+    UserError when the environment has none or another size."""
+    import gymnasium as gym
+
+    from stages.envs import toy_text_table
+
+    check_env(env_id, n_states, n_actions)
+    env = gym.make(env_id)
+    table = toy_text_table(env)
+    env.close()
+    if table is None:
+        raise UserError(
+            f"--env {env_id}: not a toy-text environment with a transition table (FrozenLake, "
+            "CliffWalking, Taxi); --complete optimal-value needs the model"
+        )
+    P = np.zeros((n_states, n_actions, n_states))
+    s, a = np.indices(table.next_state.shape[:2])
+    for k in range(table.next_state.shape[2]):
+        np.add.at(P, (s, a, table.next_state[:, :, k]), table.probability[:, :, k])
+    terminal = np.zeros(n_states, dtype=bool)
+    terminal[table.next_state[table.terminated & (table.probability > 0)]] = True
+    return P, terminal
+
+
 def extend_imported_tabular(
-    art: Any, *, fill: str, k: int, sigma_s: float, sigma_a: float, share: float | None
+    art: Any,
+    *,
+    fill: str,
+    k: int,
+    sigma_s: float,
+    sigma_a: float,
+    share: float | None,
+    completion: str = "none",
+    env_id: str | None = None,
 ) -> tuple[Arrays, dict]:
     """The recovered reward and its controls over every (s, a) of imported tabular data, support-
     aware (stages.support): the share test drops the noisy expert's rare actions from the
@@ -130,8 +164,10 @@ def extend_imported_tabular(
     -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the
     expert's state features (k, sigma_s; when the file has state_features), the expert's own
     log-probability joins the controls, and every merged table is placed against the absorbing
-    value as the demonstrations show termination (`termination_scaled`). "reward_option" keeps
-    the filled option tables before generalisation and scaling."""
+    value as the demonstrations show termination (`termination_scaled`). With `completion`
+    "optimal-value" each merged table R becomes Q*_R - V*_R on the model of the toy-text
+    environment `env_id` (`optimal_value_completion`: the same optimal policies, dense
+    guidance). "reward_option" keeps the filled option tables before all of this."""
     d = art["demos"].info["domain"]
     S, A = d["n_states"], d["n_actions"]
     phase1 = art["phase1"].arrays
@@ -186,6 +222,12 @@ def extend_imported_tabular(
         arrays[name] = termination_scaled(table, on_support, relation)
     arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
     info["controls"] = [*info["controls"], "log-likelihood"]
+    if completion == "optimal-value":
+        P, terminal = env_model(env_id, S, A)
+        gamma = art["demos"].info["domain"]["gamma"]
+        for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
+            arrays[name] = optimal_value_completion(arrays[name], P, gamma=gamma, terminal=terminal)
+    info["completion"] = completion
     demonstrated = np.zeros((S, A), dtype=bool)
     demonstrated[kept["points/state"], kept["points/action"]] = True
     info["ranking"] = {
@@ -330,6 +372,7 @@ class TabularDomain(Domain):
     tabular = True
     extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)
     fills = ("min", "zero")
+    completions = ("none", "optimal-value")
     has_figures = True
 
     def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
@@ -391,6 +434,14 @@ class TabularDomain(Domain):
             raise UserError("--policy-features given: the imported file held no state_features")
         return demos["state_features"]
 
+    def check_completion_env(self, completion: str, env: str | None) -> None:
+        if completion == "optimal-value" and env is None:
+            raise ValueError(
+                "--complete optimal-value needs the model: name the toy-text environment with --env ID"
+            )
+        if env is not None and completion == "none":
+            raise ValueError("--env is the model of --complete optimal-value; add it, or drop --env")
+
     def check_extend(
         self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
     ) -> None:
@@ -408,6 +459,8 @@ class TabularDomain(Domain):
             sigma_s=options["sigma_s"],
             sigma_a=options["sigma_a"],
             share=options.get("support_share"),
+            completion=options.get("completion", "none"),
+            env_id=options.get("env"),
         )
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:

@@ -114,7 +114,7 @@ def test_a_goal_seeking_expert_is_followed_to_the_goal_not_around_a_loop():
     assert q_raw[2, 0] == pytest.approx(q_raw[2, 1])  # as is: wandering ties with the goal
     q, greedy = optimal_policy(termination_scaled(indicator, support, "seeks"), nxt, absorbing, 0.99)
     np.testing.assert_array_equal(greedy[:4], 1)
-    assert q[2, 1] > q[2, 0] + 0.05
+    assert q[2, 1] > q[2, 0] + STEP_MARGIN / 2  # two steps saved, each costing at least the margin
 
 
 def test_a_termination_avoiding_expert_is_followed_and_the_fall_avoided():
@@ -211,3 +211,22 @@ def test_with_no_absorbing_state_demonstrated_every_absorbing_arrival_is_off_the
     assert some.terminal_value(far[:1], gamma=0.9)[0] == 0.0
     unknown = RewardModel(states, actions, values, **common)  # no terminal handling asked for
     np.testing.assert_array_equal(unknown.terminal_value(far, gamma=0.9), 0.0)
+
+
+def test_env_model_reads_the_toy_text_table():
+    import gymnasium as gym
+
+    from stages.domains.tabular import env_model
+
+    P, terminal = env_model("FrozenLake-v1", 16, 4)
+    table = gym.make("FrozenLake-v1").unwrapped.P
+    brute = np.zeros((16, 4, 16))
+    ends = np.zeros(16, bool)
+    for s in range(16):
+        for a in range(4):
+            for p, s2, _, done in table[s][a]:
+                brute[s, a, s2] += p
+                ends[s2] |= bool(done) and p > 0
+    np.testing.assert_allclose(P, brute, atol=1e-15)
+    np.testing.assert_array_equal(terminal, ends)
+    np.testing.assert_array_equal(np.flatnonzero(terminal), [5, 7, 11, 12, 15])  # the holes and the goal
