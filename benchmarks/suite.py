@@ -195,11 +195,13 @@ def normalised(r, r_random: float, r_expert: float):
     return (np.asarray(r, float) - r_random) / span if span > 0 else np.full(np.shape(r), np.nan)
 
 
-def read_evaluation(path: Path) -> tuple[list[str], np.ndarray]:
-    """The condition labels and /evaluate/returns (conditions, runs, episodes or iterations)."""
+def read_evaluation(path: Path) -> tuple[list[str], np.ndarray, dict]:
+    """The condition labels, /evaluate/returns (conditions, runs, episodes or iterations) and the
+    EPIC distances to the task's own reward ({} where the environment has no table)."""
     with h5py.File(path, "r") as f:
         g = f["evaluate"]
-        return json.loads(g.attrs["meta"])["info"]["labels"], g["returns"][()]
+        info = json.loads(g.attrs["meta"])["info"]
+        return info["labels"], g["returns"][()], info.get("epic", {})
 
 
 def condition_scores(returns: np.ndarray, labels: list[str], r_random: float, r_expert: float) -> dict:
@@ -277,9 +279,10 @@ def run_one(task: Task, seed: int, out: Path, settings: Settings, options: argpa
                 "mean_raw": float(bc.mean()),
             }
     if result["failed"] is None:
-        labels, returns = read_evaluation(folder / FILES["evaluate"])
+        labels, returns, epic = read_evaluation(folder / FILES["evaluate"])
         scores = condition_scores(returns, labels, r_random, r_expert) | scores
         result["evaluation_shape"] = list(returns.shape)
+        result["epic"] = epic
     result["conditions"] = scores
     return result
 
@@ -329,8 +332,16 @@ def summarise(results: list[dict]) -> dict:
             for r in rows
             if r["failed"]
         ]
+        epic = {
+            coverage: {
+                lab: mean_se([r["epic"][coverage][lab] for r in rows if r.get("epic", {}).get(coverage)])
+                for lab in dict.fromkeys(lab for r in rows for lab in r.get("epic", {}).get(coverage, {}))
+            }
+            for coverage in dict.fromkeys(c for r in rows for c in r.get("epic", {}))
+        }
         summary[name] = {
             "env": rows[0]["env"],
+            "epic": epic,
             "seeds": [r["seed"] for r in rows],
             "expert_return": mean_se([r["demos"]["expert_return"] for r in rows if "demos" in r]),
             "random_return": mean_se([r["demos"]["random_return"] for r in rows if "demos" in r]),
@@ -379,6 +390,21 @@ def markdown(summary: dict, settings: Settings, seeds: list[int]) -> str:
             for lab, c in s["recovered_minus"].items():
                 if c["final"][2]:
                     out.append(f"| {lab} | {fmt(c['final'])} | {fmt(c['mean'])} | {c['final'][2]} |")
+        if s.get("epic"):
+            coverages = list(s["epic"])
+            out += [
+                "",
+                "EPIC distance to the task's own reward (0: equal up to shaping and scale, 1: opposite):",
+                "",
+                "| reward | " + " | ".join(coverages) + " |",
+                "| --- |" + " --- |" * len(coverages),
+            ]
+            for lab in s["epic"][coverages[0]]:
+                out.append(
+                    f"| {lab} | "
+                    + " | ".join(fmt(s["epic"][c].get(lab, (0, 0, 0))) for c in coverages)
+                    + " |"
+                )
         if s["failures"]:
             out += ["", "Failures:", ""]
             out += [
