@@ -30,8 +30,8 @@ mean ± standard error, and the recovered reward minus each other condition as t
 the per-seed differences.
 
 Settings of the suite (SETTINGS below): noise 0.1; demonstrations per seed as each task says
-(suite_tasks.TASKS); evaluate SARSA 5 runs x 200 episodes (tabular), FQI 3 runs x 20 iterations
-(continuous: evaluate's defaults for samples and rollouts). Every task is imported with the
+(suite_tasks.TASKS); evaluate SARSA 5 runs x 200 episodes (tabular), FQI 2 runs x 10 iterations
+(continuous: evaluate's 10,000 random samples, 5 greedy episodes an iteration). Every task is imported with the
 default RBF grid (3^6 centres for Acrobot's 6-d observations); `--rbf TASK=N` sets
 --rbf-per-dim for a continuous task. --small shrinks
 every size for a smoke run (see SMALL). Writes OUT/results.json (every number, every failure) and
@@ -71,10 +71,12 @@ class Settings:
     demo_episodes: int | None = None  # None: each task's own number
     tabular_runs: int = 5
     tabular_episodes: int = 200
-    continuous_runs: int = 3
-    continuous_iterations: int = 20
+    continuous_runs: int = 2
+    continuous_iterations: int = 10
     samples: int | None = None  # None: evaluate's default (10,000)
-    rollouts: int | None = None  # None: evaluate's default (10)
+    # greedy episodes per FQI iteration: 5, not evaluate's 10 (a balancing CartPole episode is 500
+    # steps; with 3 runs x 20 iterations x 10 episodes one seed's evaluate took 587 s here)
+    rollouts: int | None = 5
 
 
 SETTINGS = Settings()
