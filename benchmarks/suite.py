@@ -31,9 +31,9 @@ the per-seed differences.
 
 Settings of the suite (SETTINGS below): noise 0.1; demonstrations per seed as each task says
 (suite_tasks.TASKS); evaluate SARSA 5 runs x 200 episodes (tabular), FQI 2 runs x 10 iterations
-(continuous: evaluate's 10,000 random samples, 5 greedy episodes an iteration). Every task is imported with the
-default RBF grid (3^6 centres for Acrobot's 6-d observations); `--rbf TASK=N` sets
---rbf-per-dim for a continuous task. --small shrinks
+(continuous: evaluate's 10,000 random samples, 5 greedy episodes an iteration). Every task is
+imported with the default RBF grid (3^6 centres for Acrobot's 6-d observations); `--rbf TASK=N`
+sets --rbf-per-dim for a continuous task. --small shrinks
 every size for a smoke run (see SMALL). Writes OUT/results.json (every number, every failure) and
 OUT/report.md (the tables).
 """
