@@ -215,21 +215,20 @@ def test_same_seed_gives_identical_arrays(tmp_path):
 
 
 def test_shipped_and_learned_options_agree(tmp_path):
-    """The shipped options are exactly what `--learn-options --seed 0` produces."""
+    """The shipped options are what `--learn-options --seed 0` produces, to rounding: they were
+    made on another machine, and numpy's exp and BLAS round differently on another CPU (on an
+    AMD EPYC without AVX-512, 174 entries of theta differ from the shipped ones by at most
+    3.8e-17, 3e-14 relative). The tolerance is 1e-12 on parameters of size up to 2.
+    The demonstrations drawn from them are integers and the same: a draw would flip only if its
+    uniform number fell within ~1e-14 of a cumulative probability."""
     r1 = invoke(["demos", "four-rooms", "--episodes", "5", "--out", "s.h5"], tmp_path)
     r2 = invoke(["demos", "four-rooms", "--episodes", "5", "--learn-options", "--out", "l.h5"], tmp_path)
     assert r1.exit_code == 0 and r2.exit_code == 0, r2.stderr
     s, l_ = read_artifact(tmp_path / "s.h5"), read_artifact(tmp_path / "l.h5")
-    for key in (
-        "expert/theta",
-        "expert/vartheta",
-        "expert/q_omega",
-        "state",
-        "action",
-        "option",
-        "termination",
-    ):
-        np.testing.assert_array_equal(s["demos"][key], l_["demos"][key])
+    for key in ("expert/theta", "expert/vartheta", "expert/q_omega"):
+        np.testing.assert_allclose(l_["demos"][key], s["demos"][key], rtol=0, atol=1e-12, err_msg=key)
+    for key in ("state", "action", "option", "termination"):
+        np.testing.assert_array_equal(s["demos"][key], l_["demos"][key], err_msg=key)
 
 
 def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
