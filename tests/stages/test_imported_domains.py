@@ -49,13 +49,15 @@ def test_demonstrated_transitions_against_a_loop():
     states, offsets = rng.normal(size=(9, 2)), [0, 4, 9]
     demos = demos_of(states, rng.integers(0, 3, size=9), offsets)
     s, a, r, s2, done = demonstrated_transitions(demos)
+    assert s.shape == s2.shape == (9, 2) and a.shape == r.shape == done.shape == (9,)
     for t in range(9):
         episode = 0 if t < 4 else 1
         last = t == offsets[episode + 1] - 1
         expected = demos.final_state[episode] if last else states[t + 1]
         assert_allclose(s2[t], expected)
         assert done[t] == (last and bool(demos.absorbed[episode]))
-    assert_allclose(s, states) and assert_allclose(r, demos.reward)
+        assert_allclose(s[t], states[t])
+        assert a[t] == demos.action[t] and r[t] == demos.reward[t]
 
 
 def test_ranking_over_three_actions_against_a_loop():
