@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from schemas.artifact import load_reward_model
+from schemas.artifact import load_reward_model, read_artifact
 from stages.four_rooms import FourRooms
 from tests.cli.conftest import invoke, run_steps
 
@@ -97,9 +97,23 @@ def test_fitted_tabular_expert_matches_the_empirical_frequencies(tmp_path):
         np.testing.assert_allclose(fitted[s][counts > 0], counts[counts > 0] / counts.sum(), atol=5e-3)
 
 
-def test_imported_reward_runs_every_stage_and_ranks_the_demonstrated_actions(imported):
+def test_imported_reward_runs_every_stage_and_ranks_the_demonstrated_actions(imported, four_rooms_demos):
+    """At every state of the .npz's demonstrations, the extended reward's highest action is one
+    demonstrated there, and the only one at that value (counted by a loop over the .npz); the
+    stage's own ranking says the same."""
     with h5py.File(imported / "model.h5") as f:
-        assert f["extend/reward"].shape == (104, 4)
+        assert sorted(f) == ["demos", "extend", "phase1", "phase2", "select"]
+        reward = f["extend/reward"][()]
+    assert reward.shape == (104, 4)
+    states, actions = four_rooms_demos["states"], four_rooms_demos["actions"]
+    visited = np.unique(states)
+    assert len(visited) > 20
+    for s in visited:
+        best = np.flatnonzero(reward[s] == reward[s].max())
+        assert len(best) == 1 and best[0] in actions[states == s], (s, reward[s], set(actions[states == s]))
+    art = read_artifact(imported / "model.h5")
+    assert art["demos"].params["domain"] == "tabular"
+    assert art["extend"].info["ranking"]["ocr-irl"] == {"strict": 1.0, "tie": 0.0}
     result = invoke(["inspect", "model.h5"], imported)
     assert result.exit_code == 0 and "tabular" in result.stdout
 
