@@ -83,9 +83,11 @@ def test_traces_are_linear_in_the_feature(artifact, hessian, baseline):
 
 @pytest.mark.parametrize("hessian", ["theta", "vartheta"])
 def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
-    """Car on the hill, whose Psi_raw is well conditioned. On four rooms Psi_raw has singular values
-    between 1e-8 and 1e-12, and which of them count as features is the tolerance's arbitrary
-    choice; there the two paths differ (module docstring of stages.reduced)."""
+    """Phase 2's cut applied exactly gives the dense reward on both domains. Without the cut, car
+    on the hill, whose Psi_raw is well conditioned, gives it too; on four rooms Psi_raw has
+    singular values between 1e-8 and 1e-12, and which of them count as features is the
+    tolerance's arbitrary choice (module docstring of stages.reduced): there only the complement's
+    orthogonality to the kept features is checked."""
     a1, i1 = artifact["phase1"].arrays, artifact["phase1"].info
     psi = artifact["phase2"]["psi"]
     demos, th, C = trajectory_parts(artifact, hessian)
@@ -126,24 +128,23 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])
     print(f"{artifact['demos'].params['domain']}: cut against dense {difference:.2g} (bound {bound:.2g})")
     assert difference < bound
-    # the exact range, without the cut: equal where the spectrum is well separated (car), not on
-    # four rooms, whose tabular operator L has many null directions (the complement refuses)
-    lsqr = rd.all_kept_reward(rd.lsqr_projection(L, Q), *pair)
-    difference = np.linalg.norm(lsqr - dense["reward"]) / np.linalg.norm(dense["reward"])
     if artifact["demos"].params["domain"] == "car-on-hill":
+        # the exact range, without the cut: equal where the spectrum is well separated (car)
+        lsqr = rd.all_kept_reward(rd.lsqr_projection(L, Q), *pair)
+        difference = np.linalg.norm(lsqr - dense["reward"]) / np.linalg.norm(dense["reward"])
         assert difference < 1e-8
         complement = rd.all_kept_reward(rd.complement_projection(rd.range_complement(L, Q)), *pair)
         difference = np.linalg.norm(complement - dense["reward"]) / np.linalg.norm(dense["reward"])
         print(f"complement against dense {difference:.2g}")
         assert difference < 1e-8
     else:
-        sv = artifact["phase2"]["singular_values"]
-        assert np.any((sv > 1e-12) & (sv < 1e-8 * sv[0]))
-        assert difference > 1e-6
-        # Psi_raw's spectrum decays without a gap from 1e-8 to 1e-16 here, so its "exact range"
-        # is not defined in double precision; the complement found is still orthogonal to every
-        # feature the dense cut keeps, and holds the directions the cut drops but a few
+        # four rooms' tabular operator L has many null directions and Psi_raw's spectrum decays
+        # without a gap from 1e-8 to 1e-16, so its "exact range" is not defined in double
+        # precision and the uncut paths' rewards are not compared (which directions count is the
+        # rounding's choice). The complement found is still orthogonal to every feature the dense
+        # cut keeps, and holds at most the directions the cut drops
         W = rd.range_complement(L, Q)
+        print(f"complement: {W.shape[1]} columns, |W^T psi| <= {np.abs(W.T @ psi).max():.2g}")
         assert np.abs(W.T @ psi).max() < 1e-6
         assert W.shape[1] + psi.shape[1] <= n
 
