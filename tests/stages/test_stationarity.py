@@ -19,8 +19,9 @@ from stages.policies import LinearBoltzmann, LinearSigmoid
 from tests.exact import finite_difference_gradient, random_tiny_mdp
 
 
-def exact_phase1(mdp, theta, vartheta, rank_tol=1e-10):
-    """Run the Phase-1 kernels on every (w, s, a) with exact occupancy weights."""
+def exact_constraints(mdp, theta, vartheta):
+    """The Phase-1 constraints X1 (policy gradient) and X2 (termination gradient) on every
+    (w, s, a), with exact occupancy weights; also the aggregation and the points (w, s, a)."""
     K, S, A = mdp.n_options, mdp.S, mdp.A
     policy = LinearBoltzmann(mdp.features, K, A, mdp.temperature)
     term = LinearSigmoid(mdp.features, K)
@@ -35,6 +36,12 @@ def exact_phase1(mdp, theta, vartheta, rank_tol=1e-10):
     B, ok = agg.advantage_rows(aw, as_)
     assert ok.all()
     X2 = p1.termination_gradient_condition(term.grad_beta(vartheta, aw, as_).to_csr(), mu1, B)
+    return X1, X2, agg, (w, s, a)
+
+
+def exact_phase1(mdp, theta, vartheta, rank_tol=1e-10):
+    """Run the Phase-1 kernels on every (w, s, a) with exact occupancy weights."""
+    X1, X2, agg, (w, s, a) = exact_constraints(mdp, theta, vartheta)
     ns = p1.compatible_q_features(X1, X2, rank_tol=rank_tol)
     beta_at = mdp.beta(vartheta)[w, s]
     return ns, agg, beta_at, (w, s, a)
@@ -85,24 +92,52 @@ def test_phase1_features_leave_expert_stationary(setup):
 
 
 def test_policy_gradient_constraint_alone_is_not_enough_for_vartheta(setup):
-    """The null space of X1 alone leaves a termination gradient: the X2 block matters."""
+    """The null space of X1 alone leaves a termination gradient: every direction q of null(X1)
+    outside the Phase-1 features, as the reward whose Q_U is q, leaves the expert stationary in
+    theta but not in vartheta, where its gradient (finite differences of the exact return) is
+    -gamma X2 q, the X2 block's."""
     rng, mdp, theta, vartheta = setup
-    ns, *_ = exact_phase1(mdp, theta, vartheta)
-    assert ns.nullity_x1 > ns.phi.shape[1]
+    X1, X2, _, wsa = exact_constraints(mdp, theta, vartheta)
+    ns = p1.compatible_q_features(X1, X2, rank_tol=1e-10)
+    X1, X2 = X1.toarray(), X2.toarray() if hasattr(X2, "toarray") else X2
+    _, sv, Vt = np.linalg.svd(X1)
+    null_x1 = Vt[int(np.sum(sv > 1e-10 * sv[0])) :].T
+    assert null_x1.shape[1] == ns.nullity_x1
+    outside = null_x1 - ns.phi @ (ns.phi.T @ null_x1)  # null(X1) without the features
+    U, sv, _ = np.linalg.svd(outside, full_matrices=False)
+    outside = U[:, sv > 1e-8]
+    assert outside.shape[1] == ns.nullity_x1 - ns.phi.shape[1] > 0
+    for q in outside.T:
+        reward = mdp.reward_from_q(as_table(q, mdp, wsa), theta, vartheta)
+        gt, gv = gradients(mdp, reward, theta, vartheta)
+        assert np.abs(gt).max() < 1e-7
+        assert_allclose(gv, -mdp.gamma * (X2 @ q), atol=1e-7)
+        assert np.abs(gv).max() > 1e-3
 
 
 def test_exact_shaping_stationary_paper_shaping_nearly(setup):
+    """The exact shaping's features leave the expert stationary; the paper's leave a gradient
+    that is not zero but small: under 0.15 of the median gradient of eight random unit-norm
+    rewards (0.012, 0.017 and 0.088 of it on the three MDPs; the paper's features are of norm 0.6
+    to 1.3, from unit-norm Q-features)."""
     rng, mdp, theta, vartheta = setup
     ns, agg, beta_at, wsa = exact_phase1(mdp, theta, vartheta)
     exact = p2.shaped_reward_features(ns.phi, pi=agg.pi, pi_omega=agg.pi_omega, beta=beta_at, shaping="exact")
     paper = p2.shaped_reward_features(ns.phi, pi=agg.pi, pi_omega=agg.pi_omega, beta=beta_at, shaping="paper")
+
+    def largest_gradient(reward: np.ndarray) -> float:
+        gt, gv = gradients(mdp, as_table(reward, mdp, wsa), theta, vartheta)
+        return max(np.abs(gt).max(), np.abs(gv).max())
+
     worst_paper = 0.0
     for j in range(ns.phi.shape[1]):
-        gt, gv = gradients(mdp, as_table(exact[:, j], mdp, wsa), theta, vartheta)
-        assert np.abs(gt).max() < 1e-7
-        assert np.abs(gv).max() < 1e-7
-        gt, gv = gradients(mdp, as_table(paper[:, j], mdp, wsa), theta, vartheta)
-        worst_paper = max(worst_paper, np.abs(gt).max(), np.abs(gv).max())
+        assert largest_gradient(exact[:, j]) < 1e-7
+        worst_paper = max(worst_paper, largest_gradient(paper[:, j]))
+    random = rng.normal(size=(8, len(wsa[0])))
+    scale = np.median([largest_gradient(r / np.linalg.norm(r)) for r in random])
     # the paper's beta * A_Omega term is not potential-based shaping: a small, non-zero gradient
-    print(f"largest expert gradient left by the paper's shaping: {worst_paper:.3g}")
-    assert worst_paper > 1e-5
+    print(
+        f"largest expert gradient left by the paper's shaping: {worst_paper:.3g} "
+        f"({worst_paper / scale:.2g} of a random unit-norm reward's)"
+    )
+    assert 1e-5 < worst_paper < 0.15 * scale
