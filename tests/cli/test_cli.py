@@ -514,13 +514,24 @@ def test_extend_fills_below_and_stores_its_controls(pipeline, tmp_path):
     assert g.params["method"] == "min" and (pipeline / "reward.png").stat().st_size > 1000
     visited, pi_omega = g["visited"], art["phase1"]["pi_omega_table"]
     K, S, A = visited.shape
-    indicator = np.array(
-        [
-            [sum(pi_omega[s, w] * (0.0 if visited[w, s, a] else -1.0) for w in range(K)) for a in range(A)]
-            for s in range(S)
-        ]
-    )
-    np.testing.assert_allclose(g["controls/support"], indicator, atol=1e-12)
+    assert visited.any() and not visited.all()
+
+    def merged(table):  # sum_w pi_Omega(w | s) table[w, s, a], by a loop
+        return np.array(
+            [[sum(pi_omega[s, w] * table[w, s, a] for w in range(K)) for a in range(A)] for s in range(S)]
+        )
+
+    # every unvisited (w, s, a) one visited range below the least visited value
+    table = g["reward_option"]
+    low, high = table[visited].min(), table[visited].max()
+    assert high > low
+    np.testing.assert_array_equal(table[~visited], low - (high - low))
+    assert table[~visited].max() < table[visited].min()
+    np.testing.assert_allclose(g["reward"], merged(table), atol=1e-12)
+    # the controls: the support indicator (0 visited, -1 not) and -R, filled the same way
+    np.testing.assert_allclose(g["controls/support"], merged(np.where(visited, 0.0, -1.0)), atol=1e-12)
+    negated = np.where(visited, -table, -high - (high - low))
+    np.testing.assert_allclose(g["controls/negated"], merged(negated), atol=1e-12)
     assert g.info["ranking"]["ocr-irl"]["strict"] >= 0.95
     for args in (["--fill", "zero"], ["--method", "knn"], ["--complete", "optimal-value"]):
         out = tmp_path / f"m{args[1]}.h5"
