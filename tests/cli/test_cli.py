@@ -231,7 +231,23 @@ def test_shipped_and_learned_options_agree(tmp_path):
         np.testing.assert_array_equal(s["demos"][key], l_["demos"][key], err_msg=key)
 
 
-def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
+def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path, monkeypatch):
+    import matplotlib.figure
+    import matplotlib.image
+
+    drawn = []  # each saved figure: its axes' legend labels and plotted curves
+    save = matplotlib.figure.Figure.savefig
+
+    def recording_savefig(fig, *args, **kwargs):
+        drawn.append(
+            [
+                ([t.get_text() for t in ax.get_legend().get_texts()], [line.get_ydata() for line in ax.lines])
+                for ax in fig.axes
+            ]
+        )
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", recording_savefig)
     for method in ("me-irl", "lpal", "cr-irl"):
         result = invoke(
             ["baseline", method, "--in", str(pipeline / "demos.h5"), "--out", str(tmp_path / f"{method}.h5")],
@@ -272,6 +288,15 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
     assert [(c["a"], c["b"]) for c in g.info["contrasts"]] == [
         ("ocr-irl", b) for b in ["default", *controls, "me-irl", "lpal", "cr-irl"]
     ]
+    # one figure, one panel: the seven learning curves (the mean returns) and behavioural cloning
+    assert matplotlib.image.imread(tmp_path / "cmp.png").shape[:2] == (480, 768)
+    assert len(drawn) == 1 and len(drawn[0]) == 1
+    legend, curves = drawn[0][0]
+    assert legend == [*g.info["labels"], "BC"]
+    assert len(curves) == 8
+    for curve, mean in zip(curves, g["mean"], strict=False):
+        np.testing.assert_array_equal(curve, mean)
+    np.testing.assert_array_equal(curves[7], [g.info["bc_mean_return"]] * 2)
     result = invoke(
         [
             "evaluate",
