@@ -102,6 +102,35 @@ def test_shape_and_dtype_checks(tmp_path):
         f["phase2"]["psi"] = np.zeros((5, 3), dtype=np.int64)
     with pytest.raises(ArtifactError, match="dtype int64"):
         read_artifact(path)
+    for key, data, message in (
+        ("phase2/psi", np.zeros(15), "/phase2/psi has 1 dimensions, expected 2"),
+        ("demos/action", np.array([3, 3, 3]), "/demos/action axis 0 has size 3, but 'T' is 2 elsewhere"),
+    ):
+        write_artifact(artifact_with(phase2_group()), path, force=True)
+        with h5py.File(path, "r+") as f:
+            del f[key]
+            f[key] = data
+        with pytest.raises(ArtifactError, match=message):
+            read_artifact(path)
+    # fixed axes: car on the hill's states are (T, 2) and its experts' policies (2, G, G)
+    from tests.cli.conftest import invoke
+
+    result = invoke(["demos", "car-on-hill", "--episodes", "1", "--out", "car.h5"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    read_artifact(tmp_path / "car.h5")
+    for key, change, message in (
+        ("demos/state", lambda x: np.hstack([x, x[:, :1]]), "/demos/state axis 1 has size 3, expected 2"),
+        ("demos/final_state", lambda x: x[:, :1], "/demos/final_state axis 1 has size 1, expected 2"),
+        ("demos/expert/policy", lambda x: x[[0, 1, 1]], "/demos/expert/policy axis 0 has size 3, expected 2"),
+    ):
+        path = tmp_path / "bad-car.h5"
+        path.write_bytes((tmp_path / "car.h5").read_bytes())
+        with h5py.File(path, "r+") as f:
+            data = change(f[key][()])
+            del f[key]
+            f[key] = data
+        with pytest.raises(ArtifactError, match=message):
+            read_artifact(path)
 
 
 def test_bad_params_are_refused(tmp_path):
