@@ -145,10 +145,21 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
             model(np.array([bad_s]), np.array([bad_a]))
 
 
-def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, tmp_path):
-    result = invoke(["export", "--in", str(imported / "model.h5"), "--out", "r.txt"], tmp_path)
-    assert result.exit_code == 1 and "writes .npz or .csv" in result.stderr
-    assert not any(tmp_path.iterdir())
+def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, continuous, tmp_path):
+    """The continuous import's model is a kernel over support points (no table): its .csv is
+    refused, in one line, and so is a suffix other than .npz or .csv for either model."""
+    kernel = continuous / "model.h5"
+    with h5py.File(kernel) as f:
+        assert "values" in f["extend"] and "reward" not in f["extend"]
+    for model, out, message in (
+        (kernel, "r.csv", "export it to .npz"),
+        (kernel, "r.txt", "writes .npz or .csv"),
+        (imported / "model.h5", "r.txt", "writes .npz or .csv"),
+    ):
+        result = invoke(["export", "--in", str(model), "--out", out], tmp_path)
+        lines = result.stderr.strip().splitlines()
+        assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], (out, result.stderr)
+        assert not any(tmp_path.iterdir())
 
 
 def _bad_inputs(good: dict[str, np.ndarray]):
