@@ -60,6 +60,8 @@ def main() -> None:
                 result, what = "hang", f"{kind} on {source.name}"
             finally:
                 signal.alarm(0)
+            if result == "no change":  # the mutation drawn did not apply: the stage was not run
+                continue
             counts[result] += 1
             if result not in ("error", "same") and len(examples[result]) < 5:
                 examples[result].append(f"{source.parent.name}/{source.name} -> {stage_args[0]}: {what}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from schemas.artifact import read_artifact
@@ -26,12 +26,15 @@ def cases(tmp_path_factory):
 
 def outcome(source: Path, args: list[str], expected: Path, kind: str, seed: int) -> tuple[str, str]:
     """Mutate a copy of `source`, run the stage on it: ("error" | "same" | "different" |
-    "traceback", description)."""
+    "traceback" | "no change", description); "no change" when the mutation drawn does not apply
+    (the stage is not run)."""
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         bad = work / source.name
         shutil.copy(source, bad)
         what = mutate(bad, kind, np.random.default_rng(seed))
+        if what == "no change":
+            return "no change", what
         out = work / "out.h5"
         result = invoke([*args, "--in", str(bad), "--out", str(out)], work)
         lines = result.stderr.strip().splitlines()
@@ -60,4 +63,5 @@ def outcome(source: Path, args: list[str], expected: Path, kind: str, seed: int)
 def test_a_mutated_artifact_gives_a_clean_error_or_the_same_result(cases, case, kind, seed):
     source, args, expected = cases[case % len(cases)]
     result, what = outcome(source, args, expected, kind, seed)
+    assume(result != "no change")  # a mutation that does not apply is discarded, not passed
     assert result in ("error", "same"), (source.name, args[0], what, result)
