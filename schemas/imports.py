@@ -145,7 +145,13 @@ def read_minari(path: str | Path) -> dict[str, np.ndarray]:
         raise ArtifactError(
             "the dataset's observations are not arrays (dict or tuple spaces are not supported)"
         )
-    lengths = [len(e.actions) for e in episodes]
+    lengths = [_minari_steps(i, e) for i, e in enumerate(episodes)]
+    for name, arrays_of in (("observations", obs), ("actions", [np.asarray(e.actions) for e in episodes])):
+        shapes = sorted({a.shape[1:] for a in arrays_of})
+        if len(shapes) > 1:
+            raise ArtifactError(
+                f"the episodes' {name} differ in shape: one entry is {shapes[0]} and another {shapes[1]}"
+            )
     arrays = {
         "offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         "states": np.concatenate([o[:-1] for o in obs]),
@@ -162,9 +168,14 @@ def read_minari(path: str | Path) -> dict[str, np.ndarray]:
                 f"the step infos hold '{key}' in some episodes only: label every episode or none"
             )
         if all(present):
-            arrays[name] = np.concatenate(
-                [np.asarray(i[key])[:n] for i, n in zip(infos, lengths, strict=True)]
-            )
+            labels = [np.asarray(i[key]) for i in infos]
+            for e, (x, n) in enumerate(zip(labels, lengths, strict=True)):
+                if x.ndim != 1 or len(x) < n:
+                    raise ArtifactError(
+                        f"episode {e}: the step infos' '{key}' has shape {x.shape}, expected one entry per "
+                        f"observation ({n + 1},)"
+                    )
+            arrays[name] = np.concatenate([x[:n] for x, n in zip(labels, lengths, strict=True)])
     box = dataset.observation_space
     if (
         hasattr(box, "low")
@@ -179,6 +190,25 @@ def read_minari(path: str | Path) -> dict[str, np.ndarray]:
                 raise ArtifactError(f"the dataset's {space} does not start at 0: indices must be 0..n-1")
             arrays[name] = np.asarray(int(space.n))
     return arrays
+
+
+def _minari_steps(i: int, episode) -> int:
+    """The number of steps of Minari episode i; ArtifactError unless it has at least one and its
+    observations are arrays of one more entry, its actions, rewards and terminations one each."""
+    actions = np.asarray(episode.actions)
+    if actions.ndim == 0 or len(actions) == 0:
+        raise ArtifactError(
+            f"episode {i} has no step (actions of shape {actions.shape}): offsets must increase "
+            "(no empty episode)"
+        )
+    n = len(actions)
+    for name, want in (("observations", n + 1), ("rewards", n), ("terminations", n)):
+        x = np.asarray(getattr(episode, name))
+        if x.ndim == 0 or len(x) != want:
+            raise ArtifactError(
+                f"episode {i}: {name} has shape {x.shape}, expected {want} entries for {n} steps"
+            )
+    return n
 
 
 def _integers(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

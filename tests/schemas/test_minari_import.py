@@ -100,3 +100,51 @@ def test_continuous_actions_are_refused_in_one_line_and_nothing_is_written(tmp_p
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
     with pytest.raises(ArtifactError, match="neither an .npz file nor a Minari dataset folder"):
         read_minari(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        ("empty episode", "episode 1 has no step (actions of shape (0,))"),
+        ("scalar actions", "episode 1 has no step (actions of shape ())"),
+        ("one observation short", "episode 1: observations has shape"),
+        ("rewards of another length", "episode 1: rewards has shape"),
+        ("observations of another shape", "the episodes' observations differ in shape"),
+        ("a scalar option label", "episode 1: the step infos' 'option' has shape ()"),
+    ],
+)
+def test_a_malformed_episode_is_refused_in_one_line(tmp_path, edit, message):
+    """Episodes whose arrays do not fit together (found by fuzzing, issue 22: each was an
+    internal error) are refused by name, and nothing is written."""
+    path = record(
+        tmp_path,
+        "FrozenLake-v1",
+        "lake/labelled-v0",
+        episodes=3,
+        infos=lambda obs, t: {"option": int(obs) % 2, "option_terminated": t == 0},
+    )
+    with h5py.File(path / "data" / "main_data.hdf5", "r+") as f:
+        episode = f["episode_1"]
+
+        def replace(group, key, data):
+            del group[key]
+            group[key] = data
+
+        if edit == "empty episode":
+            for key in ("actions", "rewards", "terminations", "truncations"):
+                replace(episode, key, episode[key][:0])
+            replace(episode, "observations", episode["observations"][:1])
+        elif edit == "scalar actions":
+            replace(episode, "actions", episode["actions"][0])
+        elif edit == "one observation short":
+            replace(episode, "observations", episode["observations"][:-1])
+        elif edit == "rewards of another length":
+            replace(episode, "rewards", episode["rewards"][()].tolist() + [0])
+        elif edit == "observations of another shape":
+            replace(episode, "observations", episode["observations"][()][:, None])
+        else:
+            replace(episode["infos"], "option", episode["infos"]["option"][0])
+    result = invoke(["demos", "import", str(path), "--out", "d.h5"], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "d.h5").exists()
