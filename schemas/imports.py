@@ -311,11 +311,11 @@ def tabular_demonstrations(
     S = _size(arrays, "n_states", n_states, int(max(state.max(), final_state.max())))
     A = _size(arrays, "n_actions", n_actions, int(action.max()))
     K = int(option.max()) + 1
-    unused = np.setdiff1d(np.arange(K), option)
-    if len(unused):
-        raise ArtifactError(
-            f"options: option {int(unused[0])} never occurs; number the options 0..K-1 that do"
-        )
+    present = np.unique(option)  # not np.arange(K): K comes from the file, up to 2**63 - 1
+    if len(present) < K:
+        gaps = np.flatnonzero(present != np.arange(len(present)))
+        unused = int(gaps[0]) if len(gaps) else len(present)
+        raise ArtifactError(f"options: option {unused} never occurs; number the options 0..K-1 that do")
     if "state_features" in arrays:
         f = arrays["state_features"]
         if f.dtype.kind not in "iuf" or f.ndim != 2 or f.shape[0] != S or not np.isfinite(f).all():

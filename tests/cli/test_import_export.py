@@ -276,3 +276,21 @@ def test_continuous_bad_inputs_are_refused(tmp_path):
         result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
         assert result.exit_code == 1 and message in result.stderr, (message, result.stderr)
         assert not (tmp_path / "d.h5").exists()
+
+
+@pytest.mark.parametrize(
+    "largest, message",
+    [(10**12, "option 4 never occurs"), (2**63 - 1, "option 4 never occurs"), (5, "option 4")],
+)
+def test_an_option_index_far_above_the_others_is_refused_in_one_line(
+    four_rooms_demos, tmp_path, largest, message
+):
+    """Options 0..3 and one step labelled `largest`: the options missing between are named (found
+    by fuzzing, issue 22: 10**12 was a MemoryError, the check listed every index up to it)."""
+    options = four_rooms_demos["options"].copy()
+    options[5] = largest
+    np.savez(tmp_path / "bad.npz", **(four_rooms_demos | {"options": options}))
+    result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "d.h5").exists()
