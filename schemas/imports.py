@@ -204,7 +204,7 @@ def _minari_steps(i: int, episode) -> int:
     n = len(actions)
     for name, want in (("observations", n + 1), ("rewards", n), ("terminations", n)):
         x = np.asarray(getattr(episode, name))
-        if x.ndim == 0 or len(x) != want:
+        if x.ndim == 0 or len(x) != want or (name != "observations" and x.ndim != 1):
             raise ArtifactError(
                 f"episode {i}: {name} has shape {x.shape}, expected {want} entries for {n} steps"
             )

@@ -109,6 +109,7 @@ def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
         ("scalar actions", "episode 1 has no step (actions of shape ())"),
         ("one observation short", "episode 1: observations has shape"),
         ("rewards of another length", "episode 1: rewards has shape"),
+        ("rewards of two dimensions", "episode 1: rewards has shape (11, 1)"),
         ("observations of another shape", "the episodes' observations differ in shape"),
         ("a scalar option label", "episode 1: the step infos' 'option' has shape ()"),
     ],
@@ -140,6 +141,8 @@ def test_a_malformed_episode_is_refused_in_one_line(tmp_path, edit, message):
             replace(episode, "observations", episode["observations"][:-1])
         elif edit == "rewards of another length":
             replace(episode, "rewards", episode["rewards"][()].tolist() + [0])
+        elif edit == "rewards of two dimensions":
+            replace(episode, "rewards", episode["rewards"][()][:, None])
         elif edit == "observations of another shape":
             replace(episode, "observations", episode["observations"][()][:, None])
         else:
