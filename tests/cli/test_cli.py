@@ -215,24 +215,39 @@ def test_same_seed_gives_identical_arrays(tmp_path):
 
 
 def test_shipped_and_learned_options_agree(tmp_path):
-    """The shipped options are exactly what `--learn-options --seed 0` produces."""
+    """The shipped options are what `--learn-options --seed 0` produces, to rounding: they were
+    made on another machine, and numpy's exp and BLAS round differently on another CPU (on an
+    AMD EPYC without AVX-512, 174 entries of theta differ from the shipped ones by at most
+    3.8e-17, 3e-14 relative). The tolerance is 1e-12 on parameters of size up to 2.
+    The demonstrations drawn from them are integers and the same: a draw would flip only if its
+    uniform number fell within ~1e-14 of a cumulative probability."""
     r1 = invoke(["demos", "four-rooms", "--episodes", "5", "--out", "s.h5"], tmp_path)
     r2 = invoke(["demos", "four-rooms", "--episodes", "5", "--learn-options", "--out", "l.h5"], tmp_path)
     assert r1.exit_code == 0 and r2.exit_code == 0, r2.stderr
     s, l_ = read_artifact(tmp_path / "s.h5"), read_artifact(tmp_path / "l.h5")
-    for key in (
-        "expert/theta",
-        "expert/vartheta",
-        "expert/q_omega",
-        "state",
-        "action",
-        "option",
-        "termination",
-    ):
-        np.testing.assert_array_equal(s["demos"][key], l_["demos"][key])
+    for key in ("expert/theta", "expert/vartheta", "expert/q_omega"):
+        np.testing.assert_allclose(l_["demos"][key], s["demos"][key], rtol=0, atol=1e-12, err_msg=key)
+    for key in ("state", "action", "option", "termination"):
+        np.testing.assert_array_equal(s["demos"][key], l_["demos"][key], err_msg=key)
 
 
-def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
+def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path, monkeypatch):
+    import matplotlib.figure
+    import matplotlib.image
+
+    drawn = []  # each saved figure: its axes' legend labels and plotted curves
+    save = matplotlib.figure.Figure.savefig
+
+    def recording_savefig(fig, *args, **kwargs):
+        drawn.append(
+            [
+                ([t.get_text() for t in ax.get_legend().get_texts()], [line.get_ydata() for line in ax.lines])
+                for ax in fig.axes
+            ]
+        )
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", recording_savefig)
     for method in ("me-irl", "lpal", "cr-irl"):
         result = invoke(
             ["baseline", method, "--in", str(pipeline / "demos.h5"), "--out", str(tmp_path / f"{method}.h5")],
@@ -273,6 +288,15 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path):
     assert [(c["a"], c["b"]) for c in g.info["contrasts"]] == [
         ("ocr-irl", b) for b in ["default", *controls, "me-irl", "lpal", "cr-irl"]
     ]
+    # one figure, one panel: the seven learning curves (the mean returns) and behavioural cloning
+    assert matplotlib.image.imread(tmp_path / "cmp.png").shape[:2] == (480, 768)
+    assert len(drawn) == 1 and len(drawn[0]) == 1
+    legend, curves = drawn[0][0]
+    assert legend == [*g.info["labels"], "BC"]
+    assert len(curves) == 8
+    for curve, mean in zip(curves, g["mean"], strict=False):
+        np.testing.assert_array_equal(curve, mean)
+    np.testing.assert_array_equal(curves[7], [g.info["bc_mean_return"]] * 2)
     result = invoke(
         [
             "evaluate",
@@ -515,13 +539,24 @@ def test_extend_fills_below_and_stores_its_controls(pipeline, tmp_path):
     assert g.params["method"] == "min" and (pipeline / "reward.png").stat().st_size > 1000
     visited, pi_omega = g["visited"], art["phase1"]["pi_omega_table"]
     K, S, A = visited.shape
-    indicator = np.array(
-        [
-            [sum(pi_omega[s, w] * (0.0 if visited[w, s, a] else -1.0) for w in range(K)) for a in range(A)]
-            for s in range(S)
-        ]
-    )
-    np.testing.assert_allclose(g["controls/support"], indicator, atol=1e-12)
+    assert visited.any() and not visited.all()
+
+    def merged(table):  # sum_w pi_Omega(w | s) table[w, s, a], by a loop
+        return np.array(
+            [[sum(pi_omega[s, w] * table[w, s, a] for w in range(K)) for a in range(A)] for s in range(S)]
+        )
+
+    # every unvisited (w, s, a) one visited range below the least visited value
+    table = g["reward_option"]
+    low, high = table[visited].min(), table[visited].max()
+    assert high > low
+    np.testing.assert_array_equal(table[~visited], low - (high - low))
+    assert table[~visited].max() < table[visited].min()
+    np.testing.assert_allclose(g["reward"], merged(table), atol=1e-12)
+    # the controls: the support indicator (0 visited, -1 not) and -R, filled the same way
+    np.testing.assert_allclose(g["controls/support"], merged(np.where(visited, 0.0, -1.0)), atol=1e-12)
+    negated = np.where(visited, -table, -high - (high - low))
+    np.testing.assert_allclose(g["controls/negated"], merged(negated), atol=1e-12)
     assert g.info["ranking"]["ocr-irl"]["strict"] >= 0.95
     for args in (["--fill", "zero"], ["--method", "knn"], ["--complete", "optimal-value"]):
         out = tmp_path / f"m{args[1]}.h5"

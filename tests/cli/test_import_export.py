@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from schemas.artifact import load_reward_model
+from schemas.artifact import load_reward_model, read_artifact
 from stages.four_rooms import FourRooms
 from tests.cli.conftest import invoke, run_steps
 
@@ -97,9 +97,23 @@ def test_fitted_tabular_expert_matches_the_empirical_frequencies(tmp_path):
         np.testing.assert_allclose(fitted[s][counts > 0], counts[counts > 0] / counts.sum(), atol=5e-3)
 
 
-def test_imported_reward_runs_every_stage_and_ranks_the_demonstrated_actions(imported):
+def test_imported_reward_runs_every_stage_and_ranks_the_demonstrated_actions(imported, four_rooms_demos):
+    """At every state of the .npz's demonstrations, the extended reward's highest action is one
+    demonstrated there, and the only one at that value (counted by a loop over the .npz); the
+    stage's own ranking says the same."""
     with h5py.File(imported / "model.h5") as f:
-        assert f["extend/reward"].shape == (104, 4)
+        assert sorted(f) == ["demos", "extend", "phase1", "phase2", "select"]
+        reward = f["extend/reward"][()]
+    assert reward.shape == (104, 4)
+    states, actions = four_rooms_demos["states"], four_rooms_demos["actions"]
+    visited = np.unique(states)
+    assert len(visited) > 20
+    for s in visited:
+        best = np.flatnonzero(reward[s] == reward[s].max())
+        assert len(best) == 1 and best[0] in actions[states == s], (s, reward[s], set(actions[states == s]))
+    art = read_artifact(imported / "model.h5")
+    assert art["demos"].params["domain"] == "tabular"
+    assert art["extend"].info["ranking"]["ocr-irl"] == {"strict": 1.0, "tie": 0.0}
     result = invoke(["inspect", "model.h5"], imported)
     assert result.exit_code == 0 and "tabular" in result.stdout
 
@@ -131,10 +145,21 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
             model(np.array([bad_s]), np.array([bad_a]))
 
 
-def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, tmp_path):
-    result = invoke(["export", "--in", str(imported / "model.h5"), "--out", "r.txt"], tmp_path)
-    assert result.exit_code == 1 and "writes .npz or .csv" in result.stderr
-    assert not any(tmp_path.iterdir())
+def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, continuous, tmp_path):
+    """The continuous import's model is a kernel over support points (no table): its .csv is
+    refused, in one line, and so is a suffix other than .npz or .csv for either model."""
+    kernel = continuous / "model.h5"
+    with h5py.File(kernel) as f:
+        assert "values" in f["extend"] and "reward" not in f["extend"]
+    for model, out, message in (
+        (kernel, "r.csv", "export it to .npz"),
+        (kernel, "r.txt", "writes .npz or .csv"),
+        (imported / "model.h5", "r.txt", "writes .npz or .csv"),
+    ):
+        result = invoke(["export", "--in", str(model), "--out", out], tmp_path)
+        lines = result.stderr.strip().splitlines()
+        assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], (out, result.stderr)
+        assert not any(tmp_path.iterdir())
 
 
 def _bad_inputs(good: dict[str, np.ndarray]):
@@ -251,3 +276,21 @@ def test_continuous_bad_inputs_are_refused(tmp_path):
         result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
         assert result.exit_code == 1 and message in result.stderr, (message, result.stderr)
         assert not (tmp_path / "d.h5").exists()
+
+
+@pytest.mark.parametrize(
+    "largest, message",
+    [(10**12, "option 4 never occurs"), (2**63 - 1, "option 4 never occurs"), (5, "option 4")],
+)
+def test_an_option_index_far_above_the_others_is_refused_in_one_line(
+    four_rooms_demos, tmp_path, largest, message
+):
+    """Options 0..3 and one step labelled `largest`: the options missing between are named (found
+    by fuzzing, issue 22: 10**12 was a MemoryError, the check listed every index up to it)."""
+    options = four_rooms_demos["options"].copy()
+    options[5] = largest
+    np.savez(tmp_path / "bad.npz", **(four_rooms_demos | {"options": options}))
+    result = invoke(["demos", "import", "bad.npz", "--out", "d.h5"], tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "d.h5").exists()
