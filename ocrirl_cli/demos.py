@@ -302,8 +302,9 @@ def import_demos(
             "demos", domain="continuous", rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, **common
         )
         refuse_above_memory(
-            8.0 * len(demos.action) * (rbf_per_dim ** demos.state.shape[1] + 1) * (K + A + 2),
-            f"{len(demos.action):,} steps",
+            # the steps' feature rows, and the (A, A) one-hot action table of the policy class
+            8.0 * len(demos.action) * (rbf_per_dim ** demos.state.shape[1] + 1) * (K + A + 2) + 8.0 * A * A,
+            f"{len(demos.action):,} steps and {A:,} actions",
             "--rbf-per-dim",
         )
 
@@ -327,7 +328,9 @@ def import_demos(
                 )
         S = imported.n_states
         params = make_params("demos", domain="tabular", n_states=n_states, **common)
-        refuse_above_memory(8.0 * (S * A * K) * 8, f"{S:,} states", "--n-states")
+        refuse_above_memory(
+            8.0 * (S * A * K) * 8 + 8.0 * A * A, f"{S:,} states and {A:,} actions", "--n-states"
+        )
 
         def compute(_: Artifact, progress) -> tuple[dict, dict]:
             return imported_tabular_demos(

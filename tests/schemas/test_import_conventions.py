@@ -90,3 +90,18 @@ def test_a_minari_recorder_that_writes_false_at_reset_is_imported(tmp_path):
     demos, *_ = tabular_demonstrations(arrays)
     t = demos.time
     np.testing.assert_array_equal(demos.termination, (t == 0) | (t % 2 == 0))
+
+
+@pytest.mark.parametrize("continuous", [True, False])
+def test_an_action_index_beyond_memory_is_refused_before_any_work(tmp_path, continuous):
+    from tests.cli.conftest import invoke
+
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 2, 40)
+    actions[7] = 10**6  # one stray index: a (10^6, 10^6) one-hot table of the policy class
+    states = rng.normal(size=(40, 2)) if continuous else rng.integers(0, 5, 40)
+    np.savez(tmp_path / "d.npz", offsets=np.array([0, 20, 40]), states=states, actions=actions)
+    result = invoke(["demos", "import", "d.npz", "--out", "d.h5"], tmp_path)
+    assert result.exit_code == 2, result.stderr
+    assert "1,000,001 actions" in result.stderr and "internal error" not in result.stderr
+    assert not (tmp_path / "d.h5").exists()
