@@ -30,6 +30,7 @@ from stages.domains.base import (
 from stages.errors import UserError
 from stages.expert import fit_expert, tabular_expert
 from stages.extend import TabularReward, demonstrated_ranking, optimal_value_completion
+from stages.fit import METHOD, method_summary
 from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
@@ -107,6 +108,7 @@ def imported_tabular_demos(
             "temperature_omega": TEMPERATURE,
             "n_options": n_options,
             "fitted": {"l2": l2, "features": "tabular" if state_features is None else "given"},
+            "fit": METHOD,
         },
         "terminations_recorded": bool(source.get("option_labels")),
         "noise": 0.0,
@@ -389,6 +391,7 @@ class TabularDomain(Domain):
                 "expert",
                 f"Boltzmann, fitted by maximum likelihood ({info['expert']['fitted']['features']} features)",
             ),
+            *([("expert fit", method_summary(info["expert"]["fit"]))] if "fit" in info["expert"] else []),
         ]
 
     def phase1_choices(
