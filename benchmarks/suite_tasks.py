@@ -44,6 +44,7 @@ import mountain_car  # noqa: E402  (docs/examples/mountain_car.py)
 import taxi  # noqa: E402  (docs/examples/taxi.py)
 
 from stages.domains.continuous import state_features as rbf_state_features  # noqa: E402
+from stages.envs import batched_returns  # noqa: E402
 from stages.rollouts import sample_rows  # noqa: E402
 
 MAX_STEPS = 1000  # step cap of every episode measured here: `ocrirl evaluate --max-steps`'s default
@@ -320,19 +321,5 @@ def rollout_returns(task: Task, policy, seeds: list[int], rng: np.random.Generat
     envs = [task.make() for _ in seeds]
     first = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
     states = np.array(first, dtype=np.int64 if task.tabular else float)
-    alive = np.ones(len(seeds), dtype=bool)
-    returns = np.zeros(len(seeds))
     policy.start(len(seeds), rng)
-    for _ in range(MAX_STEPS):
-        idx = np.flatnonzero(alive)
-        if len(idx) == 0:
-            break
-        actions = policy.act(states[idx], idx, rng)
-        for i, a in zip(idx, actions, strict=True):
-            s2, r, terminated, truncated, _ = envs[i].step(int(a))
-            returns[i] += float(r)
-            states[i] = s2
-            alive[i] = not (terminated or truncated)
-    for env in envs:
-        env.close()
-    return returns
+    return batched_returns(envs, states, lambda x, idx: policy.act(x, idx, rng), MAX_STEPS)

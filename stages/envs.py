@@ -135,21 +135,22 @@ def random_transitions(
     return states.astype(float), actions.astype(np.int64), rewards.astype(float), nxt.astype(float), done
 
 
-def greedy_returns(
-    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+def batched_returns(
+    envs: list[gym.Env],
+    states: np.ndarray,
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_steps: int,
 ) -> np.ndarray:
-    """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
-    `stages.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
-    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
-    envs = [make_env() for _ in range(episodes)]
-    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
-    alive = np.ones(episodes, dtype=bool)
-    returns = np.zeros(episodes)
+    """(n,) the undiscounted returns of n episodes of `envs` (already reset, at `states` (n, ...))
+    stepped together: `act(states of the live episodes, their indices)` gives one action each
+    per step; an episode stops at its end or after max_steps. The environments are closed."""
+    alive = np.ones(len(envs), dtype=bool)
+    returns = np.zeros(len(envs))
     for _ in range(max_steps):
         idx = np.flatnonzero(alive)
         if len(idx) == 0:
             break
-        actions = q.greedy(states[idx])
+        actions = act(states[idx], idx)
         for i, a in zip(idx, actions, strict=True):
             s2, r, terminated, truncated, _ = envs[i].step(int(a))
             returns[i] += float(r)
@@ -158,6 +159,17 @@ def greedy_returns(
     for env in envs:
         env.close()
     return returns
+
+
+def greedy_returns(
+    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+) -> np.ndarray:
+    """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
+    `stages.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
+    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
+    envs = [make_env() for _ in range(episodes)]
+    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
+    return batched_returns(envs, states, lambda x, idx: q.greedy(x), max_steps)
 
 
 @dataclass(frozen=True)
