@@ -68,8 +68,7 @@ def extend_stage(
         domain.check_extend(
             fill=method, completion=completion, support_radius=support_radius, support_share=support_share
         )
-        if env is not None or (completion != "none" and domain.name == "tabular"):
-            domain.check_completion_env(completion, env)
+        domain.check_completion_env(completion, env)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     params = make_params(

@@ -119,8 +119,10 @@ class Domain:
                 raise ValueError(f"{name}: {self.name} is tabular, its support is the visited set")
 
     def check_completion_env(self, completion: str, env: str | None) -> None:
-        """ValueError unless `extend --env` applies: imported tabular data completing its reward."""
-        raise ValueError(f"--env: {self.name} needs no environment to extend its reward")
+        """ValueError where `extend --env` is given and does not apply: only imported tabular data
+        completes its reward on an environment's model."""
+        if env is not None:
+            raise ValueError(f"--env: {self.name} needs no environment to extend its reward")
 
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
         raise NotImplementedError

@@ -294,3 +294,18 @@ def test_an_option_index_far_above_the_others_is_refused_in_one_line(
     lines = result.stderr.strip().splitlines()
     assert result.exit_code == 1 and len(lines) == 1 and message in lines[0], result.stderr
     assert not (tmp_path / "d.h5").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--complete", "optimal-value"], "needs the model"),
+        (["--env", "FrozenLake-v1"], "--env is the model of --complete optimal-value"),
+        (["--complete", "optimal-value", "--env", "FrozenLake-v1"], "has 16 states and 4 actions"),
+    ],
+)
+def test_extend_completes_an_imported_table_only_on_a_model_that_fits(imported, tmp_path, args, message):
+    result = invoke(["extend", "--in", str(imported / "reward.h5"), "--out", "m.h5", *args], tmp_path)
+    assert result.exit_code != 0 and "internal error" not in result.stderr
+    assert message in " ".join(result.stderr.split()), result.stderr
+    assert not (tmp_path / "m.h5").exists()
