@@ -4,8 +4,12 @@ No model is known: the expert's parametrisation is fitted to the demonstrations 
 imported (tabular Boltzmann intra-option policies, tabular sigmoid terminations and a Boltzmann
 policy over options, all at temperature 1, by L2-regularised maximum likelihood: `fit_expert`),
 Phase 1 aggregates per (option, state, action) as in four rooms, and `extend` fills the pairs no
-demonstration visited (min or zero: there are no state coordinates for a kernel, no model for a
-completion). Without option labels every step belongs to one option (the CR-IRL case).
+demonstration visited (min or zero) and makes the reward support-aware (`extend_imported_tabular`,
+stages.support: the share test, the rows of undemonstrated states from their neighbours in the
+expert's state features, the placement against the absorbing value, the expert's log-probability
+as a third control, and a completion on the model of a toy-text `--env`). Without option labels
+every step belongs to one option (the CR-IRL case). `evaluate --env` trains SARSA on the
+environment (on its transition table where it is a toy-text one) and reports EPIC distances.
 """
 
 from __future__ import annotations
