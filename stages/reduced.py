@@ -157,7 +157,7 @@ def project_truncated(
     norm_v = np.linalg.norm(v)
     if norm_v == 0:
         return np.zeros(n)
-    U, V, alphas, betas = [v / norm_v], [], [], []
+    U, alphas, betas = [v / norm_v], [], []
     operator = spla.LinearOperator((n, n), matvec=apply, rmatvec=apply_t, dtype=float)
     if n > 2:  # sigma_max(A), the scale of phase 2's relative tolerance
         v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same arrays on every run
@@ -165,24 +165,30 @@ def project_truncated(
     else:
         scale = float(np.linalg.norm(np.column_stack([apply(e) for e in np.eye(n)]), 2))
     eps = 1e-13 * max(scale, 1e-300)
+    # the Lanczos vectors as rows; full reorthogonalisation by two passes of classical
+    # Gram-Schmidt against all of them at once (CGS2: two matrix-vector products each, instead
+    # of a Python loop over the vectors, which took minutes at n = 6,000)
+    Ub, Vb = np.empty((n + 1, n)), np.empty((n, n))
+    Ub[0], nu, nv = U[0], 1, 0
     for _ in range(n):
-        w = apply_t(U[-1]) - (betas[-1] * V[-1] if V else 0.0)
-        for x in V:  # full reorthogonalisation
-            w -= (x @ w) * x
+        w = apply_t(Ub[nu - 1]) - (betas[-1] * Vb[nv - 1] if nv else 0.0)
+        for _ in range(2 if nv else 0):
+            w -= Vb[:nv].T @ (Vb[:nv] @ w)
         alpha = np.linalg.norm(w)
         if alpha <= eps:
             break
-        V.append(w / alpha)
+        Vb[nv], nv = w / alpha, nv + 1
         alphas.append(alpha)
-        u = apply(V[-1]) - alpha * U[-1]
-        for y in U:
-            u -= (y @ u) * y
+        u = apply(Vb[nv - 1]) - alpha * Ub[nu - 1]
+        for _ in range(2):
+            u -= Ub[:nu].T @ (Ub[:nu] @ u)
         beta = np.linalg.norm(u)
         if beta <= eps:
             betas.append(0.0)
             break
-        U.append(u / beta)
+        Ub[nu], nu = u / beta, nu + 1
         betas.append(beta)
+    U = Ub[:nu]
     m = len(alphas)
     if m == 0:
         return np.zeros(n)
@@ -190,10 +196,10 @@ def project_truncated(
     B[np.arange(m), np.arange(m)] = alphas
     below = np.arange(min(m, len(U) - 1))
     B[below + 1, below] = np.asarray(betas)[below]
-    Ub, sb, _ = np.linalg.svd(B, full_matrices=False)
+    Usvd, sb, _ = np.linalg.svd(B, full_matrices=False)
     keep = sb > max(range_tol * scale, floor)
-    # v = norm_v U e_1, so its coordinates on the kept left singular vectors are norm_v Ub[0, keep]
-    return np.column_stack(U) @ (Ub[:, keep] @ (norm_v * Ub[0, keep]))
+    # v = norm_v U e_1, so its coordinates on the kept left singular vectors are norm_v Usvd[0, keep]
+    return U.T @ (Usvd[:, keep] @ (norm_v * Usvd[0, keep]))
 
 
 @dataclass(frozen=True)
