@@ -428,6 +428,31 @@ def finite(x):
     return x
 
 
+def write_report(out: Path, settings: dict, seeds: list[int], results: list[dict]) -> None:
+    """OUT/results.json (every number, strict JSON) and OUT/report.md of `results`."""
+    summary = summarise(results)
+    blob = {"settings": settings, "seeds": seeds, "results": results, "summary": summary}
+    (out / "results.json").write_text(json.dumps(finite(blob), indent=1, allow_nan=False))
+    (out / "report.md").write_text(markdown(summary, Settings(**settings), seeds))
+
+
+def merge(folders: list[str], out: Path) -> None:
+    """One report of several runs' results.json, in task order, the first (task, seed) kept."""
+    runs = [json.loads((Path(f) / "results.json").read_text()) for f in folders]
+    if any(r["settings"] != runs[0]["settings"] for r in runs):
+        raise SystemExit("the runs were made with other settings: merge only runs of one protocol")
+    seen, results = set(), []
+    for r in (r for run in runs for r in run["results"]):
+        if (r["task"], r["seed"]) not in seen:
+            seen.add((r["task"], r["seed"]))
+            results.append(r)
+    order = list(TASKS)
+    results.sort(key=lambda r: (order.index(r["task"]), r["seed"]))
+    out.mkdir(parents=True, exist_ok=True)
+    write_report(out, runs[0]["settings"], sorted({r["seed"] for r in results}), results)
+    print(f"{out / 'results.json'}, {out / 'report.md'}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -446,7 +471,17 @@ def main() -> None:
         metavar="TASK=N",
         help="demos import --rbf-per-dim N for a continuous task (repeatable), e.g. cartpole=3",
     )
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        metavar="FOLDER",
+        help="write OUT's results.json and report.md from these runs' results.json instead of running "
+        "(the first run of a task and seed wins): a suite split over several processes",
+    )
     args = parser.parse_args()
+    if args.merge:
+        merge(args.merge, Path(args.out))
+        return
     try:
         args.rbf = {name: int(n) for name, n in (item.split("=") for item in args.rbf)}
     except ValueError:
@@ -461,10 +496,7 @@ def main() -> None:
     for name in args.tasks.split(","):
         for seed in seeds:
             results.append(run_one(TASKS[name], seed, out, settings, args))
-            summary = summarise(results)
-            blob = {"settings": settings.__dict__, "seeds": seeds, "results": results, "summary": summary}
-            (out / "results.json").write_text(json.dumps(finite(blob), indent=1, allow_nan=False))
-            (out / "report.md").write_text(markdown(summary, settings, seeds))
+            write_report(out, settings.__dict__, seeds, results)
     print(f"{out / 'results.json'}, {out / 'report.md'}")
 
 
