@@ -693,9 +693,19 @@ def test_sigterm_ends_a_stage_like_ctrl_c(pipeline, tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(4)
+    # the signal goes once the stage has started (its handler is installed before, in main): a
+    # fixed sleep raced the imports on a loaded machine and killed the interpreter before it
+    seen, deadline = [], time.monotonic() + 300
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        seen.append(line)
+        if not line or "started" in line:
+            break
+    assert any("started" in line for line in seen), "".join(seen)
+    time.sleep(1)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
+    err = "".join(seen) + err
     assert proc.returncode == 130 and "interrupted" in err, err
     assert list(tmp_path.iterdir()) == []
 
