@@ -17,8 +17,8 @@ that the report can say what the method's own values add (SPEC section 6):
   relative to the absorbing state's value 0 accordingly: every step below 0 for a seeker (so no
   loop on the support is as good as the goal), the support above 0 and the rest below for an
   avoider (so ending the episode is never a way out); the support in a narrow band next to 0,
-  far above the rest. A reward of one sign on every step is
-  otherwise biased about termination whatever the task ("reward bias", Kostrikov et al. 2019).
+  far above the rest. A reward of one sign on every step is otherwise biased about termination
+  whatever the task ("reward bias", Kostrikov et al. 2019).
 
 Continuous point values (a kernel model's, whose off-support fill lies one range below them) are
 placed against the absorbing value the same way by `placed_point_values`.
@@ -38,8 +38,9 @@ from scipy.special import log_softmax, softmax
 # The support's band next to the absorbing value 0, on a unit range: the support's values go to
 # [-2 m, -m] (an expert that ends episodes) or [m, 2 m] (one that never does), the rest to
 # [-1, -3 m]. Chosen on the suite's seeds 0-9 (benchmarks/suite.py; docs/choices.md): with the
-# whole table spread over [-1, -0.1] SARSA ended at 0.0 of FrozenLake's expert and -286 on Taxi,
-# with m = 0.003, 0.01, 0.02 at 0.71-0.74 (raw) and -12 to -21 (Taxi's own reward: -50).
+# whole table spread over [-1, -0.1] SARSA's final goal rate on FrozenLake was 0.02 and its final
+# return on Taxi -286; with m = 0.003, 0.01, 0.02 they were 0.71-0.74 and -12 to -21 (Taxi's own
+# reward: -50).
 STEP_MARGIN = 0.01
 
 
