@@ -143,13 +143,9 @@ def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, n
             f"--env {env_id}: not a toy-text environment with a transition table (FrozenLake, "
             "CliffWalking, Taxi); --complete optimal-value needs the model"
         )
-    P = np.zeros((n_states, n_actions, n_states))
-    s, a = np.indices(table.next_state.shape[:2])
-    for k in range(table.next_state.shape[2]):
-        np.add.at(P, (s, a, table.next_state[:, :, k]), table.probability[:, :, k])
     terminal = np.zeros(n_states, dtype=bool)
     terminal[table.next_state[table.terminated & (table.probability > 0)]] = True
-    return P, terminal
+    return table.transitions(), terminal
 
 
 def extend_imported_tabular(
