@@ -105,6 +105,17 @@ def expert_termination(absorbed: np.ndarray) -> str:
     return "seeks" if frac >= 0.5 else "mixed"
 
 
+def termination_info(absorbed: np.ndarray) -> dict:
+    """What `/extend`'s info says of termination: the relation read off absorbed (N,) bool
+    (`expert_termination`), how many of the N demonstrations were absorbed, and the margin."""
+    return {
+        "relation": expert_termination(absorbed),
+        "absorbed": int(np.sum(absorbed)),
+        "episodes": len(absorbed),
+        "step_margin": STEP_MARGIN,
+    }
+
+
 def _onto(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Affine map of values onto [lo, hi]; a constant maps to lo."""
     vmin, vmax = float(values.min()), float(values.max())

@@ -41,7 +41,7 @@ from stages.points import NeighbourAggregation, at_rows
 from stages.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
 from stages.rollouts import Demonstrations
 from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
-from stages.support import STEP_MARGIN, expert_termination, placed_point_values
+from stages.support import expert_termination, placed_point_values, termination_info
 
 RBF_PER_DIM = 5  # the most centres per dimension a default grid takes
 DEFAULT_FEATURES = 1024  # a default grid has at most this many centres (at least 2 per dimension)
@@ -315,12 +315,7 @@ class ContinuousDomain(Domain):
         relation = expert_termination(steps.absorbed)
         for key in ("values", *(f"controls/{c}" for c in info["controls"])):
             arrays[key] = placed_point_values(arrays[key], relation)
-        info["termination"] = {
-            "relation": relation,
-            "absorbed": int(steps.absorbed.sum()),
-            "episodes": steps.n_trajectories,
-            "step_margin": STEP_MARGIN,
-        }
+        info["termination"] = termination_info(steps.absorbed)
         return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, Any]:

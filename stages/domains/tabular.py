@@ -39,13 +39,13 @@ from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 from stages.rollouts import Demonstrations
 from stages.sarsa import SarsaConfig, rescale_to_default
 from stages.support import (
-    STEP_MARGIN,
     demonstrated_counts,
     expert_log_probability,
     expert_policy,
     expert_termination,
     generalise_rows,
     share_support,
+    termination_info,
     termination_scaled,
 )
 
@@ -251,12 +251,7 @@ def extend_imported_tabular(
                 else None
             ),
         },
-        "termination": {
-            "relation": relation,
-            "absorbed": int(demos.absorbed.sum()),
-            "episodes": demos.n_trajectories,
-            "step_margin": STEP_MARGIN,
-        },
+        "termination": termination_info(demos.absorbed),
     }
     return arrays, info
 
