@@ -9,7 +9,9 @@ import typer
 from ocrirl_cli.common import (
     Force,
     InPath,
+    MaxMemory,
     OutPath,
+    check_memory,
     console,
     existing_file,
     handles_errors,
@@ -18,7 +20,6 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
-from ocrirl_cli.phase1 import MaxMemory, check_memory
 from ocrirl_cli.plots import draw
 from schemas.artifact import Artifact
 from stages.domains import domain_named

@@ -13,48 +13,14 @@ from ocrirl_cli.common import (
     handles_errors,
     load_input,
     make_params,
-    physical_memory,
+    memory_budget,
     run_stage,
     summary_table,
 )
 from schemas.artifact import Artifact
 from stages.domains import domain_named
-from stages.errors import UserError
 
 Features = Literal["tabular", "rooms", "rooms-xy", "rbf", "given"]
-
-
-def default_memory_limit() -> float:
-    """60% of this machine's physical memory, in bytes (the dense path's default budget; 8 GiB
-    when the memory cannot be read)."""
-    have = physical_memory()
-    return 0.6 * have if have is not None else 8.0 * 2**30
-
-
-def memory_budget(max_memory: float | None) -> float:
-    """--max-memory in bytes: the given GiB, else `default_memory_limit`."""
-    return max_memory * 2**30 if max_memory is not None else default_memory_limit()
-
-
-def check_memory(need: float, max_memory: float | None, what: str, fix: str) -> None:
-    """Refuse, before any large allocation, a stage whose estimated peak `need` (bytes) exceeds the
-    budget: one line (a UserError) naming what needs it and the options that fit."""
-    budget = memory_budget(max_memory)
-    if need > budget:
-        raise UserError(
-            f"{what} needs about {need / 2**30:.3g} GiB, more than --max-memory {budget / 2**30:.3g} GiB: "
-            f"{fix} or a larger --max-memory"
-        )
-
-
-MaxMemory = Annotated[
-    float | None,
-    typer.Option(
-        help="Memory budget in GiB (default: 60% of this machine's): a stage whose estimated peak "
-        "is larger is refused before any large allocation.",
-        min=0,
-    ),
-]
 
 
 def phase1_stage(

@@ -9,14 +9,15 @@ import typer
 from ocrirl_cli.common import (
     Force,
     InPath,
+    MaxMemory,
     OutPath,
+    check_memory,
     handles_errors,
     load_input,
     make_params,
     run_stage,
     summary_table,
 )
-from ocrirl_cli.phase1 import MaxMemory, check_memory
 from schemas.artifact import Artifact
 from stages import phase2 as p2
 from stages.pipeline import phase2_features

@@ -9,7 +9,9 @@ import typer
 from ocrirl_cli.common import (
     Force,
     InPath,
+    MaxMemory,
     OutPath,
+    check_memory,
     console,
     handles_errors,
     load_input,
@@ -17,7 +19,6 @@ from ocrirl_cli.common import (
     run_stage,
     summary_table,
 )
-from ocrirl_cli.phase1 import MaxMemory, check_memory
 from schemas.artifact import Artifact
 from stages.errors import UserError
 from stages.pipeline import demos_from, hessian_in_use, select_features
