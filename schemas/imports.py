@@ -47,7 +47,6 @@ from schemas.artifact import ArtifactError
 from stages.rollouts import Demonstrations
 
 REQUIRED = ("states", "actions")
-EPISODE_ENDS = ("offsets", "terminations", "truncations")  # offsets, or the per-step ends
 OPTIONAL = (
     "offsets",
     "terminations",
