@@ -72,9 +72,7 @@ class TrajectoryHessians:
     """The N per-trajectory matrices M_tau = g_tau g_tau^T + H_tau over the active parameters."""
 
     g: np.ndarray  # (N, k_a)
-    hess: (
-        HessianBlocks | KroneckerHessians | RankOneHessians
-    )  # per step, indices into the k_a active parameters
+    hess: StepHessians  # per step, indices into the k_a active parameters
     step_traj: np.ndarray  # (T',) trajectory of each step
 
     @property
@@ -242,7 +240,7 @@ def mark_columns(mask: np.ndarray, idx: np.ndarray, where: np.ndarray) -> None:
 
 def trajectory_hessians(
     grads: SparseRows,
-    hess: HessianBlocks | KroneckerHessians | RankOneHessians,
+    hess: StepHessians,
     step_traj: np.ndarray,
     n_traj: int,
 ) -> TrajectoryHessians:
