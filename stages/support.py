@@ -116,11 +116,11 @@ def termination_info(absorbed: np.ndarray) -> dict:
     }
 
 
-def _onto(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Affine map of values onto [lo, hi]; a constant maps to lo."""
+def _onto(values: np.ndarray, lo: float, hi: float, constant: float | None = None) -> np.ndarray:
+    """Affine map of values onto [lo, hi]; a constant maps to `constant` (default lo)."""
     vmin, vmax = float(values.min()), float(values.max())
     if vmax - vmin <= 1e-12 * max(1.0, abs(vmin), abs(vmax)):
-        return np.full_like(values, lo)
+        return np.full_like(values, lo if constant is None else constant)
     return lo + (hi - lo) * (values - vmin) / (vmax - vmin)
 
 
@@ -181,7 +181,4 @@ def placed_point_values(values: np.ndarray, relation: str) -> np.ndarray:
         lo, hi = STEP_MARGIN, 1.0
     else:
         raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
-    vmin, vmax = float(values.min()), float(values.max())
-    if vmax - vmin <= 1e-12 * max(1.0, abs(vmin), abs(vmax)):
-        return np.full_like(values, hi if relation != "avoids" else lo)
-    return lo + (hi - lo) * (values - vmin) / (vmax - vmin)
+    return _onto(values, lo, hi, constant=hi if relation != "avoids" else lo)
