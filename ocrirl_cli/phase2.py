@@ -105,13 +105,14 @@ def command(
     ] = "paper",
     range_tol: Annotated[float, typer.Option(help="Relative tolerance of the range basis.")] = 1e-10,
     projection: Annotated[
-        Literal["auto", "truncated", "complement"],
+        Literal["auto", "truncated", "complement", "lsqr"],
         typer.Option(
             help="Reduced path only: how select projects onto the features' span. truncated: "
-            "the range tolerance's cut, exactly (O(n^2) and more); complement: the exact range "
-            "through its orthogonal complement (one sparse LU, close to linear in n; refuses "
-            "when its residual check fails); auto: truncated up to 1,000 "
-            "points or where complement refuses."
+            "the range tolerance's cut, exactly (O(n^2) memory, O(n^3) time); complement: the exact "
+            "range through its orthogonal complement (one sparse LU, close to linear in n; refuses "
+            "when its residual check fails); lsqr: the exact range by LSQR (linear in n an "
+            "iteration; refuses when a probe does not converge); auto: truncated up to 1,000 "
+            "points, else complement, else lsqr, else truncated."
         ),
     ] = "auto",
     max_memory: MaxMemory = None,

@@ -76,6 +76,7 @@ def select_stage(
             shaping=art["phase2"].params["shaping"],
             range_tol=art["phase2"].params["range_tol"],
             complement=art["phase2"].arrays.get("range_complement"),
+            projection=art["phase2"].info.get("projection") or "truncated",
         )
 
     return run_stage("select", source=artifact, out=out, force=force, params=params, compute=compute)
@@ -89,8 +90,13 @@ def select_memory(art: Artifact) -> int:
     k = max(int(p1.info["n_theta"]), int(p1.info["n_vartheta"]))
     psi = p2g.arrays.get("psi")
     basis = p2g.arrays.get("range_complement")
-    if psi is None and basis is None:  # the truncated projection: bidiagonalisation vectors
-        basis = p1["row_space"]
+    columns = 0 if basis is None else 2 * basis.shape[1]
+    if psi is None and basis is None:
+        r = p1["row_space"].shape[1]
+        if p2g.info.get("projection") == "lsqr":  # Q read, and LSQR's few vectors
+            columns = r + 8
+        else:  # the truncated projection: Q and the bidiagonalisation's two (n, n) Lanczos arrays
+            columns = r + 2 * len(p1["points/mu"]) + 1
     return memory_bytes(
         n_points=len(p1["points/mu"]),
         p=0 if psi is None else psi.shape[1],
@@ -98,7 +104,7 @@ def select_memory(art: Artifact) -> int:
         n_steps=len(art["demos"]["action"]),
         width=max(k // max(int(pol["n_options"]), 1), 1),
         k=k,
-        basis=0 if basis is None else 2 * basis.shape[1],
+        basis=columns,
     )
 
 

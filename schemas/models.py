@@ -95,7 +95,7 @@ class Phase1Params(Frozen):
 class Phase2Params(Frozen):
     shaping: Literal["paper", "exact"]
     range_tol: float = Field(gt=0, lt=1)
-    projection: Literal["auto", "truncated", "complement"] = "auto"  # the reduced path's P_Psi
+    projection: Literal["auto", "truncated", "complement", "lsqr"] = "auto"  # the reduced path's P_Psi
 
 
 class SelectParams(Frozen):

@@ -341,28 +341,47 @@ def shaping_operator_of(phase1: Arrays, shaping: str) -> sp.csr_matrix:
 
 
 TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's cut exactly
+LSQR_PROBE_SEED = 0  # the probe vector of phase 2's LSQR check (a Gaussian vector touches every direction)
+
+
+def lsqr_probe(L: sp.spmatrix, Q: np.ndarray) -> reduced.LsqrProjection:
+    """LSQR's projection of one fixed Gaussian vector (n,): whether select's will converge."""
+    v = np.random.default_rng(LSQR_PROBE_SEED).standard_normal(L.shape[0])
+    return reduced.lsqr_onto_features(L, Q, v)
 
 
 def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
     """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
     of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.reduced.range_complement`);
-    with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
-    takes truncated up to TRUNCATED_MAX points and where the complement refuses (its residual
-    check fails, or I - L is not stochastic), else complement; the fallback is noted."""
+    with `lsqr` select projects by LSQR (checked here on a probe vector); with `truncated` select
+    applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto` takes truncated up to
+    TRUNCATED_MAX points; beyond, complement, else (its residual check fails, or I - L is not
+    stochastic) lsqr, else (LSQR does not converge) truncated; each fallback is noted."""
     n = len(phase1["points/mu"])
-    note = None
+    notes = []
     chosen = projection
     if projection == "auto":
         chosen = "truncated" if n <= TRUNCATED_MAX else "complement"
+    L = shaping_operator_of(phase1, shaping) if chosen in ("complement", "lsqr") else None
     if chosen == "complement":
-        L = shaping_operator_of(phase1, shaping)
         try:
             W = reduced.range_complement(L, phase1["row_space"])
             return {"range_complement": W}, {"projection": "complement", "complement_dim": int(W.shape[1])}
         except UserError as err:
             if projection != "auto":
                 raise
-            note = f"auto fell back to truncated: {err}"
+            notes.append(f"auto fell back to lsqr: {str(err).split('; use')[0].split(': use')[0]}")
+            chosen = "lsqr"
+    if chosen == "lsqr":
+        probe = lsqr_probe(L, phase1["row_space"])
+        found = f"{probe.iterations} iterations, condition estimate {probe.cond:.3g}"
+        if probe.converged:
+            note = "; ".join([*notes, f"LSQR probe converged ({found})"])
+            return {}, {"projection": "lsqr", "complement_dim": None, "projection_note": note}
+        if projection != "auto":
+            raise UserError(f"LSQR did not converge ({found}): use phase2 --projection truncated")
+        notes.append(f"auto fell back to truncated: LSQR did not converge ({found})")
+    note = "; ".join(notes) or None
     return {}, {"projection": "truncated", "complement_dim": None, "projection_note": note}
 
 
@@ -418,9 +437,11 @@ def reduced_selection(
     shaping: str,
     range_tol: float,
     complement: np.ndarray | None,
+    projection: str = "truncated",
 ) -> tuple[Arrays, dict]:
     """The all-kept reward of the reduced path, R = -P_Psi z / ||P_Psi z||: P_Psi from phase 2's
-    complement of range(Psi) when it stored one, else phase 2's cut applied exactly."""
+    complement of range(Psi) when it stored one, by LSQR when phase 2 chose `lsqr`, else phase
+    2's cut applied exactly."""
     u_t = (
         reduced.trace_vector(th, C0, baseline_kind=baseline) if hessian in ("theta", "both") else np.zeros(n)
     )
@@ -433,7 +454,11 @@ def reduced_selection(
         raise UserError("every trace vector is zero: no reward feature carries any Hessian trace")
     if complement is not None:
         project = reduced.complement_projection(complement)
+        projection = "complement"
+    elif projection == "lsqr":
+        project = reduced.lsqr_projection(shaping_operator_of(phase1, shaping), phase1["row_space"])
     else:
+        projection = "truncated"
         L = shaping_operator_of(phase1, shaping)
         project = reduced.truncated_projection(
             L, phase1["row_space"], range_tol=range_tol, floor=p2.ABSOLUTE_FLOOR
@@ -441,7 +466,7 @@ def reduced_selection(
     reward = reduced.all_kept_reward(project, u_t, u_v)
     info = {
         "path": "reduced",
-        "projection": "complement" if complement is not None else "truncated",
+        "projection": projection,
         "hessian_test": "not applied: the reduced path keeps every feature",
         "active_theta": th.n_params,
         "active_vartheta": tv.n_params,
@@ -491,12 +516,13 @@ def select_features(
     shaping: str = "paper",
     range_tol: float = 1e-10,
     complement: np.ndarray | None = None,
+    projection: str = "truncated",
 ) -> tuple[Arrays, dict]:
     """Hessian test and trace weights over the reward features (Algorithm 1, steps 10-12).
 
     `psi=None` is the reduced path: no feature basis, every feature kept, the reward computed
-    from the trace vectors and phase 2's complement of range(Psi) (`complement`) or its shaping
-    and cut (`shaping`, `range_tol`) by `stages.reduced`.
+    from the trace vectors and phase 2's complement of range(Psi) (`complement`), by LSQR
+    (`projection="lsqr"`) or by its shaping and cut (`shaping`, `range_tol`) by `stages.reduced`.
 
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).
@@ -545,6 +571,7 @@ def select_features(
             shaping=shaping,
             range_tol=range_tol,
             complement=complement,
+            projection=projection,
         )
         return arrays, {
             "hessian": hessian,

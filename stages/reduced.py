@@ -25,8 +25,10 @@ Three ways to apply P_Psi (`phase2 --projection`, measured on the tests' artifac
   1.3e-9 (n = 2,174) from the dense path. On four rooms Psi_raw's spectrum decays without a gap
   from 1e-8 to 1e-16, the exact range is not defined in double precision and the complement is
   not the cut's (it stays orthogonal to every feature the cut keeps).
-- `lsqr_projection`: LSQR on x -> L P x, exact range too; slow to converge at large n (kept for
-  the tests).
+- `lsqr_projection`: LSQR on x -> L P x, the exact range too, O(nnz(L) + n r) an iteration: where
+  the complement refuses (chains whose L is near-singular beyond its closed classes, as CartPole's
+  truncated episodes: the solves stretch rounding by 1 / sigma_min(L) = 2e13) and A's spectrum has
+  a gap above rounding; its convergence is checked (`lsqr_onto_features`).
 """
 
 from __future__ import annotations
@@ -116,8 +118,31 @@ def trace_vector(th: TrajectoryHessians, C: sp.spmatrix, *, baseline_kind: str) 
     return np.asarray(C.T @ (a / N)).ravel()
 
 
-def project_onto_features(L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, tol: float = 1e-15) -> np.ndarray:
-    """P_Psi v, the orthogonal projection of v onto range(L P), by LSQR on x -> L P x."""
+LSQR_TOL = 1e-14  # LSQR's atol and btol (`project_onto_features`)
+LSQR_MAX_ITERATIONS = 20_000
+LSQR_ERROR_MAX = 1e-8  # largest accepted bound tol x cond(L P on its range) of the projection's error
+
+
+@dataclass(frozen=True)
+class LsqrProjection:
+    """P_Psi v by LSQR and what its convergence says about it."""
+
+    value: np.ndarray  # (n,)
+    iterations: int
+    cond: float  # LSQR's estimate of the condition of L P on its range
+    converged: bool  # LSQR stopped on its tolerance, and tol x cond <= LSQR_ERROR_MAX
+
+
+def lsqr_onto_features(
+    L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, tol: float = LSQR_TOL, max_iterations: int | None = None
+) -> LsqrProjection:
+    """P_Psi v = A x* with x* = argmin ||A x - v||, A = L P, by LSQR (Paige & Saunders 1982) on
+    x -> L (x - Q Q^T x): O(nnz(L) + n r) per iteration, no n x n matrix. It stops when
+    ||A^T r|| <= tol ||A|| ||r|| (r = v - A x); then the error of A x is at most about
+    tol cond(A) ||v||, cond over A's non-zero singular values, which LSQR estimates. Where A's
+    spectrum has no gap above rounding (four rooms) that bound is large: not converged. On the
+    6,000 CartPole points of docs/performance.md: 347 iterations to an error of 1.8e-13 against a
+    dense SVD's null space at tol 1e-14."""
     n = L.shape[0]
 
     def null_projector(x: np.ndarray) -> np.ndarray:
@@ -129,8 +154,25 @@ def project_onto_features(L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, tol: 
         rmatvec=lambda y: null_projector(L.T @ np.ravel(y)),
         dtype=float,
     )
-    x = spla.lsqr(op, v, atol=tol, btol=tol, iter_lim=20 * n)[0]
-    return op.matvec(x)
+    limit = max_iterations if max_iterations is not None else min(20 * n, LSQR_MAX_ITERATIONS)
+    result = spla.lsqr(op, v, atol=tol, btol=tol, conlim=0.0, iter_lim=limit)  # conlim 0: no condition stop
+    x, istop, itn, acond = result[0], result[1], result[2], result[6]
+    converged = istop in (0, 1, 2) and tol * acond <= LSQR_ERROR_MAX
+    return LsqrProjection(value=op.matvec(x), iterations=int(itn), cond=float(acond), converged=converged)
+
+
+def project_onto_features(
+    L: sp.spmatrix, Q: np.ndarray, v: np.ndarray, *, tol: float = LSQR_TOL
+) -> np.ndarray:
+    """P_Psi v, the orthogonal projection of v onto range(L P), by LSQR (`lsqr_onto_features`);
+    a UserError when LSQR does not converge."""
+    out = lsqr_onto_features(L, Q, v, tol=tol)
+    if not out.converged:
+        raise UserError(
+            f"LSQR did not resolve the projection onto the reward features ({out.iterations} "
+            f"iterations, condition estimate {out.cond:.2g}): use phase2 --projection truncated"
+        )
+    return out.value
 
 
 def project_truncated(
@@ -611,6 +653,7 @@ def complement_projection(W: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def lsqr_projection(L: sp.spmatrix, Q: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """v -> P_Psi v by LSQR (`project_onto_features`): the exact range, O(nnz(L) + n r) an iteration."""
     return lambda v: project_onto_features(L, Q, v)
 
 

@@ -493,6 +493,36 @@ def test_complement_projection_on_the_command_line_matches_the_dense_path(tmp_pa
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
 
 
+def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path, monkeypatch):
+    """Car on the hill beyond auto's truncated size (lowered to 10 points) with a complement that
+    refuses (an impossible residual tolerance): phase 2 notes the fallback, its LSQR probe
+    converges, and select's reward by LSQR is the dense path's."""
+    import stages.pipeline
+    import stages.reduced
+
+    monkeypatch.setattr(stages.reduced.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.pipeline, "TRUNCATED_MAX", 10)
+    demos = ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1", "--out", "d.h5"]
+    assert invoke(demos, tmp_path).exit_code == 0
+    for path in ("dense", "reduced"):
+        for args in (
+            ["phase1", "--in", "d.h5", "--out", f"p1{path}.h5", "--path", path],
+            ["phase2", "--in", f"p1{path}.h5", "--out", f"p2{path}.h5"],
+            ["select", "--in", f"p2{path}.h5", "--out", f"r{path}.h5", "--hessian", "theta"],
+        ):
+            result = invoke(args, tmp_path)
+            assert result.exit_code == 0, (args, result.stderr)
+    dense, reduced = read_artifact(tmp_path / "rdense.h5"), read_artifact(tmp_path / "rreduced.h5")
+    info = reduced["phase2"].info
+    assert info["projection"] == "lsqr" and "range_complement" not in reduced["phase2"].arrays
+    assert (
+        "auto fell back to lsqr" in info["projection_note"] and "probe converged" in info["projection_note"]
+    )
+    assert reduced["select"].info["projection"] == "lsqr"
+    a, b = dense["select"]["reward"], reduced["select"]["reward"]
+    assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
+
+
 def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
     """A complement that does not resolve (here: an impossible residual tolerance) is a one-line
     error naming the truncated projection, and no file is written."""

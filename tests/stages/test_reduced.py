@@ -259,6 +259,58 @@ def test_range_complement_refuses_a_shaping_operator_that_is_not_markov():
         rd.range_complement(L, np.zeros((n, 0)))
 
 
+def nearly_closed_chain(rng: np.random.Generator, escape: float) -> np.ndarray:
+    """L = I - P (80, 80) for a chain of two random cycles of 40 states: the first closed, the
+    second left only from its first state, with probability `escape` (L is then singular to
+    about `escape` beyond its closed class, as CartPole's truncated episodes make it)."""
+    n = 80
+    P = np.zeros((n, n))
+    for block in (slice(0, 40), slice(40, 80)):
+        P[block, block] = rng.random((40, 40)) * (rng.random((40, 40)) < 0.2) + np.roll(np.eye(40), 1, axis=1)
+    P /= P.sum(axis=1, keepdims=True)
+    P[40] *= 1 - escape
+    P[40, 0] += escape
+    return np.eye(n) - P
+
+
+def test_lsqr_projects_where_the_complement_refuses():
+    """A chain left with probability 1e-13 stretches the complement's solves by 1e13, so its
+    residual check refuses; the range of L P still has a gap (its smallest kept singular value is
+    about 0.1, the dropped ones below 1e-15), and LSQR finds the projection onto it: checked
+    against the left singular vectors of a dense SVD."""
+    rng = np.random.default_rng(3)
+    L = nearly_closed_chain(rng, 1e-13)
+    n = L.shape[0]
+    _, sl, Vt = np.linalg.svd(L)
+    assert sl[-2] < 1e-12  # the near-singular direction beyond the closed class
+    # the constraints' row space holds L's near-null right vector, as on CartPole
+    Q = np.linalg.qr(np.column_stack([Vt[-2], rng.normal(size=(n, 5))]))[0]
+    Ua, sa, _ = np.linalg.svd(L @ (np.eye(n) - Q @ Q.T))
+    keep = sa > 1e-10 * sa[0]
+    assert sa[keep][-1] > 1e-2 and sa[~keep].max() < 1e-14  # a gap: the exact range is defined
+    v = rng.normal(size=n)
+    expected = Ua[:, keep] @ (Ua[:, keep].T @ v)
+    with pytest.raises(UserError, match="not resolved"):
+        rd.range_complement(sp.csr_matrix(L), Q)
+    out = rd.lsqr_onto_features(sp.csr_matrix(L), Q, v)
+    assert out.converged and out.iterations < n
+    assert_allclose(out.value, expected, atol=1e-11)
+
+
+def test_lsqr_says_it_has_not_converged_on_a_spectrum_without_a_gap():
+    """Singular values from 1 down to 1e-16 in geometric steps (four rooms' Psi_raw decays so):
+    LSQR's condition estimate makes tol x cond far above LSQR_ERROR_MAX, and the projection
+    refuses, naming the truncated one."""
+    rng = np.random.default_rng(4)
+    n = 60
+    U, V = (np.linalg.qr(rng.normal(size=(n, n)))[0] for _ in range(2))
+    L = sp.csr_matrix(U @ np.diag(np.logspace(0, -16, n)) @ V.T)
+    out = rd.lsqr_onto_features(L, np.zeros((n, 0)), rng.normal(size=n))
+    assert not out.converged and out.cond * rd.LSQR_TOL > rd.LSQR_ERROR_MAX
+    with pytest.raises(UserError, match="--projection truncated"):
+        rd.project_onto_features(L, np.zeros((n, 0)), rng.normal(size=n))
+
+
 def test_closed_classes_against_reachability():
     """A class is closed when every state it reaches reaches it back: brute force on the
     transitive closure of a small random chain with absorbing pockets."""
