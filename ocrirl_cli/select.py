@@ -54,7 +54,14 @@ def select_stage(
     except UserError as err:  # a usage error (exit 2), before any work
         raise typer.BadParameter(str(err).removeprefix("--hessian "), param_hint="--hessian") from None
     dense = "psi" in artifact["phase2"].arrays
-    fix = "phase1 --path reduced (no Psi)" if dense else "fewer demonstrations"
+    truncated = not dense and artifact["phase2"].info.get("projection") == "truncated"
+    fix = (
+        "phase1 --path reduced (no Psi)"
+        if dense
+        else "phase2 --projection complement or lsqr (linear in n)"
+        if truncated
+        else "fewer demonstrations"
+    )
     check_memory(select_memory(artifact), max_memory, "select", fix)
 
     def compute(art: Artifact, progress) -> tuple[dict, dict]:

@@ -25,6 +25,7 @@ def one_option(tmp_path_factory):
         ["phase2", "--in", "p1.h5", "--out", "p2.h5"],
         ["phase1", "--in", "demos.h5", "--out", "r1.h5", "--path", "reduced"],
         ["phase2", "--in", "r1.h5", "--out", "r2.h5"],
+        ["phase2", "--in", "r1.h5", "--out", "l2.h5", "--projection", "lsqr"],
     ]
     for args in steps:
         result = invoke(args, folder)
@@ -56,7 +57,8 @@ def test_one_option_hessian_vartheta_is_a_usage_error_and_both_is_theta(one_opti
     [
         (["phase2", "--in", "p1.h5"], "phase1 --path reduced"),
         (["select", "--in", "p2.h5"], "phase1 --path reduced"),
-        (["select", "--in", "r2.h5"], "fewer demonstrations"),
+        (["select", "--in", "r2.h5"], "phase2 --projection complement or lsqr"),  # truncated: (n, n)
+        (["select", "--in", "l2.h5"], "fewer demonstrations"),
         (["extend", "--in", "theta-p2.h5"], "--k"),
     ],
 )
