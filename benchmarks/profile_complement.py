@@ -1,4 +1,4 @@
-"""Seconds of each step of phase 2's complement (`stages.reduced.range_complement`) on a reduced
+"""Seconds of each step of phase 2's complement (`stages.method.reduced.range_complement`) on a reduced
 phase-1 artifact (run by hand):
 
     python3 benchmarks/profile_complement.py --in phase1.h5 [--shaping paper]
@@ -27,8 +27,8 @@ import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import stages.method.reduced as rd  # noqa: E402
 import stages.pipeline as pipeline  # noqa: E402
-import stages.reduced as rd  # noqa: E402
 from schemas.artifact import read_artifact  # noqa: E402
 
 

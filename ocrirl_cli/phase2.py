@@ -19,7 +19,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages import phase2 as p2
+from stages.method import phase2 as p2
 from stages.pipeline import phase2_features
 
 

@@ -21,8 +21,8 @@ from ocrirl_cli.common import (
 )
 from schemas.artifact import Artifact
 from stages.errors import UserError
+from stages.method.select import CLASS_NAMES, memory_bytes
 from stages.pipeline import demos_from, hessian_in_use, select_features
-from stages.select import CLASS_NAMES, memory_bytes
 
 
 def select_stage(
@@ -82,7 +82,7 @@ def select_stage(
 
 
 def select_memory(art: Artifact) -> int:
-    """`stages.select.memory_bytes` from the artifact's sizes (k: phase 1's theta size, the
+    """`stages.method.select.memory_bytes` from the artifact's sizes (k: phase 1's theta size, the
     largest of the active parameters; a step's gradient width: k / K for one option's block)."""
     p1, p2g = art["phase1"], art["phase2"]
     pol = p1.info["policy"]

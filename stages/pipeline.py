@@ -17,9 +17,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from stages import phase1 as p1
-from stages import phase2 as p2
-from stages import reduced
-from stages import select as sel
 from stages.car_demos import state_rbf_features
 from stages.errors import UserError
 from stages.expert import OptionModel, fit_expert, tabular_expert
@@ -30,6 +27,9 @@ from stages.extend import (
     optimal_value_completion,
 )
 from stages.four_rooms import FourRooms
+from stages.method import phase2 as p2
+from stages.method import reduced
+from stages.method import select as sel
 from stages.option_critic import LearnedOptions
 from stages.parallel import parallel_map
 from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
@@ -345,7 +345,7 @@ TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's c
 
 def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
     """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
-    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.reduced.range_complement`);
+    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.method.reduced.range_complement`);
     with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
     takes truncated up to TRUNCATED_MAX points and where the complement refuses (its residual
     check fails, or I - L is not stochastic), else complement; the fallback is noted."""
@@ -496,7 +496,7 @@ def select_features(
 
     `psi=None` is the reduced path: no feature basis, every feature kept, the reward computed
     from the trace vectors and phase 2's complement of range(Psi) (`complement`) or its shaping
-    and cut (`shaping`, `range_tol`) by `stages.reduced`.
+    and cut (`shaping`, `range_tol`) by `stages.method.reduced`.
 
     Works for every domain: a step's row in the parametrisations' feature tables is the state
     index of its point (a state number in tabular domains, the sample itself in continuous ones).

@@ -11,9 +11,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from stages.expert import termination_events
+from stages.method.select import trajectory_hessians
 from stages.policies import LinearBoltzmann, LinearSigmoid
 from stages.rollouts import Demonstrations
-from stages.select import trajectory_hessians
 from tests.exact import finite_difference_hessian, random_tiny_mdp
 
 HORIZON = 3

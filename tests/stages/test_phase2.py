@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from stages import phase2 as p2
+from stages.method import phase2 as p2
 from stages.points import tabular_aggregation, tabular_points
 from tests.stages.test_points import random_demos
 

@@ -10,10 +10,10 @@ import scipy.sparse.linalg as spla
 from numpy.testing import assert_allclose
 
 from stages import phase1 as p1
-from stages import reduced as rd
-from stages import select as sel
 from stages.errors import UserError
-from stages.phase2 import ABSOLUTE_FLOOR
+from stages.method import reduced as rd
+from stages.method import select as sel
+from stages.method.phase2 import ABSOLUTE_FLOOR
 from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
 from stages.points import Points, tabular_aggregation
 from stages.row_space import FactoredConstraints, column_blocks, scaled_rows
@@ -86,7 +86,7 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     """Phase 2's cut applied exactly gives the dense reward on both domains. Without the cut, car
     on the hill, whose Psi_raw is well conditioned, gives it too; on four rooms Psi_raw has
     singular values between 1e-8 and 1e-12, and which of them count as features is the
-    tolerance's arbitrary choice (module docstring of stages.reduced): there only the complement's
+    tolerance's arbitrary choice (module docstring of stages.method.reduced): there only the complement's
     orthogonality to the kept features is checked."""
     a1, i1 = artifact["phase1"].arrays, artifact["phase1"].info
     psi = artifact["phase2"]["psi"]

@@ -8,8 +8,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.optimize import minimize
 
-from stages import select as sel
 from stages.errors import UserError
+from stages.method import select as sel
 from stages.policies import (
     LinearBoltzmann,
     LinearGaussian,

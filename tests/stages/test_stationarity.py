@@ -13,7 +13,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from stages import phase1 as p1
-from stages import phase2 as p2
+from stages.method import phase2 as p2
 from stages.points import Points, tabular_aggregation
 from stages.policies import LinearBoltzmann, LinearSigmoid
 from tests.exact import finite_difference_gradient, random_tiny_mdp

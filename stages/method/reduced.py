@@ -42,10 +42,10 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
 from stages.errors import UserError
+from stages.method.select import TrajectoryHessians
 from stages.parallel import touched_zeros, usable_cores
 from stages.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.row_space import FactoredConstraints, row_space_by_blocks
-from stages.select import TrajectoryHessians
 
 
 @dataclass(frozen=True)
