@@ -7,7 +7,7 @@ stepping the environment (run by hand).
 Four rewards, as a tabular evaluation trains them: the environment's own, and three (S, A)
 tables rescaled onto [-1, 0] (`rescale_to_default`) — the environment's expected reward, its
 negative and a standard normal table — each condition from its own seed stream
-(`stages.envs.sarsa_rewards_on_env`). Prints the seconds of each path (wall, and the process's
+(`stages.domains.envs.sarsa_rewards_on_env`). Prints the seconds of each path (wall, and the process's
 CPU time: the machine is shared) and, per reward, the mean return over all runs and episodes with
 its standard error over the runs (the two paths draw differently: their means should agree within
 a few standard errors, not to the digit).
@@ -25,8 +25,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from stages.envs import sarsa_rewards_on_env, toy_text_table  # noqa: E402
-from stages.sarsa import SarsaConfig, rescale_to_default  # noqa: E402
+from stages.domains.envs import sarsa_rewards_on_env, toy_text_table  # noqa: E402
+from stages.learners.sarsa import SarsaConfig, rescale_to_default  # noqa: E402
 
 
 def main() -> None:

@@ -1,14 +1,14 @@
-"""The expert's maximum-likelihood fit of `ocrirl demos import` (stages.fit): the previous
+"""The expert's maximum-likelihood fit of `ocrirl demos import` (stages.method.fit): the previous
 optimiser against the current one on CartPole demonstrations (benchmarks/fit_data.py).
 
     python3 benchmarks/bench_fit.py [--steps 6000,10000] [--rbf-per-dim 5] [--l2 1e-3] [--old]
-    python3 benchmarks/bench_fit.py --write-regression tests/stages/fit_regression.npz
+    python3 benchmarks/bench_fit.py --write-regression tests/stages/method/fit_regression.npz
 
 For each size: the intra-option policy's fit (4-d states, 2 actions, one option, linear in
 rbf_per_dim^4 Gaussian RBF features and a constant), wall and CPU seconds of the current
 `maximise_likelihood` and, with `--old`, of the previous one (`old_fit`: L-BFGS-B, maxiter 2000,
 gtol 1e-9, scipy's default ftol, on the per-sample log-probabilities and gradients of
-stages.policies, as stages/fit.py was before); then objective (1) of both, ||grad||_2, the
+stages.method.policies, as stages/fit.py was before); then objective (1) of both, ||grad||_2, the
 parameters' distance and the mean log-likelihood of both on held-out demonstrations (another seed).
 Then the whole import's expert (`fitted_continuous_expert`: policy, terminations, policy over
 options and pi_omega), wall and CPU seconds.
@@ -35,10 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fit_data import cartpole_demos, gridworld_demos  # noqa: E402
 
 from schemas.imports import imported_demonstrations  # noqa: E402
-from stages.domains.continuous import by_sample, fitted_continuous_expert, state_features  # noqa: E402
-from stages.expert import termination_events  # noqa: E402
-from stages.fit import maximise_likelihood  # noqa: E402
-from stages.policies import LinearBoltzmann, LinearSigmoid, boltzmann_over_q  # noqa: E402
+from stages.domains.imported.continuous import by_sample, fitted_continuous_expert, state_features  # noqa: E402
+from stages.method.expert import termination_events  # noqa: E402
+from stages.method.fit import maximise_likelihood  # noqa: E402
+from stages.method.policies import LinearBoltzmann, LinearSigmoid, boltzmann_over_q  # noqa: E402
 
 
 def old_fit(model, w, s, choice, *, l2: float) -> np.ndarray:
@@ -62,7 +62,7 @@ def old_fit(model, w, s, choice, *, l2: float) -> np.ndarray:
 
 
 def per_sample_objective(model, x, w, s, choice, l2: float) -> tuple[float, np.ndarray]:
-    """Objective (1) and its gradient from the per-sample log-probabilities of stages.policies."""
+    """Objective (1) and its gradient from the per-sample log-probabilities of stages.method.policies."""
     n = len(w)
     logp = model.log_prob(x, w, s, choice)
     grad = model.grad_log_prob(x, w, s, choice).to_csr().T @ np.ones(n)

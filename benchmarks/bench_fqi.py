@@ -9,7 +9,7 @@ Samples are one-step transitions from uniform states with random actions, origin
   (50 trees, min_samples_split 5, min_samples_leaf 2), fitted on the targets, next states
   predicted by scikit-learn;
 - `refit`: ours with the same method (`--fqi refit`, the reference);
-- `ours`: ours with the learner `--fqi` names (`stages.fqi.LEARNERS`; default regrow),
+- `ours`: ours with the learner `--fqi` names (`stages.learners.fqi.LEARNERS`; default regrow),
   `--regrow-every` overriding its schedule.
 
 Prints the seconds of each on one core and the ratio plain / ours. With `--returns R`: R runs
@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from stages import car_on_hill as car  # noqa: E402
-from stages.fqi import LEARNERS, FQIConfig, fitted_q_iteration  # noqa: E402
+from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration  # noqa: E402
 from stages.pipeline_car import rollout, start_states  # noqa: E402
 
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ocrirl_cli.run import car_reward  # noqa: E402
 from stages import car_on_hill as car  # noqa: E402
-from stages.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
+from stages.learners.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
 from stages.pipeline_car import SUPPORT_RADIUS_FACTOR, greedy_act, reward_model, rollout, start_states  # noqa: E402
 
 EXPERT = 0.397  # the noise-free expert's discounted return from (-0.5, 0)

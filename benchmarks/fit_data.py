@@ -1,4 +1,4 @@
-"""Regression data of the expert's fit (`stages.fit`): demonstrations in `ocrirl demos import`'s
+"""Regression data of the expert's fit (`stages.method.fit`): demonstrations in `ocrirl demos import`'s
 .npz format (schemas.imports), reproducible from a seed.
 
     python3 benchmarks/fit_data.py cartpole --steps 6000 --out /tmp/cartpole-6000.npz

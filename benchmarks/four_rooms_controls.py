@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ocrirl_cli import evaluate, run  # noqa: E402
-from stages.errors import UserError  # noqa: E402
+from stages.common.errors import UserError  # noqa: E402
 
 
 def seeds_of(text: str) -> list[int]:

@@ -43,9 +43,9 @@ sys.path.insert(0, str(ROOT / "docs" / "examples"))
 import mountain_car  # noqa: E402  (docs/examples/mountain_car.py)
 import taxi  # noqa: E402  (docs/examples/taxi.py)
 
-from stages.domains.continuous import state_features as rbf_state_features  # noqa: E402
-from stages.envs import batched_returns  # noqa: E402
-from stages.rollouts import sample_rows  # noqa: E402
+from stages.domains.envs import batched_returns  # noqa: E402
+from stages.domains.imported.continuous import state_features as rbf_state_features  # noqa: E402
+from stages.learners.rollouts import sample_rows  # noqa: E402
 
 MAX_STEPS = 1000  # step cap of every episode measured here: `ocrirl evaluate --max-steps`'s default
 GAMMA = 0.99  # discount of the planned experts (`ocrirl demos import --gamma`'s default)

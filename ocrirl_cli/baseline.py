@@ -22,8 +22,8 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
+from stages.common.errors import UserError
 from stages.domains import domain_named
-from stages.errors import UserError
 from stages.pipeline import demos_from, env_from_demos
 from stages.pipeline_baselines import cr_irl_four_rooms, lpal_four_rooms, me_irl_four_rooms
 

@@ -26,8 +26,8 @@ from rich.table import Table
 from schemas.artifact import Artifact, Group, check_output, read_artifact, validate_datasets, write_artifact
 from schemas.models import META, NEEDS, PARAMS
 from stages import __version__
-from stages.errors import UserError
-from stages.parallel import usable_cores
+from stages.common.errors import UserError
+from stages.common.parallel import usable_cores
 
 console = Console(stderr=True)
 

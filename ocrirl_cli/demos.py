@@ -28,13 +28,13 @@ from schemas.shipped import (
     save_car_experts,
     save_options,
 )
-from stages.car_demos import GaussianExpertSpec
-from stages.car_experts import learn_experts
 from stages.domains import domain_named
-from stages.domains.continuous import RBF_WIDTH, default_rbf_per_dim, imported_continuous_demos
-from stages.domains.tabular import imported_tabular_demos
-from stages.four_rooms import FourRooms
-from stages.option_critic import OptionCriticConfig, learn_options
+from stages.domains.car_on_hill.demos import GaussianExpertSpec
+from stages.domains.car_on_hill.experts import learn_experts
+from stages.domains.four_rooms.option_critic import OptionCriticConfig, learn_options
+from stages.domains.four_rooms.world import FourRooms
+from stages.domains.imported.continuous import RBF_WIDTH, default_rbf_per_dim, imported_continuous_demos
+from stages.domains.imported.tabular import imported_tabular_demos
 from stages.pipeline import demos_four_rooms
 from stages.pipeline_car import demos_car
 

@@ -29,8 +29,8 @@ from ocrirl_cli.common import (
 )
 from ocrirl_cli.plots import draw
 from schemas.artifact import Artifact, read_artifact
+from stages.common.errors import UserError
 from stages.domains import EvaluateOptions, domain_named
-from stages.errors import UserError
 
 
 def evaluate_stage(

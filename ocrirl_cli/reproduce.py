@@ -14,10 +14,10 @@ from ocrirl_cli import baseline, evaluate, extend, run
 from ocrirl_cli.common import CORES, Cluster, Force, Fqi, Jobs, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
 from schemas.artifact import Group, atomic_path, read_artifact
+from stages.common.report import compare_runs, iterations_to_reach, per_run_mean
 from stages.domains import Domain
-from stages.domains.car_on_hill import CAR_ON_HILL
-from stages.domains.four_rooms import FOUR_ROOMS
-from stages.report import compare_runs, iterations_to_reach, per_run_mean
+from stages.domains.car_on_hill.domain import CAR_ON_HILL
+from stages.domains.four_rooms.domain import FOUR_ROOMS
 
 app = typer.Typer(no_args_is_help=True, help="Regenerate the paper's experiments and a written comparison.")
 

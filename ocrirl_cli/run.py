@@ -10,7 +10,7 @@ import typer
 from ocrirl_cli import demos, evaluate, extend, phase1, phase2, select
 from ocrirl_cli.common import CORES, Cluster, Force, Fqi, Jobs, Seed, console, handles_errors
 from schemas.artifact import Artifact
-from stages.errors import UserError
+from stages.common.errors import UserError
 
 app = typer.Typer(no_args_is_help=True, help="Run the whole pipeline of a domain.")
 

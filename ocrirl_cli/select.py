@@ -20,7 +20,7 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages.errors import UserError
+from stages.common.errors import UserError
 from stages.method.select import CLASS_NAMES, memory_bytes
 from stages.pipeline import demos_from, hessian_in_use, select_features
 

@@ -44,7 +44,7 @@ from schemas.models import (
     GroupMeta,
     dataset_specs,
 )
-from stages.errors import UserError
+from stages.common.errors import UserError
 
 SCHEMA = "ocrirl"
 DIGEST_SCHEME = 2  # group digests hash content and parameters, not the wall time (`group_digest`)

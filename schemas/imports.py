@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.artifact import ArtifactError
-from stages.rollouts import Demonstrations
+from stages.learners.rollouts import Demonstrations
 
 REQUIRED = ("states", "actions")
 OPTIONAL = (

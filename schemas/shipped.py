@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from schemas.artifact import ArtifactError, atomic_path
-from stages.car_experts import OptionExperts
-from stages.option_critic import LearnedOptions
+from stages.domains.car_on_hill.experts import OptionExperts
+from stages.domains.four_rooms.option_critic import LearnedOptions
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 FOUR_ROOMS_OPTIONS = DATA_DIR / "four_rooms_options.npz"

@@ -16,28 +16,28 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from stages import phase1 as p1
-from stages.car_demos import state_rbf_features
-from stages.errors import UserError
-from stages.expert import OptionModel, fit_expert, tabular_expert
-from stages.extend import (
+from stages.common.errors import UserError
+from stages.common.parallel import parallel_map
+from stages.common.report import compare_runs, per_run_mean
+from stages.domains.car_on_hill.demos import state_rbf_features
+from stages.domains.four_rooms.option_critic import LearnedOptions
+from stages.domains.four_rooms.world import FourRooms
+from stages.learners.rollouts import Demonstrations, call_and_return
+from stages.learners.sarsa import Condition, SarsaConfig, rescale_to_default, sarsa_conditions
+from stages.method import phase1 as p1
+from stages.method import phase2 as p2
+from stages.method import reduced
+from stages.method import select as sel
+from stages.method.expert import OptionModel, fit_expert, tabular_expert
+from stages.method.extend import (
     demonstrated_ranking,
     extend_tabular,
     merge_options,
     optimal_value_completion,
 )
-from stages.four_rooms import FourRooms
-from stages.method import phase2 as p2
-from stages.method import reduced
-from stages.method import select as sel
-from stages.option_critic import LearnedOptions
-from stages.parallel import parallel_map
-from stages.points import tabular_aggregation, tabular_arrivals, tabular_points
-from stages.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
-from stages.report import compare_runs, per_run_mean
-from stages.rollouts import Demonstrations, call_and_return
-from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
-from stages.sarsa import Condition, SarsaConfig, rescale_to_default, sarsa_conditions
+from stages.method.points import tabular_aggregation, tabular_arrivals, tabular_points
+from stages.method.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
+from stages.method.row_space import FactoredConstraints, X2Factors, scaled_rows
 
 Arrays = dict[str, np.ndarray]
 Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
@@ -702,7 +702,7 @@ def evaluate_four_rooms(
     cells for every reward) and each reward is trained as `(1 - alpha) R_default + alpha R` for
     every alpha (paper section 7.1). `bc` (S, A): the empirical expert policy, followed without
     learning, as a reference. Every condition draws from its own seed stream and the conditions go
-    to `jobs` processes or to the Dask cluster at `cluster` (`stages.parallel`): the results are
+    to `jobs` processes or to the Dask cluster at `cluster` (`stages.common.parallel`): the results are
     the same either way.
     """
     transfer = transfer_alphas is not None
@@ -794,7 +794,7 @@ def contrasts(
 
     returns (m, runs, episodes), labels (m,) -> one dict per pair: "a", "b", the difference of the
     per-run mean returns (the area under the curves, a - b), its standard error and verdict
-    (`stages.report.compare_runs`). The default reward trains at every weight: it is b for all.
+    (`stages.common.report.compare_runs`). The default reward trains at every weight: it is b for all.
     """
     if first is None:
         return []
@@ -832,7 +832,7 @@ def condition_groups(n: int, *, jobs: int, cluster: str | None, first_alone: boo
 
 def _sarsa_group(tasks: list[tuple], progress: Progress | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """Evaluation conditions (training rewards, or BC with q0) run together, each from its own
-    seed stream (`stages.sarsa.sarsa_conditions`: the same results as one at a time)."""
+    seed stream (`stages.learners.sarsa.sarsa_conditions`: the same results as one at a time)."""
     env = tasks[0][0]
     return sarsa_conditions(
         env,

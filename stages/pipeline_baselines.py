@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages import baselines as bl
-from stages.expert import tabular_expert
-from stages.four_rooms import FourRooms
+from stages.baselines import irl as bl
+from stages.domains.four_rooms.world import FourRooms
+from stages.learners.rollouts import Demonstrations
+from stages.method.expert import tabular_expert
 from stages.pipeline import Arrays, extend_four_rooms, phase1_tabular, phase2_features, select_features
-from stages.rollouts import Demonstrations
 
 
 def _state_reward_tables(reward: np.ndarray, demos: Demonstrations, env: FourRooms) -> Arrays:

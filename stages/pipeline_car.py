@@ -12,17 +12,22 @@ from collections.abc import Callable
 
 import numpy as np
 
-from stages import car_on_hill as car
-from stages.car_demos import GaussianExpertSpec, car_demonstrations, expert_features, fit_gaussian_expert
-from stages.car_experts import OptionExperts
-from stages.extend import RewardModel, median_neighbour_distance
-from stages.fqi import LEARNERS, FQIConfig, fitted_q_iteration
-from stages.parallel import parallel_map
+from stages.common.parallel import parallel_map
+from stages.domains.car_on_hill import dynamics as car
+from stages.domains.car_on_hill.demos import (
+    GaussianExpertSpec,
+    car_demonstrations,
+    expert_features,
+    fit_gaussian_expert,
+)
+from stages.domains.car_on_hill.experts import OptionExperts
+from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration
+from stages.learners.rollouts import Demonstrations
+from stages.method.extend import RewardModel, median_neighbour_distance
+from stages.method.points import NeighbourAggregation, at_rows
+from stages.method.policies import LinearGaussian, LinearSigmoid, uniform_grid
+from stages.method.row_space import FactoredConstraints, X2Factors, scaled_rows
 from stages.pipeline import Arrays, Progress, _noop, contrasts, control_values, phase1_basis
-from stages.points import NeighbourAggregation, at_rows
-from stages.policies import LinearGaussian, LinearSigmoid, uniform_grid
-from stages.rollouts import Demonstrations
-from stages.row_space import FactoredConstraints, X2Factors, scaled_rows
 
 N_OPTIONS = 2
 STATE_SCALE = np.array([1.0, 3.0])  # per-dimension scaling of (p, v) to [-1, 1]
@@ -536,12 +541,12 @@ def evaluate_car(
 ) -> tuple[Arrays, dict]:
     """FQI with the original reward and with each extended reward of `models` (label -> model: the
     recovered reward first, then the controls); the expert and BC as references. `fqi` names
-    the way the trees are grown (`stages.fqi.LEARNERS`).
+    the way the trees are grown (`stages.learners.fqi.LEARNERS`).
 
     Returns per run and FQI iteration the greedy policy's discounted return (original reward,
     horizon of the domain) from the start state and its mean over the grid of start states. Runs
     are independent, each with its own seed stream, and go to `n_jobs` processes or to the Dask
-    cluster at `cluster` (`stages.parallel`): the results are the same either way.
+    cluster at `cluster` (`stages.common.parallel`): the results are the same either way.
     """
     horizon = demos_info["domain"]["horizon"]
     experts = experts_from_demos(demos_arrays)

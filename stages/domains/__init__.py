@@ -8,10 +8,10 @@ defines a `stages.domains.base.Domain`; adding a domain is one module and one en
 from __future__ import annotations
 
 from stages.domains.base import Domain, EvaluateOptions, Figure
-from stages.domains.car_on_hill import CAR_ON_HILL
-from stages.domains.continuous import CONTINUOUS
-from stages.domains.four_rooms import FOUR_ROOMS
-from stages.domains.tabular import TABULAR
+from stages.domains.car_on_hill.domain import CAR_ON_HILL
+from stages.domains.four_rooms.domain import FOUR_ROOMS
+from stages.domains.imported.continuous import CONTINUOUS
+from stages.domains.imported.tabular import TABULAR
 
 DOMAINS: dict[str, Domain] = {d.name: d for d in (FOUR_ROOMS, CAR_ON_HILL, TABULAR, CONTINUOUS)}
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from stages.errors import UserError
+from stages.common.errors import UserError
 
 Arrays = dict[str, np.ndarray]
 Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
@@ -53,14 +53,14 @@ class EvaluateOptions:
     samples: int = 10_000
     grid: int = 5
     jobs: int = 1
-    cluster: str | None = None  # a Dask scheduler's address: the runs go to its workers (stages.parallel)
+    cluster: str | None = None  # a Dask scheduler: its workers get the runs (stages.common.parallel)
     compare: list[str] = field(default_factory=list)
     others: list[Any] = field(default_factory=list)  # the --compare artifacts, read by the CLI
     transfer: bool = False
     mix: list[float] = field(default_factory=list)
     env: str | None = None  # a gymnasium environment id (imported demonstrations)
     rollouts: int = 10  # greedy episodes per FQI iteration on a gymnasium environment
-    fqi: str = "regrow"  # how FQI grows its trees (stages.fqi.LEARNERS)
+    fqi: str = "regrow"  # how FQI grows its trees (stages.learners.fqi.LEARNERS)
 
 
 class Domain:
@@ -167,7 +167,7 @@ class Domain:
 def tabular_reward_models(extend: Any) -> dict[str, Any]:
     """A tabular `/extend` group's merged tables as `TabularReward`s: the recovered one (under
     its source, "ocr-irl" or a baseline's name) and each stored control."""
-    from stages.extend import TabularReward
+    from stages.method.extend import TabularReward
 
     models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
     return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}

@@ -18,7 +18,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from stages.phase1 import numerical_rank
+from stages.method.phase1 import numerical_rank
 
 ABSOLUTE_FLOOR = 1e-10
 

@@ -41,11 +41,11 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from stages.errors import UserError
+from stages.common.errors import UserError
+from stages.common.parallel import touched_zeros, usable_cores
+from stages.method.phase1 import constraint_spectra, numerical_rank, scaled_constraints
+from stages.method.row_space import FactoredConstraints, row_space_by_blocks
 from stages.method.select import TrajectoryHessians
-from stages.parallel import touched_zeros, usable_cores
-from stages.phase1 import constraint_spectra, numerical_rank, scaled_constraints
-from stages.row_space import FactoredConstraints, row_space_by_blocks
 
 
 @dataclass(frozen=True)

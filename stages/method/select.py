@@ -21,8 +21,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from stages.errors import UserError
-from stages.policies import HessianBlocks, KroneckerHessians, RankOneHessians, SparseRows
+from stages.common.errors import UserError
+from stages.method.policies import HessianBlocks, KroneckerHessians, RankOneHessians, SparseRows
 
 StepHessians = HessianBlocks | KroneckerHessians | RankOneHessians
 

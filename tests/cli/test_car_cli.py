@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from schemas import ArtifactError, load_reward_model, read_artifact
-from stages.extend import fill_below
+from stages.method.extend import fill_below
 from tests.cli.conftest import assert_same_for_any_jobs, invoke
 
 
@@ -126,7 +126,7 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
 
 
 def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, tmp_path):
-    from stages.car_demos import expert_features
+    from stages.domains.car_on_hill.demos import expert_features
     from stages.pipeline import models_from_phase1
     from stages.pipeline_car import spec_from_info
 

@@ -13,7 +13,7 @@ import pytest
 
 from schemas.artifact import SCHEMA_VERSION, read_artifact
 from schemas.models import NEEDS
-from stages.four_rooms import FourRooms
+from stages.domains.four_rooms.world import FourRooms
 from tests.cli.conftest import STAGE_ARGS, assert_same_for_any_jobs, invoke, run_pipeline
 
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
@@ -329,7 +329,7 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path, monkeypatch)
         "me-irl alpha=0.5",
         "me-irl alpha=0.8",
     ]
-    from stages.four_rooms import FourRooms
+    from stages.domains.four_rooms.world import FourRooms
 
     assert set(g.info["goals"]) <= set(FourRooms().transfer_goals.tolist())
 
@@ -462,7 +462,7 @@ def test_reduced_path_on_the_command_line_matches_the_dense_path(tmp_path, domai
     a, b = rewards["dense"]["select"]["reward"], reduced["select"]["reward"]
     sv = rewards["dense"]["phase2"]["singular_values"]
     kept = sv[sv > 1e-10 * sv[0]]
-    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see tests/stages/test_reduced.py
+    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see test_reduced.py
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < bound
     assert reduced["phase2"].info["projection"] == "truncated"  # auto, at this size
 

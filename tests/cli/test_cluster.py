@@ -33,9 +33,9 @@ def test_car_evaluation_on_a_cluster_equals_the_local_run(car_pipeline, tmp_path
 
 
 def test_an_unreachable_scheduler_is_refused_in_one_line(pipeline, tmp_path, monkeypatch):
-    import stages.parallel
+    import stages.common.parallel
 
-    monkeypatch.setattr(stages.parallel, "CONNECT_TIMEOUT", "1s")
+    monkeypatch.setattr(stages.common.parallel, "CONNECT_TIMEOUT", "1s")
     out = tmp_path / "e.h5"
     result = invoke(
         [

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from schemas.artifact import load_reward_model, read_artifact
-from stages.four_rooms import FourRooms
+from stages.domains.four_rooms.world import FourRooms
 from tests.cli.conftest import invoke, run_steps
 
 

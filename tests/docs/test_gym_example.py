@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from schemas import load_reward_model
-from stages.envs import RecoveredReward
+from stages.domains.envs import RecoveredReward
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -75,7 +75,7 @@ def import_sources(folder: Path) -> list[Path]:
     """Valid demonstrations to mutate: an .npz of four-rooms demonstrations with options, their
     terminations and state features; an .npz of continuous states; Minari datasets of FrozenLake
     with option labels in the step infos and of MountainCar (Box states)."""
-    from stages.four_rooms import FourRooms
+    from stages.domains.four_rooms.world import FourRooms
     from tests.schemas.test_minari_import import record
 
     run_steps(folder, [("demos.h5", ["demos", "four-rooms", "--episodes", "3", "--seed", "3"])])

@@ -1,0 +1,352 @@
+"""Gymnasium environments with the recovered reward, and SARSA on them (the `gym` extra).
+
+`RecoveredReward` wraps an environment so that each step's reward is R(s, a) of the recovered
+model at the state the action was taken in (the environment's own reward goes to
+`info["env_reward"]`). `sarsa_on_env` trains tabular SARSA with a Boltzmann policy — the
+learner of four rooms (`stages.learners.sarsa`), here stepping a gymnasium environment with discrete
+observations — and scores every episode by the environment's own undiscounted return; it
+steps the environment one at a time (its `step` is Python).
+
+Gymnasium's toy-text environments (FrozenLake, CliffWalking, Taxi without the fickle passenger)
+step by sampling their transition table `P[s][a]` = [(probability, next state, reward,
+terminated), ...] and reset by sampling `initial_state_distrib`. `toy_text_table` reads both into
+a `ToyTextTable`, a model on which four rooms' vectorised SARSA (`stages.learners.sarsa.sarsa_conditions`)
+runs every run of every reward condition in one numpy step; `sarsa_rewards_on_env` takes that
+path where it can and steps the environment otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from scipy.special import softmax
+
+from stages.learners.sarsa import Condition, SarsaConfig, sarsa_conditions
+
+RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def discrete_sizes(obs: gym.Space, act: gym.Space) -> tuple[int, int]:
+    """(S, A) of an environment's observation and action spaces, Discrete and starting at 0;
+    ValueError otherwise."""
+    for space, what in ((obs, "observation"), (act, "action")):
+        if not isinstance(space, gym.spaces.Discrete) or int(space.start) != 0:
+            raise ValueError(f"the environment's {what} space is {space}: tabular SARSA needs Discrete(n)")
+    return int(obs.n), int(act.n)
+
+
+class RecoveredReward(gym.Wrapper):
+    """`env` with its reward replaced by `reward(states (1, ...), actions (1,))` at the state
+    each action was taken in. A tabular model (with a `table` (S, A)) must match the
+    environment's Discrete(S) observations and Discrete(A) actions (ValueError otherwise); the
+    model itself refuses states or actions outside its domain (ValueError)."""
+
+    def __init__(self, env: gym.Env, reward: RewardFunction) -> None:
+        super().__init__(env)
+        table = getattr(reward, "table", None)
+        if table is not None:
+            S, A = discrete_sizes(env.observation_space, env.action_space)
+            if table.shape != (S, A):
+                raise ValueError(
+                    f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
+                )
+        self.reward_function = reward
+        self._state: Any = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._state = obs
+        return obs, info
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        r = self.reward_function(np.asarray([self._state]), np.asarray([action]))
+        obs, env_reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info) | {"env_reward": env_reward}
+        self._state = obs
+        return obs, float(r[0]), terminated, truncated, info
+
+
+def sarsa_on_env(
+    make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
+) -> np.ndarray:
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode.
+
+    The agent learns from the reward each step returns — the environment's, or the recovered
+    one when `make_env` gives a `RecoveredReward` (the episode is then scored by
+    `info["env_reward"]`); Q starts at zero; an episode ends when the environment terminates or
+    truncates it, or after `config.max_steps` steps. Run r draws actions from its own stream of
+    `seed` and seeds the environment's first reset from it: the same seed gives the same returns.
+    """
+    returns = np.zeros((config.runs, config.episodes))
+    for r, stream in enumerate(seed.spawn(config.runs)):
+        rng = np.random.default_rng(stream)
+        env = make_env()
+        S, A = discrete_sizes(env.observation_space, env.action_space)
+        q = np.zeros((S, A))
+
+        def act(s: int, q=q, rng=rng, A=A) -> int:
+            return int(rng.choice(A, p=softmax(q[s] / config.temperature)))
+
+        s, _ = env.reset(seed=int(rng.integers(2**31)))
+        for e in range(config.episodes):
+            if e:
+                s, _ = env.reset()
+            a, total = act(s), 0.0
+            for _ in range(config.max_steps):
+                s2, r_learn, terminated, truncated, info = env.step(a)
+                total += float(info.get("env_reward", r_learn))
+                a2 = act(s2)
+                target = r_learn + (0.0 if terminated else config.gamma * q[s2, a2])
+                q[s, a] += config.alpha * (target - q[s, a])
+                s, a = s2, a2
+                if terminated or truncated:
+                    break
+            returns[r, e] = total
+        env.close()
+    return returns
+
+
+def random_transitions(
+    make_env: Callable[[], gym.Env], samples: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`samples` transitions of a uniformly random policy: states (n, d), action indices (n,),
+    the environment's rewards (n,), next states (n, d) and terminations (n,); an episode is
+    reset when it terminates or is truncated, the first reset seeded from `rng`."""
+    env = make_env()
+    n_actions = int(env.action_space.n)
+    s, _ = env.reset(seed=int(rng.integers(2**31)))
+    out = [], [], [], [], []
+    for _ in range(samples):
+        a = int(rng.integers(n_actions))
+        s2, r, terminated, truncated, _ = env.step(a)
+        for col, x in zip(out, (s, a, r, s2, terminated), strict=True):
+            col.append(x)
+        s = env.reset()[0] if terminated or truncated else s2
+    env.close()
+    states, actions, rewards, nxt, done = (np.asarray(c) for c in out)
+    return states.astype(float), actions.astype(np.int64), rewards.astype(float), nxt.astype(float), done
+
+
+def batched_returns(
+    envs: list[gym.Env],
+    states: np.ndarray,
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_steps: int,
+) -> np.ndarray:
+    """(n,) the undiscounted returns of n episodes of `envs` (already reset, at `states` (n, ...))
+    stepped together: `act(states of the live episodes, their indices)` gives one action each
+    per step; an episode stops at its end or after max_steps. The environments are closed."""
+    alive = np.ones(len(envs), dtype=bool)
+    returns = np.zeros(len(envs))
+    for _ in range(max_steps):
+        idx = np.flatnonzero(alive)
+        if len(idx) == 0:
+            break
+        actions = act(states[idx], idx)
+        for i, a in zip(idx, actions, strict=True):
+            s2, r, terminated, truncated, _ = envs[i].step(int(a))
+            returns[i] += float(r)
+            states[i] = s2
+            alive[i] = not (terminated or truncated)
+    for env in envs:
+        env.close()
+    return returns
+
+
+def greedy_returns(
+    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+) -> np.ndarray:
+    """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
+    `stages.learners.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
+    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
+    envs = [make_env() for _ in range(episodes)]
+    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
+    return batched_returns(envs, states, lambda x, idx: q.greedy(x), max_steps)
+
+
+@dataclass(frozen=True)
+class ToyTextTable:
+    """A toy-text environment's dynamics as arrays, outcome by outcome: from (s, a) the k-th
+    outcome of positive probability has probability[s, a, k] and leads to next_state[s, a, k]
+    with the environment's reward reward[s, a, k] and termination terminated[s, a, k] (all
+    (S, A, K), in the order of P[s][a]; a row with fewer outcomes is padded with its last outcome
+    at probability 0). Episodes start in start_states (n,) with probabilities start_probability
+    (n,) (the positive entries of `initial_state_distrib`); `max_episode_steps` is the
+    TimeLimit's cap (None without one).
+
+    A draw u ~ U[0, 1) picks the first outcome whose cumulative probability (np.cumsum, as
+    gymnasium sums) exceeds u: gymnasium's `categorical_sample`, so with the same uniforms `step`
+    and `sample_start` land where the environment's `step` and `reset` land (but when a row's sum
+    rounds below 1 and u falls above it: gymnasium then takes the first outcome, this the last)."""
+
+    next_state: np.ndarray
+    probability: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    start_states: np.ndarray
+    start_probability: np.ndarray
+    max_episode_steps: int | None = None
+
+    @property
+    def n_states(self) -> int:
+        return int(self.next_state.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.next_state.shape[1])
+
+    @cached_property
+    def cumulative(self) -> np.ndarray:
+        """(S, A, K) cumulative probabilities, +inf on the padding (never drawn)."""
+        return np.where(self.probability > 0, np.cumsum(self.probability, axis=2), np.inf)
+
+    def step(
+        self, s: np.ndarray, a: np.ndarray, rng, goals: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """states (B,), actions (B,) -> next states (B,), the environment's rewards (B,) and
+        terminations (B,), one uniform of `rng` per row. There are no goals to move (ValueError)."""
+        if goals is not None:
+            raise ValueError("a toy-text table has no goal to move")
+        u = rng.random(s.shape)
+        k = np.count_nonzero(self.cumulative[s, a] <= u[:, None], axis=1)
+        k = np.minimum(k, self.next_state.shape[2] - 1)
+        return self.next_state[s, a, k], self.reward[s, a, k], self.terminated[s, a, k]
+
+    @cached_property
+    def start_cumulative(self) -> np.ndarray:
+        return np.cumsum(self.start_probability)
+
+    def sample_start(self, size: int, rng) -> np.ndarray:
+        """(size,) start states, one uniform of `rng` each (the environment's reset)."""
+        k = np.searchsorted(self.start_cumulative, rng.random(size), side="right")
+        return self.start_states[np.minimum(k, len(self.start_states) - 1)]
+
+    def transitions(self) -> np.ndarray:
+        """P[s, a, s'] (S, A, S), summed over the outcomes that lead to s'."""
+        S, A, _ = self.next_state.shape
+        P = np.zeros((S, A, S))
+        s, a = np.meshgrid(np.arange(S), np.arange(A), indexing="ij")
+        np.add.at(P, (s[..., None], a[..., None], self.next_state), self.probability)
+        return P
+
+    def expected_reward(self) -> np.ndarray:
+        """(S, A) the environment's expected reward of each (s, a)."""
+        return (self.probability * self.reward).sum(axis=2)
+
+
+def _toy_text_classes() -> tuple[type, ...]:
+    from gymnasium.envs.toy_text import CliffWalkingEnv, FrozenLakeEnv, TaxiEnv
+
+    return CliffWalkingEnv, FrozenLakeEnv, TaxiEnv
+
+
+# Wrappers `gym.make` adds that leave a toy-text environment's dynamics and rewards as they are.
+_NEUTRAL_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
+
+
+def toy_text_table(env: gym.Env) -> ToyTextTable | None:
+    """The `ToyTextTable` of `env` (as `gym.make` returns it) when its dynamics are its table's:
+    an instance of gymnasium's FrozenLake, CliffWalking or Taxi (without the fickle passenger,
+    whose change of destination is not in P) using their own `step` and `reset`, under no wrapper
+    but TimeLimit (its cap kept), OrderEnforcing and PassiveEnvChecker; None otherwise. A table
+    with a negative probability, a row not summing to 1 (to 1e-9) or a next state that is not a
+    state is refused (ValueError)."""
+    base, max_steps = env, None
+    while isinstance(base, gym.Wrapper):
+        if type(base).__name__ not in _NEUTRAL_WRAPPERS:
+            return None
+        if type(base).__name__ == "TimeLimit":
+            max_steps = int(base._max_episode_steps)
+        base = base.env
+    cls = next((c for c in _toy_text_classes() if type(base) is c), None)
+    if cls is None or getattr(base, "fickle_passenger", False):
+        return None
+    S, A = discrete_sizes(base.observation_space, base.action_space)
+    rows = [base.P[s][a] for s in range(S) for a in range(A)]
+    K = max(len(r) for r in rows)
+    prob, nxt, rew = np.zeros((S * A, K)), np.zeros((S * A, K), np.int64), np.zeros((S * A, K))
+    term = np.zeros((S * A, K), bool)
+    for i, row in enumerate(rows):  # the table is Python lists: read once, S x A rows
+        for k, (p, s2, r, t) in enumerate(row):
+            prob[i, k], nxt[i, k], rew[i, k], term[i, k] = p, s2, r, t
+    if prob.min() < 0 or np.abs(prob.sum(axis=1) - 1.0).max() > 1e-9 or nxt.min() < 0 or nxt.max() >= S:
+        raise ValueError(f"{type(base).__name__}.P is not a transition table of {S} states")
+    keep = prob > 0
+    n_kept = keep.sum(axis=1)
+    K = int(n_kept.max())
+    order = np.argsort(~keep, axis=1, kind="stable")  # the outcomes of positive probability first
+    pick = np.take_along_axis(order, np.minimum(np.arange(K), n_kept[:, None] - 1), axis=1)
+    kept = np.arange(K) < n_kept[:, None]  # beyond a row's last outcome: the last, at probability 0
+
+    def outcomes(x: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(x, pick, axis=1).reshape(S, A, K)
+
+    isd = np.asarray(base.initial_state_distrib, float)
+    starts = np.flatnonzero(isd > 0)
+    return ToyTextTable(
+        next_state=outcomes(nxt),
+        probability=np.where(kept, np.take_along_axis(prob, pick, axis=1), 0.0).reshape(S, A, K),
+        reward=outcomes(rew),
+        terminated=outcomes(term),
+        start_states=starts,
+        start_probability=isd[starts],
+        max_episode_steps=max_steps,
+    )
+
+
+def sarsa_rewards_on_env(
+    env_id: str,
+    rewards: list[np.ndarray | None],
+    config: SarsaConfig,
+    seeds: list[np.random.SeedSequence],
+    *,
+    progress: Callable[..., None] | None = None,
+    use_table: bool = True,
+) -> tuple[list[np.ndarray], str]:
+    """SARSA on the gymnasium environment `env_id` trained with each reward — None for the
+    environment's own, or an (S, A) table — condition i from seeds[i]; every episode scored by the
+    environment's own undiscounted return. Returns (runs, episodes) per reward and the path taken:
+
+    - "transition table" (toy-text environments, `toy_text_table`, unless `use_table` is False):
+      `sarsa_conditions` on the table, all runs of all rewards in one numpy step, condition i
+      drawing from default_rng(seeds[i]); an episode ends on termination or after the smaller of
+      `config.max_steps` and the TimeLimit's steps (SARSA bootstraps through the cut, as on the
+      environment);
+    - "stepped" (any other): `sarsa_on_env` per reward, the table put in by `RecoveredReward`.
+
+    The two paths draw differently (the environment samples its transitions from its own
+    generator) and so give other numbers for the same seed, from the same distribution: given the
+    same uniforms, the table lands where gymnasium's `step` and `reset` land.
+    `progress(fraction, what)` as the episodes (table) or the rewards (stepped) complete."""
+    from stages.method.extend import TabularReward
+
+    table = None
+    if use_table:
+        env = gym.make(env_id)
+        table = toy_text_table(env)
+        env.close()
+    if table is not None:
+        cap = min(config.max_steps, table.max_episode_steps or config.max_steps)
+        capped = dataclasses.replace(config, max_steps=cap)
+        conditions = [
+            Condition(r, capped, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)
+        ]
+        return [ret for ret, _ in sarsa_conditions(table, conditions, progress=progress)], "transition table"
+    out = []
+    for i, (reward, seed) in enumerate(zip(rewards, seeds, strict=True)):
+        if reward is None:
+            out.append(sarsa_on_env(lambda: gym.make(env_id), config, seed))
+        else:
+            model = TabularReward(reward)
+            out.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed))
+        if progress is not None:
+            progress((i + 1) / len(rewards), f"{i + 1}/{len(rewards)} rewards")
+    return out, "stepped"

@@ -1,0 +1,504 @@
+"""Your own demonstrations with continuous states (float vectors) and discrete actions.
+
+Imported by `ocrirl demos import` (an .npz with states (T, d), or a Minari dataset with a Box
+observation space). The state box is the data's (or the file's `state_bounds` (d, 2)); every
+state is scaled per dimension to [-1, 1] in it. The expert's parametrisation, fitted to the
+demonstrations by L2-regularised maximum likelihood when they are imported: intra-option
+Boltzmann policies and sigmoid terminations linear in Gaussian RBF features of the scaled state
+(a uniform grid of `rbf_per_dim`^d centres and a constant), and a Boltzmann policy over options
+linear in the same features. As in car on the hill (SPEC sections 2, 6), every step is its own
+point, Pi and PiOmega are k-nearest-neighbour means, and `extend` is the kernel k-NN model with
+the support test; the action coordinate is the action's index over a tiny sigma_A, so a query
+takes its values from demonstrations of its own action only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from scipy.special import softmax
+
+from stages.common.errors import UserError
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    contrasts_with_env,
+    control_labelled,
+    env_spaces,
+    require_env,
+)
+from stages.learners.rollouts import Demonstrations
+from stages.method.expert import termination_events
+from stages.method.fit import METHOD, maximise_likelihood, method_summary
+from stages.method.points import NeighbourAggregation, at_rows
+from stages.method.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
+from stages.method.row_space import FactoredConstraints, X2Factors, scaled_rows
+from stages.method.support import expert_termination, placed_point_values, termination_info
+from stages.pipeline import demos_from, phase1_basis
+from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid, sample_arrivals
+
+RBF_PER_DIM = 5  # the most centres per dimension a default grid takes
+DEFAULT_FEATURES = 1024  # a default grid has at most this many centres (at least 2 per dimension)
+
+
+def default_rbf_per_dim(state_dim: int) -> int:
+    """Centres per dimension of the default RBF grid for d-dimensional states: the most, up to
+    RBF_PER_DIM, whose grid of n^d centres stays within DEFAULT_FEATURES, and at least 2 (5 for
+    d <= 4, 4 for d = 5, 3 for d = 6, 2 beyond: Acrobot's 6-d observations get 3^6 = 729)."""
+    n = RBF_PER_DIM
+    while n > 2 and n**state_dim > DEFAULT_FEATURES:
+        n -= 1
+    return n
+
+
+RBF_WIDTH = 0.5  # in scaled units, as car on the hill's
+MAX_FEATURES = 4096  # rbf_per_dim ** d above this is refused: choose fewer centres per dimension
+
+
+def scale_states(states: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """(n, d) states mapped per dimension onto [-1, 1] by the box bounds (d, 2)."""
+    low, high = bounds[:, 0], bounds[:, 1]
+    return 2.0 * (np.asarray(states, float) - low) / (high - low) - 1.0
+
+
+def state_features(states: np.ndarray, bounds: np.ndarray, rbf_per_dim: int, rbf_width: float) -> np.ndarray:
+    """(n, rbf_per_dim^d + 1) Gaussian RBF features of the scaled states and a constant."""
+    return grid_rbf_features(scale_states(states, bounds), rbf_per_dim, rbf_width)
+
+
+def by_sample(demos: Demonstrations) -> Demonstrations:
+    """The demonstrations with each step's state replaced by its sample index (the feature
+    tables have one row per sample)."""
+    return replace(demos, state=np.arange(len(demos.action)))
+
+
+def fit_continuous_expert(
+    demos: Demonstrations, features: np.ndarray, *, n_options: int, n_actions: int, l2: float
+) -> Arrays:
+    """The fitted expert: expert/theta (K, f, A), expert/vartheta (K, f), expert/omega (f, K)
+    (the policy over options, linear in the features, fitted on the steps where an option was
+    chosen) and expert/pi_omega (T, K) at every sample."""
+    return fitted_continuous_expert(demos, features, n_options=n_options, n_actions=n_actions, l2=l2)[0]
+
+
+def fitted_continuous_expert(
+    demos: Demonstrations, features: np.ndarray, *, n_options: int, n_actions: int, l2: float
+) -> tuple[Arrays, dict]:
+    """`fit_continuous_expert`'s arrays and the fits' record for info: the optimiser and its
+    tolerance (`stages.method.fit.METHOD`) and each fit's Newton steps and final gradient norm."""
+    d = by_sample(demos)
+    idx, f = d.state, features.shape[1]
+    policy = LinearBoltzmann(features, n_options, n_actions, 1.0)
+    theta = maximise_likelihood(policy, d.option, idx, d.action, l2=l2)
+    _, _, w_prev, s_ev, b_ev = termination_events(d)
+    vartheta = maximise_likelihood(LinearSigmoid(features, n_options), w_prev, s_ev, b_ev, l2=l2)
+    over = LinearBoltzmann(features, 1, n_options, 1.0)
+    chosen = d.termination.astype(bool)
+    omega = maximise_likelihood(
+        over, np.zeros(int(chosen.sum()), np.int64), idx[chosen], d.option[chosen], l2=l2
+    )
+    arrays = {
+        "expert/theta": theta.params.reshape(n_options, f, n_actions),
+        "expert/vartheta": vartheta.params.reshape(n_options, f),
+        "expert/omega": omega.params.reshape(f, n_options),
+        # over.probs at every sample, as one (T, f) x (f, K) product
+        "expert/pi_omega": softmax(np.asarray(features, float) @ omega.params.reshape(f, n_options), axis=1),
+    }
+    fits = {"policy": theta.info(), "termination": vartheta.info(), "policy_over_options": omega.info()}
+    return arrays, METHOD | {"fits": fits}
+
+
+def imported_continuous_demos(
+    demos: Demonstrations,
+    *,
+    n_actions: int,
+    bounds: np.ndarray,
+    gamma: float,
+    l2: float,
+    rbf_per_dim: int,
+    rbf_width: float,
+    source: dict,
+) -> tuple[Arrays, dict]:
+    """The /demos group of imported continuous-state demonstrations and the fitted expert."""
+    d = demos.state.shape[1]
+    if rbf_per_dim**d > MAX_FEATURES:
+        raise UserError(
+            f"--rbf-per-dim {rbf_per_dim} gives {rbf_per_dim**d:,} RBF centres in {d} dimensions (at most "
+            f"{MAX_FEATURES:,}): choose fewer centres per dimension"
+        )
+    n_options = int(demos.option.max()) + 1
+    features = state_features(demos.state, bounds, rbf_per_dim, rbf_width)
+    expert, fit = fitted_continuous_expert(demos, features, n_options=n_options, n_actions=n_actions, l2=l2)
+    arrays = demos.as_arrays() | expert
+    arrays["state_bounds"] = np.asarray(bounds, float)
+    info = {
+        "domain": {
+            "name": "continuous",
+            "gamma": gamma,
+            "state_dim": d,
+            "n_actions": n_actions,
+            "actions": list(range(n_actions)),
+        },
+        "expert": {
+            "policy": "linear-boltzmann",
+            "termination": "linear-sigmoid",
+            "policy_over_options": "linear-boltzmann",
+            "temperature": 1.0,
+            "rbf_per_dim": rbf_per_dim,
+            "rbf_width": rbf_width,
+            "l2": l2,
+            "n_options": n_options,
+            "fit": fit,
+        },
+        "terminations_recorded": bool(source.get("option_labels")),
+        "noise": 0.0,
+        "source": source,
+        "n_trajectories": demos.n_trajectories,
+        "n_steps": int(len(demos.action)),
+        "mean_length": float(demos.lengths.mean()),
+        "absorbed": int(demos.absorbed.sum()),
+        "steps_per_option": np.bincount(demos.option, minlength=n_options).tolist(),
+    }
+    return arrays, info
+
+
+def phase1_continuous_boltzmann(
+    demos: Demonstrations,
+    arrays: Arrays,
+    info: dict,
+    *,
+    rank_tol: float,
+    knn: int,
+    max_bytes: float,
+    path: str,
+) -> tuple[Arrays, dict]:
+    """Points (every sample), k-NN aggregation and the Q-feature basis Phi for the imported
+    expert (linear Boltzmann policies, sigmoid terminations, in the stored RBF recipe)."""
+    e, gamma = info["expert"], info["domain"]["gamma"]
+    bounds = arrays["state_bounds"]
+    features = state_features(demos.state, bounds, e["rbf_per_dim"], e["rbf_width"])
+    K, A = e["n_options"], info["domain"]["n_actions"]
+    theta, vartheta = arrays["expert/theta"].ravel(), arrays["expert/vartheta"].ravel()
+    pi_omega = arrays["expert/pi_omega"]
+    policy, term = LinearBoltzmann(features, K, A, 1.0), LinearSigmoid(features, K)
+    d = by_sample(demos)
+    idx, T = d.state, len(d.action)
+    action = d.action.astype(np.int64)
+    mu = gamma ** d.time.astype(float) / d.n_trajectories
+    coords = scale_states(demos.state, bounds)
+    agg = NeighbourAggregation(coords, d.option, K, knn)
+    nearest = agg.nearest(coords)
+    Pi, PiO = agg.operators(pi_omega, nearest)
+    a1 = scaled_rows(policy.grad_log_prob(theta, d.option, idx, action).to_csr(), mu)
+    t_arr, w_arr, s_arr, mu1 = sample_arrivals(d, gamma)
+    B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
+
+    def x2_factors() -> X2Factors:
+        return term.grad_beta(vartheta, w_arr, s_arr), mu1, B
+
+    basis, basis_info = phase1_basis(
+        FactoredConstraints(a1, x2_factors), Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+    )
+    out: Arrays = {
+        "points/option": d.option,
+        "points/state": idx,
+        "points/action": action,
+        "points/mu": mu,
+        "points/beta": term.beta(vartheta, d.option, idx),
+        "sample_point": idx,
+        "arrivals/option": w_arr,
+        "arrivals/state": s_arr,
+        "arrivals/mu1": mu1,
+        "arrivals/estimated": np.ones(len(t_arr), dtype=bool),
+        "theta": theta,
+        "vartheta": vartheta,
+        "pi_omega_table": pi_omega,
+        "policy_features": features,
+        **basis,
+    }
+    out_info = {
+        "expert_source": "demos/expert",
+        "policy": {
+            "kind": "linear-boltzmann",
+            "temperature": 1.0,
+            "n_options": K,
+            "n_actions": A,
+            "n_features": policy.n_features,
+        },
+        "termination": {"kind": "linear-sigmoid", "n_features": policy.n_features},
+        "n_points": T,
+        "n_theta": policy.n_params,
+        "n_vartheta": K * policy.n_features,
+        "n_arrivals": int(len(t_arr)),
+        "arrivals_without_estimate": 0,
+        **basis_info,
+        "aggregation": f"knn ({knn})",
+    }
+    return out, out_info
+
+
+class ContinuousDomain(Domain):
+    name = "continuous"
+    title = "imported continuous-state demonstrations"
+    tabular = False
+    extend_defaults = ExtendDefaults("min", 10, 0.05, 1e-3)
+    fills = ("min", "knn")
+    support_test = True
+
+    def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
+        d, src, e = info["domain"], info["source"], info["expert"]
+        labels = "from the data" if src.get("option_labels") else "none: one option (the CR-IRL case)"
+        return f"demos import ({src['format']})", [
+            ("trajectories", info["n_trajectories"]),
+            ("steps", info["n_steps"]),
+            ("state dimension / actions", f"{d['state_dim']} / {d['n_actions']}"),
+            ("options", f"{e['n_options']} ({labels})"),
+            ("steps per option", info["steps_per_option"]),
+            ("ended in an absorbing state", info["absorbed"]),
+            ("expert", f"Boltzmann, linear in {e['rbf_per_dim']}^{d['state_dim']} RBF features, fitted"),
+            *([("expert fit", method_summary(e["fit"]))] if "fit" in e else []),
+        ]
+
+    def phase1_choices(
+        self, fit_expert: bool | None, policy_features: str | None, demos: Any
+    ) -> tuple[bool, str]:
+        if fit_expert:
+            raise ValueError("--fit-expert: the expert of imported data was fitted by `demos import` already")
+        if policy_features not in (None, "rbf"):
+            raise ValueError(f"--policy-features {policy_features}: continuous states use rbf")
+        return False, "rbf"
+
+    def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
+        return phase1_continuous_boltzmann(
+            demos_from(demos.arrays),
+            demos.arrays,
+            demos.info,
+            rank_tol=options["rank_tol"],
+            knn=options["knn"],
+            max_bytes=options["max_bytes"],
+            path=options["path"],
+        )
+
+    def check_extend(
+        self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
+    ) -> None:
+        if completion != "none":
+            raise ValueError("--complete: optimal-value needs a known tabular model")
+        super().check_extend(
+            fill=fill, completion=completion, support_radius=support_radius, support_share=support_share
+        )
+
+    def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
+        demos, bounds = art["demos"], art["demos"]["state_bounds"]
+        A = demos.info["domain"]["n_actions"]
+        steps = demos_from(demos.arrays)
+        arrays, info = extend_kernel(
+            steps,
+            art["select"]["reward"],
+            k=options["k"],
+            sigma_s=options["sigma_s"],
+            sigma_a=options["sigma_a"],
+            fill=options["fill"],
+            support_radius=options["support_radius"],
+            support_share=options["support_share"],
+            state_scale=(bounds[:, 1] - bounds[:, 0]) / 2.0,
+            action_scale=1.0,
+            actions=np.arange(A, dtype=float),
+            state_bounds=bounds,
+        )
+        relation = expert_termination(steps.absorbed)
+        for key in ("values", *(f"controls/{c}" for c in info["controls"])):
+            arrays[key] = placed_point_values(arrays[key], relation)
+        info["termination"] = termination_info(steps.absorbed)
+        return arrays, info
+
+    def reward_models(self, extend: Any) -> dict[str, Any]:
+        return kernel_reward_models(extend.arrays, extend.info)
+
+    has_figures = True
+
+    def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        require_env(options, "box observations, discrete actions")
+        return {
+            "env": options.env,
+            "runs": options.runs or 3,
+            "iterations": options.iterations,
+            "samples": options.samples,
+            "rollouts": options.rollouts,
+            "max_steps": options.max_steps,
+            "n_jobs": options.jobs,
+            "fqi": options.fqi,
+        }
+
+    def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
+        d = art["demos"].info["domain"]
+        check_box_env(options.env, d["state_dim"], d["n_actions"])
+
+    def evaluate(
+        self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
+    ) -> tuple[Arrays, dict]:
+        p = self.evaluate_params(options)
+        return env_fqi_evaluation(
+            p["env"],
+            demos_from(art["demos"].arrays),
+            control_labelled(self.reward_models(art["extend"])),
+            gamma=art["demos"].info["domain"]["gamma"],
+            runs=p["runs"],
+            iterations=p["iterations"],
+            samples=p["samples"],
+            rollouts=p["rollouts"],
+            max_steps=p["max_steps"],
+            n_jobs=p["n_jobs"],
+            fqi=p["fqi"],
+            seed=seed,
+            progress=progress,
+        )
+
+    def check_reward_figure(self, art: Any) -> None:
+        d = art["demos"].info["domain"]["state_dim"]
+        if d != 2:
+            raise UserError(f"--plot draws the reward over a plane of 2-d states; these have {d} dimensions")
+
+    def reward_figure(self, art: Any) -> Figure:
+        g = art["extend"]
+        bounds, actions = np.asarray(g.info["state_bounds"]), np.asarray(g.info["actions"])
+        x, y, values = reward_on_grid(self.reward_models(g)["ocr-irl"], bounds=bounds, actions=actions)
+        return Figure(
+            "car_reward",
+            {
+                "grid_p": x,
+                "grid_v": y,
+                "values": values,
+                "actions": actions,
+                "demos": (g["support_states"], g["support_actions"]),
+                "axis_labels": ("state[0]", "state[1]"),
+            },
+        )
+
+    def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
+        g = art["evaluate"]
+        return Figure(
+            "learning_curves",
+            {
+                "mean": g["mean"],
+                "std": g["std"],
+                "labels": g.info["labels"],
+                "runs": g.params["runs"],
+                "title": f"{g.params['env']}: FQI, {g.params['runs']} runs",
+                "ylabel": "greedy policy's return under the environment's reward",
+                "xlabel": "FQI iteration",
+            },
+        )
+
+
+def check_box_env(env_id: str, state_dim: int, n_actions: int) -> None:
+    """UserError unless `env_id` makes a gymnasium environment with Box (d,) observations and
+    Discrete(A) actions matching the demonstrations'."""
+    obs, act = env_spaces(env_id)
+    import gymnasium as gym  # present: env_spaces made the environment
+
+    if not isinstance(obs, gym.spaces.Box) or obs.shape != (state_dim,):
+        raise UserError(f"--env {env_id} observes {obs}, the demonstrations {state_dim}-d states")
+    if not isinstance(act, gym.spaces.Discrete) or int(act.start) != 0 or int(act.n) != n_actions:
+        raise UserError(f"--env {env_id} acts in {act}, the demonstrations with {n_actions} actions")
+
+
+def demonstrated_transitions(demos: Demonstrations) -> tuple[np.ndarray, ...]:
+    """The demonstrations as FQI samples: states (T, d), action indices (T,), the recorded
+    rewards (T,), next states (T, d: the episode's next state, its final state after its last
+    step) and absorbing (T,: the last step of an episode that ended in an absorbing state)."""
+    T = len(demos.action)
+    last = demos.offsets[1:] - 1
+    nxt = np.empty_like(demos.state, dtype=float)
+    nxt[:-1] = demos.state[1:]
+    nxt[last] = demos.final_state
+    absorbing = np.zeros(T, dtype=bool)
+    absorbing[last] = demos.absorbed.astype(bool)
+    return (
+        demos.state.astype(float),
+        demos.action.astype(np.int64),
+        demos.reward.astype(float),
+        nxt,
+        absorbing,
+    )
+
+
+def env_fqi_evaluation(
+    env_id: str,
+    demos: Demonstrations,
+    models: dict[str, Any],
+    *,
+    gamma: float,
+    runs: int,
+    iterations: int,
+    samples: int,
+    rollouts: int,
+    max_steps: int,
+    n_jobs: int,
+    seed: int,
+    progress: Progress,
+    fqi: str = "regrow",
+) -> tuple[Arrays, dict]:
+    """FQI (its trees grown as `fqi` names: `stages.learners.fqi.LEARNERS`) on the demonstrations'
+    transitions and `samples` transitions of a uniformly random policy in the gymnasium
+    environment (drawn per run), with the environment's own rewards
+    ("env reward") and with each reward model (label -> R(s, a), an absorbing next state worth
+    its terminal value); after every iteration the greedy policy's mean return under the
+    environment's reward over `rollouts` episodes (the same reset seeds for every reward).
+    Returns (m, runs, iterations), mean and std over runs (m, iterations)."""
+    import gymnasium as gym
+
+    from stages.domains.envs import greedy_returns, random_transitions
+    from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration
+
+    def make_env():
+        return gym.make(env_id)
+
+    labels = ["env reward", *models]
+    out = np.zeros((len(labels), runs, iterations))
+    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs, **LEARNERS[fqi])
+    demo = demonstrated_transitions(demos)
+    for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+        sample_seed, fqi_seed, eval_seed = stream.spawn(3)
+        rnd = random_transitions(make_env, samples, np.random.default_rng(sample_seed))
+        s, a, r_env, s2, done = (np.concatenate([x, y]) for x, y in zip(demo, rnd, strict=True))
+        base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
+        for m, label in enumerate(labels):
+            if label == "env reward":
+                reward = r_env
+            else:
+                reward = models[label](s, a.astype(float))
+                reward[done] += gamma * models[label].terminal_value(s2[done], gamma=gamma)
+
+            def record(k, q, m=m, r=r, base=base):
+                out[m, r, k - 1] = greedy_returns(make_env, q, rollouts, base, max_steps).mean()
+
+            fitted_q_iteration(
+                s,
+                a,
+                reward,
+                s2,
+                done,
+                n_actions=int(a.max()) + 1 if len(a) else 1,
+                config=config,
+                rng=np.random.default_rng(fqi_seed),
+                callback=record,
+            )
+        progress((r + 1) / runs, f"{r + 1}/{runs} runs")
+    info = {
+        "labels": labels,
+        "env": env_id,
+        "final_return": {lab: float(out[i, :, -1].mean()) for i, lab in enumerate(labels)},
+        "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
+        "contrasts": contrasts_with_env(out, labels),
+    }
+    return {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1)}, info
+
+
+CONTINUOUS = ContinuousDomain()

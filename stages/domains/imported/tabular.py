@@ -1,0 +1,528 @@
+"""Your own tabular demonstrations (`ocrirl demos import`): states and actions are indices.
+
+No model is known: the expert's parametrisation is fitted to the demonstrations when they are
+imported (tabular Boltzmann intra-option policies, tabular sigmoid terminations and a Boltzmann
+policy over options, all at temperature 1, by L2-regularised maximum likelihood: `fit_expert`),
+Phase 1 aggregates per (option, state, action) as in four rooms, and `extend` fills the pairs no
+demonstration visited (min or zero) and makes the reward support-aware (`extend_imported_tabular`,
+stages.method.support: the share test, the rows of undemonstrated states from their neighbours in the
+expert's state features, the placement against the absorbing value, the expert's log-probability
+as a third control, and a completion on the model of a toy-text `--env`). Without option labels
+every step belongs to one option (the CR-IRL case). `evaluate --env` trains SARSA on the
+environment (on its transition table where it is a toy-text one) and reports EPIC distances.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from stages.common.errors import UserError
+from stages.domains.base import (
+    Arrays,
+    Domain,
+    EvaluateOptions,
+    ExtendDefaults,
+    Figure,
+    Progress,
+    contrasts_with_env,
+    env_spaces,
+    require_env,
+    tabular_reward_models,
+    training_tables,
+)
+from stages.learners.rollouts import Demonstrations
+from stages.learners.sarsa import SarsaConfig, rescale_to_default
+from stages.method.expert import fit_expert, tabular_expert
+from stages.method.extend import TabularReward, demonstrated_ranking, optimal_value_completion
+from stages.method.fit import METHOD, method_summary
+from stages.method.support import (
+    demonstrated_counts,
+    expert_log_probability,
+    expert_policy,
+    expert_termination,
+    generalise_rows,
+    share_support,
+    termination_info,
+    termination_scaled,
+)
+from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
+
+TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
+
+
+class TabularSpace:
+    """What the tabular extension needs of a domain without a model: sizes, no coordinates."""
+
+    def __init__(self, n_states: int, n_actions: int) -> None:
+        self.n_states, self.n_actions = n_states, n_actions
+        self.cells = np.zeros((n_states, 2))  # unused: the kernel fill is refused
+
+
+def fit_tabular_expert(
+    demos: Demonstrations,
+    features: np.ndarray,
+    *,
+    n_options: int,
+    n_actions: int,
+    l2: float,
+) -> Arrays:
+    """The expert fitted to the demonstrations, linear in the state features (S, f) (the identity:
+    tabular), written as tables: expert/theta (K, S, A) logits, expert/vartheta (K, S) logits
+    of the terminations, expert/q_omega (S, K) (the same policies at temperature 1)."""
+    S = features.shape[0]
+    model = fit_expert(
+        demos, features, n_options=n_options, n_actions=n_actions, temperature_omega=TEMPERATURE, l2=l2
+    )
+    w, s = np.repeat(np.arange(n_options), S), np.tile(np.arange(S), n_options)
+    return {
+        "expert/theta": model.policy.logits(model.theta, w, s).reshape(n_options, S, n_actions),
+        "expert/vartheta": model.termination.logit(model.vartheta, w, s).reshape(n_options, S),
+        "expert/q_omega": model.q_omega.reshape(S, n_options),
+    }
+
+
+def imported_tabular_demos(
+    demos: Demonstrations,
+    *,
+    n_states: int,
+    n_actions: int,
+    gamma: float,
+    l2: float,
+    source: dict,
+    state_features: np.ndarray | None = None,
+) -> tuple[Arrays, dict]:
+    """The /demos group of imported tabular demonstrations: the steps, the expert fitted in
+    `state_features` (S, f) (stored as /demos/state_features) or tabular, and info."""
+    n_options = int(demos.option.max()) + 1
+    features = np.eye(n_states) if state_features is None else state_features
+    arrays = demos.as_arrays() | fit_tabular_expert(
+        demos, features, n_options=n_options, n_actions=n_actions, l2=l2
+    )
+    if state_features is not None:
+        arrays["state_features"] = np.asarray(state_features, float)
+    info = {
+        "domain": {"name": "tabular", "gamma": gamma, "n_states": n_states, "n_actions": n_actions},
+        "expert": {
+            "policy": "tabular-boltzmann",
+            "temperature": TEMPERATURE,
+            "termination": "tabular-sigmoid",
+            "policy_over_options": "boltzmann-over-q-omega",
+            "temperature_omega": TEMPERATURE,
+            "n_options": n_options,
+            "fitted": {"l2": l2, "features": "tabular" if state_features is None else "given"},
+            "fit": METHOD,
+        },
+        "terminations_recorded": bool(source.get("option_labels")),
+        "noise": 0.0,
+        "source": source,
+        "n_trajectories": demos.n_trajectories,
+        "n_steps": int(len(demos.state)),
+        "mean_length": float(demos.lengths.mean()),
+        "absorbed": int(demos.absorbed.sum()),
+        "steps_per_option": np.bincount(demos.option, minlength=n_options).tolist(),
+    }
+    return arrays, info
+
+
+def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+    """The transitions P[s, a, s'] (S, A, S) and the absorbing states (S,) bool (those a
+    terminating outcome reaches) of a toy-text environment's table (`stages.domains.envs.toy_text_table`);
+    UserError when the environment has none or another size."""
+    import gymnasium as gym
+
+    from stages.domains.envs import toy_text_table
+
+    check_env(env_id, n_states, n_actions)
+    env = gym.make(env_id)
+    table = toy_text_table(env)
+    env.close()
+    if table is None:
+        raise UserError(
+            f"--env {env_id}: not a toy-text environment with a transition table (FrozenLake, "
+            "CliffWalking, Taxi); --complete optimal-value needs the model"
+        )
+    terminal = np.zeros(n_states, dtype=bool)
+    terminal[table.next_state[table.terminated & (table.probability > 0)]] = True
+    return table.transitions(), terminal
+
+
+def extend_imported_tabular(
+    art: Any,
+    *,
+    fill: str,
+    k: int,
+    sigma_s: float,
+    sigma_a: float,
+    share: float | None,
+    completion: str = "none",
+    env_id: str | None = None,
+) -> tuple[Arrays, dict]:
+    """The recovered reward and its controls over every (s, a) of imported tabular data, support-
+    aware (stages.method.support): the share test drops the noisy expert's rare actions from the
+    points (`share`, default 1/|A|; 0 keeps every visited pair; --fill min only), the option
+    tables are filled and merged as in four rooms (`extend_four_rooms`: the support indicator and
+    -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the
+    expert's state features (k, sigma_s; when the file has state_features), the expert's own
+    log-probability joins the controls, and every merged table is placed against the absorbing
+    value as the demonstrations show termination (`termination_scaled`). With `completion`
+    "optimal-value" each merged table R becomes Q*_R - V*_R on the model of the toy-text
+    environment `env_id` (`optimal_value_completion`: the same optimal policies, dense
+    guidance). "reward_option" keeps the filled option tables before all of this."""
+    d = art["demos"].info["domain"]
+    S, A = d["n_states"], d["n_actions"]
+    phase1 = art["phase1"].arrays
+    K = art["phase1"].info["policy"]["n_options"]
+    demos = demos_from(art["demos"].arrays)
+    share = (1.0 / A if share is None else share) if fill == "min" else 0.0
+    counts = demonstrated_counts(
+        demos.option, demos.state, demos.action, n_options=K, n_states=S, n_actions=A
+    )
+    support = share_support(counts, share)
+    keep = support[phase1["points/option"], phase1["points/state"], phase1["points/action"]]
+    kept = {name: phase1[name][keep] for name in ("points/option", "points/state", "points/action")}
+    arrays, info = extend_four_rooms(
+        TabularSpace(S, A),
+        kept | {"pi_omega_table": phase1["pi_omega_table"]},
+        art["select"]["reward"][keep],
+        n_options=K,
+        fill=fill,
+        k=k,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+    )
+    on_support = support.any(axis=0)
+    demonstrated_states = counts.sum(axis=(0, 2)) > 0
+    e = art["demos"].info["expert"]
+    pi_hat = expert_policy(
+        art["demos"]["expert/theta"],
+        art["demos"]["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+    log_pi = expert_log_probability(
+        art["demos"]["expert/theta"],
+        art["demos"]["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+    features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
+    relation = expert_termination(demos.absorbed)
+    nearest = np.where(demonstrated_states, 0.0, np.inf)
+    if features is not None:
+        spread, nearest = generalise_rows(
+            on_support.astype(float), demonstrated_states, features, k=k, sigma=sigma_s
+        )
+        on_support = spread >= 0.5
+    tables = {"reward": arrays["reward"]} | {
+        f"controls/{c}": arrays[f"controls/{c}"] for c in info["controls"]
+    }
+    for name, table in tables.items():
+        if features is not None:
+            table = generalise_rows(table, demonstrated_states, features, k=k, sigma=sigma_s)[0]
+        arrays[name] = termination_scaled(table, on_support, relation)
+    arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
+    info["controls"] = [*info["controls"], "log-likelihood"]
+    if completion == "optimal-value":
+        P, terminal = env_model(env_id, S, A)
+        gamma = art["demos"].info["domain"]["gamma"]
+        for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
+            arrays[name] = optimal_value_completion(arrays[name], P, gamma=gamma, terminal=terminal)
+    info["completion"] = completion
+    demonstrated = np.zeros((S, A), dtype=bool)
+    demonstrated[kept["points/state"], kept["points/action"]] = True
+    info["ranking"] = {
+        label: dict(zip(("strict", "tie"), demonstrated_ranking(arrays[name], demonstrated), strict=True))
+        for label, name in (("ocr-irl", "reward"), *((c, f"controls/{c}") for c in info["controls"]))
+    }
+    info |= {
+        "support_share": float(share),
+        "support_pairs": {"visited": int((counts > 0).sum()), "kept": int(support.sum())},
+        "generalised": "state features"
+        if features is not None
+        else "none: undemonstrated states keep the fill",
+        "coverage": {
+            "demonstrated_states": int(demonstrated_states.sum()),
+            "states": S,
+            "median_distance_undemonstrated": (
+                float(np.median(nearest[~demonstrated_states]))
+                if features is not None and (~demonstrated_states).any()
+                else None
+            ),
+        },
+        "termination": termination_info(demos.absorbed),
+    }
+    return arrays, info
+
+
+def env_evaluation(
+    env_id: str,
+    rewards: list[tuple[str, np.ndarray]],
+    config: SarsaConfig,
+    *,
+    seed: int,
+    progress: Progress,
+    rescale: bool = True,
+) -> tuple[Arrays, dict]:
+    """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
+    each (label, (S, A) table) reward, rescaled onto [-1, 0] (unless `rescale` is False: tables
+    already placed against the absorbing value, `stages.method.support.termination_scaled`); every
+    episode scored by the environment's own return (`stages.domains.envs.sarsa_rewards_on_env`: on a
+    toy-text environment's transition table, all conditions in one vectorised SARSA; otherwise
+    stepping the environment with the table put in by `RecoveredReward`; info["dynamics"] says
+    which). Conditions draw from their own seed streams: returns (m, runs, episodes), mean and
+    std over runs (m, episodes)."""
+    from stages.domains.envs import sarsa_rewards_on_env
+
+    streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
+    labels = ["env reward", *[label for label, _ in rewards]]
+    tables: list[np.ndarray | None] = [None]
+    scaling = {}
+    for label, table in rewards:
+        if rescale:
+            rescaled, lo, hi = rescale_to_default(table)
+            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+        else:
+            rescaled, lo, hi = table, float(table.min()), float(table.max())
+            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
+        tables.append(rescaled)
+    returns, dynamics = sarsa_rewards_on_env(env_id, tables, config, streams, progress=progress)
+    ret = np.stack(returns)
+    tail = max(1, config.episodes // 10)
+    info = {
+        "labels": labels,
+        "env": env_id,
+        "dynamics": dynamics,
+        "rescale": scaling,
+        "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
+        "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
+        "contrasts": contrasts_with_env(ret, labels),
+    }
+    return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
+
+
+def next_states(demos: Demonstrations) -> np.ndarray:
+    """(T,) the state after each demonstrated step: the next step's state, or the episode's final
+    state after its last step."""
+    nxt = np.empty_like(demos.state)
+    nxt[:-1] = demos.state[1:]
+    last = demos.offsets[1:] - 1
+    nxt[last] = demos.final_state
+    return nxt
+
+
+def finite_or_none(x: float) -> float | None:
+    """x, or None where it is nan (an EPIC distance of a constant reward: JSON has no nan)."""
+    return None if np.isnan(x) else float(x)
+
+
+def env_epic(
+    env_id: str, rewards: list[tuple[str, np.ndarray]], demos: Demonstrations, *, gamma: float
+) -> dict | None:
+    """The EPIC distance (stages.common.epic) of each (label, (S, A) table) reward to the environment's
+    own expected reward R(s, a), under uniform coverage and under the demonstrations' own
+    transitions; None when the environment exposes no transition table (`unwrapped.P`)."""
+    import gymnasium as gym
+
+    from stages.common.epic import empirical_coverage, epic_distance, reward_table_of
+
+    env = gym.make(env_id)
+    model = getattr(env.unwrapped, "P", None)
+    S, A = env.observation_space.n, env.action_space.n
+    env.close()
+    if model is None:
+        return None
+    P, R = reward_table_of(model, S, A)
+    own = (P * R).sum(axis=2)
+    coverages = {
+        "uniform": None,
+        "demonstrations": empirical_coverage(demos.state, demos.action, next_states(demos), S, A),
+    }
+    return {
+        name: {
+            label: finite_or_none(epic_distance(table, own, gamma=gamma, coverage=c))
+            for label, table in rewards
+        }
+        for name, c in coverages.items()
+    }
+
+
+def check_env(env_id: str, n_states: int, n_actions: int) -> None:
+    """UserError unless `env_id` makes a gymnasium environment with Discrete(S) observations and
+    Discrete(A) actions matching the demonstrations' sizes."""
+    from stages.domains.envs import discrete_sizes
+
+    try:
+        S, A = discrete_sizes(*env_spaces(env_id))
+    except ValueError as e:
+        raise UserError(f"--env {env_id}: {e}") from None
+    if (S, A) != (n_states, n_actions):
+        raise UserError(
+            f"--env {env_id} has {S} states and {A} actions, the demonstrations {n_states} and {n_actions}"
+        )
+
+
+class TabularDomain(Domain):
+    name = "tabular"
+    title = "imported tabular demonstrations"
+    tabular = True
+    extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)
+    fills = ("min", "zero")
+    completions = ("none", "optimal-value")
+    has_figures = True
+
+    def demos_summary(self, info: dict) -> tuple[str, list[tuple[str, Any]]]:
+        d, src = info["domain"], info["source"]
+        labels = "from the data" if src.get("option_labels") else "none: one option (the CR-IRL case)"
+        return f"demos import ({src['format']})", [
+            ("trajectories", info["n_trajectories"]),
+            ("steps", info["n_steps"]),
+            ("states / actions", f"{d['n_states']} / {d['n_actions']}"),
+            ("options", f"{info['expert']['n_options']} ({labels})"),
+            ("steps per option", info["steps_per_option"]),
+            ("ended in an absorbing state", info["absorbed"]),
+            (
+                "expert",
+                f"Boltzmann, fitted by maximum likelihood ({info['expert']['fitted']['features']} features)",
+            ),
+            *([("expert fit", method_summary(info["expert"]["fit"]))] if "fit" in info["expert"] else []),
+        ]
+
+    def phase1_choices(
+        self, fit_expert: bool | None, policy_features: str | None, demos: Any
+    ) -> tuple[bool, str]:
+        """Default: with the file's state features, fitted linear in them (given); without, the
+        expert as imported (tabular). --policy-features tabular or given."""
+        given = "state_features" in demos.arrays
+        if fit_expert is None:
+            fit_expert = given or policy_features is not None
+        features = policy_features or ("given" if given and fit_expert else "tabular")
+        if features not in ("tabular", "given"):
+            raise ValueError(f"--policy-features {features}: choose tabular or given (the imported features)")
+        if features == "given" and not given:
+            raise ValueError("--policy-features given: the imported file held no state_features")
+        return fit_expert, features
+
+    def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
+        e, S = demos.info["expert"], demos.info["domain"]["n_states"]
+        expert = tabular_expert(
+            demos.arrays["expert/theta"],
+            demos.arrays["expert/vartheta"],
+            demos.arrays["expert/q_omega"],
+            temperature=e["temperature"],
+            temperature_omega=e["temperature_omega"],
+        )
+        return phase1_tabular(
+            demos_from(demos.arrays),
+            expert,
+            gamma=demos.info["domain"]["gamma"],
+            policy_features=self._features(demos, features, S) if fit_expert else None,
+            rank_tol=options["rank_tol"],
+            l2=options["l2"],
+            max_bytes=options["max_bytes"],
+            path=options["path"],
+        )
+
+    @staticmethod
+    def _features(demos: Any, features: str, n_states: int) -> np.ndarray:
+        if features == "tabular":
+            return np.eye(n_states)
+        if "state_features" not in demos.arrays:
+            raise UserError("--policy-features given: the imported file held no state_features")
+        return demos["state_features"]
+
+    def check_completion_env(self, completion: str, env: str | None) -> None:
+        if completion == "optimal-value" and env is None:
+            raise ValueError(
+                "--complete optimal-value needs the model: name the toy-text environment with --env ID"
+            )
+        if env is not None and completion == "none":
+            raise ValueError("--env is the model of --complete optimal-value; add it, or drop --env")
+
+    def check_extend(
+        self, *, fill: str, completion: str, support_radius: float | None, support_share: float | None
+    ) -> None:
+        super().check_extend(fill=fill, completion=completion, support_radius=None, support_share=None)
+        if support_radius is not None:
+            raise ValueError("--support-radius: tabular states have no distance; the share test applies")
+        if support_share is not None and fill != "min":
+            raise ValueError("--support-share is the support test of --fill min")
+
+    def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
+        return extend_imported_tabular(
+            art,
+            fill=options["fill"],
+            k=options["k"],
+            sigma_s=options["sigma_s"],
+            sigma_a=options["sigma_a"],
+            share=options.get("support_share"),
+            completion=options.get("completion", "none"),
+            env_id=options.get("env"),
+        )
+
+    def reward_models(self, extend: Any) -> dict[str, TabularReward]:
+        return tabular_reward_models(extend)
+
+    def reward_figure(self, art: Any) -> Figure:
+        g = art["extend"]
+        return Figure("reward_table", {"reward": g["reward"], "visited": g["visited"].any(axis=0)})
+
+    def evaluate_params(self, options: EvaluateOptions) -> dict[str, Any]:
+        require_env(options, "discrete observations and actions")
+        return {
+            "env": options.env,
+            "runs": options.runs or 10,
+            "episodes": options.episodes,
+            "alpha": options.alpha,
+            "temperature": options.temperature,
+            "gamma": options.gamma,
+            "max_steps": options.max_steps,
+        }
+
+    def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
+        d = art["demos"].info["domain"]
+        check_env(options.env, d["n_states"], d["n_actions"])
+
+    def evaluate(
+        self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
+    ) -> tuple[Arrays, dict]:
+        p = self.evaluate_params(options)
+        config = SarsaConfig(
+            runs=p["runs"],
+            episodes=p["episodes"],
+            alpha=p["alpha"],
+            temperature=p["temperature"],
+            gamma=p["gamma"],
+            max_steps=p["max_steps"],
+        )
+        tables = training_tables(art["extend"])
+        arrays, info = env_evaluation(
+            p["env"],
+            tables,
+            config,
+            seed=seed,
+            progress=progress,
+            rescale="termination" not in art["extend"].info,
+        )
+        epic = env_epic(
+            p["env"], tables, demos_from(art["demos"].arrays), gamma=art["demos"].info["domain"]["gamma"]
+        )
+        return arrays, info | ({"epic": epic} if epic is not None else {})
+
+    def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
+        g = art["evaluate"]
+        return Figure(
+            "learning_curves",
+            {
+                "mean": g["mean"],
+                "std": g["std"],
+                "labels": g.info["labels"],
+                "runs": g.params["runs"],
+                "title": f"{g.params['env']}: SARSA, {g.params['runs']} runs",
+                "ylabel": "return under the environment's reward",
+            },
+        )
+
+
+TABULAR = TabularDomain()

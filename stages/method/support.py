@@ -1,0 +1,184 @@
+"""The support-aware extensions of imported rewards (docs/choices.md, "Held-out tasks").
+
+Three extensions of the method, each applied alike to the recovered reward and to its controls so
+that the report can say what the method's own values add (SPEC section 6):
+
+- **The share test** (`share_support`): a noisy expert's random actions are not its support. A
+  demonstrated pair (w, s, a) stays on the support only where a's share of the demonstrated steps
+  of option w at s is at least `share` (default 1/|A|, as often as a uniformly random policy
+  would take it) — the tabular form of car on the hill's k-NN share test.
+- **Generalisation through state features** (`generalise_rows`): at a state no demonstration
+  visited, the reward row (every action) is the kernel k-NN average of the rows of the nearest
+  demonstrated states in the expert's state-feature space (the features its policy was fitted
+  linear in), as car's k-NN does over states. Without features those rows keep the fill.
+- **Termination as the expert shows it** (`expert_termination`, `termination_scaled`): whether
+  the demonstrations end at absorbing states (the expert seeks termination: a goal) or are all
+  truncated (it avoids termination: balancing) is read off the data, and the reward is placed
+  relative to the absorbing state's value 0 accordingly: every step below 0 for a seeker (so no
+  loop on the support is as good as the goal), the support above 0 and the rest below for an
+  avoider (so ending the episode is never a way out); the support in a narrow band next to 0,
+  far above the rest. A reward of one sign on every step is otherwise biased about termination
+  whatever the task ("reward bias", Kostrikov et al. 2019).
+
+Continuous point values (a kernel model's, whose off-support fill lies one range below them) are
+placed against the absorbing value the same way by `placed_point_values`.
+
+And a third control that generalises by construction: the fitted expert's own log-probability
+`log sum_w pi_Omega(w|s) pi_w(a|s)` (`expert_log_probability`), a reward under which an
+entropy-regularised optimal expert is optimal up to shaping. If the recovered reward does not
+beat it, the method adds nothing over behavioural cloning's likelihood.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import log_softmax, softmax
+
+# The support's band next to the absorbing value 0, on a unit range: the support's values go to
+# [-2 m, -m] (an expert that ends episodes) or [m, 2 m] (one that never does), the rest to
+# [-1, -3 m]. Chosen on the suite's seeds 0-9 (benchmarks/suite.py; docs/choices.md): with the
+# whole table spread over [-1, -0.1] SARSA's final goal rate on FrozenLake was 0.02 and its final
+# return on Taxi -286; with m = 0.003, 0.01, 0.02 they were 0.71-0.74 and -12 to -21 (Taxi's own
+# reward: -50).
+STEP_MARGIN = 0.01
+
+
+def demonstrated_counts(
+    option: np.ndarray,
+    state: np.ndarray,
+    action: np.ndarray,
+    *,
+    n_options: int,
+    n_states: int,
+    n_actions: int,
+) -> np.ndarray:
+    """(K, S, A) the number of demonstrated steps of each (option, state, action): option, state,
+    action (T,) int."""
+    flat = np.ravel_multi_index((option, state, action), (n_options, n_states, n_actions))
+    return np.bincount(flat, minlength=n_options * n_states * n_actions).reshape(
+        n_options, n_states, n_actions
+    )
+
+
+def share_support(counts: np.ndarray, share: float) -> np.ndarray:
+    """(K, S, A) bool: a pair's demonstrated share `counts[w, s, a] / sum_a' counts[w, s, a']` is
+    at least `share` (and positive). counts (K, S, A) int."""
+    total = counts.sum(axis=2, keepdims=True)
+    frac = np.divide(counts, total, out=np.zeros(counts.shape), where=total > 0)
+    return (counts > 0) & (frac >= share - 1e-12)
+
+
+def generalise_rows(
+    table: np.ndarray, demonstrated: np.ndarray, features: np.ndarray, *, k: int, sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of undemonstrated states by kernel k-NN over the demonstrated states' rows.
+
+    table (S, A), demonstrated (S,) bool (a demonstration visited the state), features (S, f):
+    returns the table with each undemonstrated row replaced by
+    `sum_j K(s, s_j) table[s_j] / sum_j K(s, s_j)` over the k demonstrated states s_j nearest in
+    feature space, `K = exp(-||x - x_j||^2 / (2 sigma^2))` (relative to the nearest, so far
+    states do not underflow), and the (S,) distance of each state to its nearest demonstrated
+    state (0 at the demonstrated ones).
+    """
+    out, dist = table.copy(), np.zeros(len(table))
+    todo = np.flatnonzero(~demonstrated)
+    known = np.flatnonzero(demonstrated)
+    if len(todo) == 0 or len(known) == 0:
+        return out, np.where(demonstrated, 0.0, np.inf)
+    kk = min(k, len(known))
+    d, idx = cKDTree(features[known] / sigma).query(features[todo] / sigma, k=kk)
+    d, idx = d.reshape(len(todo), kk), idx.reshape(len(todo), kk)
+    weight = np.exp(-0.5 * (d**2 - d[:, :1] ** 2))
+    out[todo] = np.einsum("qk,qka->qa", weight, table[known[idx]]) / weight.sum(axis=1)[:, None]
+    dist[todo] = d[:, 0] * sigma
+    return out, dist
+
+
+def expert_termination(absorbed: np.ndarray) -> str:
+    """ "seeks" when at least half the demonstrations (absorbed (N,) bool) ended in an absorbing
+    state, "avoids" when none did, else "mixed" (treated as seeking: the expert did end episodes,
+    and an absorbing state it never reached is still off the support)."""
+    frac = float(np.mean(absorbed)) if len(absorbed) else 0.0
+    if frac == 0.0:
+        return "avoids"
+    return "seeks" if frac >= 0.5 else "mixed"
+
+
+def termination_info(absorbed: np.ndarray) -> dict:
+    """What `/extend`'s info says of termination: the relation read off absorbed (N,) bool
+    (`expert_termination`), how many of the N demonstrations were absorbed, and the margin."""
+    return {
+        "relation": expert_termination(absorbed),
+        "absorbed": int(np.sum(absorbed)),
+        "episodes": len(absorbed),
+        "step_margin": STEP_MARGIN,
+    }
+
+
+def _onto(values: np.ndarray, lo: float, hi: float, constant: float | None = None) -> np.ndarray:
+    """Affine map of values onto [lo, hi]; a constant maps to `constant` (default lo)."""
+    vmin, vmax = float(values.min()), float(values.max())
+    if vmax - vmin <= 1e-12 * max(1.0, abs(vmin), abs(vmax)):
+        return np.full_like(values, lo if constant is None else constant)
+    return lo + (hi - lo) * (values - vmin) / (vmax - vmin)
+
+
+def termination_scaled(table: np.ndarray, on_support: np.ndarray, relation: str) -> np.ndarray:
+    """The reward the learner trains on, placed against the absorbing value 0.
+
+    table (S, A), on_support (S, A) bool; m = STEP_MARGIN. The support's values go affinely to a
+    narrow band next to 0 — [-2 m, -m] for "seeks"/"mixed" (every step costs a little, so ending
+    at the goal beats any loop), [m, 2 m] for "avoids" (staying on the support beats ending) —
+    and the rest to [-1, -3 m], far below: leaving the support costs far more than any choice
+    within it, where the recovered values order the actions. Order within each part is kept.
+    """
+    m = STEP_MARGIN
+    if relation in ("seeks", "mixed"):
+        band = (-2.0 * m, -m)
+    elif relation == "avoids":
+        band = (m, 2.0 * m)
+    else:
+        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+    out = np.empty_like(table)
+    if on_support.any():
+        out[on_support] = _onto(table[on_support], *band)
+    if (~on_support).any():
+        out[~on_support] = _onto(table[~on_support], -1.0, -3.0 * m)
+    return out
+
+
+def expert_policy(
+    theta: np.ndarray, q_omega: np.ndarray, *, temperature: float, temperature_omega: float
+) -> np.ndarray:
+    """(S, A) the fitted expert's action distribution `sum_w pi_Omega(w|s) pi_w(a|s)` from its
+    logits theta (K, S, A) and q_omega (S, K) (Boltzmann at the given temperatures)."""
+    pi = softmax(theta / temperature, axis=2)
+    pi_omega = softmax(q_omega / temperature_omega, axis=1)
+    return np.einsum("sw,wsa->sa", pi_omega, pi)
+
+
+def expert_log_probability(
+    theta: np.ndarray, q_omega: np.ndarray, *, temperature: float, temperature_omega: float
+) -> np.ndarray:
+    """(S, A) `log sum_w pi_Omega(w|s) pi_w(a|s)`, computed in log space (no underflow)."""
+    log_pi = log_softmax(theta / temperature, axis=2)
+    log_omega = log_softmax(q_omega / temperature_omega, axis=1)
+    z = log_omega.T[:, :, None] + log_pi  # (K, S, A)
+    top = z.max(axis=0)
+    return top + np.log(np.exp(z - top).sum(axis=0))
+
+
+def placed_point_values(values: np.ndarray, relation: str) -> np.ndarray:
+    """Point values (n,) of a kernel reward model placed against the absorbing value 0, so that
+    the model's fill `min - (max - min)` (`stages.method.extend.fill_below`) lands at -1 for a seeker
+    and below 0 for an avoider: "seeks"/"mixed" onto [-(1 + m) / 2, -m], "avoids" onto [m, 1]
+    (the fill then at 2 m - 1), m = STEP_MARGIN; constant values go to -m or m (the fill one
+    below). A positive affine map: the order of the values, and so every ranking, is kept."""
+    if relation in ("seeks", "mixed"):
+        lo, hi = -(1.0 + STEP_MARGIN) / 2.0, -STEP_MARGIN
+    elif relation == "avoids":
+        lo, hi = STEP_MARGIN, 1.0
+    else:
+        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+    return _onto(values, lo, hi, constant=hi if relation != "avoids" else lo)

@@ -1,0 +1,300 @@
+"""Kernel k-NN extension against a naive all-pairs kernel loop."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose
+
+from stages.domains.four_rooms.world import FourRooms
+from stages.method.extend import (
+    RewardModel,
+    demonstrated_ranking,
+    extend_tabular,
+    fill_below,
+    kernel_knn,
+    median_neighbour_distance,
+    merge_options,
+    optimal_value_completion,
+    tabular_coordinates,
+)
+
+
+def naive_kernel_knn(support, values, query, k):
+    out = np.zeros(len(query))
+    for q, x in enumerate(query):
+        d2 = np.array([np.sum((x - y) ** 2) for y in support])
+        nearest = np.argsort(d2, kind="stable")[:k]
+        weights = np.exp(-0.5 * d2[nearest])
+        out[q] = weights @ values[nearest] / weights.sum()
+    return out
+
+
+def test_kernel_knn_against_all_pairs_loop():
+    rng = np.random.default_rng(0)
+    support, values, query = rng.normal(size=(40, 3)), rng.normal(size=40), rng.normal(size=(15, 3))
+    for k in (1, 5, 40):
+        assert_allclose(
+            kernel_knn(support, values, query, k=k), naive_kernel_knn(support, values, query, k), rtol=1e-10
+        )
+
+
+def test_kernel_knn_far_queries_do_not_underflow():
+    support, values = np.array([[0.0], [1.0]]), np.array([2.0, 4.0])
+    out = kernel_knn(support, values, np.array([[1e3]]), k=2)
+    assert np.isfinite(out).all()
+    assert_allclose(out, [4.0], rtol=1e-12)
+
+
+def random_points(seed: int, n: int) -> tuple[np.ndarray, ...]:
+    """n distinct-state points of two options on four rooms and their rewards: option, state,
+    action, reward (n,) each."""
+    rng = np.random.default_rng(seed)
+    option = rng.integers(2, size=n)
+    state = rng.choice(FourRooms().n_states, size=n, replace=False)
+    return option, state, rng.integers(4, size=n), rng.normal(size=n)
+
+
+def extend_points(points, fill: str, *, sigma_s: float = 1.0, sigma_a: float = 1.0):
+    option, state, action, reward = points
+    return extend_tabular(
+        option=option,
+        state=state,
+        action=action,
+        reward=reward,
+        cells=FourRooms().cells,
+        n_options=2,
+        n_actions=4,
+        fill=fill,
+        k=3,
+        sigma_s=sigma_s,
+        sigma_a=sigma_a,
+    )
+
+
+def test_tabular_extension_keeps_visited_and_fills_the_rest():
+    env = FourRooms()
+    n = 30
+    points = random_points(1, n)
+    option, state, action, reward = points
+    zero, visited = extend_points(points, "zero")
+    assert_allclose(zero[option, state, action], reward)
+    assert visited.sum() == n and zero[~visited].tolist() == [0.0] * int((~visited).sum())
+    knn, _ = extend_points(points, "knn", sigma_s=2.0, sigma_a=0.5)
+    assert_allclose(knn[option, state, action], reward)
+    w, s, a = 0, 5, 2
+    if not visited[w, s, a]:
+        mine = option == w
+        sup = tabular_coordinates(env.cells[state[mine]], action[mine], n_actions=4, sigma_s=2.0, sigma_a=0.5)
+        q = tabular_coordinates(env.cells[[s]], np.array([a]), n_actions=4, sigma_s=2.0, sigma_a=0.5)
+        assert_allclose(knn[w, s, a], naive_kernel_knn(sup, reward[mine], q, 3)[0], rtol=1e-10)
+
+
+def test_merge_options_is_the_policy_over_options_average():
+    rng = np.random.default_rng(2)
+    table = rng.normal(size=(3, 5, 4))
+    pi_omega = rng.dirichlet(np.ones(3), size=5)
+    merged = merge_options(table, pi_omega)
+    for s in range(5):
+        for a in range(4):
+            assert_allclose(merged[s, a], sum(pi_omega[s, w] * table[w, s, a] for w in range(3)))
+
+
+def test_min_fill_lies_below_every_visited_value():
+    points = random_points(3, 25)
+    option, state, action, reward = points
+    table, visited = extend_points(points, "min")
+    assert_allclose(table[option, state, action], reward)
+    expected = reward.min() - (reward.max() - reward.min())
+    assert np.all(table[~visited] == expected) and expected < reward.min()
+    assert fill_below(np.zeros(4)) == -1.0  # the support indicator: 0 on the points, -1 elsewhere
+
+
+def naive_ranking(reward, demonstrated):
+    strict = tie = count = 0
+    for s in range(reward.shape[0]):
+        if not demonstrated[s].any():
+            continue
+        count += 1
+        top = max(reward[s])
+        best = [a for a in range(reward.shape[1]) if reward[s, a] == top]
+        if any(demonstrated[s, a] for a in best):
+            strict += len(best) == 1
+            tie += len(best) > 1
+    return strict / count, tie / count
+
+
+def test_demonstrated_ranking_against_a_loop():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        reward = rng.integers(3, size=(12, 4)).astype(float)  # many ties
+        demonstrated = rng.random((12, 4)) < 0.3
+        assert demonstrated_ranking(reward, demonstrated) == naive_ranking(reward, demonstrated)
+
+
+def policy_iteration(reward, P, gamma, terminal):
+    """Optimal values by exact policy evaluation (linear solves): an independent reference."""
+    S, A = reward.shape
+    Pt = P * ~terminal[None, None, :]
+    pi = np.zeros(S, dtype=int)
+    while True:
+        M = np.eye(S) - gamma * Pt[np.arange(S), pi]
+        v = np.linalg.solve(M, reward[np.arange(S), pi])
+        v[terminal] = 0.0
+        q = reward + gamma * Pt @ v
+        new = np.where(q[np.arange(S), pi] >= q.max(axis=1) - 1e-12, pi, q.argmax(axis=1))
+        if np.array_equal(new, pi):
+            return q, v
+        pi = new
+
+
+def test_optimal_value_completion_keeps_the_optimal_policies():
+    rng = np.random.default_rng(5)
+    S, A, gamma = 7, 3, 0.9
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    terminal = np.zeros(S, dtype=bool)
+    terminal[-1] = True
+    reward = rng.normal(size=(S, A))
+    completed = optimal_value_completion(reward, P, gamma=gamma, terminal=terminal)
+    q, v = policy_iteration(reward, P, gamma, terminal)
+    assert_allclose(completed, q - v[:, None], atol=1e-9)
+    q2, v2 = policy_iteration(completed, P, gamma, terminal)
+    live = ~terminal
+    assert_allclose(v2[live], 0.0, atol=1e-9)  # shaped by V*: every optimal action is worth 0
+    assert np.array_equal(q2[live].argmax(axis=1), q[live].argmax(axis=1))
+    assert_allclose(q2, completed, atol=1e-9)
+
+
+def test_share_test_against_brute_force():
+    """The noisy-action test: (s, a) is on the support only when a holds at least the share of
+    the k support points nearest to s (sorted distances by a loop), besides the radius test."""
+    rng = np.random.default_rng(16)
+    states = rng.uniform(-1, 1, size=(80, 2))
+    actions = np.where(states[:, 0] + 0.3 * rng.normal(size=80) > 0, 4.0, -4.0)  # a noisy boundary
+    scale = np.array([1.0, 3.0])
+    common = dict(state_scale=scale, action_scale=4.0, sigma_s=0.05, sigma_a=0.25, k=5, support_radius=0.3)
+    model = RewardModel(states, actions, rng.normal(size=80), **common, support_share=0.5, support_k=7)
+    radius_only = RewardModel(states, actions, rng.normal(size=80), **common)
+    query, qa = rng.uniform(-1, 1, size=(300, 2)), rng.choice([-4.0, 4.0], size=300)
+    share = []
+    for x, b in zip(query, qa, strict=True):
+        d = [np.linalg.norm((x - y) / scale) for y in states]
+        nearest = np.argsort(d, kind="stable")[:7]
+        share.append(np.mean([actions[j] == b for j in nearest]))
+    share = np.array(share)
+    assert_allclose(model.action_share(query, qa), share)
+    expected = radius_only.on_support(query, qa) & (share >= 0.5)
+    assert 0 < (radius_only.on_support(query, qa) & ~expected).sum()  # the share test removes some
+    assert np.array_equal(model.on_support(query, qa), expected)
+
+
+def test_support_test_and_terminal_value_against_brute_force():
+    rng = np.random.default_rng(6)
+    states, actions = rng.uniform(-1, 1, size=(60, 2)), rng.choice([-4.0, 4.0], size=60)
+    values = rng.normal(size=60)
+    scale = np.array([1.0, 3.0])
+    terminal = rng.uniform(-1, 1, size=(5, 2))
+    model = RewardModel(
+        states,
+        actions,
+        values,
+        state_scale=scale,
+        action_scale=4.0,
+        sigma_s=0.05,
+        sigma_a=0.25,
+        k=5,
+        support_radius=0.2,
+        terminal_states=terminal,
+        terminal_radius=0.3,
+    )
+    plain = RewardModel(
+        states, actions, values, state_scale=scale, action_scale=4.0, sigma_s=0.05, sigma_a=0.25, k=5
+    )
+    query, qa = rng.uniform(-1, 1, size=(200, 2)), rng.choice([-4.0, 4.0], size=200)
+    on = np.array(
+        [
+            any(
+                np.linalg.norm((x - y) / scale) <= 0.2 for y, u in zip(states, actions, strict=True) if u == b
+            )
+            for x, b in zip(query, qa, strict=True)
+        ]
+    )
+    assert 0 < on.sum() < len(on)
+    assert np.array_equal(model.on_support(query, qa), on)
+    fill = values.min() - (values.max() - values.min())
+    assert_allclose(model(query, qa), np.where(on, plain(query, qa), fill))
+    near = np.array([min(np.linalg.norm((x - t) / scale) for t in terminal) <= 0.3 for x in query])
+    assert_allclose(model.terminal_value(query, gamma=0.95), np.where(near, 0.0, fill / 0.05))
+    assert median_neighbour_distance(states / scale, actions) == np.median(
+        [
+            min(
+                np.linalg.norm((x - y) / scale)
+                for j, (y, v) in enumerate(zip(states, actions, strict=True))
+                if v == u and j != i
+            )
+            for i, (x, u) in enumerate(zip(states, actions, strict=True))
+        ]
+    )
+
+
+def test_controls_are_extended_like_the_reward():
+    from stages.pipeline import extend_four_rooms
+
+    env = FourRooms()
+    rng = np.random.default_rng(7)
+    n = 40
+    phase1 = {
+        "points/option": rng.integers(2, size=n),
+        "points/state": rng.choice(env.n_states, size=n, replace=False),
+        "points/action": rng.integers(4, size=n),
+        "pi_omega_table": rng.dirichlet(np.ones(2), size=env.n_states),
+    }
+    reward = rng.normal(size=n)
+    for completion in ("none", "optimal-value"):
+        arrays, info = extend_four_rooms(
+            env, phase1, reward, n_options=2, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, completion=completion
+        )
+        for key, values in [
+            ("reward", reward),
+            ("controls/support", 0 * reward),
+            ("controls/negated", -reward),
+        ]:
+            alone, _ = extend_four_rooms(
+                env,
+                phase1,
+                values,
+                n_options=2,
+                fill="min",
+                k=4,
+                sigma_s=1.0,
+                sigma_a=1.0,
+                completion=completion,
+                controls=False,
+            )
+            assert_allclose(arrays[key], alone["reward"])
+        demonstrated = np.zeros((env.n_states, 4), dtype=bool)
+        demonstrated[phase1["points/state"], phase1["points/action"]] = True
+        strict, tie = naive_ranking(arrays["controls/support"], demonstrated)
+        assert info["ranking"]["support"] == {"strict": strict, "tie": tie}
+
+
+def test_continuous_ranking_against_a_loop():
+    from stages.pipeline_car import continuous_ranking
+
+    rng = np.random.default_rng(8)
+    states, actions = rng.uniform(-1, 1, size=(50, 2)), rng.choice([-4.0, 4.0], size=50)
+    model = RewardModel(
+        states,
+        actions,
+        rng.normal(size=50),
+        state_scale=np.array([1.0, 3.0]),
+        action_scale=4.0,
+        sigma_s=0.05,
+        sigma_a=0.25,
+        k=3,
+        support_radius=0.1,
+    )
+    mine = [model(states[i : i + 1], actions[i : i + 1])[0] for i in range(50)]
+    other = [model(states[i : i + 1], -actions[i : i + 1])[0] for i in range(50)]
+    got = continuous_ranking(model, states, actions)
+    assert got["strict"] == np.mean([m > o for m, o in zip(mine, other, strict=True)])
+    assert got["tie"] == np.mean([m == o for m, o in zip(mine, other, strict=True)])

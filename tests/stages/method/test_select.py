@@ -1,0 +1,261 @@
+"""Select's kernels against dense per-trajectory matrices, and the trace weights against a
+numerical optimiser on the unit sphere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.optimize import minimize
+
+from stages.common.errors import UserError
+from stages.method import select as sel
+from stages.method.policies import (
+    LinearBoltzmann,
+    LinearGaussian,
+    LinearSigmoid,
+    rbf_features,
+    tabular_boltzmann,
+    uniform_grid,
+)
+from tests.exact import finite_difference_gradient, finite_difference_hessian
+
+
+def naive_matrices(model, x, w, s, a, traj, N):
+    """Dense M_tau = g g^T + H per trajectory by explicit loops."""
+    k = model.n_params
+    G = model.grad_log_prob(x, w, s, a).dense()
+    H = model.hess_log_prob(x, w, s, a)
+    Ms = []
+    for tau in range(N):
+        steps = np.flatnonzero(traj == tau)
+        g = G[steps].sum(axis=0)
+        Hs = sum((H.dense(i) for i in steps), np.zeros((k, k)))
+        Ms.append(np.outer(g, g) + Hs)
+    return np.array(Ms)
+
+
+MODELS = {
+    "linear-boltzmann": LinearBoltzmann(np.random.default_rng(9).normal(size=(5, 2)), 2, 3),
+    "tabular-boltzmann": tabular_boltzmann(5, 2, 3, 0.5),
+    # rank-one Hessians, with a zero feature so that some parameters stay inactive
+    "linear-gaussian": LinearGaussian(
+        np.hstack(
+            [
+                rbf_features(np.random.default_rng(10).uniform(-1, 1, (5, 2)), uniform_grid(2), 0.6),
+                np.zeros((5, 1)),
+            ]
+        ),
+        2,
+        0.2,
+    ),
+    "linear-sigmoid": LinearSigmoid(np.random.default_rng(11).normal(size=(5, 3)), 2),
+}
+
+
+def choices(model, rng, T):
+    if isinstance(model, LinearGaussian):
+        return rng.normal(size=T)
+    return rng.integers(2 if isinstance(model, LinearSigmoid) else model.n_actions, size=T)
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("dense_max", [10_000, 0])
+@pytest.mark.parametrize("chunk_entries", [4_000_000, 40])
+@pytest.mark.parametrize("stack_max", [50_000_000, 0])  # 0: Frobenius norms without the stack
+def test_trajectory_hessians_against_dense_loop(name, dense_max, chunk_entries, stack_max, monkeypatch):
+    """Traces, Frobenius norms and extreme eigenvalues of the per-trajectory matrices against
+    dense matrices summed by loops; small chunks force several padded length batches, and one
+    trajectory has no step at all."""
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)  # 0 forces the Lanczos path
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", chunk_entries)
+    monkeypatch.setattr(sel, "STACK_MAX", stack_max)
+    model = MODELS[name]
+    rng = np.random.default_rng(0)
+    N, T = 5, 23
+    traj = np.sort(rng.integers(N - 1, size=T))  # trajectory N - 1 has no step
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), choices(model, rng, T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    active = np.flatnonzero(np.abs(Ms).sum(axis=(0, 1)) > 0)
+    Ms_a = Ms[:, active][:, :, active]
+    assert th.n_params >= len(active)
+    assert_allclose(th.traces(), np.trace(Ms, axis1=1, axis2=2), atol=1e-10)
+    assert_allclose(th.frobenius_sq(), (Ms**2).sum(axis=(1, 2)), rtol=1e-10)
+    c = rng.normal(size=N)
+    ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", c, Ms_a))
+    lo, hi = th.extreme_eigenvalues(c)
+    # the inactive parameters add exact zero eigenvalues, which the active restriction drops
+    assert_allclose([lo, hi], [min(ev[0], 0) if th.n_params > len(active) else ev[0], ev[-1]], atol=1e-7)
+
+
+def test_length_batches_cover_every_trajectory_once_within_the_budget(monkeypatch):
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 30)
+    lengths = np.array([5, 0, 3, 9, 1, 3, 2, 40])
+    batches = sel.length_batches(lengths, 2)
+    assert sorted(np.concatenate(batches).tolist()) == list(range(8))
+    for b in batches:
+        assert len(b) == 1 or len(b) * max(lengths[b].max(), 1) * 2 <= 30
+
+
+def test_hessian_summary_and_baselines_against_naive():
+    rng = np.random.default_rng(1)
+    model = LinearBoltzmann(rng.normal(size=(4, 2)), 1, 3)
+    N, T, p = 5, 30, 3
+    traj = np.sort(rng.integers(N, size=T))
+    traj[:N] = np.arange(N)
+    traj.sort()
+    w, s, a = np.zeros(T, dtype=int), rng.integers(4, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    returns = rng.normal(size=(N, p))
+    frob = (Ms**2).sum(axis=(1, 2))
+    for kind, b in (
+        ("none", np.zeros(p)),
+        ("mean", returns.mean(axis=0)),
+        ("weighted", (frob[:, None] * returns).sum(axis=0) / frob.sum()),
+    ):
+        hs = sel.hessian_summary(th, returns, baseline_kind=kind)
+        assert_allclose(hs.baseline, b, rtol=1e-10, atol=1e-14)
+        for i in range(p):
+            Hi = np.einsum("t,tij->ij", (returns[:, i] - b[i]) / N, Ms)
+            ev = np.linalg.eigvalsh(Hi)
+            assert_allclose(hs.trace[i], np.trace(Hi), atol=1e-10)
+            assert_allclose([hs.eig_min[i], hs.eig_max[i]], [ev[0], ev[-1]], atol=1e-9)
+
+
+def test_classify_rules():
+    lo = np.array([-2.0, -1.0, 0.0, -1e-9, -3.0, 0.0])
+    hi = np.array([-1.0, 2.0, 1.0, 1.0, 1.0, 0.0])
+    strict = sel.classify(lo, hi, rule="strict", tol=1e-6)
+    assert strict.tolist() == [sel.NSD, sel.INDEFINITE, sel.PSD, sel.PSD, sel.INDEFINITE, sel.ZERO]
+    dominant = sel.classify(lo, hi, rule="dominant", tol=0)
+    assert dominant.tolist() == [sel.NSD, sel.PSD, sel.PSD, sel.PSD, sel.NSD, sel.ZERO]
+
+
+def test_common_sign():
+    N, P, Z, X = sel.NSD, sel.PSD, sel.ZERO, sel.INDEFINITE
+    ct = np.array([N, P, N, Z, X, P])
+    cv = np.array([N, P, P, P, N, Z])
+    assert sel.common_sign(ct, cv, "both").tolist() == [1, -1, 0, -1, 0, -1]
+    assert sel.common_sign(ct, cv, "theta").tolist() == [1, -1, 1, 1, 0, -1]
+    assert sel.common_sign(ct, cv, "vartheta").tolist() == [1, -1, -1, -1, 1, 1]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trace_weights_solve_the_unit_norm_problem(seed):
+    rng = np.random.default_rng(seed)
+    tt, tv = -np.abs(rng.normal(size=5)) * 10, -np.abs(rng.normal(size=5)) * 0.01
+    w = sel.trace_weights(tt, tv)
+    lt, lv = 1 / np.linalg.norm(tt), 1 / np.linalg.norm(tv)
+
+    def objective(x):
+        u = x / np.linalg.norm(x)
+        return lt * u @ tt + lv * u @ tv
+
+    best = min(
+        (minimize(objective, rng.normal(size=5), method="BFGS") for _ in range(5)), key=lambda r: r.fun
+    )
+    assert_allclose(np.linalg.norm(w), 1.0, rtol=1e-12)
+    assert_allclose(objective(w), best.fun, atol=1e-8)
+    assert_allclose(w, best.x / np.linalg.norm(best.x), atol=1e-4)
+    # no termination parameters: w = -tr_theta / ||tr_theta||
+    assert_allclose(sel.trace_weights(tt, np.zeros(5)), -tt / np.linalg.norm(tt), rtol=1e-12)
+    with pytest.raises(UserError):
+        sel.trace_weights(np.zeros(5), np.zeros(5))
+
+
+def test_select_reward_signs_weights_and_no_survivor():
+    psi = np.eye(4)
+    hs = sel.HessianSummary(
+        trace=np.array([-1.0, 2.0, -3.0, 0.5]),
+        eig_min=np.array([-2.0, 0.0, -1.0, -1.0]),
+        eig_max=np.array([-0.5, 3.0, 1.0, 1.0]),
+        baseline=np.zeros(4),
+    )
+    zero = sel.HessianSummary(
+        trace=np.zeros(4), eig_min=np.zeros(4), eig_max=np.zeros(4), baseline=np.zeros(4)
+    )
+    out = sel.select_reward(psi, hs, zero, rule="strict", tol=1e-6, hessian="both")
+    assert out.kept.tolist() == [True, True, False, False]
+    assert out.sign.tolist() == [1, -1, 0, 0]
+    expected = -np.array([-1.0, -2.0]) / np.linalg.norm([1.0, 2.0])
+    assert_allclose(out.weight[:2], expected)
+    assert_allclose(out.reward, psi @ (out.sign * out.weight))
+    indefinite = sel.HessianSummary(
+        trace=np.ones(4), eig_min=-np.ones(4), eig_max=np.ones(4), baseline=np.zeros(4)
+    )
+    with pytest.raises(UserError, match="no reward feature survived"):
+        sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
+
+
+def test_stacked_matrices_and_chunked_eigenvalues_against_naive(monkeypatch):
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 7 * 36)  # steps summed in chunks that do not divide T
+    rng = np.random.default_rng(3)
+    model = LinearBoltzmann(rng.normal(size=(5, 2)), 2, 3)
+    N, T = 6, 40
+    traj = np.sort(np.concatenate([np.arange(N), rng.integers(N, size=T - N)]))
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    Ms = naive_matrices(model, x, w, s, a, traj, N)
+    assert_allclose(th.stack, Ms, atol=1e-12)
+    coef = rng.normal(size=(N, 11))
+    coef[:, 4] = 0.0
+    many = th.extreme_eigenvalues_many(coef, chunk=3)  # chunks that do not divide p
+    for i in range(11):
+        ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", coef[:, i], Ms))
+        expected = [0.0, 0.0] if i == 4 else [ev[0], ev[-1]]
+        assert_allclose(many[i], expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("chunk_entries", [4_000_000, 12])  # 12: batches of one, Gram row blocks
+def test_boltzmann_rbf_trajectory_sums_against_per_point_loop_and_finite_differences(
+    chunk_entries, monkeypatch
+):
+    """One option, two actions, RBF features (the continuous imported case): the per-trajectory
+    matrices M_tau = g g^T + H_tau that select accumulates from the Hessians' closed-form factors
+    (never a per-point block) equal (a) a naive loop summing each point's dense
+    -(diag(pi) - pi pi^T) (x) phi phi^T and (b) finite differences of sum_t log pi(a_t|s_t) over
+    each trajectory; traces, Frobenius norms (by the Gram matrices, tiled) and extreme
+    eigenvalues likewise, with trajectories of unequal length."""
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", chunk_entries)
+    monkeypatch.setattr(sel, "STACK_MAX", 0)  # Frobenius norms by the Gram matrices
+    rng = np.random.default_rng(21)
+    phi = rbf_features(rng.uniform(-1, 1, (14, 2)), uniform_grid(2), 0.8)  # (14, 5): a point per step
+    model = LinearBoltzmann(phi, 1, 2, 0.9)
+    x = rng.normal(size=model.n_params)
+    traj = np.repeat(np.arange(4), [2, 7, 1, 4])
+    N, T = 4, len(traj)
+    w, s, a = np.zeros(T, dtype=int), np.arange(T), rng.integers(2, size=T)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    assert th.n_params == model.n_params
+    pi = model.probs(x, w, s)
+    loop, fd = [], []
+    for tau in range(N):
+        steps = np.flatnonzero(traj == tau)
+        H, g = np.zeros((10, 10)), np.zeros(10)
+        for t in steps:  # parameter (j, b) at 2 j + b
+            cov = np.diag(pi[t]) - np.outer(pi[t], pi[t])
+            H -= np.kron(np.outer(phi[t], phi[t]), cov) / 0.9**2
+            g += np.kron(phi[t], np.eye(2)[a[t]] - pi[t]) / 0.9
+        loop.append(np.outer(g, g) + H)
+
+        def loglik(y, steps=steps):
+            return model.log_prob(y, w[steps], s[steps], a[steps]).sum()
+
+        g_fd = finite_difference_gradient(loglik, x)
+        fd.append(np.outer(g_fd, g_fd) + finite_difference_hessian(loglik, x))
+    loop, fd = np.array(loop), np.array(fd)
+    assert_allclose(loop, fd, atol=1e-6)
+    assert_allclose(th.stack, loop, atol=1e-12)
+    assert_allclose(th.traces(), np.trace(loop, axis1=1, axis2=2), rtol=1e-12)
+    assert_allclose(th.frobenius_sq(), (loop**2).sum(axis=(1, 2)), rtol=1e-12)
+    H_only = loop - np.einsum("ti,tj->tij", th.g, th.g)
+    assert_allclose(th.hessian_frobenius_sq(), (H_only**2).sum(axis=(1, 2)), rtol=1e-12)
+    c = rng.normal(size=N)
+    ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", c, loop))
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", 0)  # Lanczos on the implicit operator
+    assert_allclose(th.extreme_eigenvalues(c), [ev[0], ev[-1]], atol=1e-8)

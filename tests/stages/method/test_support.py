@@ -1,0 +1,232 @@
+"""The support-aware extension of imported tabular rewards (stages.method.support.py): the share
+test against a brute-force count, the feature kernel against a naive loop, the expert's
+log-probability against a direct sum, and termination handling on tiny MDPs solved exactly."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from stages.method.support import (
+    STEP_MARGIN,
+    demonstrated_counts,
+    expert_log_probability,
+    expert_policy,
+    expert_termination,
+    generalise_rows,
+    share_support,
+    termination_scaled,
+)
+
+
+def test_share_test_against_a_brute_force_count():
+    rng = np.random.default_rng(0)
+    K, S, A, T = 2, 6, 4, 300
+    option, state = rng.integers(0, K, T), rng.integers(0, S, T)
+    action = np.where(rng.random(T) < 0.7, state % A, rng.integers(0, A, T))
+    counts = demonstrated_counts(option, state, action, n_options=K, n_states=S, n_actions=A)
+    steps = Counter(zip(option.tolist(), state.tolist(), action.tolist(), strict=True))
+    at = Counter(zip(option.tolist(), state.tolist(), strict=True))
+    for share in (0.0, 0.25, 0.4):
+        kept = share_support(counts, share)
+        for w in range(K):
+            for s in range(S):
+                for a in range(A):
+                    n = steps[(w, s, a)]
+                    expected = n > 0 and n / at[(w, s)] >= share
+                    assert kept[w, s, a] == expected, (share, w, s, a)
+    assert share_support(counts, 0.25).sum() < share_support(counts, 0.0).sum()  # the test drops some
+    # at least one action of every visited (w, s) survives 1/|A| (its largest share is at least that)
+    assert (share_support(counts, 1 / A).any(axis=2) == (counts.sum(axis=2) > 0)).all()
+
+
+def test_generalised_rows_against_a_naive_loop():
+    rng = np.random.default_rng(1)
+    S, A, f, k, sigma = 30, 3, 4, 3, 0.7
+    table, features = rng.normal(size=(S, A)), rng.normal(size=(S, f))
+    demonstrated = rng.random(S) < 0.5
+    out, dist = generalise_rows(table, demonstrated, features, k=k, sigma=sigma)
+    known = np.flatnonzero(demonstrated)
+    for s in range(S):
+        if demonstrated[s]:
+            np.testing.assert_array_equal(out[s], table[s])
+            assert dist[s] == 0
+            continue
+        d = np.linalg.norm(features[known] - features[s], axis=1)
+        near = known[np.argsort(d)[:k]]
+        w = np.exp(-(np.linalg.norm(features[near] - features[s], axis=1) ** 2) / (2 * sigma**2))
+        np.testing.assert_allclose(out[s], w @ table[near] / w.sum(), rtol=1e-10)
+        np.testing.assert_allclose(dist[s], d.min(), rtol=1e-12)
+
+
+def test_expert_log_probability_against_the_mixture_of_option_policies():
+    rng = np.random.default_rng(2)
+    K, S, A = 3, 5, 4
+    theta, q_omega = rng.normal(size=(K, S, A)) * 30, rng.normal(size=(S, K))
+    pi = expert_policy(theta, q_omega, temperature=2.0, temperature_omega=0.5)
+    direct = np.zeros((S, A))
+    for s in range(S):
+        p_omega = np.exp(q_omega[s] / 0.5) / np.exp(q_omega[s] / 0.5).sum()
+        for w in range(K):
+            p = np.exp(theta[w, s] / 2.0 - (theta[w, s] / 2.0).max())
+            direct[s] += p_omega[w] * p / p.sum()
+    np.testing.assert_allclose(pi, direct, rtol=1e-12)
+    np.testing.assert_allclose(pi.sum(axis=1), 1.0, rtol=1e-12)
+    log_pi = expert_log_probability(theta, q_omega, temperature=2.0, temperature_omega=0.5)
+    np.testing.assert_allclose(np.exp(log_pi), direct, rtol=1e-10)
+    assert np.isfinite(
+        expert_log_probability(theta * 1e4, q_omega, temperature=1.0, temperature_omega=1.0)
+    ).all()
+
+
+@pytest.mark.parametrize(
+    "absorbed, relation",
+    [([True, True, False], "seeks"), ([False, False], "avoids"), ([True, False, False], "mixed")],
+)
+def test_the_relation_to_termination_is_read_off_the_data(absorbed, relation):
+    assert expert_termination(np.array(absorbed)) == relation
+
+
+def optimal_policy(reward: np.ndarray, nxt: np.ndarray, absorbing: np.ndarray, gamma: float) -> np.ndarray:
+    """Greedy actions (S,) of Q* on a deterministic MDP (next state nxt (S, A)) whose absorbing
+    states have value 0, by value iteration to convergence."""
+    v = np.zeros(len(reward))
+    for _ in range(100_000):
+        q = reward + gamma * np.where(absorbing[nxt], 0.0, v[nxt])
+        if np.abs(q.max(axis=1) - v).max() < 1e-13:
+            break
+        v = q.max(axis=1)
+    return q, q.argmax(axis=1)
+
+
+def test_a_goal_seeking_expert_is_followed_to_the_goal_not_around_a_loop():
+    # a corridor 0 - 1 - 2 - 3 - goal 4; actions left 0, right 1. The noisy expert goes right but
+    # took left at 2 as often as right, so the support holds a loop 1 -> 2 -> 1.
+    nxt = np.array([[0, 1], [0, 2], [1, 3], [2, 4], [4, 4]])
+    absorbing = np.array([False, False, False, False, True])
+    support = np.zeros((5, 2), bool)
+    support[[0, 1, 2, 3], 1] = True
+    support[2, 0] = True
+    indicator = np.where(support, 0.0, -1.0)  # the support indicator's table
+    q_raw, _ = optimal_policy(indicator, nxt, absorbing, 0.99)
+    assert q_raw[2, 0] == pytest.approx(q_raw[2, 1])  # as is: wandering ties with the goal
+    q, greedy = optimal_policy(termination_scaled(indicator, support, "seeks"), nxt, absorbing, 0.99)
+    np.testing.assert_array_equal(greedy[:4], 1)
+    assert q[2, 1] > q[2, 0] + STEP_MARGIN / 2  # two steps saved, each costing at least the margin
+
+
+def test_a_termination_avoiding_expert_is_followed_and_the_fall_avoided():
+    # states 0..2 and an absorbing fall 3; action 0 moves along the ring 0 -> 1 -> 2 -> 0, action 1
+    # falls. The expert never falls; the recovered values on its support are negative, so with
+    # every reward below the absorbing value 0 the learner's best is to fall at once.
+    nxt = np.array([[1, 3], [2, 3], [0, 3], [3, 3]])
+    absorbing = np.array([False, False, False, True])
+    support = np.zeros((4, 2), bool)
+    support[:3, 0] = True
+    recovered = np.array([[-0.2, -1.0], [-0.5, -1.0], [-0.3, -1.0], [-1.0, -1.0]])
+    shifted = recovered - recovered.max()  # the [-1, 0] map of the four-rooms evaluation
+    _, greedy_raw = optimal_policy(shifted, nxt, absorbing, 0.99)
+    assert (greedy_raw[:3] == 1).any()  # as is: the learner falls
+    scaled = termination_scaled(recovered, support, "avoids")
+    assert (scaled[support] >= STEP_MARGIN).all() and (scaled[~support] <= -STEP_MARGIN).all()
+    _, greedy = optimal_policy(scaled, nxt, absorbing, 0.99)
+    np.testing.assert_array_equal(greedy[:3], 0)
+
+
+def test_scaling_keeps_the_order_within_the_support_and_off_it():
+    rng = np.random.default_rng(3)
+    table = rng.normal(size=(7, 3))
+    support = rng.random((7, 3)) < 0.5
+    for relation in ("seeks", "avoids"):
+        out = termination_scaled(table, support, relation)
+        for part in (support, ~support):
+            order = np.argsort(table[part], kind="stable")
+            assert (np.diff(out[part][order]) >= -1e-15).all()
+    seeks = termination_scaled(table, support, "seeks")
+    assert seeks.max() == pytest.approx(-STEP_MARGIN) and seeks.min() == pytest.approx(-1.0)
+
+
+def test_env_epic_measures_against_the_environments_own_expected_reward():
+    import gymnasium as gym
+
+    from stages.domains.imported.tabular import env_epic, next_states
+    from stages.learners.rollouts import Demonstrations
+
+    env = gym.make("FrozenLake-v1")
+    P = env.unwrapped.P
+    own = np.array([[sum(p * r for p, _, r, _ in P[s][a]) for a in range(4)] for s in range(16)])
+    rng = np.random.default_rng(4)
+    state = rng.integers(0, 16, 40)
+    demos = Demonstrations(
+        offsets=np.array([0, 25, 40]),
+        option=np.zeros(40, np.int64),
+        state=state,
+        action=rng.integers(0, 4, 40),
+        termination=np.isin(np.arange(40), [0, 25]),
+        reward=np.zeros(40),
+        final_state=np.array([15, 3]),
+        absorbed=np.array([True, False]),
+    )
+    np.testing.assert_array_equal(next_states(demos)[[23, 24, 39]], [state[24], 15, 3])
+    shaped = 3.0 * own + 2.0  # a positive affine copy: distance 0
+    found = env_epic("FrozenLake-v1", [("copy", shaped), ("negated", -own)], demos, gamma=0.99)
+    for coverage in ("uniform", "demonstrations"):
+        assert found[coverage]["copy"] == pytest.approx(0.0, abs=1e-10)
+        assert found[coverage]["negated"] == pytest.approx(1.0, abs=1e-10)
+
+
+@pytest.mark.parametrize("relation", ["seeks", "avoids"])
+def test_placed_point_values_put_the_kernel_fill_against_the_absorbing_value(relation):
+    from stages.method.extend import fill_below
+    from stages.method.support import placed_point_values
+
+    values = np.random.default_rng(5).normal(size=50) * 7 + 3
+    placed = placed_point_values(values, relation)
+    np.testing.assert_array_equal(np.argsort(placed, kind="stable"), np.argsort(values, kind="stable"))
+    if relation == "seeks":  # every step below 0, the fill at -1
+        assert placed.max() == pytest.approx(-STEP_MARGIN) and fill_below(placed) == pytest.approx(-1.0)
+    else:  # the support above 0, the fill below
+        assert placed.min() == pytest.approx(STEP_MARGIN) and placed.max() == pytest.approx(1.0)
+        assert fill_below(placed) < 0
+    constant = placed_point_values(np.zeros(4), relation)  # the support indicator
+    assert (constant < 0).all() if relation == "seeks" else (constant > 0).all()
+    assert fill_below(constant) < 0
+
+
+def test_with_no_absorbing_state_demonstrated_every_absorbing_arrival_is_off_the_support():
+    from stages.method.extend import RewardModel
+
+    rng = np.random.default_rng(6)
+    states, actions = rng.uniform(-1, 1, (40, 2)), rng.integers(0, 2, 40).astype(float)
+    common = dict(state_scale=np.ones(2), action_scale=1.0, sigma_s=0.5, sigma_a=1.0, k=4, support_radius=0.5)
+    values = rng.normal(size=40)
+    none = RewardModel(
+        states, actions, values, terminal_states=np.zeros((0, 2)), terminal_radius=0.1, **common
+    )
+    far = rng.uniform(-1, 1, (5, 2))
+    np.testing.assert_allclose(none.terminal_value(far, gamma=0.9), none.fill / 0.1)
+    some = RewardModel(states, actions, values, terminal_states=far[:1], terminal_radius=0.1, **common)
+    assert some.terminal_value(far[:1], gamma=0.9)[0] == 0.0
+    unknown = RewardModel(states, actions, values, **common)  # no terminal handling asked for
+    np.testing.assert_array_equal(unknown.terminal_value(far, gamma=0.9), 0.0)
+
+
+def test_env_model_reads_the_toy_text_table():
+    import gymnasium as gym
+
+    from stages.domains.imported.tabular import env_model
+
+    P, terminal = env_model("FrozenLake-v1", 16, 4)
+    table = gym.make("FrozenLake-v1").unwrapped.P
+    brute = np.zeros((16, 4, 16))
+    ends = np.zeros(16, bool)
+    for s in range(16):
+        for a in range(4):
+            for p, s2, _, done in table[s][a]:
+                brute[s, a, s2] += p
+                ends[s2] |= bool(done) and p > 0
+    np.testing.assert_allclose(P, brute, atol=1e-15)
+    np.testing.assert_array_equal(terminal, ends)
+    np.testing.assert_array_equal(np.flatnonzero(terminal), [5, 7, 11, 12, 15])  # the holes and the goal
