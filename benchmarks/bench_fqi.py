@@ -34,8 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from stages import car_on_hill as car  # noqa: E402
+from stages.domains.car_on_hill.evaluate import rollout, start_states  # noqa: E402
 from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration  # noqa: E402
-from stages.pipeline_car import rollout, start_states  # noqa: E402
 
 
 class PlainQ:

@@ -29,8 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ocrirl_cli.run import car_reward  # noqa: E402
 from stages import car_on_hill as car  # noqa: E402
+from stages.domains.car_on_hill.evaluate import greedy_act, rollout, start_states  # noqa: E402
 from stages.learners.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
-from stages.pipeline_car import SUPPORT_RADIUS_FACTOR, greedy_act, reward_model, rollout, start_states  # noqa: E402
+from stages.method.extend_stage import SUPPORT_RADIUS_FACTOR, reward_model  # noqa: E402
 
 EXPERT = 0.397  # the noise-free expert's discounted return from (-0.5, 0)
 
@@ -63,7 +64,7 @@ def main() -> None:
                     "support_share": share,
                 }
                 for label, key in (("recovered", "values"), ("support", "controls/support")):
-                    model = reward_model(arrays, trial, values=key)
+                    model = reward_model(arrays, trial, values=key, actions=car.ACTIONS, bounds=car.BOUNDS)
                     r = model(s, car.ACTIONS[a])
                     r[done] += car.GAMMA * model.terminal_value(s2[done], gamma=car.GAMMA)
                     start, grid = [], []

@@ -5,7 +5,9 @@ change behaviour, e.g. a move of modules) and compared dataset by dataset and at
     python3 benchmarks/compare_artifacts.py make /tmp/after      # at the commit after it
     python3 benchmarks/compare_artifacts.py compare /tmp/before /tmp/after
 
-`make` runs, with fixed seeds and small settings, one process at a time (`--jobs 1`):
+`make` runs, with fixed seeds and small settings, one process at a time (`--jobs 1`), every
+command in the folder with relative paths (parameters record paths, `--compare` ones, and the
+group digests hash the parameters: two folders are comparable only so):
 - `four-rooms/`: `ocrirl run four-rooms` (demos → phase1 → phase2 → select → extend → evaluate),
   then the three baselines on its demonstrations and `evaluate --compare` against them;
 - `reproduce-4r/`: `ocrirl reproduce four-rooms` at small sizes (its orchestration, REPORT.md aside);
@@ -80,7 +82,7 @@ def make(out: Path) -> None:
             "run",
             "four-rooms",
             "--dir",
-            str(four),
+            "four-rooms",
             "--episodes",
             "30",
             "--runs",
@@ -125,7 +127,7 @@ def make(out: Path) -> None:
             "reproduce",
             "four-rooms",
             "--dir",
-            str(out / "reproduce-4r"),
+            "reproduce-4r",
             "--runs",
             "2",
             "--episodes",
@@ -307,7 +309,24 @@ def compare_h5(a: Path, b: Path) -> list[str]:
                     diffs.append(f"{name}@{key}: only in one")
                 elif not same(attr_value(oa.attrs[key]), attr_value(ob.attrs[key])):
                     diffs.append(f"{name}@{key}: differ")
+                    if key == "meta":
+                        diffs.append(f"{name}@meta: {unequal_fields(oa.attrs[key], ob.attrs[key])}")
     return diffs
+
+
+def unequal_fields(a, b) -> list[str]:
+    """The paths of the fields of two JSON attributes that differ (after DROPPED)."""
+    out: list[str] = []
+
+    def walk(x, y, path):
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y)):
+                walk(x.get(k), y.get(k), f"{path}.{k}")
+        elif x != y:
+            out.append(path)
+
+    walk(attr_value(a)[1], attr_value(b)[1], "")
+    return out[:5]
 
 
 def compare_npz(a: Path, b: Path) -> list[str]:

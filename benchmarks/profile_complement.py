@@ -27,8 +27,8 @@ import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import stages.method.phase1_stage as pipeline  # noqa: E402
 import stages.method.reduced as rd  # noqa: E402
-import stages.pipeline as pipeline  # noqa: E402
 from schemas.artifact import read_artifact  # noqa: E402
 
 

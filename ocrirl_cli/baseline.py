@@ -24,8 +24,9 @@ from ocrirl_cli.common import (
 from schemas.artifact import Artifact
 from stages.common.errors import UserError
 from stages.domains import domain_named
-from stages.pipeline import demos_from, env_from_demos
-from stages.pipeline_baselines import cr_irl_four_rooms, lpal_four_rooms, me_irl_four_rooms
+from stages.domains.four_rooms.baselines import cr_irl_four_rooms, lpal_four_rooms, me_irl_four_rooms
+from stages.domains.four_rooms.stages import env_from_demos
+from stages.learners.rollouts import demos_from
 
 Method = Literal["me-irl", "lpal", "cr-irl"]
 

@@ -31,12 +31,12 @@ from schemas.shipped import (
 from stages.domains import domain_named
 from stages.domains.car_on_hill.demos import GaussianExpertSpec
 from stages.domains.car_on_hill.experts import learn_experts
+from stages.domains.car_on_hill.stages import demos_car
 from stages.domains.four_rooms.option_critic import OptionCriticConfig, learn_options
+from stages.domains.four_rooms.stages import demos_four_rooms
 from stages.domains.four_rooms.world import FourRooms
 from stages.domains.imported.continuous import RBF_WIDTH, default_rbf_per_dim, imported_continuous_demos
 from stages.domains.imported.tabular import imported_tabular_demos
-from stages.pipeline import demos_four_rooms
-from stages.pipeline_car import demos_car
 
 app = typer.Typer(no_args_is_help=True, help="Expert options and demonstrations of a domain.")
 

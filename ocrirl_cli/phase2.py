@@ -20,7 +20,7 @@ from ocrirl_cli.common import (
 )
 from schemas.artifact import Artifact
 from stages.method import phase2 as p2
-from stages.pipeline import phase2_features
+from stages.method.phase2_stage import phase2_features
 
 
 def phase2_stage(

@@ -21,8 +21,9 @@ from ocrirl_cli.common import (
 )
 from schemas.artifact import Artifact
 from stages.common.errors import UserError
+from stages.learners.rollouts import demos_from
 from stages.method.select import CLASS_NAMES, memory_bytes
-from stages.pipeline import demos_from, hessian_in_use, select_features
+from stages.method.select_stage import hessian_in_use, select_features
 
 
 def select_stage(

@@ -10,8 +10,6 @@ With `cluster=ADDRESS` the tasks go to the workers of a running Dask distributed
 so the same results as the local run, bit for bit. The tasks travel to the workers pickled (as
 they do to local processes), so use only a scheduler you trust; no file of the user is
 unpickled.
-
-`touched_zeros` makes arrays that multi-threaded BLAS calls then fill.
 """
 
 from __future__ import annotations
@@ -23,8 +21,6 @@ import signal
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
-
-import numpy as np
 
 from stages.common.errors import UserError
 
@@ -41,18 +37,18 @@ def parallel_map(
     if jobs <= 1 or len(tasks) <= 1:
         yield from map(fn, tasks)
         return
-    context = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    context = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    started = context.SimpleQueue()  # each worker's pid, put there as it starts (`_start_worker`)
     pool = ProcessPoolExecutor(
         max_workers=min(jobs, len(tasks)),
         mp_context=context,
-        initializer=_die_with_parent,
-        initargs=(os.getpid(),),
+        initializer=_start_worker,
+        initargs=(os.getpid(), started),
     )
     try:
         yield from pool.map(fn, tasks)
     except BaseException:  # Ctrl-C, SIGTERM, an error, or the caller stopped early: stop the workers now
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.terminate()
+        _terminate_started(started)
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
@@ -85,18 +81,6 @@ def cluster_map(fn: Callable[[Any], Any], tasks: list[Any], address: str) -> Ite
 CONNECT_TIMEOUT = "10s"  # how long to wait for the scheduler before giving up
 
 
-def touched_zeros(shape: int | tuple[int, ...], *, order: str = "C") -> np.ndarray:
-    """A float64 array of zeros whose pages this thread has written. `np.zeros` returns memory
-    the kernel maps only on first write; when that write is a multi-threaded BLAS or LAPACK call,
-    its threads fault the pages in concurrently, which is slow on some machines (at 935,289 car
-    points the ormqr that forms phase 1's row space into such an array took 4.3 s, and 1.1 s
-    once the array was written here first). Arrays a BLAS call fills, and buffers it reuses
-    (`np.matmul(..., out=)`), are made this way."""
-    out = np.empty(shape, order=order)
-    out.fill(0.0)
-    return out
-
-
 def usable_cores() -> int:
     """The cores this process may run on (its CPU affinity; else the machine's count)."""
     try:
@@ -106,6 +90,21 @@ def usable_cores() -> int:
 
 
 PR_SET_PDEATHSIG = 1
+
+
+def _start_worker(parent: int, started: Any) -> None:
+    """A local worker's first act: say its pid (to `_terminate_started`) and die with its parent."""
+    started.put(os.getpid())
+    _die_with_parent(parent)
+
+
+def _terminate_started(started: Any) -> None:
+    """SIGTERM to every worker that said it started (the pool's own list of its processes is private)."""
+    while not started.empty():
+        try:
+            os.kill(started.get(), signal.SIGTERM)
+        except ProcessLookupError:  # it had ended already
+            pass
 
 
 def _die_with_parent(parent: int) -> None:

@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from stages.common.arrays import Arrays, Progress
 from stages.common.errors import UserError
 
-Arrays = dict[str, np.ndarray]
-Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -214,12 +213,8 @@ def env_spaces(env_id: str) -> tuple[Any, Any]:
 
 
 def contrasts_with_env(returns: np.ndarray, labels: list[str]) -> list[dict]:
-    """`stages.pipeline.contrasts` with "env reward" (labels[0]) in the place of the default
+    """`stages.learners.contrasts.contrasts` with "env reward" (labels[0]) as the task's own
     reward: the recovered reward (labels[1]) against every other condition."""
-    from stages.pipeline import contrasts
+    from stages.learners.contrasts import contrasts, first_against_rest
 
-    named = ["default", *labels[1:]]
-    found = contrasts(
-        returns, named, first=labels[1] if len(labels) > 1 else None, mix_of=dict.fromkeys(named, "")
-    )
-    return [c | {"b": labels[0] if c["b"] == "default" else c["b"]} for c in found]
+    return contrasts(returns, first_against_rest(labels))

@@ -49,6 +49,11 @@ class Demonstrations:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
 
+def demos_from(arrays: dict[str, np.ndarray]) -> Demonstrations:
+    """The demonstrations of a /demos group's datasets."""
+    return Demonstrations(**{name: arrays[name] for name in Demonstrations.__dataclass_fields__})
+
+
 class TabularTask(Protocol):
     """What `sarsa_conditions` needs of a domain: its sizes, a vectorised step of states (B,) and
     actions (B,) to next states (B,), the task's own ("default") rewards (B,) and terminations

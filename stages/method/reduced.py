@@ -41,8 +41,9 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
+from stages.common.arrays import touched_zeros
 from stages.common.errors import UserError
-from stages.common.parallel import touched_zeros, usable_cores
+from stages.common.parallel import usable_cores
 from stages.method.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.method.row_space import FactoredConstraints, row_space_by_blocks
 from stages.method.select import TrajectoryHessians

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 from scipy.linalg import lapack
 
-from stages.common.parallel import touched_zeros
+from stages.common.arrays import touched_zeros
 from stages.method.phase1 import singular_values_from_gram, termination_gradient_condition
 from stages.method.policies import SparseRows
 

@@ -127,8 +127,8 @@ def test_dense_path_beyond_its_memory_budget_is_refused(car_pipeline, tmp_path):
 
 def test_car_feature_table_is_rebuilt_from_the_states_not_stored(car_pipeline, tmp_path):
     from stages.domains.car_on_hill.demos import expert_features
-    from stages.pipeline import models_from_phase1
-    from stages.pipeline_car import spec_from_info
+    from stages.domains.car_on_hill.stages import spec_from_info
+    from stages.method.select_stage import models_from_phase1
 
     art = read_artifact(car_pipeline / "phase2.h5")
     assert "policy_features" not in art["phase1"].arrays

@@ -15,16 +15,14 @@ from stages.domains.base import (
     Progress,
     control_labelled,
 )
-from stages.domains.car_on_hill.dynamics import ACTIONS
+from stages.domains.car_on_hill.demos import state_rbf_features
+from stages.domains.car_on_hill.dynamics import ACTIONS, BOUNDS
+from stages.domains.car_on_hill.evaluate import evaluate_car
+from stages.domains.car_on_hill.stages import extend_car, phase1_continuous
+from stages.learners.rollouts import demos_from
 from stages.method.extend import RewardModel
-from stages.pipeline import demos_from
-from stages.pipeline_car import (
-    evaluate_car,
-    extend_car,
-    kernel_reward_models,
-    phase1_continuous,
-    reward_on_grid,
-)
+from stages.method.extend_stage import kernel_reward_models, reward_on_grid
+from stages.method.select_stage import FEATURE_RECIPES
 
 
 class CarOnHillDomain(Domain):
@@ -95,11 +93,11 @@ class CarOnHillDomain(Domain):
         )
 
     def reward_models(self, extend: Any) -> dict[str, RewardModel]:
-        return kernel_reward_models(extend.arrays, extend.info)
+        return kernel_reward_models(extend.arrays, extend.info, actions=ACTIONS, bounds=BOUNDS)
 
     def reward_figure(self, art: Any) -> Figure:
         g = art["extend"]
-        p, v, values = reward_on_grid(self.reward_models(g)["ocr-irl"])
+        p, v, values = reward_on_grid(self.reward_models(g)["ocr-irl"], bounds=BOUNDS, actions=ACTIONS)
         return Figure(
             "car_reward",
             {
@@ -154,3 +152,10 @@ class CarOnHillDomain(Domain):
 
 
 CAR_ON_HILL = CarOnHillDomain()
+
+
+# Phase 1 records car's feature table as its RBF recipe (the table, one row per sample, is large):
+# select rebuilds it at the demonstrations' states
+FEATURE_RECIPES["rbf"] = lambda states, recipe: state_rbf_features(
+    states, recipe["rbf_per_dim"], recipe["rbf_width"]
+)

@@ -17,17 +17,13 @@ from stages.domains.base import (
     tabular_reward_models,
     training_tables,
 )
+from stages.domains.four_rooms.baselines import bc_policy
+from stages.domains.four_rooms.stages import env_from_demos, evaluate_four_rooms, expert_from_demos
 from stages.domains.four_rooms.world import MOVES, wall_grid
+from stages.learners.rollouts import demos_from
 from stages.learners.sarsa import SarsaConfig
-from stages.pipeline import (
-    demos_from,
-    env_from_demos,
-    evaluate_four_rooms,
-    expert_from_demos,
-    extend_four_rooms,
-    phase1_tabular,
-)
-from stages.pipeline_baselines import bc_policy
+from stages.method.extend_stage import extend_tables
+from stages.method.phase1_stage import phase1_tabular
 
 
 class FourRoomsDomain(Domain):
@@ -73,7 +69,7 @@ class FourRoomsDomain(Domain):
         )
 
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
-        return extend_four_rooms(
+        return extend_tables(
             env_from_demos(art["demos"].info),
             art["phase1"].arrays,
             art["select"]["reward"],

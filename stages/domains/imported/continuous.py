@@ -33,15 +33,13 @@ from stages.domains.base import (
     env_spaces,
     require_env,
 )
-from stages.learners.rollouts import Demonstrations
+from stages.learners.rollouts import Demonstrations, demos_from
 from stages.method.expert import termination_events
+from stages.method.extend_stage import extend_kernel, kernel_reward_models, reward_on_grid
 from stages.method.fit import METHOD, maximise_likelihood, method_summary
-from stages.method.points import NeighbourAggregation, at_rows
+from stages.method.phase1_stage import phase1_samples
 from stages.method.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
-from stages.method.row_space import FactoredConstraints, X2Factors, scaled_rows
 from stages.method.support import expert_termination, placed_point_values, termination_info
-from stages.pipeline import demos_from, phase1_basis
-from stages.pipeline_car import extend_kernel, kernel_reward_models, reward_on_grid, sample_arrivals
 
 RBF_PER_DIM = 5  # the most centres per dimension a default grid takes
 DEFAULT_FEATURES = 1024  # a default grid has at most this many centres (at least 2 per dimension)
@@ -168,7 +166,7 @@ def imported_continuous_demos(
     return arrays, info
 
 
-def phase1_continuous_boltzmann(
+def phase1_imported_continuous(
     demos: Demonstrations,
     arrays: Arrays,
     info: dict,
@@ -179,49 +177,29 @@ def phase1_continuous_boltzmann(
     path: str,
 ) -> tuple[Arrays, dict]:
     """Points (every sample), k-NN aggregation and the Q-feature basis Phi for the imported
-    expert (linear Boltzmann policies, sigmoid terminations, in the stored RBF recipe)."""
+    expert (linear Boltzmann policies, sigmoid terminations, in the stored RBF recipe;
+    `phase1_samples`)."""
     e, gamma = info["expert"], info["domain"]["gamma"]
     bounds = arrays["state_bounds"]
     features = state_features(demos.state, bounds, e["rbf_per_dim"], e["rbf_width"])
     K, A = e["n_options"], info["domain"]["n_actions"]
-    theta, vartheta = arrays["expert/theta"].ravel(), arrays["expert/vartheta"].ravel()
-    pi_omega = arrays["expert/pi_omega"]
-    policy, term = LinearBoltzmann(features, K, A, 1.0), LinearSigmoid(features, K)
-    d = by_sample(demos)
-    idx, T = d.state, len(d.action)
-    action = d.action.astype(np.int64)
-    mu = gamma ** d.time.astype(float) / d.n_trajectories
-    coords = scale_states(demos.state, bounds)
-    agg = NeighbourAggregation(coords, d.option, K, knn)
-    nearest = agg.nearest(coords)
-    Pi, PiO = agg.operators(pi_omega, nearest)
-    a1 = scaled_rows(policy.grad_log_prob(theta, d.option, idx, action).to_csr(), mu)
-    t_arr, w_arr, s_arr, mu1 = sample_arrivals(d, gamma)
-    B = agg.advantage_rows(w_arr, pi_omega[s_arr], at_rows(nearest, s_arr))
-
-    def x2_factors() -> X2Factors:
-        return term.grad_beta(vartheta, w_arr, s_arr), mu1, B
-
-    basis, basis_info = phase1_basis(
-        FactoredConstraints(a1, x2_factors), Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes
+    out, shared, n_features = phase1_samples(
+        demos,
+        demos.action.astype(np.int64),
+        scale_states(demos.state, bounds),
+        lambda: LinearBoltzmann(features, K, A, 1.0),
+        lambda: LinearSigmoid(features, K),
+        arrays["expert/theta"].ravel(),
+        arrays["expert/vartheta"].ravel(),
+        arrays["expert/pi_omega"],
+        n_options=K,
+        gamma=gamma,
+        knn=knn,
+        rank_tol=rank_tol,
+        path=path,
+        max_bytes=max_bytes,
+        policy_features=features,
     )
-    out: Arrays = {
-        "points/option": d.option,
-        "points/state": idx,
-        "points/action": action,
-        "points/mu": mu,
-        "points/beta": term.beta(vartheta, d.option, idx),
-        "sample_point": idx,
-        "arrivals/option": w_arr,
-        "arrivals/state": s_arr,
-        "arrivals/mu1": mu1,
-        "arrivals/estimated": np.ones(len(t_arr), dtype=bool),
-        "theta": theta,
-        "vartheta": vartheta,
-        "pi_omega_table": pi_omega,
-        "policy_features": features,
-        **basis,
-    }
     out_info = {
         "expert_source": "demos/expert",
         "policy": {
@@ -229,16 +207,10 @@ def phase1_continuous_boltzmann(
             "temperature": 1.0,
             "n_options": K,
             "n_actions": A,
-            "n_features": policy.n_features,
+            "n_features": n_features,
         },
-        "termination": {"kind": "linear-sigmoid", "n_features": policy.n_features},
-        "n_points": T,
-        "n_theta": policy.n_params,
-        "n_vartheta": K * policy.n_features,
-        "n_arrivals": int(len(t_arr)),
-        "arrivals_without_estimate": 0,
-        **basis_info,
-        "aggregation": f"knn ({knn})",
+        "termination": {"kind": "linear-sigmoid", "n_features": n_features},
+        **shared,
     }
     return out, out_info
 
@@ -275,7 +247,7 @@ class ContinuousDomain(Domain):
         return False, "rbf"
 
     def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
-        return phase1_continuous_boltzmann(
+        return phase1_imported_continuous(
             demos_from(demos.arrays),
             demos.arrays,
             demos.info,

@@ -32,11 +32,13 @@ from stages.domains.base import (
     tabular_reward_models,
     training_tables,
 )
-from stages.learners.rollouts import Demonstrations
+from stages.learners.rollouts import Demonstrations, demos_from
 from stages.learners.sarsa import SarsaConfig, rescale_to_default
 from stages.method.expert import fit_expert, tabular_expert
 from stages.method.extend import TabularReward, demonstrated_ranking, optimal_value_completion
+from stages.method.extend_stage import extend_tables
 from stages.method.fit import METHOD, method_summary
+from stages.method.phase1_stage import phase1_tabular
 from stages.method.support import (
     demonstrated_counts,
     expert_log_probability,
@@ -47,7 +49,6 @@ from stages.method.support import (
     termination_info,
     termination_scaled,
 )
-from stages.pipeline import demos_from, extend_four_rooms, phase1_tabular
 
 TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
 
@@ -162,7 +163,7 @@ def extend_imported_tabular(
     """The recovered reward and its controls over every (s, a) of imported tabular data, support-
     aware (stages.method.support): the share test drops the noisy expert's rare actions from the
     points (`share`, default 1/|A|; 0 keeps every visited pair; --fill min only), the option
-    tables are filled and merged as in four rooms (`extend_four_rooms`: the support indicator and
+    tables are filled and merged as in four rooms (`extend_tables`: the support indicator and
     -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the
     expert's state features (k, sigma_s; when the file has state_features), the expert's own
     log-probability joins the controls, and every merged table is placed against the absorbing
@@ -182,7 +183,7 @@ def extend_imported_tabular(
     support = share_support(counts, share)
     keep = support[phase1["points/option"], phase1["points/state"], phase1["points/action"]]
     kept = {name: phase1[name][keep] for name in ("points/option", "points/state", "points/action")}
-    arrays, info = extend_four_rooms(
+    arrays, info = extend_tables(
         TabularSpace(S, A),
         kept | {"pi_omega_table": phase1["pi_omega_table"]},
         art["select"]["reward"][keep],

@@ -11,10 +11,10 @@ from scipy.integrate import solve_ivp
 
 from stages.domains.car_on_hill import dynamics as car
 from stages.domains.car_on_hill.demos import GaussianExpertSpec, car_demonstrations, fit_gaussian_expert
+from stages.domains.car_on_hill.evaluate import expert_act, greedy_act, rollout
 from stages.learners.fqi import FQIConfig, fitted_q_iteration
 from stages.method.extend import RewardModel
 from stages.method.points import NeighbourAggregation
-from stages.pipeline_car import expert_act, greedy_act, rollout
 
 INTEGRATION_TOL = 1e-6  # max abs difference in p and v after one 0.1 s step
 
@@ -185,8 +185,8 @@ def test_reward_model_against_naive_kernel_loop_and_bad_queries():
 def test_batched_greedy_rollouts_equal_one_policy_at_a_time():
     """Several greedy policies rolled out in one integrator batch give each policy's own
     returns (the integrator adapts its step per trajectory)."""
+    from stages.domains.car_on_hill.evaluate import greedy_act, greedy_returns_batched, rollout, start_states
     from stages.learners.fqi import FQIConfig, fitted_q_iteration
-    from stages.pipeline_car import greedy_act, greedy_returns_batched, rollout, start_states
 
     rng = np.random.default_rng(0)
     s = rng.uniform(car.BOUNDS[:, 0], car.BOUNDS[:, 1], size=(1500, 2))

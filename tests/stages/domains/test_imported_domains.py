@@ -13,7 +13,7 @@ from stages.domains.imported.continuous import demonstrated_transitions, fit_con
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig
 from stages.method.extend import RewardModel, TabularReward
-from stages.pipeline_car import continuous_ranking
+from stages.method.extend_stage import continuous_ranking
 
 
 def demos_of(states, actions, offsets, option=None) -> Demonstrations:

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
-import stages.pipeline as pipeline
+import stages.method.phase1_stage as pipeline
 
 
 @pytest.mark.parametrize(

@@ -237,7 +237,7 @@ def test_support_test_and_terminal_value_against_brute_force():
 
 
 def test_controls_are_extended_like_the_reward():
-    from stages.pipeline import extend_four_rooms
+    from stages.method.extend_stage import extend_tables
 
     env = FourRooms()
     rng = np.random.default_rng(7)
@@ -250,7 +250,7 @@ def test_controls_are_extended_like_the_reward():
     }
     reward = rng.normal(size=n)
     for completion in ("none", "optimal-value"):
-        arrays, info = extend_four_rooms(
+        arrays, info = extend_tables(
             env, phase1, reward, n_options=2, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, completion=completion
         )
         for key, values in [
@@ -258,7 +258,7 @@ def test_controls_are_extended_like_the_reward():
             ("controls/support", 0 * reward),
             ("controls/negated", -reward),
         ]:
-            alone, _ = extend_four_rooms(
+            alone, _ = extend_tables(
                 env,
                 phase1,
                 values,
@@ -278,7 +278,7 @@ def test_controls_are_extended_like_the_reward():
 
 
 def test_continuous_ranking_against_a_loop():
-    from stages.pipeline_car import continuous_ranking
+    from stages.method.extend_stage import continuous_ranking
 
     rng = np.random.default_rng(8)
     states, actions = rng.uniform(-1, 1, size=(50, 2)), rng.choice([-4.0, 4.0], size=50)
@@ -295,6 +295,6 @@ def test_continuous_ranking_against_a_loop():
     )
     mine = [model(states[i : i + 1], actions[i : i + 1])[0] for i in range(50)]
     other = [model(states[i : i + 1], -actions[i : i + 1])[0] for i in range(50)]
-    got = continuous_ranking(model, states, actions)
+    got = continuous_ranking(model, states, actions, np.array([-4.0, 4.0]))  # car's actions
     assert got["strict"] == np.mean([m > o for m, o in zip(mine, other, strict=True)])
     assert got["tie"] == np.mean([m == o for m, o in zip(mine, other, strict=True)])

@@ -9,14 +9,16 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.testing import assert_allclose
 
+from stages.common.arrays import csr_from
 from stages.common.errors import UserError
+from stages.learners.rollouts import demos_from
 from stages.method import phase1 as p1
 from stages.method import reduced as rd
 from stages.method import select as sel
 from stages.method.phase2 import ABSOLUTE_FLOOR
 from stages.method.points import Points, tabular_aggregation
 from stages.method.row_space import FactoredConstraints, column_blocks, scaled_rows
-from stages.pipeline import csr_from, demos_from, models_from_phase1, select_features
+from stages.method.select_stage import models_from_phase1, select_features
 from tests.cli.conftest import invoke
 
 
@@ -785,7 +787,7 @@ def test_combine_in_place_equals_the_product_beside_the_stationary_columns(monke
 
 @pytest.mark.parametrize("order", ["C", "F"])
 def test_touched_zeros_are_writable_zeros_of_the_shape_and_order(order):
-    from stages.common.parallel import touched_zeros
+    from stages.common.arrays import touched_zeros
 
     z = touched_zeros((37, 5), order=order)
     assert z.shape == (37, 5) and z.dtype == np.float64 and z.flags.writeable and z.flags.owndata

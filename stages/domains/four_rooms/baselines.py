@@ -13,10 +13,14 @@ from __future__ import annotations
 import numpy as np
 
 from stages.baselines import irl as bl
+from stages.common.arrays import Arrays
 from stages.domains.four_rooms.world import FourRooms
 from stages.learners.rollouts import Demonstrations
 from stages.method.expert import tabular_expert
-from stages.pipeline import Arrays, extend_four_rooms, phase1_tabular, phase2_features, select_features
+from stages.method.extend_stage import extend_tables
+from stages.method.phase1_stage import phase1_tabular
+from stages.method.phase2_stage import phase2_features
+from stages.method.select_stage import select_features
 
 
 def _state_reward_tables(reward: np.ndarray, demos: Demonstrations, env: FourRooms) -> Arrays:
@@ -123,7 +127,7 @@ def cr_irl_four_rooms(
         lambda_theta=None,
         lambda_vartheta=None,
     )
-    arrays, i4 = extend_four_rooms(
+    arrays, i4 = extend_tables(
         env, p1, p3["reward"], n_options=1, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, controls=False
     )
     info = {

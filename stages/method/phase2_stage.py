@@ -1,0 +1,80 @@
+"""Phase 2 as a stage (SPEC section 4): reward features Psi by option reward shaping, or on the
+reduced path the projection select applies instead (SPEC section 8)."""
+
+from __future__ import annotations
+
+import scipy.sparse as sp
+
+from stages.common.arrays import Arrays, csr_from
+from stages.common.errors import UserError
+from stages.method import phase2 as p2
+from stages.method import reduced
+
+
+def shaping_operator_of(phase1: Arrays, shaping: str) -> sp.csr_matrix:
+    """Phase 2's L (n, n) from the Phase-1 arrays (Pi, PiOmega, beta at the points)."""
+    n = len(phase1["points/mu"])
+    pi, pi_omega = csr_from(phase1, "pi", n), csr_from(phase1, "pi_omega", n)
+    return reduced.shaping_operator(pi, pi_omega, phase1["points/beta"], shaping)
+
+
+TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's cut exactly
+
+
+def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
+    """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
+    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.method.reduced.range_complement`);
+    with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
+    takes truncated up to TRUNCATED_MAX points and where the complement refuses (its residual
+    check fails, or I - L is not stochastic), else complement; the fallback is noted."""
+    n = len(phase1["points/mu"])
+    note = None
+    chosen = projection
+    if projection == "auto":
+        chosen = "truncated" if n <= TRUNCATED_MAX else "complement"
+    if chosen == "complement":
+        L = shaping_operator_of(phase1, shaping)
+        try:
+            W = reduced.range_complement(L, phase1["row_space"])
+            return {"range_complement": W}, {"projection": "complement", "complement_dim": int(W.shape[1])}
+        except UserError as err:
+            if projection != "auto":
+                raise
+            note = f"auto fell back to truncated: {err}"
+    return {}, {"projection": "truncated", "complement_dim": None, "projection_note": note}
+
+
+def phase2_features(
+    phase1: Arrays, *, shaping: str, range_tol: float, path: str = "dense", projection: str = "auto"
+) -> tuple[Arrays, dict]:
+    """Reward features Psi by option reward shaping (Algorithm 1, steps 8-9). On the reduced
+    path no Psi is formed: select projects onto its span (`reduced_projection`)."""
+    n = len(phase1["points/mu"])
+    if path == "reduced":
+        arrays, proj = reduced_projection(phase1, shaping=shaping, projection=projection)
+        return arrays, {
+            "shaping": shaping,
+            "p": n - phase1["row_space"].shape[1],
+            "p2": None,
+            "dropped": None,
+            "range_tol": range_tol,
+            "path": "reduced",
+            **proj,
+        }
+    raw = p2.shaped_reward_features(
+        phase1["phi"],
+        pi=csr_from(phase1, "pi", n),
+        pi_omega=csr_from(phase1, "pi_omega", n),
+        beta=phase1["points/beta"],
+        shaping=shaping,
+    )
+    rf = p2.orthonormal_range(raw, range_tol=range_tol)
+    info = {
+        "shaping": shaping,
+        "p": int(raw.shape[1]),
+        "p2": int(rf.psi.shape[1]),
+        "dropped": rf.dropped,
+        "range_tol": range_tol,
+        "path": "dense",
+    }
+    return {"psi": rf.psi, "singular_values": rf.singular_values}, info
