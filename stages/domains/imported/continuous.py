@@ -291,7 +291,8 @@ class ContinuousDomain(Domain):
         return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, Any]:
-        return kernel_reward_models(extend.arrays, extend.info)
+        space = {"actions": extend.info["actions"], "bounds": extend.info["state_bounds"]}  # recorded
+        return kernel_reward_models(extend.arrays, extend.info, **space)
 
     has_figures = True
 
