@@ -1,4 +1,4 @@
-"""Seconds of each step of phase 2's complement (`stages.method.reduced.range_complement`) on a reduced
+"""Seconds of each step of phase 2's complement (`stages.method.complement.range_complement`) on a reduced
 phase-1 artifact (run by hand):
 
     python3 benchmarks/profile_complement.py --in phase1.h5 [--shaping paper]
@@ -30,6 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import stages.method.phase1_stage as pipeline  # noqa: E402
 import stages.method.reduced as rd  # noqa: E402
 from schemas.artifact import read_artifact  # noqa: E402
+from stages.method import chain_lu as clu
+from stages.method import complement as cm
 
 
 def main() -> None:
@@ -55,14 +57,14 @@ def main() -> None:
     start = time.perf_counter()
     P_eff = sp.eye(n, format="csr") - L
     P_eff.eliminate_zeros()
-    components = rd.chain_components(P_eff)
-    E = rd.class_indicators(components)
+    components = clu.chain_components(P_eff)
+    E = clu.class_indicators(components)
     d = E.shape[1]
     K = sp.bmat([[L.T, E], [E.T, None]], format="csc")
     times["components, bordered K"] = time.perf_counter() - start
     peak("components, bordered K")
     start = time.perf_counter()
-    blocks = rd.BlockTriangularLU(K, components)
+    blocks = clu.BlockTriangularLU(K, components)
     times["LU by components (stage)"] = time.perf_counter() - start
     peak("LU by components (stage)")
     block_nnz, sizes = blocks.nnz, [last - first for first, last in blocks.groups]
@@ -76,18 +78,18 @@ def main() -> None:
     rhs[n + np.arange(d), r + np.arange(d)] = 1.0
     b_norm = np.abs(rhs).max(axis=0)
     start = time.perf_counter()
-    sol = rd.solve_by_chunks(lu, rhs, threads=1)
+    sol = clu.solve_by_chunks(lu, rhs, threads=1)
     times["solves, one thread"] = time.perf_counter() - start
     peak("solves, one thread")
     start = time.perf_counter()
-    again = rd.solve_by_chunks(lu, rhs)
+    again = clu.solve_by_chunks(lu, rhs)
     times[f"solves, {rd.usable_cores()} threads"] = time.perf_counter() - start
     peak(f"solves, {rd.usable_cores()} threads")
     assert np.array_equal(sol, again)
     del again
     start = time.perf_counter()
-    rd.subtract_product(K, sol, rhs)
-    error = rd.backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm)
+    cm.subtract_product(K, sol, rhs)
+    error = cm.backward_error(float(spla.norm(K, np.inf)), sol, rhs, b_norm)
     times["residual"] = time.perf_counter() - start
     peak("residual")
     del rhs
@@ -101,7 +103,7 @@ def main() -> None:
     times["basis"] = time.perf_counter() - start
     peak("basis")
     start = time.perf_counter()
-    W = rd.orthonormal_columns(basis)
+    W = cm.orthonormal_columns(basis)
     times["orthonormal basis"] = time.perf_counter() - start
     peak("orthonormal basis")
     start = time.perf_counter()

@@ -9,6 +9,7 @@ from stages.common.arrays import Arrays, csr_from
 from stages.common.errors import UserError
 from stages.method import phase2 as p2
 from stages.method import reduced
+from stages.method.complement import range_complement
 
 
 def shaping_operator_of(phase1: Arrays, shaping: str) -> sp.csr_matrix:
@@ -23,7 +24,7 @@ TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's c
 
 def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
     """Phase 2 on the reduced path forms no Psi. With `complement` it stores an orthonormal basis
-    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.method.reduced.range_complement`);
+    of range(Psi)^perp (n x c, c about the Phase-1 rank; `stages.method.complement.range_complement`);
     with `truncated` select applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto`
     takes truncated up to TRUNCATED_MAX points and where the complement refuses (its residual
     check fails, or I - L is not stochastic), else complement; the fallback is noted."""
@@ -35,7 +36,7 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
     if chosen == "complement":
         L = shaping_operator_of(phase1, shaping)
         try:
-            W = reduced.range_complement(L, phase1["row_space"])
+            W = range_complement(L, phase1["row_space"])
             return {"range_complement": W}, {"projection": "complement", "complement_dim": int(W.shape[1])}
         except UserError as err:
             if projection != "auto":

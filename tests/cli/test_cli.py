@@ -496,9 +496,9 @@ def test_complement_projection_on_the_command_line_matches_the_dense_path(tmp_pa
 def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
     """A complement that does not resolve (here: an impossible residual tolerance) is a one-line
     error naming the truncated projection, and no file is written."""
-    import stages.method.reduced
+    import stages.method.complement
 
-    monkeypatch.setattr(stages.method.reduced.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
     assert invoke(["demos", "car-on-hill", "--episodes", "4", "--out", "d.h5"], tmp_path).exit_code == 0
     assert invoke(["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"], tmp_path).exit_code == 0
     result = invoke(["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"], tmp_path)

@@ -12,6 +12,8 @@ from numpy.testing import assert_allclose
 from stages.common.arrays import csr_from
 from stages.common.errors import UserError
 from stages.learners.rollouts import demos_from
+from stages.method import chain_lu as clu
+from stages.method import complement as cm
 from stages.method import phase1 as p1
 from stages.method import reduced as rd
 from stages.method import select as sel
@@ -135,7 +137,7 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
         lsqr = rd.all_kept_reward(rd.lsqr_projection(L, Q), *pair)
         difference = np.linalg.norm(lsqr - dense["reward"]) / np.linalg.norm(dense["reward"])
         assert difference < 1e-8
-        complement = rd.all_kept_reward(rd.complement_projection(rd.range_complement(L, Q)), *pair)
+        complement = rd.all_kept_reward(rd.complement_projection(cm.range_complement(L, Q)), *pair)
         difference = np.linalg.norm(complement - dense["reward"]) / np.linalg.norm(dense["reward"])
         print(f"complement against dense {difference:.2g}")
         assert difference < 1e-8
@@ -145,7 +147,7 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
         # precision and the uncut paths' rewards are not compared (which directions count is the
         # rounding's choice). The complement found is still orthogonal to every feature the dense
         # cut keeps, and holds at most the directions the cut drops
-        W = rd.range_complement(L, Q)
+        W = cm.range_complement(L, Q)
         print(f"complement: {W.shape[1]} columns, |W^T psi| <= {np.abs(W.T @ psi).max():.2g}")
         assert np.abs(W.T @ psi).max() < 1e-6
         assert W.shape[1] + psi.shape[1] <= n
@@ -230,7 +232,7 @@ def assert_complement_is_the_dense_left_null_space(L, Q):
     n = L.shape[0]
     U, sv, _ = np.linalg.svd(L.toarray() @ (np.eye(n) - Q @ Q.T))
     rank = int(np.sum(sv > 1e-10 * sv[0]))
-    W = rd.range_complement(L, Q)
+    W = cm.range_complement(L, Q)
     assert W.shape[1] == n - rank
     assert_allclose(W.T @ W, np.eye(n - rank), atol=1e-10)
     assert_allclose(W @ W.T, U[:, rank:] @ U[:, rank:].T, atol=1e-9)
@@ -258,7 +260,7 @@ def test_range_complement_refuses_a_shaping_operator_that_is_not_markov():
     pi, pi_omega = random_stochastic(rng, n, 4), random_stochastic(rng, n, 3)
     L = rd.shaping_operator(pi, pi_omega, np.full(n, 3.0), "paper")  # "beta" = 3: negative entries
     with pytest.raises(UserError, match="not I minus a stochastic matrix"):
-        rd.range_complement(L, np.zeros((n, 0)))
+        cm.range_complement(L, np.zeros((n, 0)))
 
 
 def test_closed_classes_against_reachability():
@@ -279,7 +281,7 @@ def test_closed_classes_against_reachability():
         reach = ((reach + reach @ reach) > 0).astype(int)
     closed = [i for i in range(n) if all(reach[j, i] for j in range(n) if reach[i, j])]
     classes = {frozenset(j for j in range(n) if reach[i, j]) for i in closed}
-    E = rd.closed_classes(sp.csr_matrix(P)).toarray()
+    E = clu.closed_classes(sp.csr_matrix(P)).toarray()
     got = {frozenset(np.flatnonzero(E[:, c])) for c in range(E.shape[1])}
     assert got == classes
     assert frozenset(range(5)) in got and frozenset([7]) in got
@@ -301,8 +303,8 @@ def test_line_sum_norm_against_scipy(fmt):
     A[:, -1] = 0
     A = A.asformat(fmt)
     for ord in (1, np.inf):
-        assert rd.line_sum_norm(A, ord) == pytest.approx(spla.norm(A, ord), rel=1e-14)
-    assert rd.line_sum_norm(sp.csr_matrix((4, 3)), 1) == 0.0
+        assert cm.line_sum_norm(A, ord) == pytest.approx(spla.norm(A, ord), rel=1e-14)
+    assert cm.line_sum_norm(sp.csr_matrix((4, 3)), 1) == 0.0
 
 
 def layered_chain(rng, sizes, n_transient, shuffle):
@@ -334,7 +336,7 @@ def test_chain_components_in_topological_order_against_reachability():
     reach = (P.toarray() > 0).astype(int) + np.eye(n, dtype=int)
     for _ in range(n):
         reach = ((reach @ reach) > 0).astype(int)
-    comp = rd.chain_components(P)
+    comp = clu.chain_components(P)
     same = reach.astype(bool) & reach.T.astype(bool)
     assert np.array_equal(same, comp.labels[:, None] == comp.labels[None, :])
     rank = np.empty(len(comp.order), dtype=int)
@@ -355,8 +357,8 @@ def layered_bordered_system(rng):
     n = sum(sizes)
     P = layered_chain(rng, sizes, n_transient=6, shuffle=rng.permutation(n))
     L = sp.eye(n, format="csr") - P
-    comp = rd.chain_components(P)
-    E = rd.class_indicators(comp)
+    comp = clu.chain_components(P)
+    E = clu.class_indicators(comp)
     return sp.bmat([[L.T, E], [E.T, None]], format="csc"), comp
 
 
@@ -364,10 +366,10 @@ def test_block_triangular_lu_solves_the_bordered_system(monkeypatch):
     """With components factored alone from 6 states (so several blocks, small ones merged): the
     permuted K is block lower triangular over the groups, and solve gives K x = b's dense
     solution in that order."""
-    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
+    monkeypatch.setattr(clu, "BLOCK_ALONE", 6)
     rng = np.random.default_rng(21)
     K, comp = layered_bordered_system(rng)
-    lu = rd.BlockTriangularLU(K, comp, threads=2)
+    lu = clu.BlockTriangularLU(K, comp, threads=2)
     assert len(lu.groups) >= 4
     Kp = lu.matrix.toarray()
     assert np.array_equal(Kp, K.toarray()[np.ix_(lu.perm, lu.perm)])
@@ -394,12 +396,12 @@ def test_block_triangular_lu_skips_the_blocks_a_border_column_leaves_at_zero(mon
     right-hand side and is not solved, and x is still the dense solution (zero on those blocks,
     the classes' stationary distributions on the last); a b with rows in every block solves them
     all."""
-    monkeypatch.setattr(rd, "BLOCK_ALONE", 6)
+    monkeypatch.setattr(clu, "BLOCK_ALONE", 6)
     rng = np.random.default_rng(23)
     K, comp = layered_bordered_system(rng)
     n = len(comp.labels)
     d = K.shape[0] - n
-    lu = rd.BlockTriangularLU(K, comp, threads=1)
+    lu = clu.BlockTriangularLU(K, comp, threads=1)
     assert len(lu.groups) >= 3
     lu.lus = [CountingSolves(f) for f in lu.lus]
     b = np.zeros((n + d, d), order="F")
@@ -418,9 +420,9 @@ def test_block_triangular_lu_skips_the_blocks_a_border_column_leaves_at_zero(mon
 def test_over_column_chunks_covers_every_column_once_without_straddling_the_split(
     monkeypatch, n_columns, split_at
 ):
-    monkeypatch.setattr(rd, "SOLVE_COLUMNS", 8)
+    monkeypatch.setattr(clu, "SOLVE_COLUMNS", 8)
     seen = []
-    rd.over_column_chunks(seen.append, n_columns, threads=1, split_at=split_at)
+    clu.over_column_chunks(seen.append, n_columns, threads=1, split_at=split_at)
     columns = [j for cs in seen for j in range(*cs.indices(n_columns))]
     assert sorted(columns) == list(range(n_columns))
     assert all(0 < cs.stop - cs.start <= 8 for cs in seen)
@@ -433,7 +435,7 @@ def test_range_complement_of_a_chain_with_transient_components(alone, monkeypatc
     """A shaping operator whose chain has transient components feeding three closed ones:
     W against the dense left null space of L P, factored by blocks (components alone from 6
     states) and as one block."""
-    monkeypatch.setattr(rd, "BLOCK_ALONE", alone)
+    monkeypatch.setattr(clu, "BLOCK_ALONE", alone)
     rng = np.random.default_rng(22)
     sizes = [6, 2, 9, 1, 7, 5, 3, 6]
     n = sum(sizes)
@@ -609,11 +611,11 @@ def test_backward_error_is_the_normwise_formula_column_by_column():
         np.max(np.abs(r[:, j])) / (k_norm * np.max(np.abs(x[:, j])) + np.max(np.abs(b[:, j])))
         for j in range(4)
     )
-    got = rd.backward_error(float(spla.norm(K, np.inf)), x, r, np.abs(b).max(axis=0))
+    got = cm.backward_error(float(spla.norm(K, np.inf)), x, r, np.abs(b).max(axis=0))
     assert got == pytest.approx(naive, rel=1e-12)
-    assert got > rd.REFINE_ABOVE  # a perturbed solution is refined
+    assert got > cm.REFINE_ABOVE  # a perturbed solution is refined
     exact = np.linalg.solve(K.toarray(), b)
-    assert rd.backward_error(k_norm, exact, b - K @ exact, np.abs(b).max(axis=0)) < rd.REFINE_ABOVE
+    assert cm.backward_error(k_norm, exact, b - K @ exact, np.abs(b).max(axis=0)) < cm.REFINE_ABOVE
 
 
 def test_compact_columns_in_place_equals_fancy_indexing():
@@ -664,12 +666,12 @@ def test_chunked_solve_and_residual_against_dense_algebra(monkeypatch):
     lu = spla.splu(K)
     exact = np.linalg.solve(K.toarray(), b)
     for chunk in (1, 5, 32):
-        monkeypatch.setattr(rd, "SOLVE_COLUMNS", chunk)
-        x = rd.solve_by_chunks(lu, b)
+        monkeypatch.setattr(clu, "SOLVE_COLUMNS", chunk)
+        x = clu.solve_by_chunks(lu, b)
         assert x.flags.f_contiguous and x.shape == b.shape
         assert_allclose(x, exact, rtol=1e-12, atol=1e-13)
         residual = b.copy(order="F")
-        rd.subtract_product(K, x, residual)
+        cm.subtract_product(K, x, residual)
         assert_allclose(residual, b - K.toarray() @ x, rtol=0, atol=1e-13)
 
 
@@ -681,10 +683,10 @@ def test_threaded_chunked_solves_equal_one_thread_bit_for_bit(monkeypatch):
     K = sp.random(m, m, density=0.02, random_state=5, format="csc") + sp.eye(m, format="csc") * 3.0
     b = np.asfortranarray(rng.normal(size=(m, c)))
     lu = spla.splu(K)
-    monkeypatch.setattr(rd, "SOLVE_COLUMNS", 8)
-    one = rd.solve_by_chunks(lu, b, threads=1)
+    monkeypatch.setattr(clu, "SOLVE_COLUMNS", 8)
+    one = clu.solve_by_chunks(lu, b, threads=1)
     for threads in (2, 3):
-        np.testing.assert_array_equal(rd.solve_by_chunks(lu, b, threads=threads), one)
+        np.testing.assert_array_equal(clu.solve_by_chunks(lu, b, threads=threads), one)
     assert_allclose(one, np.linalg.solve(K.toarray(), b), rtol=1e-12, atol=1e-13)
 
 
@@ -694,14 +696,14 @@ def test_orthonormal_columns_span_the_columns_and_are_orthonormal(condition, mon
     Householder QR, with singular values spread over `condition`, to eps * condition (how well
     any backward-stable basis fixes the direction of the smallest singular value); in row blocks
     of 700, the last one shorter."""
-    monkeypatch.setattr(rd, "ROW_BLOCK", 700)
+    monkeypatch.setattr(cm, "ROW_BLOCK", 700)
     rng = np.random.default_rng(15)
     n, c = 3000, 12
     U = np.linalg.qr(rng.normal(size=(n, c)))[0]
     V = np.linalg.qr(rng.normal(size=(c, c)))[0]
     B = np.asfortranarray(U @ np.diag(np.geomspace(1.0, 1.0 / condition, c)) @ V.T)
     Qr = np.linalg.qr(B)[0]
-    W = rd.orthonormal_columns(B.copy(order="F"))
+    W = cm.orthonormal_columns(B.copy(order="F"))
     assert W.shape == (n, c)
     assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
     assert_allclose(W @ (W.T @ U), Qr @ (Qr.T @ U), atol=max(1e-12, 50 * np.finfo(float).eps * condition))
@@ -727,7 +729,7 @@ def test_orthonormal_columns_of_badly_scaled_ill_conditioned_columns_without_hou
         raise AssertionError("Householder fallback used")
 
     monkeypatch.setattr(rd.scipy.linalg, "qr", no_householder)
-    W = rd.orthonormal_columns(B.copy(order="F"))
+    W = cm.orthonormal_columns(B.copy(order="F"))
     assert W.shape == (n, c)
     assert_allclose(W.T @ W, np.eye(c), atol=1e-13)
     leftover = np.linalg.norm(B - W @ (W.T @ B), axis=0) / np.linalg.norm(B, axis=0)
@@ -741,7 +743,7 @@ def test_orthonormal_columns_fall_back_to_householder_for_rank_deficient_columns
     rng = np.random.default_rng(18)
     B = rng.normal(size=(500, 6))
     B[:, 4] = B[:, 1] * 3.0
-    W = rd.orthonormal_columns(np.asfortranarray(B))
+    W = cm.orthonormal_columns(np.asfortranarray(B))
     assert_allclose(W.T @ W, np.eye(6), atol=1e-13)
     assert np.linalg.norm(B - W @ (W.T @ B)) < 1e-12 * np.linalg.norm(B)
 
@@ -764,11 +766,11 @@ def test_solve_refined_builds_solves_and_refines_chunk_by_chunk(monkeypatch):
         return np.asfortranarray(b[:, cs])
 
     for chunk in (1, 7, 32):
-        monkeypatch.setattr(rd, "SOLVE_COLUMNS", chunk)
-        one = rd.solve_refined(lu, K, columns, c, threads=1)
+        monkeypatch.setattr(clu, "SOLVE_COLUMNS", chunk)
+        one = cm.solve_refined(lu, K, columns, c, threads=1)
         assert one.flags.f_contiguous and one.shape == (m, c)
         assert_allclose(one, exact, rtol=1e-12, atol=1e-13)
-        np.testing.assert_array_equal(rd.solve_refined(lu, K, columns, c, threads=3), one)
+        np.testing.assert_array_equal(cm.solve_refined(lu, K, columns, c, threads=3), one)
     assert max(len(range(*cs.indices(c))) for cs in built) <= 32
 
 
@@ -776,13 +778,13 @@ def test_solve_refined_builds_solves_and_refines_chunk_by_chunk(monkeypatch):
 def test_combine_in_place_equals_the_product_beside_the_stationary_columns(monkeypatch, r, c, d):
     """[sol[:n, :r] C, sol[:n, r:]] written over sol (also when the target and source columns
     overlap, c + d > r), in row blocks smaller than n."""
-    monkeypatch.setattr(rd, "ROW_BLOCK", 7)
+    monkeypatch.setattr(cm, "ROW_BLOCK", 7)
     rng = np.random.default_rng(17)
     n = 40
     sol = np.asfortranarray(rng.normal(size=(n + d, r + d)))
     C = rng.normal(size=(r, c))
     expected = np.hstack([sol[:n, :r] @ C, sol[:n, r:]])
-    assert_allclose(rd.combine_in_place(sol, C, n=n, r=r), expected, rtol=1e-13, atol=1e-13)
+    assert_allclose(cm.combine_in_place(sol, C, n=n, r=r), expected, rtol=1e-13, atol=1e-13)
 
 
 @pytest.mark.parametrize("order", ["C", "F"])
