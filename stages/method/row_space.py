@@ -34,8 +34,8 @@ import scipy.sparse.csgraph as csgraph
 from scipy.linalg import lapack
 
 from stages.common.arrays import touched_zeros
+from stages.method.derivatives import SparseRows
 from stages.method.phase1 import singular_values_from_gram, termination_gradient_condition
-from stages.method.policies import SparseRows
 
 CHUNK_ENTRIES = 4_000_000  # sparse entries or dense numbers handled at once in the loops below
 COLUMNS_AT_ONCE = 128  # columns of A2 formed, transformed and copied at once

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from stages.common.errors import UserError
-from stages.method.policies import HessianBlocks, KroneckerHessians, RankOneHessians, SparseRows
+from stages.method.derivatives import HessianBlocks, KroneckerHessians, RankOneHessians, SparseRows
 
 StepHessians = HessianBlocks | KroneckerHessians | RankOneHessians
 

@@ -7,16 +7,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from stages.method.policies import (
+from stages.method.derivatives import (
     HessianBlocks,
     KroneckerHessians,
+    RankOneHessians,
+    SparseRows,
+    padded_sparse_features,
+)
+from stages.method.policies import (
     LinearBoltzmann,
     LinearGaussian,
     LinearSigmoid,
-    RankOneHessians,
-    SparseRows,
     boltzmann_over_q,
-    padded_sparse_features,
     rbf_features,
     tabular_boltzmann,
     tabular_sigmoid,
@@ -237,7 +239,7 @@ def test_grid_rbf_features_against_a_naive_loop(dims, per_dim):
 
 
 def test_option_dot_against_a_loop():
-    from stages.method.policies import option_dot
+    from stages.method.derivatives import option_dot
 
     rng = np.random.default_rng(7)
     rows, params, w = rng.normal(size=(20, 6)), rng.normal(size=3 * 6), rng.integers(0, 3, 20)
@@ -246,7 +248,7 @@ def test_option_dot_against_a_loop():
 
 
 def test_table_dot_and_scaled_rows_against_loops():
-    from stages.method.policies import scaled_rows_of, table_dot
+    from stages.method.derivatives import scaled_rows_of, table_dot
 
     rng = np.random.default_rng(8)
     table, params = rng.normal(size=(10, 4)), rng.normal(size=2 * 4)
@@ -262,7 +264,7 @@ def test_table_dot_and_scaled_rows_against_loops():
 
 
 def test_rows_of_and_block_support():
-    from stages.method.policies import block_support, rows_of
+    from stages.method.derivatives import block_support, rows_of
 
     table = np.arange(12.0).reshape(4, 3)
     assert rows_of(table, np.arange(4)) is table  # the identity: no copy

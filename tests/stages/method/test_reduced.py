@@ -553,7 +553,7 @@ def test_termination_columns_from_column_ranges_equal_the_sparse_route(monkeypat
     """dbeta given as the SparseRows of dense features (each arrival on its option's columns
     start_w .. start_w + m - 1) is formed range by range; the same row space as the same dbeta
     as CSR (column slices) and as the SVD route, with a range no arrival uses."""
-    from stages.method.policies import SparseRows
+    from stages.method.derivatives import SparseRows
     from stages.method.row_space import column_ranges
 
     rng = np.random.default_rng(11)
