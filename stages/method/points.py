@@ -10,7 +10,8 @@ Aggregation of a Q-feature vector q (n,):
 - `Vhat(s) = sum_{w'} pi_Omega(w'|s) Qhat(s, w')` over the options visited at s, pi_Omega
   renormalised over them (`state_op`, one row per visited state);
 - `Pi` (n x n): row i is `Qhat(s_i, w_i)`; `PiOmega` (n x n): row i is `Vhat(s_i)`.
-All are scipy.sparse CSR matrices; nothing here is dense in n x n.
+All are scipy.sparse CSR matrices; nothing here is dense in n x n. `discounted_incidence` (N x n)
+maps point values to discounted trajectory returns (select's C, SPEC sections 5 and 8).
 """
 
 from __future__ import annotations
@@ -230,3 +231,21 @@ def _rows_matrix(parts: list[tuple], m: int, n: int) -> sp.csr_matrix:
     out = sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
     out.sort_indices()
     return out
+
+
+def discounted_incidence(
+    sample_point: np.ndarray,
+    traj: np.ndarray,
+    time: np.ndarray,
+    *,
+    n_traj: int,
+    n_points: int,
+    gamma: float,
+    start: int = 0,
+) -> sp.csr_matrix:
+    """C (N, n) with C[tau, i] = sum over steps t >= start of tau at point i of gamma^(t - start)."""
+    keep = time >= start
+    return sp.csr_matrix(
+        (gamma ** (time[keep] - start).astype(float), (traj[keep], sample_point[keep])),
+        shape=(n_traj, n_points),
+    )

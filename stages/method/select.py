@@ -49,24 +49,6 @@ def memory_bytes(
 CLASS_NAMES = {ZERO: "zero", NSD: "nsd", PSD: "psd", INDEFINITE: "indefinite"}
 
 
-def discounted_incidence(
-    sample_point: np.ndarray,
-    traj: np.ndarray,
-    time: np.ndarray,
-    *,
-    n_traj: int,
-    n_points: int,
-    gamma: float,
-    start: int = 0,
-) -> sp.csr_matrix:
-    """C (N, n) with C[tau, i] = sum over steps t >= start of tau at point i of gamma^(t - start)."""
-    keep = time >= start
-    return sp.csr_matrix(
-        (gamma ** (time[keep] - start).astype(float), (traj[keep], sample_point[keep])),
-        shape=(n_traj, n_points),
-    )
-
-
 @dataclass(frozen=True)
 class TrajectoryHessians:
     """The N per-trajectory matrices M_tau = g_tau g_tau^T + H_tau over the active parameters."""

@@ -22,6 +22,7 @@ from stages.method import phase2 as p2
 from stages.method import reduced
 from stages.method import select as sel
 from stages.method.phase2_stage import shaping_operator_of
+from stages.method.points import discounted_incidence
 from stages.method.policies import LinearBoltzmann, LinearGaussian, LinearSigmoid
 
 # recipe kind -> features(states (n, d), recipe) (n, f): how a domain's feature table that Phase 1
@@ -154,8 +155,8 @@ def select_features(
     theta, vartheta = phase1["theta"], phase1["vartheta"]
     N, n = demos.n_trajectories, len(phase1["points/mu"])
     traj, time, sp_ = demos.trajectory, demos.time, phase1["sample_point"]
-    C0 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma)
-    C1 = sel.discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1)
+    C0 = discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma)
+    C1 = discounted_incidence(sp_, traj, time, n_traj=N, n_points=n, gamma=gamma, start=1)
     w, s, a = demos.option, phase1["points/state"][sp_], phase1["points/action"][sp_]
     # the reduced path needs only the Hessians its test uses; the dense path reports both
     use_theta = psi is not None or hessian in ("theta", "both")

@@ -18,7 +18,7 @@ from stages.method import phase1 as p1
 from stages.method import reduced as rd
 from stages.method import select as sel
 from stages.method.phase2 import ABSOLUTE_FLOOR
-from stages.method.points import Points, tabular_aggregation
+from stages.method.points import Points, discounted_incidence, tabular_aggregation
 from stages.method.row_space import FactoredConstraints, column_blocks, scaled_rows
 from stages.method.select_stage import models_from_phase1, select_features
 from tests.cli.conftest import invoke
@@ -60,7 +60,7 @@ def trajectory_parts(art, hessian):
             traj,
             demos.n_trajectories,
         )
-        C = sel.discounted_incidence(spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma)
+        C = discounted_incidence(spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma)
     else:
         ev = np.flatnonzero(time >= 1)
         th = sel.trajectory_hessians(
@@ -69,7 +69,7 @@ def trajectory_parts(art, hessian):
             traj[ev],
             demos.n_trajectories,
         )
-        C = sel.discounted_incidence(
+        C = discounted_incidence(
             spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma, start=1
         )
     return demos, th, C
