@@ -8,7 +8,7 @@ demonstration visited (min or zero) and makes the reward support-aware (`extend_
 stages.method.support: the share test, the rows of undemonstrated states from their neighbours in the
 expert's state features, the placement against the absorbing value, the expert's log-probability
 as a third control, and a completion on the model of a toy-text `--env`). Without option labels
-every step belongs to one option (the CR-IRL case). `evaluate --env` trains SARSA on the
+every step belongs to one option (the CR-IRL case). `evaluate --env` (`tabular_env`) trains SARSA on the
 environment (on its transition table where it is a toy-text one) and reports EPIC distances.
 """
 
@@ -26,14 +26,13 @@ from stages.domains.base import (
     ExtendDefaults,
     Figure,
     Progress,
-    contrasts_with_env,
-    env_spaces,
     require_env,
     tabular_reward_models,
     training_tables,
 )
+from stages.domains.imported.tabular_env import check_env, env_epic, env_evaluation, env_model
 from stages.learners.rollouts import Demonstrations, demos_from
-from stages.learners.sarsa import SarsaConfig, rescale_to_default
+from stages.learners.sarsa import SarsaConfig
 from stages.method.expert import fit_expert, tabular_expert
 from stages.method.extend import TabularReward, demonstrated_ranking, optimal_value_completion
 from stages.method.extend_stage import extend_tables
@@ -125,28 +124,6 @@ def imported_tabular_demos(
         "steps_per_option": np.bincount(demos.option, minlength=n_options).tolist(),
     }
     return arrays, info
-
-
-def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
-    """The transitions P[s, a, s'] (S, A, S) and the absorbing states (S,) bool (those a
-    terminating outcome reaches) of a toy-text environment's table (`stages.domains.envs.toy_text_table`);
-    UserError when the environment has none or another size."""
-    import gymnasium as gym
-
-    from stages.domains.envs import toy_text_table
-
-    check_env(env_id, n_states, n_actions)
-    env = gym.make(env_id)
-    table = toy_text_table(env)
-    env.close()
-    if table is None:
-        raise UserError(
-            f"--env {env_id}: not a toy-text environment with a transition table (FrozenLake, "
-            "CliffWalking, Taxi); --complete optimal-value needs the model"
-        )
-    terminal = np.zeros(n_states, dtype=bool)
-    terminal[table.next_state[table.terminated & (table.probability > 0)]] = True
-    return table.transitions(), terminal
 
 
 def extend_imported_tabular(
@@ -255,113 +232,6 @@ def extend_imported_tabular(
         "termination": termination_info(demos.absorbed),
     }
     return arrays, info
-
-
-def env_evaluation(
-    env_id: str,
-    rewards: list[tuple[str, np.ndarray]],
-    config: SarsaConfig,
-    *,
-    seed: int,
-    progress: Progress,
-    rescale: bool = True,
-) -> tuple[Arrays, dict]:
-    """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
-    each (label, (S, A) table) reward, rescaled onto [-1, 0] (unless `rescale` is False: tables
-    already placed against the absorbing value, `stages.method.support.termination_scaled`); every
-    episode scored by the environment's own return (`stages.domains.envs.sarsa_rewards_on_env`: on a
-    toy-text environment's transition table, all conditions in one vectorised SARSA; otherwise
-    stepping the environment with the table put in by `RecoveredReward`; info["dynamics"] says
-    which). Conditions draw from their own seed streams: returns (m, runs, episodes), mean and
-    std over runs (m, episodes)."""
-    from stages.domains.envs import sarsa_rewards_on_env
-
-    streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
-    labels = ["env reward", *[label for label, _ in rewards]]
-    tables: list[np.ndarray | None] = [None]
-    scaling = {}
-    for label, table in rewards:
-        if rescale:
-            rescaled, lo, hi = rescale_to_default(table)
-            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
-        else:
-            rescaled, lo, hi = table, float(table.min()), float(table.max())
-            scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
-        tables.append(rescaled)
-    returns, dynamics = sarsa_rewards_on_env(env_id, tables, config, streams, progress=progress)
-    ret = np.stack(returns)
-    tail = max(1, config.episodes // 10)
-    info = {
-        "labels": labels,
-        "env": env_id,
-        "dynamics": dynamics,
-        "rescale": scaling,
-        "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
-        "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
-        "contrasts": contrasts_with_env(ret, labels),
-    }
-    return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
-
-
-def next_states(demos: Demonstrations) -> np.ndarray:
-    """(T,) the state after each demonstrated step: the next step's state, or the episode's final
-    state after its last step."""
-    nxt = np.empty_like(demos.state)
-    nxt[:-1] = demos.state[1:]
-    last = demos.offsets[1:] - 1
-    nxt[last] = demos.final_state
-    return nxt
-
-
-def finite_or_none(x: float) -> float | None:
-    """x, or None where it is nan (an EPIC distance of a constant reward: JSON has no nan)."""
-    return None if np.isnan(x) else float(x)
-
-
-def env_epic(
-    env_id: str, rewards: list[tuple[str, np.ndarray]], demos: Demonstrations, *, gamma: float
-) -> dict | None:
-    """The EPIC distance (stages.common.epic) of each (label, (S, A) table) reward to the environment's
-    own expected reward R(s, a), under uniform coverage and under the demonstrations' own
-    transitions; None when the environment exposes no transition table (`unwrapped.P`)."""
-    import gymnasium as gym
-
-    from stages.common.epic import empirical_coverage, epic_distance, reward_table_of
-
-    env = gym.make(env_id)
-    model = getattr(env.unwrapped, "P", None)
-    S, A = env.observation_space.n, env.action_space.n
-    env.close()
-    if model is None:
-        return None
-    P, R = reward_table_of(model, S, A)
-    own = (P * R).sum(axis=2)
-    coverages = {
-        "uniform": None,
-        "demonstrations": empirical_coverage(demos.state, demos.action, next_states(demos), S, A),
-    }
-    return {
-        name: {
-            label: finite_or_none(epic_distance(table, own, gamma=gamma, coverage=c))
-            for label, table in rewards
-        }
-        for name, c in coverages.items()
-    }
-
-
-def check_env(env_id: str, n_states: int, n_actions: int) -> None:
-    """UserError unless `env_id` makes a gymnasium environment with Discrete(S) observations and
-    Discrete(A) actions matching the demonstrations' sizes."""
-    from stages.domains.envs import discrete_sizes
-
-    try:
-        S, A = discrete_sizes(*env_spaces(env_id))
-    except ValueError as e:
-        raise UserError(f"--env {env_id}: {e}") from None
-    if (S, A) != (n_states, n_actions):
-        raise UserError(
-            f"--env {env_id} has {S} states and {A} actions, the demonstrations {n_states} and {n_actions}"
-        )
 
 
 class TabularDomain(Domain):

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.special import softmax
 
 from stages.domains.envs import RecoveredReward, sarsa_on_env, sarsa_rewards_on_env, toy_text_table
-from stages.domains.imported.tabular import env_evaluation
+from stages.domains.imported.tabular_env import env_evaluation
 from stages.learners.sarsa import SarsaConfig
 from stages.method.extend import TabularReward
 

@@ -9,7 +9,8 @@ import numpy as np
 from numpy.testing import assert_allclose
 
 from stages.domains.envs import RecoveredReward, random_transitions, sarsa_on_env
-from stages.domains.imported.continuous import demonstrated_transitions, fit_continuous_expert, scale_states
+from stages.domains.imported.continuous import fit_continuous_expert, scale_states
+from stages.domains.imported.continuous_env import demonstrated_transitions
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig
 from stages.method.extend import RewardModel, TabularReward

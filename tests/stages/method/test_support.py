@@ -151,7 +151,7 @@ def test_scaling_keeps_the_order_within_the_support_and_off_it():
 def test_env_epic_measures_against_the_environments_own_expected_reward():
     import gymnasium as gym
 
-    from stages.domains.imported.tabular import env_epic, next_states
+    from stages.domains.imported.tabular_env import env_epic, next_states
     from stages.learners.rollouts import Demonstrations
 
     env = gym.make("FrozenLake-v1")
@@ -216,7 +216,7 @@ def test_with_no_absorbing_state_demonstrated_every_absorbing_arrival_is_off_the
 def test_env_model_reads_the_toy_text_table():
     import gymnasium as gym
 
-    from stages.domains.imported.tabular import env_model
+    from stages.domains.imported.tabular_env import env_model
 
     P, terminal = env_model("FrozenLake-v1", 16, 4)
     table = gym.make("FrozenLake-v1").unwrapped.P
