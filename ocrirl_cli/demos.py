@@ -30,10 +30,8 @@ from schemas.shipped import (
 )
 from stages.domains import domain_named
 from stages.domains.car_on_hill.demos import GaussianExpertSpec
-from stages.domains.car_on_hill.experts import learn_experts
-from stages.domains.car_on_hill.stages import demos_car
-from stages.domains.four_rooms.option_critic import OptionCriticConfig, learn_options
-from stages.domains.four_rooms.stages import demos_four_rooms
+from stages.domains.car_on_hill.stages import demonstrations_of_seed as car_demonstrations
+from stages.domains.four_rooms.stages import demonstrations_of_seed as four_rooms_demonstrations
 from stages.domains.four_rooms.world import FourRooms
 from stages.domains.imported.continuous import RBF_WIDTH, default_rbf_per_dim, imported_continuous_demos
 from stages.domains.imported.tabular import imported_tabular_demos
@@ -65,33 +63,19 @@ def four_rooms_demos(
     existing_file(save_options_to, force=force, what="options file")
     refuse_above_memory(48.0 * episodes, f"{episodes:,} demonstrations", "--episodes")  # >= 1 step each
     env = FourRooms()
-    options_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
 
     def compute(_: Artifact, progress) -> tuple[dict, dict]:
-        if learn:
-            options = learn_options(
-                env, OptionCriticConfig(episodes=oc_episodes), np.random.default_rng(options_seed)
-            )
-            provenance = {
-                "command": f"ocrirl demos four-rooms --learn-options --oc-episodes {oc_episodes} "
-                f"--seed {seed}",
-                "seed": seed,
-                "oc_episodes": oc_episodes,
-            }
-        else:
-            options, provenance = load_options(
-                FOUR_ROOMS_OPTIONS, n_states=env.n_states, n_actions=env.n_actions
-            )
-        progress(0.5)
-        arrays, info = demos_four_rooms(
+        arrays, info, options, provenance = four_rooms_demonstrations(
             env,
-            options,
+            seed=seed,
+            learn=learn,
+            oc_episodes=oc_episodes,
+            shipped=lambda: load_options(FOUR_ROOMS_OPTIONS, n_states=env.n_states, n_actions=env.n_actions),
             episodes=episodes,
             max_steps=max_steps,
-            rng=np.random.default_rng(demos_seed),
             noise=noise,
+            progress=progress,
         )
-        info["options"] = provenance | {"source": "learned" if learn else "shipped"}
         if save_options_to is not None:
             save_options(options, save_options_to, provenance)
         return arrays, info
@@ -183,26 +167,20 @@ def car_demos(
     )
     existing_file(save_experts_to, force=force, what="experts file")
     refuse_above_memory(64.0 * episodes, f"{episodes:,} demonstrations", "--episodes")  # >= 1 step each
-    experts_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
     spec = GaussianExpertSpec(rbf_per_dim=rbf_per_dim, rbf_width=rbf_width, ridge=ridge, l2=l2)
 
     def compute(_: Artifact, progress) -> tuple[dict, dict]:
-        if learn:
-            experts = learn_experts(np.random.default_rng(experts_seed))
-            provenance = {"command": f"ocrirl demos car-on-hill --learn-experts --seed {seed}", "seed": seed}
-        else:
-            experts, provenance = load_car_experts(CAR_EXPERTS)
-        progress(0.5)
-        arrays, info = demos_car(
-            experts,
+        arrays, info, experts, provenance = car_demonstrations(
             spec,
+            seed=seed,
+            learn=learn,
+            shipped=lambda: load_car_experts(CAR_EXPERTS),
             episodes=episodes,
             noise=noise,
             spread=np.array([spread_p, spread_v]),
             horizon=max_steps,
-            rng=np.random.default_rng(demos_seed),
+            progress=progress,
         )
-        info["experts"] = provenance | {"source": "learned" if learn else "shipped"}
         if save_experts_to is not None:
             save_car_experts(experts, save_experts_to, provenance)
         return arrays, info

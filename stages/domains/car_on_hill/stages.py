@@ -8,6 +8,8 @@ of every sample), Pi and PiOmega are k-nearest-neighbour means, and the reward i
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from stages.common.arrays import Arrays
@@ -18,7 +20,7 @@ from stages.domains.car_on_hill.demos import (
     expert_features,
     fit_gaussian_expert,
 )
-from stages.domains.car_on_hill.experts import OptionExperts
+from stages.domains.car_on_hill.experts import OptionExperts, learn_experts
 from stages.learners.rollouts import Demonstrations
 from stages.method.extend_stage import extend_kernel
 from stages.method.phase1_stage import phase1_samples
@@ -195,3 +197,39 @@ def extend_car(
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
+
+
+def demonstrations_of_seed(
+    spec: GaussianExpertSpec,
+    *,
+    seed: int,
+    learn: bool,
+    shipped: Callable[[], tuple[OptionExperts, dict]],
+    episodes: int,
+    noise: float,
+    spread: np.ndarray,
+    horizon: int,
+    progress: Callable[..., None],
+) -> tuple[Arrays, dict, OptionExperts, dict]:
+    """`ocrirl demos car-on-hill`: the option experts, learned by FQI from the seed's first stream
+    (`learn`) or the shipped ones (`shipped()`, the command line reads the file), then the noisy
+    demonstrations from its second stream. Returns the arrays and info of /demos, the experts and
+    their provenance."""
+    experts_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
+    if learn:
+        experts = learn_experts(np.random.default_rng(experts_seed))
+        provenance = {"command": f"ocrirl demos car-on-hill --learn-experts --seed {seed}", "seed": seed}
+    else:
+        experts, provenance = shipped()
+    progress(0.5)
+    arrays, info = demos_car(
+        experts,
+        spec,
+        episodes=episodes,
+        noise=noise,
+        spread=spread,
+        horizon=horizon,
+        rng=np.random.default_rng(demos_seed),
+    )
+    info["experts"] = provenance | {"source": "learned" if learn else "shipped"}
+    return arrays, info, experts, provenance

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from stages.common.arrays import Arrays, Progress, no_progress
 from stages.common.parallel import parallel_map
-from stages.domains.four_rooms.option_critic import LearnedOptions
+from stages.domains.four_rooms.option_critic import LearnedOptions, OptionCriticConfig, learn_options
 from stages.domains.four_rooms.world import FourRooms
 from stages.learners.contrasts import ConditionRecord, contrasts
 from stages.learners.rollouts import call_and_return
@@ -225,3 +227,44 @@ def _sarsa_group(tasks: list[tuple], progress: Progress | None = None) -> list[t
         ],
         progress=progress,
     )
+
+
+def demonstrations_of_seed(
+    env: FourRooms,
+    *,
+    seed: int,
+    learn: bool,
+    oc_episodes: int,
+    shipped: Callable[[], tuple[LearnedOptions, dict]],
+    episodes: int,
+    max_steps: int,
+    noise: float,
+    progress: Progress = no_progress,
+) -> tuple[Arrays, dict, LearnedOptions, dict]:
+    """`ocrirl demos four-rooms`: the expert's options, learned by option-critic from the seed's
+    first stream (`learn`) or the shipped ones (`shipped()`, the command line reads the file),
+    then the demonstrations from its second stream. Returns the arrays and info of /demos, the
+    options and their provenance."""
+    options_seed, demos_seed = np.random.SeedSequence(seed).spawn(2)
+    if learn:
+        options = learn_options(
+            env, OptionCriticConfig(episodes=oc_episodes), np.random.default_rng(options_seed)
+        )
+        provenance = {
+            "command": f"ocrirl demos four-rooms --learn-options --oc-episodes {oc_episodes} --seed {seed}",
+            "seed": seed,
+            "oc_episodes": oc_episodes,
+        }
+    else:
+        options, provenance = shipped()
+    progress(0.5)
+    arrays, info = demos_four_rooms(
+        env,
+        options,
+        episodes=episodes,
+        max_steps=max_steps,
+        rng=np.random.default_rng(demos_seed),
+        noise=noise,
+    )
+    info["options"] = provenance | {"source": "learned" if learn else "shipped"}
+    return arrays, info, options, provenance
