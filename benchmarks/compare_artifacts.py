@@ -75,173 +75,44 @@ OUTS = ["phase1.h5", "phase2.h5", "reward.h5", "model.h5"]
 def make(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-
+    small = "--jobs 1 --seed 0 --force"
+    ocrirl(f"run four-rooms --dir four-rooms --episodes 30 --runs 3 --eval-episodes 40 {small}".split(), out)
     four = out / "four-rooms"
-    ocrirl(
-        [
-            "run",
-            "four-rooms",
-            "--dir",
-            "four-rooms",
-            "--episodes",
-            "30",
-            "--runs",
-            "3",
-            "--eval-episodes",
-            "40",
-            "--jobs",
-            "1",
-            "--seed",
-            "0",
-            "--force",
-        ],
-        out,
-    )
     for method in ("me-irl", "lpal", "cr-irl"):
         ocrirl(["baseline", method, "--in", "demos.h5", "--out", f"{method}.h5", "--force"], four)
+    compare = " ".join(f"--compare {m}.h5" for m in ("me-irl", "lpal", "cr-irl"))
     ocrirl(
-        [
-            "evaluate",
-            "--in",
-            "model.h5",
-            "--out",
-            "cmp.h5",
-            "--runs",
-            "2",
-            "--episodes",
-            "30",
-            "--jobs",
-            "1",
-            "--compare",
-            "me-irl.h5",
-            "--compare",
-            "lpal.h5",
-            "--compare",
-            "cr-irl.h5",
-            "--force",
-        ],
-        four,
+        f"evaluate --in model.h5 --out cmp.h5 --runs 2 --episodes 30 --jobs 1 {compare} --force".split(), four
     )
     ocrirl(
-        [
-            "reproduce",
-            "four-rooms",
-            "--dir",
-            "reproduce-4r",
-            "--runs",
-            "2",
-            "--episodes",
-            "50",
-            "--eval-episodes",
-            "30",
-            "--jobs",
-            "1",
-            "--seed",
-            "0",
-            "--force",
-        ],
+        f"reproduce four-rooms --dir reproduce-4r --runs 2 --episodes 50 --eval-episodes 30 {small}".split(),
         out,
     )
 
-    chain(
-        out / "car",
-        ("demos.h5", ["demos", "car-on-hill", "--noise", "0.1", "--episodes", "10", "--seed", "0"]),
-        [
-            *zip(OUTS, [[s] for s in STAGES], strict=True),
-            (
-                "eval.h5",
-                [
-                    "evaluate",
-                    "--runs",
-                    "2",
-                    "--iterations",
-                    "4",
-                    "--samples",
-                    "800",
-                    "--grid",
-                    "2",
-                    "--jobs",
-                    "1",
-                ],
-            ),
-        ],
-    )
+    stages = [*zip(OUTS, [[s] for s in STAGES], strict=True)]
+    car_eval = "evaluate --runs 2 --iterations 4 --samples 800 --grid 2 --jobs 1".split()
+    car_demos = "demos car-on-hill --noise 0.1 --episodes 10 --seed 0".split()
+    chain(out / "car", ("demos.h5", car_demos), [*stages, ("eval.h5", car_eval)])
 
     taxi = out / "taxi"
     taxi.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, MINARI_DATASETS_PATH=str(taxi / "minari"))
-    subprocess.run(
-        [py, str(ROOT / "docs/examples/taxi.py"), "--episodes", "40", "--noise", "0.1", "--out", "rec"],
-        cwd=taxi,
-        check=True,
-        capture_output=True,
-        env=env,
-    )
-    chain(
-        taxi,
-        (
-            "demos.h5",
-            ["demos", "import", "rec/datasets/taxi/expert-v0", "--state-features", "rec/features.npy"],
-        ),
-        [
-            *zip(OUTS, [[s] for s in STAGES], strict=True),
-            ("reward.npz", ["export"]),
-            ("eval.h5", ["evaluate", "--env", "Taxi-v4", "--runs", "2", "--episodes", "40", "--jobs", "1"]),
-        ],
-    )
+    recorder = [py, str(ROOT / "docs/examples/taxi.py"), "--episodes", "40", "--noise", "0.1", "--out", "rec"]
+    subprocess.run(recorder, cwd=taxi, check=True, capture_output=True, env=env)
+    taxi_demos = "demos import rec/datasets/taxi/expert-v0 --state-features rec/features.npy".split()
+    taxi_eval = "evaluate --env Taxi-v4 --runs 2 --episodes 40 --jobs 1".split()
+    chain(taxi, ("demos.h5", taxi_demos), [*stages, ("reward.npz", ["export"]), ("eval.h5", taxi_eval)])
 
-    grid = out / "gridworld"
-    grid.mkdir(parents=True, exist_ok=True)
-    subprocess.run(
-        [py, str(ROOT / "benchmarks/fit_data.py"), "gridworld", "--steps", "400", "--out", "g.npz"],
-        cwd=grid,
-        check=True,
-        capture_output=True,
-    )
-    chain(
-        grid,
-        ("demos.h5", ["demos", "import", "g.npz"]),
-        [
-            *zip(OUTS, [[s] for s in STAGES], strict=True),
-            ("reward.npz", ["export"]),
-            ("reward.csv", ["export"]),
-        ],
-    )
-
-    cart = out / "cartpole"
-    cart.mkdir(parents=True, exist_ok=True)
-    subprocess.run(
-        [py, str(ROOT / "benchmarks/fit_data.py"), "cartpole", "--steps", "600", "--out", "c.npz"],
-        cwd=cart,
-        check=True,
-        capture_output=True,
-    )
-    chain(
-        cart,
-        ("demos.h5", ["demos", "import", "c.npz"]),
-        [
-            *zip(OUTS, [[s] for s in STAGES], strict=True),
-            ("reward.npz", ["export"]),
-            (
-                "eval.h5",
-                [
-                    "evaluate",
-                    "--env",
-                    "CartPole-v1",
-                    "--runs",
-                    "2",
-                    "--iterations",
-                    "3",
-                    "--samples",
-                    "500",
-                    "--rollouts",
-                    "2",
-                    "--jobs",
-                    "1",
-                ],
-            ),
-        ],
-    )
+    cartpole_eval = "evaluate --env CartPole-v1 --runs 2 --iterations 3 --samples 500 --rollouts 2 --jobs 1"
+    for kind, steps, data, last in (
+        ("gridworld", "400", "g.npz", [("reward.csv", ["export"])]),
+        ("cartpole", "600", "c.npz", [("eval.h5", cartpole_eval.split())]),
+    ):
+        folder = out / kind
+        folder.mkdir(parents=True, exist_ok=True)
+        recorder = [py, str(ROOT / "benchmarks/fit_data.py"), kind, "--steps", steps, "--out", data]
+        subprocess.run(recorder, cwd=folder, check=True, capture_output=True)
+        chain(folder, ("demos.h5", ["demos", "import", data]), [*stages, ("reward.npz", ["export"]), *last])
     print(f"made {len(list(out.rglob('*.h5')))} artifacts in {out}")
 
 

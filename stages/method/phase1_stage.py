@@ -216,9 +216,7 @@ def phase1_samples(
     n_options: int,
     gamma: float,
     knn: int,
-    rank_tol: float,
-    path: str,
-    max_bytes: float,
+    basis: dict,
     policy_features: np.ndarray | None = None,
 ) -> tuple[Arrays, dict, int]:
     """Points (every sample), k-NN aggregation and the Q-feature basis Phi of a domain whose every
@@ -230,9 +228,10 @@ def phase1_samples(
     domain whose table is large (car: 0.3 GB at 10^5 points and 401 features) builds it anew
     rather than holding it through the factorisation. action (T,) as the policy reads them,
     coords (T, d) the scaled states of the k-NN aggregation, theta and vartheta flat, pi_omega
-    (T, K). `policy_features`, when given, are stored in /phase1 (else the domain records how to
-    rebuild them). Returns the /phase1 arrays, the diagnostics every such domain shares (from
-    n_points on) and the policy's number of features."""
+    (T, K); `basis`: `phase1_basis`'s rank_tol, path and max_bytes. `policy_features`, when
+    given, are stored in /phase1 (else the domain records how to rebuild them). Returns the
+    /phase1 arrays, the diagnostics every such domain shares (from n_points on) and the policy's
+    number of features."""
     T = len(action)
     idx = np.arange(T)
     mu = gamma ** demos.time.astype(float) / demos.n_trajectories
@@ -253,7 +252,7 @@ def phase1_samples(
 
     constraints = FactoredConstraints(a1, x2_factors)
     del a1  # the reduced path frees the policy gradients once copied into its factorisation
-    basis, basis_info = phase1_basis(constraints, Pi, PiO, rank_tol=rank_tol, path=path, max_bytes=max_bytes)
+    stored, diagnostics = phase1_basis(constraints, Pi, PiO, **basis)
     out: Arrays = {
         "points/option": demos.option,
         "points/state": idx,
@@ -269,7 +268,7 @@ def phase1_samples(
         "vartheta": vartheta,
         "pi_omega_table": pi_omega,
         **({} if policy_features is None else {"policy_features": policy_features}),
-        **basis,
+        **stored,
     }
     shared = {
         "n_points": T,
@@ -277,7 +276,7 @@ def phase1_samples(
         "n_vartheta": n_options * n_features,
         "n_arrivals": int(len(t_arr)),
         "arrivals_without_estimate": 0,
-        **basis_info,
+        **diagnostics,
         "aggregation": f"knn ({knn})",
     }
     return out, shared, n_features

@@ -141,9 +141,7 @@ def phase1_continuous(
         n_options=N_OPTIONS,
         gamma=gamma,
         knn=knn,
-        rank_tol=rank_tol,
-        path=path,
-        max_bytes=max_bytes,
+        basis={"rank_tol": rank_tol, "path": path, "max_bytes": max_bytes},
     )
     out_info = {
         "expert_source": "fitted" if fit_expert else "demos/expert",

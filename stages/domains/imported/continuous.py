@@ -194,9 +194,7 @@ def phase1_imported_continuous(
         n_options=K,
         gamma=gamma,
         knn=knn,
-        rank_tol=rank_tol,
-        path=path,
-        max_bytes=max_bytes,
+        basis={"rank_tol": rank_tol, "path": path, "max_bytes": max_bytes},
         policy_features=features,
     )
     out_info = {
