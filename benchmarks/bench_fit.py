@@ -8,7 +8,7 @@ For each size: the intra-option policy's fit (4-d states, 2 actions, one option,
 rbf_per_dim^4 Gaussian RBF features and a constant), wall and CPU seconds of the current
 `maximise_likelihood` and, with `--old`, of the previous one (`old_fit`: L-BFGS-B, maxiter 2000,
 gtol 1e-9, scipy's default ftol, on the per-sample log-probabilities and gradients of
-stages.method.policies, as stages/fit.py was before); then objective (1) of both, ||grad||_2, the
+stages.method.policies, as stages/method/fit.py was before); then objective (1) of both, ||grad||_2, the
 parameters' distance and the mean log-likelihood of both on held-out demonstrations (another seed).
 Then the whole import's expert (`fitted_continuous_expert`: policy, terminations, policy over
 options and pi_omega), wall and CPU seconds.
@@ -42,7 +42,7 @@ from stages.method.policies import LinearBoltzmann, LinearSigmoid, boltzmann_ove
 
 
 def old_fit(model, w, s, choice, *, l2: float) -> np.ndarray:
-    """The previous `fit_max_likelihood` (stages/fit.py before the pooled Newton fit)."""
+    """The previous `fit_max_likelihood` (stages/method/fit.py before the pooled Newton fit)."""
     c = np.ones(len(w))
     total = c.sum()
 

@@ -310,7 +310,7 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
         "expert/pi_omega": DatasetSpec(F, ("T", "K")),
     },
     # the tabular feature tables are small (S, f) and stored; car on the hill's, one row per
-    # sample, is recomputed from /demos/state (stages.pipeline.models_from_phase1)
+    # sample, is recomputed from /demos/state (stages.method.select_stage.models_from_phase1)
     ("phase1", "four-rooms"): {"policy_features": DatasetSpec(F, ("S", "f"))},
     ("phase1", "tabular"): {"policy_features": DatasetSpec(F, ("S", "f"))},
     ("phase1", "continuous"): {"policy_features": DatasetSpec(F, ("n", "f"))},

@@ -1,8 +1,9 @@
-"""The domains ocrirl runs on, one module each, and the registry every stage dispatches through.
+"""The domains ocrirl runs on, one folder each, and the registry every stage dispatches through.
 
-`four_rooms` and `car_on_hill` are the paper's experiments; `tabular` and `continuous` hold
-demonstrations a user imports (`ocrirl demos import`) with integer or float-vector states. Each
-defines a `stages.domains.base.Domain`; adding a domain is one module and one entry in `DOMAINS`.
+`four_rooms` and `car_on_hill` are the paper's experiments; `imported.tabular` and
+`imported.continuous` hold demonstrations a user imports (`ocrirl demos import`) with integer or
+float-vector states; `envs` is the gymnasium glue. Each defines a `stages.domains.base.Domain`;
+adding a domain is one folder and one entry in `DOMAINS`. No domain imports another.
 """
 
 from __future__ import annotations

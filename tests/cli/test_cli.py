@@ -510,10 +510,10 @@ def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("threshold, chosen, dataset", [(None, "dense", "phi"), (10, "reduced", "row_space")])
 def test_auto_path_chooses_by_size(pipeline, tmp_path, monkeypatch, threshold, chosen, dataset):
-    import stages.pipeline
+    import stages.method.phase1_stage
 
     if threshold is not None:  # 10 points: the fixture's problem is beyond it
-        monkeypatch.setattr(stages.pipeline, "AUTO_DENSE_MAX", threshold)
+        monkeypatch.setattr(stages.method.phase1_stage, "AUTO_DENSE_MAX", threshold)
     args = [
         "phase1",
         "--in",
