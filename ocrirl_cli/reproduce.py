@@ -14,16 +14,13 @@ from ocrirl_cli import baseline, evaluate, extend, run
 from ocrirl_cli.common import CORES, Cluster, Force, Fqi, Jobs, Seed, console, handles_errors
 from ocrirl_cli.plots import car_returns_png, car_trajectories_png, learning_curves_png
 from schemas.artifact import Group, atomic_path, read_artifact
-from stages.common.report import compare_runs, iterations_to_reach, per_run_mean
 from stages.domains import Domain
+from stages.domains.car_on_hill.claims import car_claims, iterations_to_expert
 from stages.domains.car_on_hill.domain import CAR_ON_HILL
+from stages.domains.four_rooms.claims import four_rooms_claims
 from stages.domains.four_rooms.domain import FOUR_ROOMS
 
 app = typer.Typer(no_args_is_help=True, help="Regenerate the paper's experiments and a written comparison.")
-
-
-def _auc(g: Group, label: str) -> np.ndarray:
-    return per_run_mean(g["returns"][g.info["labels"].index(label)])
 
 
 def _row(claim: str, figure: str, number: str, verdict: str) -> str:
@@ -157,70 +154,7 @@ def four_rooms(
     figures["completed"] = "four_rooms_completed.png"
     _curves(d / figures["completed"], completed, runs, "four rooms, every reward completed by Q* - V*")
 
-    rows = []
-    c = compare_runs(_auc(original, "ocr-irl"), _auc(original, "default"))
-    rows.append(
-        _row(
-            "OCR-IRL's reward converges faster than the default reward (mean return over the episodes)",
-            figures["original"],
-            c.text(),
-            c.verdict,
-        )
-    )
-    c = compare_runs(_auc(original, "ocr-irl"), _auc(original, "me-irl"))
-    rows.append(_row("... and faster than ME-IRL's", figures["original"], c.text(), c.verdict))
-    for name in ("lpal", "cr-irl"):
-        c = compare_runs(_auc(original, "ocr-irl"), _auc(original, name))
-        claim = (
-            "OCR-IRL beats LPAL (state features)"
-            if name == "lpal"
-            else "the hierarchy helps: OCR-IRL beats CR-IRL, the same method without options "
-            "(not in the paper)"
-        )
-        rows.append(_row(claim, figures["original"], c.text(), c.verdict))
-    best = _auc(transfer, "ocr-irl alpha=0.8")
-    cs = [compare_runs(best, _auc(transfer, f"ocr-irl alpha={a}")) for a in ("0.2", "0.5")]
-    verdict = (
-        "agree"
-        if all(x.verdict == "agree" for x in cs)
-        else ("disagree" if any(x.verdict == "disagree" for x in cs) else "inconclusive")
-    )
-    rows.append(
-        _row(
-            "transfer: alpha = 0.8 outperforms alpha = 0.2 and 0.5",
-            figures["transfer"],
-            " / ".join(x.text() for x in cs),
-            verdict,
-        )
-    )
-    c = compare_runs(_auc(transfer, "ocr-irl alpha=0.8"), _auc(transfer, "default"))
-    rows.append(
-        _row(
-            "transfer: the OCR-IRL mix (alpha = 0.8) learns faster than the default reward",
-            figures["transfer"],
-            c.text(),
-            c.verdict,
-        )
-    )
-    c = compare_runs(_auc(transfer, "me-irl alpha=0.8"), _auc(transfer, "default"))
-    rows.append(
-        _row(
-            "transfer: ME-IRL's reward has no effect (alpha = 0.8 against default)",
-            figures["transfer"],
-            c.text(),
-            "agree" if c.verdict == "inconclusive" else "disagree",
-        )
-    )
-    for eps, g in noisy.items():
-        c = compare_runs(_auc(g, "ocr-irl"), _auc(g, "default"))
-        rows.append(
-            _row(
-                f"noise {eps:g}: OCR-IRL's reward from noisy demonstrations still beats the default",
-                figures[f"noise {eps:g}"],
-                c.text(),
-                c.verdict,
-            )
-        )
+    rows = [_row(*claim) for claim in four_rooms_claims(original, transfer, noisy, figures)]
     experiments = {"original": original, "transfer": transfer} | {f"noise {e:g}": g for e, g in noisy.items()}
     experiments["original, completed by Q* - V*"] = completed
     rankings = {"original": read_artifact(base / "model.h5")["extend"].info.get("ranking", {})}
@@ -356,26 +290,13 @@ def car_on_hill(
 
 
 def car_report(groups: dict[float, Group], directory: str, seed: int | None = None) -> str:
-    rows, table = (
-        [],
-        [
-            "| noise | reward | iterations to 90% of the expert (median) | return from (-0.5, 0), last "
-            "iteration | grid mean, last iteration |",
-            "| --- | --- | --- | --- | --- |",
-        ],
-    )
+    table = [
+        "| noise | reward | iterations to 90% of the expert (median) | return from (-0.5, 0), last "
+        "iteration | grid mean, last iteration |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for eps, g in groups.items():
-        target = 0.9 * g["reference_start"][0]
-        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(len(g.info["labels"]))]
-        c = compare_runs(its[0], its[1])  # original minus OCR-IRL: positive when OCR-IRL is faster
-        rows.append(
-            _row(
-                f"noise {eps:g}: FQI with the recovered reward converges faster than with the original",
-                "car_returns.png",
-                f"{c.text()} iterations",
-                c.verdict,
-            )
-        )
+        its = iterations_to_expert(g)
         for m, label in enumerate(g.info["labels"]):
             r = g["returns_start"][m][:, -1].mean()
             table.append(
@@ -386,57 +307,7 @@ def car_report(groups: dict[float, Group], directory: str, seed: int | None = No
             f"| {eps:g} | expert / BC | | {g['reference_start'][0]:.3f} / {g['reference_start'][1]:.3f} | "
             f"{g['reference_grid'][0]:.3f} / {g['reference_grid'][1]:.3f} |"
         )
-    first = groups[min(groups)]
-    one = iterations_to_reach(first["returns_start"][1], 0.9 * first["reference_start"][0])
-    rows.append(
-        _row(
-            "noise 0: OCR-IRL converges in one iteration",
-            "car_returns.png",
-            f"runs at 90% of the expert after one iteration: {int(np.sum(one == 1))}/{len(one)}",
-            "agree" if np.all(one == 1) else "disagree",
-        )
-    )
-    for eps, g in groups.items():
-        target = 0.9 * g["reference_start"][0]
-        its = [iterations_to_reach(g["returns_start"][m], target) for m in range(len(g.info["labels"]))]
-        for m, label in enumerate(g.info["labels"][2:], start=2):
-            c = compare_runs(its[m], its[1])  # control minus OCR-IRL: positive when OCR-IRL is faster
-            rows.append(
-                _row(
-                    f"noise {eps:g}: the recovered reward beats the {label} (iterations to 90% of the "
-                    "expert; not in the paper)",
-                    "car_returns.png",
-                    f"{c.text()} iterations",
-                    c.verdict,
-                )
-            )
-            grid = compare_runs(g["returns_grid"][1][:, -1], g["returns_grid"][m][:, -1])
-            rows.append(
-                _row(
-                    f"noise {eps:g}: ... and its grid mean return at the last iteration (not in the paper)",
-                    "car_returns.png",
-                    grid.text(),
-                    grid.verdict,
-                )
-            )
-    bc = [g["reference_grid"][1] for g in groups.values()]
-    rows.append(
-        _row(
-            "BC degrades as the noise grows (grid mean return)",
-            "car_returns.png",
-            " → ".join(f"{x:.3f}" for x in bc),
-            "agree" if bc[-1] < bc[0] else "disagree",
-        )
-    )
-    ocr = [g["returns_grid"][1][:, -1].mean() for g in groups.values()]
-    rows.append(
-        _row(
-            "OCR-IRL stays robust to noise (grid mean return of its FQI policy, last iteration)",
-            "car_returns.png",
-            " → ".join(f"{x:.3f}" for x in ocr),
-            "agree" if min(ocr) > 0.9 * max(ocr) > 0 else "disagree",
-        )
-    )
+    rows = [_row(*claim) for claim in car_claims(groups)]
     contribution = [
         "## The method's own contribution: the recovered reward against its controls\n",
         "FQI on the same samples with the support indicator (0 on the demonstrations' support, the "
