@@ -19,8 +19,8 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages import phase2 as p2
-from stages.pipeline import phase2_features
+from stages.method import phase2 as p2
+from stages.method.phase2_stage import phase2_features
 
 
 def phase2_stage(

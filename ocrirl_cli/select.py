@@ -20,9 +20,10 @@ from ocrirl_cli.common import (
     summary_table,
 )
 from schemas.artifact import Artifact
-from stages.errors import UserError
-from stages.pipeline import demos_from, hessian_in_use, select_features
-from stages.select import CLASS_NAMES, memory_bytes
+from stages.common.errors import UserError
+from stages.learners.rollouts import demos_from
+from stages.method.select import CLASS_NAMES, memory_bytes
+from stages.method.select_stage import hessian_in_use, select_features
 
 
 def select_stage(
@@ -90,7 +91,7 @@ def select_stage(
 
 
 def select_memory(art: Artifact) -> int:
-    """`stages.select.memory_bytes` from the artifact's sizes (k: phase 1's theta size, the
+    """`stages.method.select.memory_bytes` from the artifact's sizes (k: phase 1's theta size, the
     largest of the active parameters; a step's gradient width: k / K for one option's block)."""
     p1, p2g = art["phase1"], art["phase2"]
     pol = p1.info["policy"]

@@ -1,17 +1,18 @@
-"""The domains ocrirl runs on, one module each, and the registry every stage dispatches through.
+"""The domains ocrirl runs on, one folder each, and the registry every stage dispatches through.
 
-`four_rooms` and `car_on_hill` are the paper's experiments; `tabular` and `continuous` hold
-demonstrations a user imports (`ocrirl demos import`) with integer or float-vector states. Each
-defines a `stages.domains.base.Domain`; adding a domain is one module and one entry in `DOMAINS`.
+`four_rooms` and `car_on_hill` are the paper's experiments; `imported.tabular` and
+`imported.continuous` hold demonstrations a user imports (`ocrirl demos import`) with integer or
+float-vector states; `envs` is the gymnasium glue. Each defines a `stages.domains.base.Domain`;
+adding a domain is one folder and one entry in `DOMAINS`. No domain imports another.
 """
 
 from __future__ import annotations
 
 from stages.domains.base import Domain, EvaluateOptions, Figure
-from stages.domains.car_on_hill import CAR_ON_HILL
-from stages.domains.continuous import CONTINUOUS
-from stages.domains.four_rooms import FOUR_ROOMS
-from stages.domains.tabular import TABULAR
+from stages.domains.car_on_hill.domain import CAR_ON_HILL
+from stages.domains.four_rooms.domain import FOUR_ROOMS
+from stages.domains.imported.continuous import CONTINUOUS
+from stages.domains.imported.tabular import TABULAR
 
 DOMAINS: dict[str, Domain] = {d.name: d for d in (FOUR_ROOMS, CAR_ON_HILL, TABULAR, CONTINUOUS)}
 

@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from stages.errors import UserError
+from stages.common.arrays import Arrays, Progress
+from stages.common.errors import UserError
 
-Arrays = dict[str, np.ndarray]
-Progress = Callable[..., None]  # progress(fraction done, what is done, e.g. '3/10 runs')
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -53,14 +52,14 @@ class EvaluateOptions:
     samples: int = 10_000
     grid: int = 5
     jobs: int = 1
-    cluster: str | None = None  # a Dask scheduler's address: the runs go to its workers (stages.parallel)
+    cluster: str | None = None  # a Dask scheduler: its workers get the runs (stages.common.parallel)
     compare: list[str] = field(default_factory=list)
     others: list[Any] = field(default_factory=list)  # the --compare artifacts, read by the CLI
     transfer: bool = False
     mix: list[float] = field(default_factory=list)
     env: str | None = None  # a gymnasium environment id (imported demonstrations)
     rollouts: int = 10  # greedy episodes per FQI iteration on a gymnasium environment
-    fqi: str = "regrow"  # how FQI grows its trees (stages.fqi.LEARNERS)
+    fqi: str = "regrow"  # how FQI grows its trees (stages.learners.fqi.LEARNERS)
 
 
 class Domain:
@@ -167,7 +166,7 @@ class Domain:
 def tabular_reward_models(extend: Any) -> dict[str, Any]:
     """A tabular `/extend` group's merged tables as `TabularReward`s: the recovered one (under
     its source, "ocr-irl" or a baseline's name) and each stored control."""
-    from stages.extend import TabularReward
+    from stages.method.extend import TabularReward
 
     models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
     return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
@@ -214,12 +213,8 @@ def env_spaces(env_id: str) -> tuple[Any, Any]:
 
 
 def contrasts_with_env(returns: np.ndarray, labels: list[str]) -> list[dict]:
-    """`stages.pipeline.contrasts` with "env reward" (labels[0]) in the place of the default
+    """`stages.learners.contrasts.contrasts` with "env reward" (labels[0]) as the task's own
     reward: the recovered reward (labels[1]) against every other condition."""
-    from stages.pipeline import contrasts
+    from stages.learners.contrasts import contrasts, first_against_rest
 
-    named = ["default", *labels[1:]]
-    found = contrasts(
-        returns, named, first=labels[1] if len(labels) > 1 else None, mix_of=dict.fromkeys(named, "")
-    )
-    return [c | {"b": labels[0] if c["b"] == "default" else c["b"]} for c in found]
+    return contrasts(returns, first_against_rest(labels))

@@ -13,7 +13,7 @@ import pytest
 
 from schemas.artifact import SCHEMA_VERSION, read_artifact
 from schemas.models import NEEDS
-from stages.four_rooms import FourRooms
+from stages.domains.four_rooms.world import FourRooms
 from tests.cli.conftest import STAGE_ARGS, assert_same_for_any_jobs, invoke, run_pipeline
 
 STAGES = ("demos", "phase1", "phase2", "select", "extend", "evaluate")
@@ -329,7 +329,7 @@ def test_baselines_and_comparison_on_one_figure(pipeline, tmp_path, monkeypatch)
         "me-irl alpha=0.5",
         "me-irl alpha=0.8",
     ]
-    from stages.four_rooms import FourRooms
+    from stages.domains.four_rooms.world import FourRooms
 
     assert set(g.info["goals"]) <= set(FourRooms().transfer_goals.tolist())
 
@@ -462,7 +462,7 @@ def test_reduced_path_on_the_command_line_matches_the_dense_path(tmp_path, domai
     a, b = rewards["dense"]["select"]["reward"], reduced["select"]["reward"]
     sv = rewards["dense"]["phase2"]["singular_values"]
     kept = sv[sv > 1e-10 * sv[0]]
-    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see tests/stages/test_reduced.py
+    bound = max(1e-8, 10 * np.finfo(float).eps * kept[0] / kept[-1])  # see test_reduced.py
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < bound
     assert reduced["phase2"].info["projection"] == "truncated"  # auto, at this size
 
@@ -497,11 +497,11 @@ def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path,
     """Car on the hill beyond auto's truncated size (lowered to 10 points) with a complement that
     refuses (an impossible residual tolerance): phase 2 notes the fallback, its LSQR probe
     converges, and select's reward by LSQR is the dense path's."""
-    import stages.pipeline
-    import stages.reduced
+    import stages.method.complement
+    import stages.method.phase2_stage
 
-    monkeypatch.setattr(stages.reduced.range_complement, "__kwdefaults__", {"check_tol": 0.0})
-    monkeypatch.setattr(stages.pipeline, "TRUNCATED_MAX", 10)
+    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.method.phase2_stage, "TRUNCATED_MAX", 10)
     demos = ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1", "--out", "d.h5"]
     assert invoke(demos, tmp_path).exit_code == 0
     for path in ("dense", "reduced"):
@@ -526,9 +526,9 @@ def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path,
 def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
     """A complement that does not resolve (here: an impossible residual tolerance) is a one-line
     error naming the truncated projection, and no file is written."""
-    import stages.reduced
+    import stages.method.complement
 
-    monkeypatch.setattr(stages.reduced.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
     assert invoke(["demos", "car-on-hill", "--episodes", "4", "--out", "d.h5"], tmp_path).exit_code == 0
     assert invoke(["phase1", "--in", "d.h5", "--out", "p1.h5", "--path", "reduced"], tmp_path).exit_code == 0
     result = invoke(["phase2", "--in", "p1.h5", "--out", "p2.h5", "--projection", "complement"], tmp_path)
@@ -540,10 +540,10 @@ def test_phase2_projection_refusal_is_one_line(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("threshold, chosen, dataset", [(None, "dense", "phi"), (10, "reduced", "row_space")])
 def test_auto_path_chooses_by_size(pipeline, tmp_path, monkeypatch, threshold, chosen, dataset):
-    import stages.pipeline
+    import stages.method.phase1_stage
 
     if threshold is not None:  # 10 points: the fixture's problem is beyond it
-        monkeypatch.setattr(stages.pipeline, "AUTO_DENSE_MAX", threshold)
+        monkeypatch.setattr(stages.method.phase1_stage, "AUTO_DENSE_MAX", threshold)
     args = [
         "phase1",
         "--in",
