@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from stages import car_on_hill as car  # noqa: E402
+from stages.domains.car_on_hill import dynamics as car  # noqa: E402
 from stages.domains.car_on_hill.evaluate import rollout, start_states  # noqa: E402
 from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration  # noqa: E402
 

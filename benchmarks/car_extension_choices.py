@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ocrirl_cli.run import car_reward  # noqa: E402
-from stages import car_on_hill as car  # noqa: E402
+from stages.domains.car_on_hill import dynamics as car  # noqa: E402
 from stages.domains.car_on_hill.evaluate import greedy_act, rollout, start_states  # noqa: E402
 from stages.learners.fqi import FQIConfig, fitted_q_iteration  # noqa: E402
 from stages.method.extend_stage import SUPPORT_RADIUS_FACTOR, reward_model  # noqa: E402
