@@ -115,6 +115,22 @@ def trace_vector(th: TrajectoryHessians, C: sp.spmatrix, *, baseline_kind: str) 
     return np.asarray(C.T @ (a / N)).ravel()
 
 
+def features_operator(L: sp.spmatrix, Q: np.ndarray) -> spla.LinearOperator:
+    """A = L P (n, n) with P = I - Q Q^T (Q (n, r) orthonormal), whose range is the reward
+    features' span: x -> L (x - Q Q^T x) and its transpose y -> P L^T y, neither P nor Psi formed."""
+    n = L.shape[0]
+
+    def null_projector(x: np.ndarray) -> np.ndarray:
+        return x - Q @ (Q.T @ x)
+
+    return spla.LinearOperator(
+        (n, n),
+        matvec=lambda x: L @ null_projector(np.ravel(x)),
+        rmatvec=lambda y: null_projector(L.T @ np.ravel(y)),
+        dtype=float,
+    )
+
+
 LSQR_TOL = 1e-14  # LSQR's atol and btol (`project_onto_features`)
 LSQR_MAX_ITERATIONS = 20_000
 LSQR_ERROR_MAX = 1e-8  # largest accepted bound tol x cond(L P on its range) of the projection's error
@@ -141,16 +157,7 @@ def lsqr_onto_features(
     6,000 CartPole points of docs/performance.md: 347 iterations to an error of 1.8e-13 against a
     dense SVD's null space at tol 1e-14."""
     n = L.shape[0]
-
-    def null_projector(x: np.ndarray) -> np.ndarray:
-        return x - Q @ (Q.T @ x)
-
-    op = spla.LinearOperator(
-        (n, n),
-        matvec=lambda x: L @ null_projector(np.ravel(x)),
-        rmatvec=lambda y: null_projector(L.T @ np.ravel(y)),
-        dtype=float,
-    )
+    op = features_operator(L, Q)
     limit = max_iterations if max_iterations is not None else min(20 * n, LSQR_MAX_ITERATIONS)
     result = spla.lsqr(op, v, atol=tol, btol=tol, conlim=0.0, iter_lim=limit)  # conlim 0: no condition stop
     x, istop, itn, acond = result[0], result[1], result[2], result[6]
@@ -185,19 +192,12 @@ def project_truncated(
     m steps (m <= the number of distinct singular values v touches): exact at moderate n.
     """
     n = L.shape[0]
-
-    def apply(x: np.ndarray) -> np.ndarray:
-        return L @ (x - Q @ (Q.T @ x))
-
-    def apply_t(y: np.ndarray) -> np.ndarray:
-        x = L.T @ y
-        return x - Q @ (Q.T @ x)
-
+    operator = features_operator(L, Q)
+    apply, apply_t = operator.matvec, operator.rmatvec
     norm_v = np.linalg.norm(v)
     if norm_v == 0:
         return np.zeros(n)
     U, alphas, betas = [v / norm_v], [], []
-    operator = spla.LinearOperator((n, n), matvec=apply, rmatvec=apply_t, dtype=float)
     if n > 2:  # sigma_max(A), the scale of phase 2's relative tolerance
         v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same arrays on every run
         scale = float(spla.svds(operator, k=1, v0=v0, return_singular_vectors=False)[0])
