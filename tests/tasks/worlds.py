@@ -1,0 +1,53 @@
+"""The gridworlds of benchmarks/gridworlds.py for the tests, and what a reward's optimal policy
+does on them, solved exactly: value iteration on the map's own table (no learner, no sampling).
+
+A start "reaches the goal" when the optimal policy's probability of ending the episode at the
+goal (rather than in lava, or never) is at least REACH of the task's own reward's optimal
+policy's from the same start (1 where both are deterministic)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+
+import gridworlds  # noqa: E402
+
+REACH = 0.9
+
+
+def greedy_policy(reward: np.ndarray, w: gridworlds.World, gamma: float = 0.99) -> np.ndarray:
+    """(S,) a greedy action of Q* of `reward` (S, A) on the map's table, the absorbing states
+    worth 0 (the reward's own placement decides whether ending is good); ties to the lowest."""
+    _, _, going_on = gridworlds.table_arrays(w.P, w.n_states, w.n_actions)
+    return gridworlds.optimal_q(reward, going_on, gamma).argmax(axis=1)
+
+
+def goal_probability(policy: np.ndarray, w: gridworlds.World, horizon: int = 400) -> np.ndarray:
+    """(S,) the probability that `policy` (S,) ends an episode started at each state at the goal
+    within `horizon` steps (exact: the chain's distribution pushed forward)."""
+    S = w.n_states
+    step, at_goal = np.zeros((S, S)), np.zeros(S)
+    for s in range(S):
+        for p, s2, r, done in w.P[s][int(policy[s])]:
+            if done:
+                at_goal[s] += p * (r > 0)
+            else:
+                step[s, s2] += p
+    total = np.zeros(S)
+    for _ in range(horizon):  # total_h = at_goal + step total_{h-1}: within h steps
+        total = at_goal + step @ total
+    return total
+
+
+def trapped_starts(reward: np.ndarray, w: gridworlds.World, starts: np.ndarray | None = None) -> np.ndarray:
+    """The start states (default: the map's) from which the task's own reward's optimal policy
+    reaches the goal but `reward`'s does not (below REACH of it)."""
+    starts = w.start_states if starts is None else starts
+    own, _, _ = gridworlds.table_arrays(w.P, w.n_states, w.n_actions)
+    best = goal_probability(greedy_policy(own, w), w)[starts]
+    mine = goal_probability(greedy_policy(reward, w), w)[starts]
+    return starts[(best > 0) & (mine < REACH * best)]
