@@ -124,6 +124,7 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
             [
                 ("Hessian test", i["hessian_test"]),
                 *([("note", i["hessian_note"])] if i.get("hessian_note") else []),
+                *([("warning", i["note"])] if i.get("note") else []),
                 ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
                 ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
                 ("written", out),
@@ -140,6 +141,8 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
             ("sign flipped", i["flipped"]),
             ("active theta / vartheta", f"{i['active_theta']} / {i['active_vartheta']}"),
             *([("note", i["hessian_note"])] if i.get("hessian_note") else []),
+            *([("warning", i["note"])] if i.get("note") else []),
+            *hessian_rows(i),
             ("reward range", f"[{i['reward_min']:.4g}, {i['reward_max']:.4g}]"),
             ("written", out),
         ],
@@ -163,6 +166,25 @@ def show(art: Artifact, out: str, *, features: int = 12) -> None:
         console.print(table)
 
 
+def hessian_rows(info: dict) -> list[tuple[str, str]]:
+    """The summary's rows on the two Hessians: how many termination Hessians are zero (the
+    feature's return does not depend on the terminations) and how the opposite classes were
+    decided (files written before 0.3.0 have neither)."""
+    rows = []
+    if "termination_hessian_zero" in info and info.get("hessian") != "theta":
+        rows.append(("vartheta Hessians zero", f"{info['termination_hessian_zero']} (Pi psi = 0)"))
+    d = info.get("disagreements")
+    if d and d["opposite"] and info.get("hessian") == "both":
+        rows.append(
+            (
+                "theta / vartheta opposite",
+                f"{d['opposite']}: theta's class kept {d['decided_by_theta']}, vartheta's "
+                f"{d['decided_by_vartheta']} ({info['resolution'].split(':')[0]})",
+            )
+        )
+    return rows
+
+
 @handles_errors
 def command(
     source: InPath = "phase2.h5",
@@ -179,7 +201,8 @@ def command(
         typer.Option(
             help="strict: NSD/PSD up to --definiteness-tol, indefinite "
             "features discarded; dominant: the CR-IRL heuristic, negative when "
-            "lambda_max < -lambda_min."
+            "lambda_max < -lambda_min (with --hessian both: of diag(H_theta / ||tr_theta||, "
+            "H_vartheta / ||tr_vartheta||), paper section 5's scalarisation)."
         ),
     ] = "dominant",
     hessian: Annotated[
@@ -201,7 +224,9 @@ def command(
     """Hessian test and trace weights: the option-wise reward (Algorithm 1, steps 10-12).
 
     Keeps the features whose policy Hessians are negative semidefinite and weighs them by their
-    traces.
+    traces. The termination Hessians weigh the returns of each feature's expected value over the
+    actions (the terminations never change an action); where the two Hessians' classes are
+    opposite, the dominant rule decides on the scalarised objective (paper section 5).
     """
     show(
         select_stage(

@@ -44,7 +44,7 @@ import scipy.sparse.linalg as spla
 from stages.common.errors import UserError
 from stages.method.phase1 import constraint_spectra, numerical_rank, scaled_constraints
 from stages.method.row_space import FactoredConstraints, row_space_by_blocks
-from stages.method.select import TrajectoryHessians
+from stages.method.select import NUMERICAL_ZERO, TrajectoryHessians
 
 
 @dataclass(frozen=True)
@@ -262,12 +262,15 @@ def all_kept_reward(
 ) -> np.ndarray:
     """The reward select gives when every feature is kept, R = -P_Psi z / ||P_Psi z||, for a
     projection onto the features' span: `truncated_projection` (phase 2's cut, exact),
-    `complement_projection` (the exact range, scalable) or `lsqr_projection`."""
+    `complement_projection` (the exact range, scalable) or `lsqr_projection`. A trace vector
+    whose projection is below NUMERICAL_ZERO of its norm (the termination traces where every
+    feature's Pi psi vanishes: stages.method.select_stage.expected_over_actions) counts as zero,
+    as the dense path's zero trace vector does."""
     z = np.zeros(len(u_theta))
     for u in (u_theta, u_vartheta):
         pu = project(u) if np.any(u) else np.zeros_like(u)
         norm = np.linalg.norm(pu)
-        if norm > 0:
+        if norm > NUMERICAL_ZERO * np.linalg.norm(u):  # below: no feature carries this trace
             z += u / norm
     pz = project(z)
     return -pz / np.linalg.norm(pz)

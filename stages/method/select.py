@@ -31,6 +31,7 @@ STACK_MAX = 50_000_000  # entries of the (N, k_a, k_a) stack formed just for Fro
 CHUNK_ENTRIES = 4_000_000  # block entries (steps x m x m, or steps x k_a) materialised at once
 
 ZERO, NSD, PSD, INDEFINITE = 3, 1, 2, 0
+NUMERICAL_ZERO = 1e-10  # a feature part, or a projected trace vector, below this of its norm is rounding
 
 
 def memory_bytes(
@@ -310,6 +311,42 @@ def common_sign(class_theta: np.ndarray, class_vartheta: np.ndarray, hessian: st
     return np.where(plus, 1.0, np.where(minus, -1.0, 0.0))
 
 
+def inverse_norm(x: np.ndarray) -> float:
+    """1 / ||x||, 0 for a zero vector: the paper's scalarisation weight lambda = 1 / ||tr||."""
+    norm = float(np.linalg.norm(x))
+    return 1.0 / norm if norm > 0 else 0.0
+
+
+def scalarised_sign(theta: HessianSummary, vartheta: HessianSummary) -> np.ndarray:
+    """(p,) +1 or -1 (0 where both Hessians are zero: +1, as agreeing with either sign): the
+    dominant rule on the Hessian of the scalarised objective lambda_theta rho + lambda_vartheta
+    rho-hat of paper section 5, with the paper's lambda = 1 / ||tr|| over every feature and no
+    cross term: the block-diagonal diag(lambda_theta H_theta, lambda_vartheta H_vartheta), whose
+    eigenvalues are both blocks'. NSD (kept) when its largest eigenvalue is below minus its
+    smallest, else PSD (flipped). Where the two Hessians agree under the dominant rule this is their
+    common sign; where they disagree, the block with the larger scaled extreme eigenvalue decides,
+    so no feature is discarded and the test has no dead end."""
+    lt, lv = inverse_norm(theta.trace), inverse_norm(vartheta.trace)
+    top = np.maximum(lt * theta.eig_max, lv * vartheta.eig_max)
+    bottom = np.minimum(lt * theta.eig_min, lv * vartheta.eig_min)
+    zero = (top == 0) & (bottom == 0)
+    return np.where(zero | (top < -bottom), 1.0, -1.0)
+
+
+def disagreements(class_theta: np.ndarray, class_vartheta: np.ndarray, sign: np.ndarray) -> dict:
+    """How many features the two Hessians' classes set opposite (one NSD, the other PSD) and
+    whose class `sign` followed there: select's info."""
+    opposite = ((class_theta == NSD) & (class_vartheta == PSD)) | (
+        (class_theta == PSD) & (class_vartheta == NSD)
+    )
+    theta_sign = np.where(class_theta == NSD, 1.0, -1.0)
+    return {
+        "opposite": int(opposite.sum()),
+        "decided_by_theta": int(np.sum(opposite & (sign == theta_sign))),
+        "decided_by_vartheta": int(np.sum(opposite & (sign == -theta_sign))),
+    }
+
+
 def trace_weights(
     tr_theta: np.ndarray,
     tr_vartheta: np.ndarray,
@@ -321,12 +358,8 @@ def trace_weights(
     lambda_theta w.tr_theta + lambda_vartheta w.tr_vartheta on ||w|| = 1 (paper section 5, with
     the closed form's typo fixed). Default lambdas 1/||tr|| (0 for a zero trace vector)."""
 
-    def default(tr: np.ndarray) -> float:
-        norm = np.linalg.norm(tr)
-        return 1.0 / norm if norm > 0 else 0.0
-
-    lt = default(tr_theta) if lambda_theta is None else lambda_theta
-    lv = default(tr_vartheta) if lambda_vartheta is None else lambda_vartheta
+    lt = inverse_norm(tr_theta) if lambda_theta is None else lambda_theta
+    lv = inverse_norm(tr_vartheta) if lambda_vartheta is None else lambda_vartheta
     v = lt * tr_theta + lv * tr_vartheta
     norm = np.linalg.norm(v)
     if norm == 0:
@@ -345,6 +378,18 @@ class Selection:
     reward: np.ndarray  # (n,) R = Psi (sign * weight)
     class_theta: np.ndarray
     class_vartheta: np.ndarray
+    note: str | None = None  # why the reward is 0 at every point, when it is
+
+
+NO_FEATURE_NOTE = (
+    "phase 2 kept no reward feature (with one demonstrated action at each (option, state) and one "
+    "option at each state every within-option advantage and option term vanishes): the reward is 0 "
+    "at every point, so the extension alone shapes it, as it does the support control"
+)
+NO_TRACE_NOTE = (
+    "every kept feature has zero Hessian trace, so no weighting is preferred: the reward is 0 at "
+    "every point, so the extension alone shapes it, as it does the support control"
+)
 
 
 def select_reward(
@@ -358,27 +403,50 @@ def select_reward(
     lambda_theta: float | None = None,
     lambda_vartheta: float | None = None,
 ) -> Selection:
-    """Hessian test, sign flips, trace weights and the reward at the points (steps 11-12)."""
+    """Hessian test, sign flips, trace weights and the reward at the points (steps 11-12).
+
+    With `hessian` both and the dominant rule, a feature's sign is that of the scalarised
+    objective's Hessian (`scalarised_sign`: the paper's own resolution of its two objectives,
+    section 5); with the strict rule both Hessians must be NSD after one common sign
+    (`common_sign`), and with theta or vartheta alone that one."""
     if psi.shape[1] == 0:
-        raise UserError(
-            "there are no reward features to select from (phase2 kept none): rerun phase1 with "
-            "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol"
-        )
+        empty, none = np.zeros(0), np.zeros(0, dtype=np.int64)
+        return Selection(empty.astype(bool), empty, empty, np.zeros(len(psi)), none, none, NO_FEATURE_NOTE)
     ct = classify(theta.eig_min, theta.eig_max, rule=rule, tol=tol)
     cv = classify(vartheta.eig_min, vartheta.eig_max, rule=rule, tol=tol)
-    sign = common_sign(ct, cv, hessian)
+    if hessian == "both" and rule == "dominant":
+        sign = scalarised_sign(theta, vartheta)
+    else:
+        sign = common_sign(ct, cv, hessian)
     kept = sign != 0
     if not kept.any():
-        counts = {name: int(np.sum(ct == code)) for code, name in CLASS_NAMES.items()}
-        raise UserError(
-            f"no reward feature survived the Hessian test (theta classes {counts}): try "
-            "--definiteness dominant, --hessian theta or vartheta, or a larger --definiteness-tol"
-        )
+        raise UserError(no_survivor_message(ct, cv, rule=rule, hessian=hessian))
     use_t = hessian in ("theta", "both")
     use_v = hessian in ("vartheta", "both")
     tt = sign[kept] * theta.trace[kept] * use_t
     tv = sign[kept] * vartheta.trace[kept] * use_v
     weight = np.zeros(len(sign))
+    if not (np.any(tt) or np.any(tv)):
+        return Selection(kept, sign, weight, np.zeros(len(psi)), ct, cv, NO_TRACE_NOTE)
     weight[kept] = trace_weights(tt, tv, lambda_theta=lambda_theta, lambda_vartheta=lambda_vartheta)
     reward = psi @ (sign * weight)
     return Selection(kept=kept, sign=sign, weight=weight, reward=reward, class_theta=ct, class_vartheta=cv)
+
+
+def no_survivor_message(
+    class_theta: np.ndarray, class_vartheta: np.ndarray, *, rule: str, hessian: str
+) -> str:
+    """The one line of a selection in which no feature survived: the classes of the Hessians
+    the test used, and only the options that would change the outcome and are not in force
+    (a dead end is reachable only with the strict rule, or one Hessian alone)."""
+    used = {"theta": [("theta", class_theta)], "vartheta": [("vartheta", class_vartheta)]}
+    used["both"] = used["theta"] + used["vartheta"]
+    counts = "; ".join(
+        f"{name} classes " + str({label: int(np.sum(c == code)) for code, label in CLASS_NAMES.items()})
+        for name, c in used[hessian]
+    )
+    tries = []
+    if rule == "strict":
+        tries += ["--definiteness dominant", "a larger --definiteness-tol"]
+    tries += [f"--hessian {h}" for h in ("both", "theta", "vartheta") if h != hessian]
+    return f"no reward feature survived the Hessian test ({counts}): try {', '.join(tries)}"

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from stages.common.arrays import Arrays, Progress, no_progress
+from stages.common.arrays import Arrays, Progress, csr_from, no_progress
 from stages.common.errors import UserError
 from stages.learners.rollouts import Demonstrations
 from stages.method import phase2 as p2
@@ -81,7 +81,15 @@ def reduced_selection(
         else np.zeros(n)
     )
     if not (np.any(u_t) or np.any(u_v)):
-        raise UserError("every trace vector is zero: no reward feature carries any Hessian trace")
+        return {"reward": np.zeros(n), "trace_vector_theta": u_t, "trace_vector_vartheta": u_v}, {
+            "path": "reduced",
+            "note": sel.NO_TRACE_NOTE,
+            "hessian_test": "not applied: the reduced path keeps every feature",
+            "active_theta": th.n_params,
+            "active_vartheta": tv.n_params,
+            "reward_min": 0.0,
+            "reward_max": 0.0,
+        }
     if complement is not None:
         project = reduced.complement_projection(complement)
         projection = "complement"
@@ -104,6 +112,23 @@ def reduced_selection(
         "reward_max": float(reward.max()),
     }
     return {"reward": reward, "trace_vector_theta": u_t, "trace_vector_vartheta": u_v}, info
+
+
+def expected_over_actions(phase1: Arrays, psi: np.ndarray) -> np.ndarray:
+    """(n, p) Pi psi: each feature's expected value over the actions at its point's (option,
+    state) (SPEC section 2's aggregation), columns below NUMERICAL_ZERO of the feature's norm set
+    to 0. The terminations change which (state, option) pairs a trajectory visits, never the
+    action taken there, so a feature's return depends on vartheta exactly as that of Pi psi does
+    (the tower property over each step's action): select's termination Hessians weigh the returns
+    of Pi psi, which have the same expectation as psi's and none of the actions' noise. For the
+    within-option advantage (I - Pi) q, Pi psi = 0 (Pi (I - Pi) = 0): its termination Hessian is
+    zero, and so is every feature's where phase 2's option term vanishes (one demonstrated option
+    per state, or terminations expressive enough that Phase 1 zeroes A_Omega at every arrival)."""
+    n = psi.shape[0]
+    out = csr_from(phase1, "pi", n) @ psi
+    norms = np.linalg.norm(psi, axis=0)
+    out[:, np.linalg.norm(out, axis=0) <= sel.NUMERICAL_ZERO * norms] = 0.0
+    return out
 
 
 ONE_OPTION_NOTE = "one option: no termination parameters, so --hessian both uses theta alone"
@@ -195,7 +220,7 @@ def select_features(
             th,
             tv,
             C0,
-            C1,
+            C1 @ csr_from(phase1, "pi", n),  # the returns of Pi psi (`expected_over_actions`)
             n=n,
             baseline=baseline,
             hessian=hessian,
@@ -209,7 +234,8 @@ def select_features(
             **({"hessian_note": hessian_note} if hessian_note else {}),
             **info,
         }
-    returns, returns_hat = C0 @ psi, C1 @ psi
+    option_part = expected_over_actions(phase1, psi)
+    returns, returns_hat = C0 @ psi, C1 @ option_part
     hs_t = sel.hessian_summary(th, returns, baseline_kind=baseline)
     progress(0.55)
     hs_v = sel.hessian_summary(tv, returns_hat, baseline_kind=baseline)
@@ -245,6 +271,11 @@ def select_features(
         for which, cls in (("theta", choice.class_theta), ("vartheta", choice.class_vartheta))
         for code, name in sel.CLASS_NAMES.items()
     }
+    resolution = (
+        "scalarised: the dominant rule on diag(H_theta / ||tr_theta||, H_vartheta / ||tr_vartheta||)"
+        if hessian == "both" and rule == "dominant"
+        else "common sign: every Hessian used NSD after one sign"
+    )
     info = {
         "hessian": hessian,
         **({"hessian_note": hessian_note} if hessian_note else {}),
@@ -254,10 +285,14 @@ def select_features(
         "active_theta": th.n_params,
         "active_vartheta": tv.n_params,
         "classes": counts,
+        "resolution": resolution,
+        "disagreements": sel.disagreements(choice.class_theta, choice.class_vartheta, choice.sign),
+        "termination_returns": "of Pi psi, the features' expected values over the actions",
+        "termination_hessian_zero": int(np.sum(~option_part.any(axis=0))),
         "reward_min": float(choice.reward.min()),
         "reward_max": float(choice.reward.max()),
     }
-    return arrays, info
+    return arrays, info | ({"note": choice.note} if choice.note else {})
 
 
 # --- extend -------------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """The Hessian estimator of select, averaged exactly over every trajectory of a tiny
 finite-horizon option MDP (enumerated), equals the finite-difference Hessian of the exact return
-computed by backward dynamic programming (SPEC section 5)."""
+computed by backward dynamic programming (SPEC section 5); the termination Hessian of a return is
+that of its expected reward over the actions (what select weighs its termination Hessians by)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from stages.learners.rollouts import Demonstrations
 from stages.method.expert import termination_events
 from stages.method.policies import LinearBoltzmann, LinearSigmoid
 from stages.method.select import trajectory_hessians
-from tests.exact import finite_difference_hessian, random_tiny_mdp
+from tests.exact import finite_difference_gradient, finite_difference_hessian, random_tiny_mdp
 
 HORIZON = 3
 
@@ -119,6 +120,11 @@ def test_enumerated_estimator_equals_finite_difference_hessian(seed):
     fd_vartheta = finite_difference_hessian(lambda x: dp_return(mdp, reward, theta, x, start=1), vartheta)
     assert_allclose(est_vartheta, fd_vartheta, atol=2e-6)
     assert np.abs(fd_vartheta).max() > 1e-3  # not trivially zero
+    # select's termination returns: of the reward's expectation over the actions at (w, s), the
+    # same Hessian in expectation (the terminations never change an action)
+    mean = np.einsum("ksa,ksa->ks", mdp.pi(theta), reward)[demos.option, demos.state]
+    Rhat_mean = np.bincount(demos.trajectory, weights=np.where(t >= 1, mdp.gamma ** (t - 1.0), 0.0) * mean)
+    assert_allclose(tv.combination_dense(probs * Rhat_mean), fd_vartheta, atol=2e-6)
 
 
 def test_dp_return_matches_enumeration():
@@ -132,3 +138,33 @@ def test_dp_return_matches_enumeration():
         for steps, p in enumerate_trajectories(mdp, theta, vartheta)
     )
     assert_allclose(dp_return(mdp, reward, theta, vartheta), total, rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_termination_hessian_is_that_of_the_expected_reward_over_actions(seed):
+    """Infinite horizon, exact returns by linear solves: at the expert's theta the return of any
+    option-wise reward equals, at every vartheta, that of its mean over the actions at each
+    (option, state); so the within-option advantage (reward minus that mean) has zero gradient
+    and Hessian in vartheta, and not in theta. This is why select weighs the termination
+    Hessians by the returns of Pi psi (stages.method.select_stage.expected_over_actions)."""
+    rng = np.random.default_rng(20 + seed)
+    mdp = random_tiny_mdp(rng, S=4, A=3, K=2, f=2, gamma=0.9)
+    theta, vartheta = rng.normal(size=2 * 2 * 3), rng.normal(size=4)
+    reward = rng.normal(size=(2, 4, 3))
+    mean = np.einsum("ksa,ksa->ks", mdp.pi(theta), reward)[:, :, None] * np.ones(3)
+    advantage = reward - mean
+    for v in rng.normal(scale=2.0, size=(3, 4)):
+        assert_allclose(
+            mdp.expected_return(reward, theta, v), mdp.expected_return(mean, theta, v), rtol=1e-12
+        )
+    assert (
+        np.abs(finite_difference_gradient(lambda x: mdp.expected_return(reward, theta, x), vartheta)).max()
+        > 1e-3
+    )
+
+    def J(x, y):
+        return mdp.expected_return(advantage, x, y)
+
+    assert_allclose(finite_difference_gradient(lambda y: J(theta, y), vartheta), 0.0, atol=1e-9)
+    assert_allclose(finite_difference_hessian(lambda y: J(theta, y), vartheta), 0.0, atol=1e-6)
+    assert np.abs(finite_difference_hessian(lambda x: J(x, vartheta), theta)).max() > 1e-2

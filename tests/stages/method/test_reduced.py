@@ -69,9 +69,10 @@ def trajectory_parts(art, hessian):
             traj[ev],
             demos.n_trajectories,
         )
+        # the returns from step 1 of Pi psi, as select weighs the termination Hessians
         C = discounted_incidence(
             spt, traj, time, n_traj=demos.n_trajectories, n_points=n, gamma=gamma, start=1
-        )
+        ) @ csr_from(a1, "pi", n)
     return demos, th, C
 
 
@@ -85,17 +86,25 @@ def test_traces_are_linear_in_the_feature(artifact, hessian, baseline):
     assert_allclose(psi.T @ u, hs.trace, atol=1e-10 * np.abs(hs.trace).max())
 
 
-@pytest.mark.parametrize("hessian", ["theta", "vartheta"])
+@pytest.mark.parametrize("hessian", ["theta", "vartheta", "both"])
 def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     """Phase 2's cut applied exactly gives the dense reward on both domains. Without the cut, car
     on the hill, whose Psi_raw is well conditioned, gives it too; on four rooms Psi_raw has
     singular values between 1e-8 and 1e-12, and which of them count as features is the
     tolerance's arbitrary choice (module docstring of stages.method.reduced): there only the complement's
-    orthogonality to the kept features is checked."""
+    orthogonality to the kept features is checked. With both Hessians the default dominant test
+    keeps every feature too (scalarised: no feature is discarded), so the default dense reward is
+    the reduced path's."""
     a1, i1 = artifact["phase1"].arrays, artifact["phase1"].info
     psi = artifact["phase2"]["psi"]
-    demos, th, C = trajectory_parts(artifact, hessian)
     gamma = artifact["demos"].info["domain"]["gamma"]
+    n = psi.shape[0]
+    zero = np.zeros(n)
+    u = {h: zero for h in ("theta", "vartheta")}
+    for h in ("theta", "vartheta") if hessian == "both" else (hessian,):
+        demos, th, C = trajectory_parts(artifact, h)
+        u[h] = rd.trace_vector(th, C, baseline_kind="weighted")
+    pair = (u["theta"], u["vartheta"])
     dense, info = select_features(
         demos,
         a1,
@@ -109,8 +118,7 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
         lambda_theta=None,
         lambda_vartheta=None,
     )
-    assert info["kept"] == psi.shape[1]  # the dominant test on one Hessian keeps every feature
-    n = psi.shape[0]
+    assert info["kept"] == psi.shape[1]  # the dominant test keeps every feature
     L = rd.shaping_operator(
         csr_from(a1, "pi", n),
         csr_from(a1, "pi_omega", n),
@@ -119,9 +127,6 @@ def test_reduced_reward_equals_dense_with_every_feature_kept(artifact, hessian):
     )
     # the orthonormal complement of Phi: the row space of the Phase-1 constraints
     Q = np.linalg.svd(np.eye(n) - a1["phi"] @ a1["phi"].T)[0][:, : n - a1["phi"].shape[1]]
-    u = rd.trace_vector(th, C, baseline_kind="weighted")
-    zero = np.zeros(n)
-    pair = (u, zero) if hessian == "theta" else (zero, u)
     # phase 2's own cut (range tolerance and absolute floor), applied exactly by bidiagonalisation
     cut = {"range_tol": artifact["phase2"].params["range_tol"], "floor": ABSOLUTE_FLOOR}
     exact = rd.all_kept_reward(rd.truncated_projection(L, Q, **cut), *pair)

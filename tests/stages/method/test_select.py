@@ -191,6 +191,51 @@ def test_select_reward_signs_weights_and_no_survivor():
         sel.select_reward(psi, indefinite, zero, rule="strict", tol=1e-6, hessian="both")
 
 
+def summary(trace, eig_min, eig_max) -> sel.HessianSummary:
+    return sel.HessianSummary(
+        trace=np.asarray(trace, float),
+        eig_min=np.asarray(eig_min, float),
+        eig_max=np.asarray(eig_max, float),
+        baseline=np.zeros(len(trace)),
+    )
+
+
+def test_scalarised_sign_agrees_where_both_agree_and_lets_the_larger_scaled_block_decide():
+    """diag(H_theta / ||tr_theta||, H_vartheta / ||tr_vartheta||) under the dominant rule, the
+    blocks' eigenvalues written out: a feature keeps the common sign where the two Hessians agree,
+    and where they are opposite the sign of the block whose scaled extreme eigenvalue is larger."""
+    # traces [3, 4] (norm 5) and [0.03, 0.04] (norm 0.05): lambda 1/5 and 20
+    theta = summary([3.0, -4.0, 3.0, -4.0], [-1.0, -4.0, -1.0, -4.0], [3.0, 1.0, 3.0, 1.0])
+    vartheta = summary([0.03, -0.04, -0.04, 0.03], [-0.01, -0.04, -0.04, -0.01], [0.03, 0.01, 0.01, 0.03])
+    # 0: both PSD -> flip; 1: both NSD -> keep;
+    # 2: theta PSD (scaled [-0.2, 0.6]), vartheta NSD (scaled [-0.8, 0.2]): -0.8 wins -> keep;
+    # 3: theta NSD (scaled [-0.8, 0.2]), vartheta PSD (scaled [-0.2, 0.6]): -0.8 wins -> keep
+    assert sel.scalarised_sign(theta, vartheta).tolist() == [-1, 1, 1, 1]
+    # a zero termination Hessian (vartheta's traces all zero): theta's own dominant sign
+    zero = summary(np.zeros(4), np.zeros(4), np.zeros(4))
+    ct = sel.classify(theta.eig_min, theta.eig_max, rule="dominant", tol=0)
+    assert sel.scalarised_sign(theta, zero).tolist() == sel.common_sign(ct, ct, "theta").tolist()
+    # every feature decided, none discarded: the default test has no dead end
+    out = sel.select_reward(np.eye(4), theta, vartheta, rule="dominant", tol=1e-6, hessian="both")
+    assert out.kept.all()
+    d = sel.disagreements(out.class_theta, out.class_vartheta, out.sign)
+    assert d == {"opposite": 2, "decided_by_theta": 1, "decided_by_vartheta": 1}
+
+
+@pytest.mark.parametrize("rule", ["strict", "dominant"])
+@pytest.mark.parametrize("hessian", ["theta", "vartheta", "both"])
+def test_no_survivor_hint_never_suggests_the_value_in_force(rule, hessian):
+    indefinite = summary(np.ones(3), -np.ones(3), np.ones(3))
+    c = sel.classify(indefinite.eig_min, indefinite.eig_max, rule="strict", tol=1e-6)
+    message = sel.no_survivor_message(c, c, rule=rule, hessian=hessian)
+    assert f"--hessian {hessian}" not in message
+    assert f"--definiteness {rule}" not in message
+    assert "--hessian" in message
+    assert ("--definiteness dominant" in message) == (rule == "strict")
+    with pytest.raises(UserError, match="--hessian theta" if hessian != "theta" else "--hessian both"):
+        sel.select_reward(np.eye(3), indefinite, indefinite, rule="strict", tol=1e-6, hessian=hessian)
+
+
 def test_stacked_matrices_and_chunked_eigenvalues_against_naive(monkeypatch):
     monkeypatch.setattr(sel, "CHUNK_ENTRIES", 7 * 36)  # steps summed in chunks that do not divide T
     rng = np.random.default_rng(3)
