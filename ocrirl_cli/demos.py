@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 import typer
@@ -258,20 +258,36 @@ def import_demos(
     state_features: str | None = None,
     rbf_per_dim: int | None = None,
     rbf_width: float | None = None,
+    episode_ends: str | None = None,
 ) -> Artifact:
     """The /demos group of a user's demonstrations (an .npz or a Minari dataset folder:
     schemas.imports) with the fitted expert: the tabular domain for integer states, the
-    continuous one for float vectors."""
+    continuous one for float vectors. `episode_ends` says how the episodes ended where the file
+    does not (absorbed or truncated; None: their lengths tell, `schemas.imports.ends_by_length`)."""
     arrays, fmt = read_demonstrations(path)
     if state_features is not None:
         if "state_features" in arrays:
             raise typer.BadParameter("--state-features: the demonstrations hold state_features already")
         arrays["state_features"] = read_state_features(state_features)
-    imported = imported_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
+    imported = imported_demonstrations(
+        arrays, n_states=n_states, n_actions=n_actions, assume_ends=episode_ends
+    )
     demos, A = imported.demos, imported.n_actions
     K = int(demos.option.max()) + 1
-    source = {"path": str(path), "format": fmt, "option_labels": imported.labelled}
-    common = {"source": str(path), "format": fmt, "gamma": gamma, "l2": l2, "n_actions": n_actions}
+    source = {
+        "path": str(path),
+        "format": fmt,
+        "option_labels": imported.labelled,
+        "episode_ends": imported.ends,
+    }
+    common = {
+        "source": str(path),
+        "format": fmt,
+        "gamma": gamma,
+        "l2": l2,
+        "n_actions": n_actions,
+        "episode_ends": episode_ends,
+    }
     if imported.continuous:
         if rbf_per_dim is None:
             rbf_per_dim = default_rbf_per_dim(demos.state.shape[1])
@@ -363,9 +379,18 @@ def import_command(
         float | None,
         typer.Option(help="Continuous states: RBF width in scaled units (default 0.5).", min=0),
     ] = None,
+    episode_ends: Annotated[
+        Literal["absorbed", "truncated"] | None,
+        typer.Option(
+            help="How every episode ended, where the file has no terminated (nor terminations): "
+            "absorbed (a goal, a fall: an absorbing state) or truncated (a time limit). Default: the "
+            "lengths tell (several episodes stopping at the longest length are truncated, the "
+            "others absorbed); refused where they cannot."
+        ),
+    ] = None,
     force: Force = False,
 ) -> None:
-    """Your own demonstrations: an .npz of episodes or a Minari dataset (discrete states and actions).
+    """Your own demonstrations: an .npz of episodes or a Minari dataset (discrete actions, any states).
 
     Arrays: offsets (N+1,), states (T,), actions (T,); optionally options (T,) and
     option_terminations (T,), rewards (T,), final_states (N,), terminated (N,), n_states,
@@ -387,6 +412,7 @@ def import_command(
             state_features=state_features,
             rbf_per_dim=rbf_per_dim,
             rbf_width=rbf_width,
+            episode_ends=episode_ends,
         ),
         out,
     )

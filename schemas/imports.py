@@ -22,8 +22,12 @@ Arrays (T steps in N episodes, stored episode after episode):
   same option is then invisible);
 - `rewards` (T,) float, optional: the environment's rewards (kept for reference, never used);
 - `final_states` (N,) int, optional: the state after each episode's last step (default: its last
-  state); `terminated` (N,) bool, optional: the episode ended in an absorbing state (default
-  false: truncated);
+  state); `terminated` (N,) bool, optional: the episode ended in an absorbing state. Without it
+  (and without `terminations`) the episodes' lengths tell (`ends_by_length`): where several
+  episodes stop at the longest length, that is a time limit and they were truncated, every
+  other episode ended in an absorbing state; where every episode has one length (or there is
+  one episode) they cannot tell, and the import is refused unless `--episode-ends absorbed` or
+  `truncated` says;
 - `terminations`, `truncations` (T,) bool, optional: Minari's (and gymnasium's) per-step episode
   ends, in place of `offsets` and `terminated`: an episode ends at each step where either is
   true (the last step must be one), and it ended in an absorbing state where `terminations` is
@@ -295,11 +299,63 @@ def episode_ends(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {"offsets": offsets, "terminated": terminated}
 
 
+TIME_LIMIT_SHARE = 0.1  # episodes at the longest length that show a time limit: this share, and two
+
+
+def ends_by_length(lengths: np.ndarray) -> tuple[np.ndarray, int | None]:
+    """(absorbed (N,) bool, the time limit seen or None) of episodes of `lengths` (N,) whose file
+    says nothing of how they ended: when at least two episodes, and TIME_LIMIT_SHARE of them, stop
+    at the longest length, that length is a time limit — they were truncated, and the others,
+    which ended before it, in an absorbing state; otherwise no time limit shows and every episode
+    ended in an absorbing state (a cap would have stopped several). ArtifactError where the
+    lengths cannot tell: one episode, or every episode as long as the others."""
+    N, longest = len(lengths), int(lengths.max())
+    at_limit = lengths == longest
+    if N < 2 or at_limit.all():
+        raise ArtifactError(
+            f"the demonstrations do not say how their episodes end (no terminated array, and "
+            f"{'the one episode' if N < 2 else f'all {N} episodes'} of {longest} steps): give terminated "
+            "(N,) bool, or --episode-ends absorbed (each ended in an absorbing state: a goal, a fall) "
+            "or truncated (each was cut: a time limit)"
+        )
+    if at_limit.sum() >= max(2, TIME_LIMIT_SHARE * N):
+        return ~at_limit, longest
+    return np.ones(N, dtype=bool), None
+
+
+def episode_ends_of(
+    arrays: dict[str, np.ndarray], lengths: np.ndarray, assume_ends: str | None
+) -> tuple[np.ndarray, dict]:
+    """(absorbed (N,) bool, a record of how it was told) from `terminated` (after `episode_ends`
+    put Minari's per-step ends there), from the user's `assume_ends` ("absorbed" or "truncated":
+    every episode; `--episode-ends`), or from the lengths (`ends_by_length`)."""
+    N = len(lengths)
+    if "terminated" in arrays:
+        if assume_ends is not None:
+            raise ArtifactError(
+                f"--episode-ends {assume_ends}: the demonstrations say how each episode ended "
+                "(terminated or terminations); drop the option"
+            )
+        absorbed, told, limit = _bools("terminated", arrays["terminated"], (N,)), "the data", None
+    elif assume_ends is not None:
+        if assume_ends not in ("absorbed", "truncated"):
+            raise ArtifactError(f"--episode-ends {assume_ends}: choose absorbed or truncated")
+        absorbed, told, limit = np.full(N, assume_ends == "absorbed"), "--episode-ends", None
+    else:
+        (absorbed, limit), told = ends_by_length(lengths), "the lengths"
+    record = {"told_by": told, "absorbed": int(absorbed.sum()), "truncated": int(N - absorbed.sum())}
+    return absorbed, record | ({"time_limit": limit} if limit is not None else {})
+
+
 def tabular_demonstrations(
-    arrays: dict[str, np.ndarray], *, n_states: int | None = None, n_actions: int | None = None
-) -> tuple[Demonstrations, int, int, bool]:
-    """(demonstrations, S, A, whether option labels were given) from the arrays of `read_npz`;
-    ArtifactError for the first problem found."""
+    arrays: dict[str, np.ndarray],
+    *,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    assume_ends: str | None = None,
+) -> tuple[Demonstrations, int, int, bool, dict]:
+    """(demonstrations, S, A, whether option labels were given, how the episodes ended:
+    `episode_ends_of`) from the arrays of `read_npz`; ArtifactError for the first problem found."""
     arrays = arrays | episode_ends(arrays)
     offsets = arrays["offsets"]
     if offsets.dtype.kind not in "iu" or offsets.ndim != 1 or len(offsets) < 2:
@@ -330,9 +386,7 @@ def tabular_demonstrations(
         if "final_states" in arrays
         else state[offsets[1:] - 1]
     )
-    absorbed = (
-        _bools("terminated", arrays["terminated"], (N,)) if "terminated" in arrays else np.zeros(N, bool)
-    )
+    absorbed, ends = episode_ends_of(arrays, np.diff(offsets), assume_ends)
     reward = np.zeros(T)
     if "rewards" in arrays:
         r = arrays["rewards"]
@@ -371,7 +425,7 @@ def tabular_demonstrations(
         final_state=final_state,
         absorbed=absorbed,
     )
-    return demos, S, A, labelled
+    return demos, S, A, labelled, ends
 
 
 @dataclass(frozen=True)
@@ -381,6 +435,7 @@ class Imported:
     demos: Demonstrations
     n_actions: int
     labelled: bool
+    ends: dict  # how the episodes ended, and how that was told (`episode_ends_of`)
     n_states: int | None = None
     bounds: np.ndarray | None = None
 
@@ -390,15 +445,21 @@ class Imported:
 
 
 def imported_demonstrations(
-    arrays: dict[str, np.ndarray], *, n_states: int | None = None, n_actions: int | None = None
+    arrays: dict[str, np.ndarray],
+    *,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    assume_ends: str | None = None,
 ) -> Imported:
     """Tabular demonstrations (`tabular_demonstrations`) or, for float states (T, d), continuous
     ones: the same checks of offsets, actions, options and terminations, finite states, and the
     state box; ArtifactError for the first problem found."""
     states = arrays["states"]
     if not (states.dtype.kind == "f" and states.ndim == 2):
-        demos, S, A, labelled = tabular_demonstrations(arrays, n_states=n_states, n_actions=n_actions)
-        return Imported(demos, A, labelled, n_states=S)
+        demos, S, A, labelled, ends = tabular_demonstrations(
+            arrays, n_states=n_states, n_actions=n_actions, assume_ends=assume_ends
+        )
+        return Imported(demos, A, labelled, ends, n_states=S)
     if n_states is not None or "n_states" in arrays or "state_features" in arrays:
         raise ArtifactError(
             "continuous states (T, d) take no n_states or state_features: the features are RBFs of the state"
@@ -408,7 +469,7 @@ def imported_demonstrations(
         _first_bad("states", ~np.isfinite(states).all(axis=1), states, "states must be finite")
     ints = dict(arrays) | {"states": np.zeros(T, np.int64)}
     ints.pop("final_states", None)
-    demos, _, A, labelled = tabular_demonstrations(ints, n_actions=n_actions)
+    demos, _, A, labelled, ends = tabular_demonstrations(ints, n_actions=n_actions, assume_ends=assume_ends)
     N = demos.n_trajectories
     if "final_states" in arrays:
         final = arrays["final_states"]
@@ -436,4 +497,4 @@ def imported_demonstrations(
         flat = high - low <= 0
         bounds = np.stack([np.where(flat, low - 1, low), np.where(flat, high + 1, high)], axis=1)
     demos = replace(demos, state=states.astype(float), final_state=final)
-    return Imported(demos, A, labelled, bounds=bounds)
+    return Imported(demos, A, labelled, ends, bounds=bounds)

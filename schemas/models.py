@@ -73,6 +73,8 @@ class ImportedDemosParams(Frozen):
     n_actions: int | None = Field(default=None, gt=0)
     rbf_per_dim: int | None = Field(default=None, ge=2)
     rbf_width: float | None = Field(default=None, gt=0)
+    # how the episodes ended where the file does not say (`--episode-ends`; None: the lengths tell)
+    episode_ends: Literal["absorbed", "truncated"] | None = None
 
 
 DemosParams = Annotated[

@@ -179,6 +179,22 @@ def training_tables(extend: Any) -> list[tuple[str, np.ndarray]]:
     return rewards + [(f"control: {c}", extend[f"controls/{c}"]) for c in extend.info.get("controls", [])]
 
 
+def episode_ends_line(source: dict) -> str:
+    """One line of the import's summary on how the episodes ended and how that was told (the
+    record of `schemas.imports.episode_ends_of` in /demos info's source; older files: absorbed
+    as the data said)."""
+    record = source.get("episode_ends")
+    if record is None:
+        return "as the data said"
+    limit = f" at {record['time_limit']} steps" if "time_limit" in record else ""
+    how = {
+        "the data": "as the data say",
+        "--episode-ends": "as --episode-ends says",
+        "the lengths": "told by the lengths, the file has no terminated: --episode-ends to say otherwise",
+    }[record["told_by"]]
+    return f"{record['absorbed']} absorbed, {record['truncated']} truncated{limit} ({how})"
+
+
 def control_labelled(models: dict[str, Any]) -> dict[str, Any]:
     """The reward models with each control's label as the evaluation shows it ("control: NAME")."""
     return {(lab if lab == "ocr-irl" else f"control: {lab}"): m for lab, m in models.items()}

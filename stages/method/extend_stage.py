@@ -116,6 +116,7 @@ def extend_kernel(
     actions: np.ndarray,
     state_bounds: np.ndarray,
     record_space: bool = True,
+    terminal_states: np.ndarray | None = None,
 ) -> tuple[Arrays, dict]:
     """The kernel k-NN model over the demonstration points (states (T, d), actions (T,), the
     point rewards (T,)), merged over options by the points themselves.
@@ -123,7 +124,9 @@ def extend_kernel(
     fill "min": off-support queries get the value below every demonstrated one (`RewardModel`),
     with `support_radius` (scaled state units) by default SUPPORT_RADIUS_FACTOR times the median
     distance between neighbouring demonstrations of one action; the absorbing states the
-    demonstrations ended in are stored as the support of the terminal value; and a query (s, a)
+    demonstrations ended in (or `terminal_states`, (m, d), where the caller says otherwise: an
+    expert that avoids termination reached none by choice) are stored as the support of the
+    terminal value; and a query (s, a)
     is off the support as well when a holds less than `support_share` (default 1/|A|; 0 turns
     the test off) of the k demonstrations nearest to s — a noisy expert's rare actions are not
     its support (docs/choices.md). fill "knn": the kernel average everywhere (the model before
@@ -153,7 +156,9 @@ def extend_kernel(
             support_radius = SUPPORT_RADIUS_FACTOR * median_neighbour_distance(
                 demos.state / np.asarray(state_scale, float), demos.action
             )
-        arrays["terminal_states"] = demos.final_state[demos.absorbed.astype(bool)]
+        arrays["terminal_states"] = (
+            demos.final_state[demos.absorbed.astype(bool)] if terminal_states is None else terminal_states
+        )
         share = 1.0 / len(action_set) if support_share is None else support_share
         info |= {
             "support_radius": float(support_radius),

@@ -12,7 +12,7 @@ that the report can say what the method's own values add (SPEC section 6):
   demonstrated states in the expert's state-feature space (the features its policy was fitted
   linear in), as car's k-NN does over states. Without features those rows keep the fill.
 - **Termination as the expert shows it** (`expert_termination`, `termination_scaled`): whether
-  the demonstrations end at absorbing states (the expert seeks termination: a goal) or are all
+  most demonstrations end at absorbing states (the expert seeks termination: a goal) or most are
   truncated (it avoids termination: balancing) is read off the data, and the reward is placed
   relative to the absorbing state's value 0 accordingly: every step below 0 for a seeker (so no
   loop on the support is as good as the goal), the support above 0 and the rest below for an
@@ -95,14 +95,16 @@ def generalise_rows(
     return out, dist
 
 
+SEEKS_SHARE = 0.5  # the share of absorbed demonstrations from which an expert seeks termination
+
+
 def expert_termination(absorbed: np.ndarray) -> str:
-    """ "seeks" when at least half the demonstrations (absorbed (N,) bool) ended in an absorbing
-    state, "avoids" when none did, else "mixed" (treated as seeking: the expert did end episodes,
-    and an absorbing state it never reached is still off the support)."""
+    """ "seeks" when at least SEEKS_SHARE (half) of the demonstrations (absorbed (N,) bool) ended
+    in an absorbing state, else "avoids": the majority decides, so one fall among the balancing
+    demonstrations of an avoider, or one time-out among a seeker's, does not turn the relation
+    (and with it the sign of every step)."""
     frac = float(np.mean(absorbed)) if len(absorbed) else 0.0
-    if frac == 0.0:
-        return "avoids"
-    return "seeks" if frac >= 0.5 else "mixed"
+    return "seeks" if frac >= SEEKS_SHARE else "avoids"
 
 
 def termination_info(absorbed: np.ndarray) -> dict:
@@ -134,12 +136,12 @@ def termination_scaled(table: np.ndarray, on_support: np.ndarray, relation: str)
     within it, where the recovered values order the actions. Order within each part is kept.
     """
     m = STEP_MARGIN
-    if relation in ("seeks", "mixed"):
+    if relation in ("seeks", "mixed"):  # "mixed": files of 0.2.0, whose rule had a third answer
         band = (-2.0 * m, -m)
     elif relation == "avoids":
         band = (m, 2.0 * m)
     else:
-        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+        raise ValueError(f"unknown relation to termination '{relation}': seeks or avoids")
     out = np.empty_like(table)
     if on_support.any():
         out[on_support] = _onto(table[on_support], *band)
@@ -180,5 +182,5 @@ def placed_point_values(values: np.ndarray, relation: str) -> np.ndarray:
     elif relation == "avoids":
         lo, hi = STEP_MARGIN, 1.0
     else:
-        raise ValueError(f"unknown relation to termination '{relation}': seeks, mixed or avoids")
+        raise ValueError(f"unknown relation to termination '{relation}': seeks or avoids")
     return _onto(values, lo, hi, constant=hi if relation != "avoids" else lo)

@@ -219,6 +219,7 @@ def continuous_npz(folder: Path, rng: np.random.Generator) -> dict[str, np.ndarr
     noisy = rng.random(T) < 0.2
     actions[noisy] = rng.integers(0, 3, size=int(noisy.sum()))
     arrays = {"offsets": np.arange(0, T + 1, 50), "states": states, "actions": actions}
+    arrays["terminated"] = np.zeros(T // 50, bool)  # every episode cut at 50 steps
     np.savez(folder / "c.npz", **arrays)
     return arrays
 

@@ -18,7 +18,13 @@ def one_option(tmp_path_factory):
     T = 300
     states = rng.uniform(-1, 1, size=(T, 2))
     actions = np.where(states[:, 0] + 0.3 * rng.normal(size=T) > 0, 1, 0)
-    np.savez(folder / "d.npz", offsets=np.arange(0, T + 1, 30), states=states, actions=actions)
+    np.savez(
+        folder / "d.npz",
+        offsets=np.arange(0, T + 1, 30),
+        states=states,
+        actions=actions,
+        terminated=np.zeros(T // 30, bool),
+    )
     steps = [
         ["demos", "import", "d.npz", "--out", "demos.h5", "--rbf-per-dim", "2"],
         ["phase1", "--in", "demos.h5", "--out", "p1.h5"],

@@ -29,7 +29,7 @@ def small_arrays() -> dict[str, np.ndarray]:
 def test_the_first_steps_option_flag_is_implied_either_way(flag):
     arrays = small_arrays()
     arrays["option_terminations"][arrays["offsets"][:-1]] = flag
-    demos, _, _, labelled = tabular_demonstrations(arrays)
+    demos, _, _, labelled, _ = tabular_demonstrations(arrays)
     assert labelled
     np.testing.assert_array_equal(demos.termination, [1, 0, 1, 1, 0, 1, 0, 1, 0])
 
@@ -100,8 +100,64 @@ def test_an_action_index_beyond_memory_is_refused_before_any_work(tmp_path, cont
     actions = rng.integers(0, 2, 40)
     actions[7] = 10**6  # one stray index: a (10^6, 10^6) one-hot table of the policy class
     states = rng.normal(size=(40, 2)) if continuous else rng.integers(0, 5, 40)
-    np.savez(tmp_path / "d.npz", offsets=np.array([0, 20, 40]), states=states, actions=actions)
+    np.savez(
+        tmp_path / "d.npz",
+        offsets=np.array([0, 20, 40]),
+        states=states,
+        actions=actions,
+        terminated=np.zeros(2, bool),
+    )
     result = invoke(["demos", "import", "d.npz", "--out", "d.h5"], tmp_path)
     assert result.exit_code == 2, result.stderr
     assert "1,000,001 actions" in result.stderr and "internal error" not in result.stderr
     assert not (tmp_path / "d.h5").exists()
+
+
+def lengths_arrays(lengths) -> dict:
+    """Demonstrations of the given episode lengths, without terminated or terminations."""
+    T = int(np.sum(lengths))
+    return {
+        "offsets": np.concatenate([[0], np.cumsum(lengths)]),
+        "states": np.arange(T) % 7,
+        "actions": np.arange(T) % 2,
+    }
+
+
+def test_without_terminated_the_lengths_say_how_episodes_end():
+    # lengths that vary, none shared at the longest: no time limit shows, every episode absorbed
+    demos, *_, ends = tabular_demonstrations(lengths_arrays([12, 15, 11, 19, 14]))
+    assert demos.absorbed.all() and ends == {"told_by": "the lengths", "absorbed": 5, "truncated": 0}
+    # a balancing task: 19 episodes at the time limit, one fall
+    demos, *_, ends = tabular_demonstrations(lengths_arrays([500] * 9 + [123] + [500] * 10))
+    assert demos.absorbed.tolist() == [False] * 9 + [True] + [False] * 10
+    assert ends == {"told_by": "the lengths", "absorbed": 1, "truncated": 19, "time_limit": 500}
+    # two of 30 at the longest: below a tenth of the episodes, not a time limit
+    demos, *_ = tabular_demonstrations(lengths_arrays([40, 40] + list(range(10, 38))))
+    assert demos.absorbed.all()
+    # three of 30: a time limit
+    demos, *_ = tabular_demonstrations(lengths_arrays([40, 40, 40] + list(range(10, 37))))
+    assert demos.absorbed.sum() == 27
+
+
+@pytest.mark.parametrize("lengths", [[30], [20, 20, 20]], ids=["one episode", "equal lengths"])
+def test_where_the_lengths_cannot_tell_the_import_is_refused_until_told(lengths):
+    arrays = lengths_arrays(lengths)
+    with pytest.raises(ArtifactError, match="--episode-ends absorbed"):
+        tabular_demonstrations(arrays)
+    for told in ("absorbed", "truncated"):
+        demos, *_, ends = tabular_demonstrations(arrays, assume_ends=told)
+        assert demos.absorbed.all() == (told == "absorbed") and ends["told_by"] == "--episode-ends"
+    with pytest.raises(ArtifactError, match="drop the option"):
+        tabular_demonstrations(arrays | {"terminated": np.zeros(len(lengths), bool)}, assume_ends="absorbed")
+
+
+def test_the_import_says_how_episodes_ended_in_one_line(tmp_path):
+    from tests.cli.conftest import invoke
+
+    np.savez(tmp_path / "d.npz", **lengths_arrays([20, 20, 20]))
+    refused = invoke(["demos", "import", "d.npz", "--out", "d.h5"], tmp_path)
+    assert refused.exit_code == 1 and "--episode-ends" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "d.h5").exists()
+    told = invoke(["demos", "import", "d.npz", "--out", "d.h5", "--episode-ends", "truncated"], tmp_path)
+    assert told.exit_code == 0, told.stderr
+    assert "0 absorbed, 3 truncated (as --episode-ends says)" in told.stderr

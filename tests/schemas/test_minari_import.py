@@ -49,7 +49,7 @@ def record(root: Path, env_id: str, dataset_id: str, *, episodes: int, infos=Non
 def test_frozen_lake_without_labels_is_one_option(tmp_path):
     path = record(tmp_path, "FrozenLake-v1", "lake/random-v0", episodes=6)
     arrays = read_minari(path)
-    demos, S, A, labelled = tabular_demonstrations(arrays)
+    demos, S, A, labelled, _ = tabular_demonstrations(arrays)
     assert (S, A, labelled) == (16, 4, False)
     assert demos.n_trajectories == 6 and (demos.option == 0).all()
     assert demos.termination[demos.offsets[:-1]].all() and demos.termination.sum() == 6
@@ -69,7 +69,7 @@ def test_labels_come_from_the_step_infos(tmp_path):
         infos=lambda obs, t: {"option": int(obs) % 2, "option_terminated": t == 0 or t % 3 == 0},
     )
     arrays = read_minari(path)
-    demos, _, _, labelled = tabular_demonstrations(arrays)
+    demos, _, _, labelled, _ = tabular_demonstrations(arrays)
     assert labelled
     np.testing.assert_array_equal(demos.option, demos.state % 2)  # the info that came with s_t
     t = demos.time

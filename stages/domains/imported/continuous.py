@@ -29,6 +29,7 @@ from stages.domains.base import (
     Figure,
     Progress,
     control_labelled,
+    episode_ends_line,
     require_env,
 )
 from stages.domains.imported.continuous_env import check_box_env, env_fqi_evaluation
@@ -229,7 +230,7 @@ class ContinuousDomain(Domain):
             ("state dimension / actions", f"{d['state_dim']} / {d['n_actions']}"),
             ("options", f"{e['n_options']} ({labels})"),
             ("steps per option", info["steps_per_option"]),
-            ("ended in an absorbing state", info["absorbed"]),
+            ("episode ends", episode_ends_line(info["source"])),
             ("expert", f"Boltzmann, linear in {e['rbf_per_dim']}^{d['state_dim']} RBF features, fitted"),
             *([("expert fit", method_summary(e["fit"]))] if "fit" in e else []),
         ]
@@ -267,6 +268,8 @@ class ContinuousDomain(Domain):
         demos, bounds = art["demos"], art["demos"]["state_bounds"]
         A = demos.info["domain"]["n_actions"]
         steps = demos_from(demos.arrays)
+        relation = expert_termination(steps.absorbed)
+        ends = steps.final_state[steps.absorbed.astype(bool)]
         arrays, info = extend_kernel(
             steps,
             art["select"]["reward"],
@@ -280,8 +283,9 @@ class ContinuousDomain(Domain):
             action_scale=1.0,
             actions=np.arange(A, dtype=float),
             state_bounds=bounds,
+            # an avoider's few falls are not its goal: every absorbing arrival is off its support
+            terminal_states=ends if relation == "seeks" else ends[:0],
         )
-        relation = expert_termination(steps.absorbed)
         for key in ("values", *(f"controls/{c}" for c in info["controls"])):
             arrays[key] = placed_point_values(arrays[key], relation)
         info["termination"] = termination_info(steps.absorbed)

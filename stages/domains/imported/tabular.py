@@ -26,6 +26,7 @@ from stages.domains.base import (
     ExtendDefaults,
     Figure,
     Progress,
+    episode_ends_line,
     require_env,
     tabular_reward_models,
     training_tables,
@@ -252,7 +253,7 @@ class TabularDomain(Domain):
             ("states / actions", f"{d['n_states']} / {d['n_actions']}"),
             ("options", f"{info['expert']['n_options']} ({labels})"),
             ("steps per option", info["steps_per_option"]),
-            ("ended in an absorbing state", info["absorbed"]),
+            ("episode ends", episode_ends_line(info["source"])),
             (
                 "expert",
                 f"Boltzmann, fitted by maximum likelihood ({info['expert']['fitted']['features']} features)",

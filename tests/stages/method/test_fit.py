@@ -174,6 +174,7 @@ def tight_problems():
             "offsets": np.array([0, 1000]),
             "states": arrays["states"][:1000],
             "actions": arrays["actions"][:1000],
+            "terminated": np.zeros(1, bool),
         },
         n_states=None,
         n_actions=None,
@@ -259,6 +260,7 @@ def test_the_import_records_the_optimiser_and_its_tolerance():
         "offsets": np.array([0, 300]),
         "states": arrays["states"][:300],
         "actions": arrays["actions"][:300],
+        "terminated": np.zeros(1, bool),
     }
     imported = imported_demonstrations(first, n_states=None, n_actions=None)
     out, info = imported_continuous_demos(

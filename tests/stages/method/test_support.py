@@ -81,12 +81,16 @@ def test_expert_log_probability_against_the_mixture_of_option_policies():
     ).all()
 
 
-@pytest.mark.parametrize(
-    "absorbed, relation",
-    [([True, True, False], "seeks"), ([False, False], "avoids"), ([True, False, False], "mixed")],
-)
-def test_the_relation_to_termination_is_read_off_the_data(absorbed, relation):
-    assert expert_termination(np.array(absorbed)) == relation
+@pytest.mark.parametrize("n", [1, 2, 19, 20, 21])
+def test_the_relation_to_termination_is_the_majority_of_the_demonstrations(n):
+    """At its boundaries: none, one, all but one and all of n absorbed, and exactly half."""
+    for absorbed in (0, 1, n - 1, n):
+        if 0 <= absorbed <= n:
+            expected = "seeks" if absorbed >= n / 2 else "avoids"
+            assert expert_termination(np.arange(n) < absorbed) == expected
+    if n % 2 == 0:
+        assert expert_termination(np.arange(n) < n // 2) == "seeks"  # half: seeks
+        assert expert_termination(np.arange(n) < n // 2 - 1) == "avoids"
 
 
 def optimal_policy(reward: np.ndarray, nxt: np.ndarray, absorbing: np.ndarray, gamma: float) -> np.ndarray:

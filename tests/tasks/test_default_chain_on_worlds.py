@@ -1,0 +1,67 @@
+"""The default chain (`demos import` -> phase1 -> phase2 -> select -> extend) on the test
+gridworlds, judged by what the reward's optimal policy does, solved exactly (tests/tasks/worlds.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.artifact import read_artifact
+from stages.method import select as sel
+from tests.cli.conftest import invoke
+from tests.tasks.worlds import gridworlds, trapped_starts
+
+
+def default_chain(folder, arrays: dict, *, until: str = "extend") -> dict:
+    """Run the default stages on demonstrations `arrays` (an .npz of `demos import`) in `folder`
+    up to `until`; the artifacts read back, by stage."""
+    np.savez(folder / "demos.npz", **arrays)
+    steps = [
+        ("demos", ["demos", "import", "demos.npz", "--out", "demos.h5"]),
+        ("phase1", ["phase1", "--in", "demos.h5", "--out", "phase1.h5"]),
+        ("phase2", ["phase2", "--in", "phase1.h5", "--out", "phase2.h5"]),
+        ("select", ["select", "--in", "phase2.h5", "--out", "reward.h5"]),
+        ("extend", ["extend", "--in", "reward.h5", "--out", "model.h5"]),
+    ]
+    out = {}
+    for stage, args in steps:
+        result = invoke(args, folder)
+        assert result.exit_code == 0, f"{stage}: {result.stderr}"
+        out[stage] = read_artifact(folder / args[-1])[stage]
+        if stage == until:
+            break
+    return out
+
+
+@pytest.mark.parametrize("memory", [False, True], ids=["option-of-state", "option-memory"])
+def test_two_option_switch_at_a_subgoal_decides_by_theta_with_zero_termination_hessians(tmp_path, memory):
+    """Options that switch deterministically at a sub-goal (tworooms' gap): the termination
+    Hessians are exactly zero (every feature's Pi psi vanishes, Phase 1's termination condition
+    holding at every arrival), so the default `--hessian both` keeps every feature with theta's
+    dominant sign instead of dead-ending on the noise of their estimates (issue 28)."""
+    w = gridworlds.world("tworooms")
+    arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=0, option_memory=memory)
+    g = default_chain(tmp_path, arrays, until="select")["select"]
+    assert g.info["termination_hessian_zero"] == g.info["p2"] > 0
+    np.testing.assert_array_equal(g["trace_vartheta"], 0.0)
+    assert (g["class_vartheta"] == sel.ZERO).all()
+    theta_sign = np.where(g["class_theta"] == sel.NSD, 1.0, -1.0)
+    np.testing.assert_array_equal(g["sign"], theta_sign)
+    assert g.info["kept"] == g.info["p2"]
+
+
+@pytest.mark.parametrize("name", ["tworooms", "keydoor", "lavacorridor"])
+@pytest.mark.parametrize("drop", [(), ("terminated", "final_states")], ids=["as-recorded", "no-terminated"])
+def test_the_default_reward_reaches_the_goal_from_every_start(tmp_path, name, drop):
+    """The reward the default chain extends, solved exactly on the map's own table: its optimal
+    policy reaches the goal from every start state the task's own reward's does. Without the
+    terminated array (the arrays README's table lists first) the lengths say the episodes ended
+    in an absorbing state, and the reward is placed for an expert that seeks termination (issue
+    28: it used to be placed for one that avoids it, and never reached the goal)."""
+    w = gridworlds.world(name)
+    arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=1)
+    for key in drop:
+        arrays.pop(key)
+    g = default_chain(tmp_path, arrays)["extend"]
+    assert g.info["termination"]["relation"] == "seeks"
+    assert trapped_starts(g["reward"], w).tolist() == []
