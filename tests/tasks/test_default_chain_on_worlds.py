@@ -9,7 +9,7 @@ import pytest
 from schemas.artifact import read_artifact
 from stages.method import select as sel
 from tests.cli.conftest import invoke
-from tests.tasks.worlds import gridworlds, trapped_starts
+from tests.tasks.worlds import Balance, alive_probability, greedy_policy, gridworlds, trapped_starts
 
 
 def default_chain(folder, arrays: dict, *, until: str = "extend") -> dict:
@@ -65,3 +65,23 @@ def test_the_default_reward_reaches_the_goal_from_every_start(tmp_path, name, dr
     g = default_chain(tmp_path, arrays)["extend"]
     assert g.info["termination"]["relation"] == "seeks"
     assert trapped_starts(g["reward"], w).tolist() == []
+
+
+@pytest.mark.parametrize("drop", [(), ("terminated",)], ids=["as-recorded", "no-terminated"])
+def test_one_fall_of_a_balancing_expert_keeps_the_pole_up(tmp_path, drop):
+    """20 demonstrations of a balancing expert, 19 cut at the time limit and one fall: the
+    relation is "avoids" (the majority), and the reward's optimal policy keeps the pole up from
+    every position as long as the task's own reward's does. With 0.2.0's rule one fall made the
+    relation "mixed", treated as seeking, every step negative, and the learner fell at once."""
+    b = Balance()
+    arrays = gridworlds.demonstrations(b, episodes=20, noise=0.1, seed=0, max_steps=40)
+    assert arrays["terminated"].sum() == 1
+    for key in drop:
+        arrays.pop(key)
+    g = default_chain(tmp_path, arrays)["extend"]
+    assert g.info["termination"]["relation"] == "avoids"
+    own = gridworlds.table_arrays(b.P, b.n_states, b.n_actions)[0]
+    best = alive_probability(greedy_policy(own, b), b)[1:-1]
+    mine = alive_probability(greedy_policy(g["reward"], b), b)[1:-1]
+    assert best.min() > 0.5
+    np.testing.assert_array_less(0.9 * best, mine)

@@ -43,6 +43,51 @@ def goal_probability(policy: np.ndarray, w: gridworlds.World, horizon: int = 400
     return total
 
 
+class Balance:
+    """A balancing task on a line (a tabular CartPole): positions 0..n-1, falls at both ends
+    (absorbing, reward 0); actions push left, hold, push right; a wind pushes one cell more either
+    way with probability `wind` each step; +1 a step while the pole stands. Its expert pushes
+    towards the middle: episodes end at a time limit, but for a rare fall."""
+
+    def __init__(self, n: int = 7, wind: float = 0.3) -> None:
+        self.n_states, self.n_actions = n, 3
+        self.P: dict = {}
+        for s in range(n):
+            self.P[s] = {}
+            for a in range(3):
+                if s in (0, n - 1):
+                    self.P[s][a] = [(1.0, s, 0.0, True)]
+                    continue
+                out: dict[int, float] = {}
+                for push, p in ((-1, wind / 2), (0, 1 - wind), (1, wind / 2)):
+                    s2 = min(max(s + (a - 1) + push, 0), n - 1)
+                    out[s2] = out.get(s2, 0.0) + p
+                fell = (0, n - 1)
+                self.P[s][a] = [(p, s2, float(s2 not in fell), s2 in fell) for s2, p in out.items()]
+        self.start_states = np.array([n // 2])
+
+    def option_of(self, s) -> int:
+        return 0
+
+    def features(self) -> np.ndarray:
+        return np.hstack([np.ones((self.n_states, 1)), np.eye(self.n_states)])
+
+
+def alive_probability(policy: np.ndarray, w, horizon: int = 200) -> np.ndarray:
+    """(S,) the probability that `policy` (S,) has not ended an episode started at each state
+    within `horizon` steps (exact)."""
+    S = w.n_states
+    step = np.zeros((S, S))
+    for s in range(S):
+        for p, s2, _, done in w.P[s][int(policy[s])]:
+            if not done:
+                step[s, s2] += p
+    alive = np.ones(S)
+    for _ in range(horizon):
+        alive = step @ alive
+    return alive
+
+
 def trapped_starts(reward: np.ndarray, w: gridworlds.World, starts: np.ndarray | None = None) -> np.ndarray:
     """The start states (default: the map's) from which the task's own reward's optimal policy
     reaches the goal but `reward`'s does not (below REACH of it)."""
