@@ -32,6 +32,8 @@ HEADINGS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]])  # east, south, west, no
 LEFT, RIGHT, FORWARD, PICKUP, TOGGLE = range(5)
 ACTION_NAMES = ("left", "right", "forward", "pickup", "toggle")
 
+AHEAD = (".", "#", "L", "D", "O", "K", "G")  # floor, wall, lava, closed door, open door, key, goal
+
 MAPS: dict[str, tuple[str, ...]] = {
     # two rooms joined by a gap: option 0 to the gap, option 1 from it to the goal
     "tworooms": (
@@ -189,9 +191,20 @@ class World:
         isd[self.start_states] = 1.0 / len(self.start_states)
         return isd
 
+    def ahead(self, s) -> np.ndarray:
+        """What the agent faces at state(s) s, as an index into AHEAD: the cell in front of it
+        (a key it carries no longer lies there; a door is open or closed)."""
+        pos, heading, key, door = self.decode(np.asarray(s))
+        front = self.cell_of(pos) + HEADINGS[heading]
+        kind = self.grid[front[..., 0], front[..., 1]]
+        kind = np.where((kind == "K") & (key == 1), ".", kind)
+        kind = np.where((kind == "D") & (door == 1), "O", np.where(kind == "S", ".", kind))
+        return np.vectorize(AHEAD.index, otypes=[np.int64])(kind)
+
     def features(self) -> np.ndarray:
         """(S, f) state features for the expert's policy class: a constant, one-hot row and
-        column each crossed with the heading, the heading, key carried and door open."""
+        column each crossed with the heading, the heading, key carried, door open, and what the
+        agent faces (one-hot of AHEAD: MiniGrid's agent sees the cells in front of it)."""
         pos, heading, key, door = self.decode(np.arange(self.n_states))
         cell = self.cell_of(pos)
         h, w = self.grid.shape
@@ -199,8 +212,9 @@ class World:
         cols = np.eye(w)[cell[:, 1]][:, 1:-1]
         head = np.eye(4)[heading]
         cross = lambda x: (x[:, :, None] * head[:, None, :]).reshape(len(x), -1)  # noqa: E731
+        view = np.eye(len(AHEAD))[self.ahead(np.arange(self.n_states))]
         return np.hstack(
-            [np.ones((self.n_states, 1)), cross(rows), cross(cols), head, key[:, None], door[:, None]]
+            [np.ones((self.n_states, 1)), cross(rows), cross(cols), head, key[:, None], door[:, None], view]
         )
 
     @cached_property
@@ -304,8 +318,12 @@ def world(name: str, *, slip: float = 0.0, starts: str = "map") -> World:
     return World(MAPS[name], slip=slip, starts=starts)
 
 
-def _gym_env():
+try:  # the environment is the `gym` extra's; the tables above need only numpy
     import gymnasium as gym
+except ImportError:  # pragma: no cover - the test extra has gymnasium
+    gym = None
+
+if gym is not None:
 
     class GridEnv(gym.Env):
         """A World as a gymnasium environment: Discrete observations (the state number) and
@@ -335,8 +353,6 @@ def _gym_env():
             self.s = int(s2)
             return self.s, float(r), bool(done), False, {}
 
-    return GridEnv
-
 
 ENVS: dict[str, dict] = {
     "TwoRooms-v0": {"name": "tworooms"},
@@ -353,17 +369,18 @@ MAX_EPISODE_STEPS = 200
 
 
 def register() -> None:
-    """Register every ENVS entry with gymnasium as `gridworlds:ID` (idempotent), capped at
-    MAX_EPISODE_STEPS steps."""
-    import gymnasium as gym
-
-    cls = _gym_env()
+    """Register every ENVS entry with gymnasium (idempotent), capped at MAX_EPISODE_STEPS steps;
+    the entry point names this module, so `--env gridworlds:KeyDoor-v0` works wherever
+    benchmarks/ is on the path (PYTHONPATH)."""
     for env_id, kwargs in ENVS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=cls, kwargs=kwargs, max_episode_steps=MAX_EPISODE_STEPS)
+            gym.register(
+                id=env_id,
+                entry_point="gridworlds:GridEnv",
+                kwargs=kwargs,
+                max_episode_steps=MAX_EPISODE_STEPS,
+            )
 
 
-try:  # `--env gridworlds:KeyDoor-v0` imports this module, which must register its ids
+if gym is not None:  # `--env gridworlds:KeyDoor-v0` imports this module, which registers its ids
     register()
-except ImportError:  # gymnasium is the `gym` extra; the tables above need only numpy
-    pass

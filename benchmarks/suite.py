@@ -93,6 +93,9 @@ SMALL_DEMOS = {
     "frozenlake": 50,
     "taxi": 50,
     "cliffwalking": 30,
+    "tworooms": 20,
+    "keydoor": 20,
+    "lavacorridor": 20,
     "mountaincar": 8,
     "acrobot": 8,
     "cartpole": 3,
@@ -124,7 +127,9 @@ def run_stage(args: list[str], log: Path, *, timeout: float | None, memory_gib: 
     """Run `ocrirl args` in a child process with this checkout first on PYTHONPATH; its standard
     error goes to `log`. Returns ok, the exit code (None after a timeout), the error line and the
     wall time in seconds."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # the checkout first, and benchmarks/ for `--env gridworlds:NAME-v0`
+    path = os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"), os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, PYTHONPATH=path)
 
     def limit() -> None:
         if memory_gib:

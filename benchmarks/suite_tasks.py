@@ -11,6 +11,11 @@ as a new user would record their own demonstrations:
 - CliffWalking-v1: value iteration (deterministic table); two options, 'leave the start column'
   (option 0, in column 0) and 'go to the goal' (option 1, elsewhere); one-hot row and column and a
   constant. The environment has no time limit: episodes are cut at `MAX_STEPS`.
+- TwoRooms, KeyDoor, LavaCorridor (benchmarks/gridworlds.py, MiniGrid-like: a heading, turn and
+  move, pick up a key, open a door; 200-step time limit): value iteration on their tables; two
+  options switching at the gap (TwoRooms), three (get the key, open the door, reach the goal),
+  one (LavaCorridor, where stepping into lava ends the episode as a failure); state features
+  row and column crossed with the heading, key, door and the cell ahead.
 - MountainCar-v0: energy pumping (docs/examples/mountain_car.py); one option.
 - Acrobot-v1: energy pumping on the second joint (torque +1 while its angular velocity is
   positive, else -1), which swings the tip above the bar in about 100 steps; one option.
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "docs" / "examples"))
 
+import gridworlds  # noqa: E402  (benchmarks/gridworlds.py: registers the gridworlds:NAME-v0 ids)
 import mountain_car  # noqa: E402  (docs/examples/mountain_car.py)
 import taxi  # noqa: E402  (docs/examples/taxi.py)
 
@@ -66,28 +73,15 @@ def episode_seed(seed: int, episode: int) -> int:
 def transition_arrays(env) -> tuple[np.ndarray, np.ndarray]:
     """From a toy-text environment's `unwrapped.P`: the expected reward (S, A) and the
     probability (S, A, S') of moving to s' and going on (zero where the move terminates)."""
-    P = env.unwrapped.P
-    S, A = env.observation_space.n, env.action_space.n
-    rows = [(s, a, p, s2, r, d) for s in range(S) for a in range(A) for p, s2, r, d in P[s][a]]
-    s, a, p, s2, r, d = (np.asarray(c) for c in zip(*rows, strict=True))
-    s, a, s2 = s.astype(np.int64), a.astype(np.int64), s2.astype(np.int64)
-    p, r, d = p.astype(float), r.astype(float), d.astype(bool)
-    reward = np.zeros((S, A))
-    np.add.at(reward, (s, a), p * r)
-    going_on = np.zeros((S, A, S))
-    np.add.at(going_on, (s, a, s2), np.where(d, 0.0, p))
+    reward, _, going_on = gridworlds.table_arrays(
+        env.unwrapped.P, env.observation_space.n, env.action_space.n
+    )
     return reward, going_on
 
 
 def value_iteration_policy(env, gamma: float = GAMMA, tol: float = 1e-10) -> np.ndarray:
     """(S,) greedy actions of Q* on the environment's (possibly stochastic) transition table."""
-    reward, going_on = transition_arrays(env)
-    v = np.zeros(reward.shape[0])
-    while True:
-        q = reward + gamma * going_on @ v
-        if np.max(np.abs(q.max(axis=1) - v)) < tol:
-            return q.argmax(axis=1)
-        v = q.max(axis=1)
+    return gridworlds.optimal_q(*transition_arrays(env), gamma, tol=tol).argmax(axis=1)
 
 
 def grid_features(n_rows: int, n_cols: int) -> np.ndarray:
@@ -147,6 +141,13 @@ def _cliff(env) -> Expert:
     return Expert(lambda s: int(policy[s]), lambda s: int(int(s) % n_cols != 0))
 
 
+def _gridworld(env) -> Expert:
+    """The planned expert of a gridworlds map, with the map's options (`World.option_of`)."""
+    policy = value_iteration_policy(env)
+    w = env.world
+    return Expert(lambda s: int(policy[s]), (lambda s: w.option_of(s)) if w.n_options > 1 else None)
+
+
 def _grid_of(env) -> np.ndarray:
     u = env.unwrapped
     n_rows, n_cols = u.shape if hasattr(u, "shape") else (u.nrow, u.ncol)
@@ -160,6 +161,10 @@ TASKS: dict[str, Task] = {
              make_kwargs={"map_name": "4x4", "is_slippery": True}),
         Task("taxi", taxi.ENV_ID, True, 200, _taxi, taxi.state_features),
         Task("cliffwalking", "CliffWalking-v1", True, 100, _cliff, _grid_of),
+        Task("tworooms", "gridworlds:TwoRooms-v0", True, 50, _gridworld, lambda env: env.unwrapped.world.features()),
+        Task("keydoor", "gridworlds:KeyDoor-v0", True, 50, _gridworld, lambda env: env.unwrapped.world.features()),
+        Task("lavacorridor", "gridworlds:LavaCorridor-v0", True, 50, _gridworld,
+             lambda env: env.unwrapped.world.features()),
         Task("mountaincar", mountain_car.ENV_ID, False, 20, lambda env: Expert(mountain_car.pump)),
         Task("acrobot", "Acrobot-v1", False, 20, lambda env: Expert(lambda o: 2 if o[5] > 0 else 0)),
         Task("cartpole", "CartPole-v1", False, 6, lambda env: Expert(lambda o: int(o[2] + 0.5 * o[3] > 0))),
@@ -179,6 +184,11 @@ def record(task: Task, seed: int, folder: Path, *, episodes: int, noise: float) 
 
     os.environ["MINARI_DATASETS_PATH"] = str((folder / "datasets").resolve())
     from minari import DataCollector
+
+    dataset_id = f"{task.name}/expert-v0"
+    # a rerun replaces the folder's dataset (Minari refuses an existing id, and a failed
+    # create_dataset leaves a partial one behind)
+    shutil.rmtree(folder / "datasets" / dataset_id, ignore_errors=True)
 
     base = task.make()
     expert = task.expert(base.unwrapped if task.tabular else base)
@@ -211,8 +221,9 @@ def record(task: Task, seed: int, folder: Path, *, episodes: int, noise: float) 
             obs, r, terminated, truncated, _ = env.step(a)
             done, total = terminated or truncated, total + float(r)
         returns.append(total)
-    dataset_id = f"{task.name}/expert-v0"
-    env.create_dataset(dataset_id, eval_env=task.env_id, algorithm_name=f"suite expert, noise {noise:g}")
+    # Minari looks the id up in the registry, where a "module:" prefix (gridworlds:) is no part of it
+    eval_env = task.env_id.split(":")[-1]
+    env.create_dataset(dataset_id, eval_env=eval_env, algorithm_name=f"suite expert, noise {noise:g}")
     env.close()
     features = None
     if task.features is not None:
