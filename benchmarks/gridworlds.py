@@ -28,6 +28,8 @@ from functools import cached_property
 
 import numpy as np
 
+from stages.common.tables import optimal_q, table_arrays
+
 HEADINGS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]])  # east, south, west, north (row, col)
 LEFT, RIGHT, FORWARD, PICKUP, TOGGLE = range(5)
 ACTION_NAMES = ("left", "right", "forward", "pickup", "toggle")
@@ -240,34 +242,6 @@ class World:
         return 0
 
 
-def table_arrays(P: dict, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """From a toy-text table P[s][a] = [(p, s', r, terminated)]: the expected reward (S, A), the
-    transitions P[s, a, s'] (S, A, S) and the part of them that goes on (zero where the move
-    terminates)."""
-    rows = [(s, a, *o) for s in range(n_states) for a in range(n_actions) for o in P[s][a]]
-    s, a, p, s2, r, d = (np.asarray(c) for c in zip(*rows, strict=True))
-    s, a, s2 = s.astype(np.int64), a.astype(np.int64), s2.astype(np.int64)
-    p, r, d = p.astype(float), r.astype(float), d.astype(bool)
-    reward = np.zeros((n_states, n_actions))
-    np.add.at(reward, (s, a), p * r)
-    moves = np.zeros((n_states, n_actions, n_states))
-    np.add.at(moves, (s, a, s2), p)
-    going_on = np.zeros_like(moves)
-    np.add.at(going_on, (s, a, s2), np.where(d, 0.0, p))
-    return reward, moves, going_on
-
-
-def optimal_q(reward: np.ndarray, going_on: np.ndarray, gamma: float, tol: float = 1e-12) -> np.ndarray:
-    """(S, A) Q* by value iteration: reward (S, A), going_on (S, A, S) (a terminating move is
-    worth its reward alone), until the sup-norm change is below tol."""
-    v = np.zeros(reward.shape[0])
-    while True:
-        q = reward + gamma * going_on @ v
-        if np.max(np.abs(q.max(axis=1) - v)) < tol:
-            return q
-        v = q.max(axis=1)
-
-
 def demonstrations(
     w: World,
     *,
@@ -356,6 +330,7 @@ if gym is not None:
 
 ENVS: dict[str, dict] = {
     "TwoRooms-v0": {"name": "tworooms"},
+    "TwoRoomsAnywhere-v0": {"name": "tworooms", "starts": "anywhere"},
     "KeyDoor-v0": {"name": "keydoor"},
     "KeyDoorDoorMoved-v0": {"name": "keydoor-door-moved"},
     "KeyDoorKeyMoved-v0": {"name": "keydoor-key-moved"},

@@ -148,6 +148,10 @@ def _gridworld(env) -> Expert:
     return Expert(lambda s: int(policy[s]), (lambda s: w.option_of(s)) if w.n_options > 1 else None)
 
 
+def _world_features(env) -> np.ndarray:
+    return env.unwrapped.world.features()
+
+
 def _grid_of(env) -> np.ndarray:
     u = env.unwrapped
     n_rows, n_cols = u.shape if hasattr(u, "shape") else (u.nrow, u.ncol)
@@ -161,10 +165,9 @@ TASKS: dict[str, Task] = {
              make_kwargs={"map_name": "4x4", "is_slippery": True}),
         Task("taxi", taxi.ENV_ID, True, 200, _taxi, taxi.state_features),
         Task("cliffwalking", "CliffWalking-v1", True, 100, _cliff, _grid_of),
-        Task("tworooms", "gridworlds:TwoRooms-v0", True, 50, _gridworld, lambda env: env.unwrapped.world.features()),
-        Task("keydoor", "gridworlds:KeyDoor-v0", True, 50, _gridworld, lambda env: env.unwrapped.world.features()),
-        Task("lavacorridor", "gridworlds:LavaCorridor-v0", True, 50, _gridworld,
-             lambda env: env.unwrapped.world.features()),
+        Task("tworooms", "gridworlds:TwoRooms-v0", True, 50, _gridworld, _world_features),
+        Task("keydoor", "gridworlds:KeyDoor-v0", True, 50, _gridworld, _world_features),
+        Task("lavacorridor", "gridworlds:LavaCorridor-v0", True, 50, _gridworld, _world_features),
         Task("mountaincar", mountain_car.ENV_ID, False, 20, lambda env: Expert(mountain_car.pump)),
         Task("acrobot", "Acrobot-v1", False, 20, lambda env: Expert(lambda o: 2 if o[5] > 0 else 0)),
         Task("cartpole", "CartPole-v1", False, 6, lambda env: Expert(lambda o: int(o[2] + 0.5 * o[3] > 0))),

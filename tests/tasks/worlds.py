@@ -14,40 +14,31 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
-import gridworlds  # noqa: E402
+import gridworlds  # noqa: E402, F401  (the tests take the maps from here)
 
-REACH = 0.9
+from stages.common import tables  # noqa: E402
+from stages.common.tables import REACH, optimal_q, table_arrays  # noqa: E402
 
 
-def greedy_policy(reward: np.ndarray, w: gridworlds.World, gamma: float = 0.99) -> np.ndarray:
+def greedy_policy(reward: np.ndarray, w, gamma: float = 0.99) -> np.ndarray:
     """(S,) a greedy action of Q* of `reward` (S, A) on the map's table, the absorbing states
     worth 0 (the reward's own placement decides whether ending is good); ties to the lowest."""
-    _, _, going_on = gridworlds.table_arrays(w.P, w.n_states, w.n_actions)
-    return gridworlds.optimal_q(reward, going_on, gamma).argmax(axis=1)
+    _, _, going_on = table_arrays(w.P, w.n_states, w.n_actions)
+    return optimal_q(reward, going_on, gamma).argmax(axis=1)
 
 
-def goal_probability(policy: np.ndarray, w: gridworlds.World, horizon: int = 400) -> np.ndarray:
+def goal_probability(policy: np.ndarray, w, horizon: int = 400) -> np.ndarray:
     """(S,) the probability that `policy` (S,) ends an episode started at each state at the goal
-    within `horizon` steps (exact: the chain's distribution pushed forward)."""
-    S = w.n_states
-    step, at_goal = np.zeros((S, S)), np.zeros(S)
-    for s in range(S):
-        for p, s2, r, done in w.P[s][int(policy[s])]:
-            if done:
-                at_goal[s] += p * (r > 0)
-            else:
-                step[s, s2] += p
-    total = np.zeros(S)
-    for _ in range(horizon):  # total_h = at_goal + step total_{h-1}: within h steps
-        total = at_goal + step @ total
-    return total
+    within `horizon` steps (`stages.common.tables.goal_probability`)."""
+    return tables.goal_probability(w.P, policy, tables.goal_reward(w.P, w.n_states, w.n_actions), horizon)
 
 
 class Balance:
     """A balancing task on a line (a tabular CartPole): positions 0..n-1, falls at both ends
     (absorbing, reward 0); actions push left, hold, push right; a wind pushes one cell more either
-    way with probability `wind` each step; +1 a step while the pole stands. Its expert pushes
-    towards the middle: episodes end at a time limit, but for a rare fall."""
+    way with probability `wind` each step; while the pole stands a step is worth 1 at the middle,
+    less towards the ends (so the planned expert's push towards the middle is its only optimal
+    action). Episodes end at a time limit, but for a rare fall."""
 
     def __init__(self, n: int = 7, wind: float = 0.3) -> None:
         self.n_states, self.n_actions = n, 3
@@ -63,7 +54,8 @@ class Balance:
                     s2 = min(max(s + (a - 1) + push, 0), n - 1)
                     out[s2] = out.get(s2, 0.0) + p
                 fell = (0, n - 1)
-                self.P[s][a] = [(p, s2, float(s2 not in fell), s2 in fell) for s2, p in out.items()]
+                worth = 1.0 - abs(s - n // 2) / n
+                self.P[s][a] = [(p, s2, worth * (s2 not in fell), s2 in fell) for s2, p in out.items()]
         self.start_states = np.array([n // 2])
 
     def option_of(self, s) -> int:
@@ -88,11 +80,9 @@ def alive_probability(policy: np.ndarray, w, horizon: int = 200) -> np.ndarray:
     return alive
 
 
-def trapped_starts(reward: np.ndarray, w: gridworlds.World, starts: np.ndarray | None = None) -> np.ndarray:
+def trapped_starts(reward: np.ndarray, w, starts: np.ndarray | None = None) -> np.ndarray:
     """The start states (default: the map's) from which the task's own reward's optimal policy
-    reaches the goal but `reward`'s does not (below REACH of it)."""
+    reaches the goal but `reward`'s does not (below REACH of it): `stages.common.tables.trapped_states`."""
     starts = w.start_states if starts is None else starts
-    own, _, _ = gridworlds.table_arrays(w.P, w.n_states, w.n_actions)
-    best = goal_probability(greedy_policy(own, w), w)[starts]
-    mine = goal_probability(greedy_policy(reward, w), w)[starts]
-    return starts[(best > 0) & (mine < REACH * best)]
+    _, trapped = tables.trapped_states(w.P, reward, 0.99, reach=REACH)
+    return starts[trapped[starts]]
