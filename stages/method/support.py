@@ -1,16 +1,19 @@
 """The support-aware extensions of imported rewards (docs/choices.md, "Held-out tasks").
 
-Three extensions of the method, each applied alike to the recovered reward and to its controls so
+Four extensions of the method, each applied alike to the recovered reward and to its controls so
 that the report can say what the method's own values add (SPEC section 6):
 
 - **The share test** (`share_support`): a noisy expert's random actions are not its support. A
   demonstrated pair (w, s, a) stays on the support only where a's share of the demonstrated steps
   of option w at s is at least `share` (default 1/|A|, as often as a uniformly random policy
   would take it) — the tabular form of car on the hill's k-NN share test.
-- **Generalisation through state features** (`generalise_rows`): at a state no demonstration
-  visited, the reward row (every action) is the kernel k-NN average of the rows of the nearest
-  demonstrated states in the expert's state-feature space (the features its policy was fitted
-  linear in), as car's k-NN does over states. Without features those rows keep the fill.
+- **The expert's fit at undemonstrated states** (`expert_rows`): at a state no demonstration
+  visited, the reward row is the fitted expert's log-probability log pi-hat(a|s) placed below the
+  support's band, the same for the recovered reward and every control: the policy class (linear
+  in the state features) generalises where the support says nothing. Copying the rows of the
+  nearest demonstrated states (0.2.0) put turning in place on the support and moving off it at
+  held-out states of a door-key gridworld, whose learner then turned for ever. Without state
+  features the fit is uniform there and the rows are the fill.
 - **Termination as the expert shows it** (`expert_termination`, `termination_scaled`): whether
   most demonstrations end at absorbing states (the expert seeks termination: a goal) or most are
   truncated (it avoids termination: balancing) is read off the data, and the reward is placed
@@ -69,30 +72,27 @@ def share_support(counts: np.ndarray, share: float) -> np.ndarray:
     return (counts > 0) & (frac >= share - 1e-12)
 
 
-def generalise_rows(
-    table: np.ndarray, demonstrated: np.ndarray, features: np.ndarray, *, k: int, sigma: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of undemonstrated states by kernel k-NN over the demonstrated states' rows.
+def expert_rows(log_pi: np.ndarray, demonstrated: np.ndarray) -> np.ndarray:
+    """(S, A) the learner's reward at the states no demonstration visited (nan at the others): the
+    fitted expert's log-probability log pi-hat(a|s) there (its policy class linear in the state
+    features generalises from the demonstrated states), affinely onto [-1, -3 m] over those
+    states' pairs, the range below the support's band (m = STEP_MARGIN): the action the expert
+    would take costs about as little as a step on the support, the others up to a step off it.
+    log_pi (S, A), demonstrated (S,) bool. A constant log pi-hat (a tabular fit knows nothing there)
+    gives -1 everywhere, the fill."""
+    out = np.full(log_pi.shape, np.nan)
+    todo = ~demonstrated
+    if todo.any():
+        out[todo] = _onto(log_pi[todo], -1.0, -3.0 * STEP_MARGIN)
+    return out
 
-    table (S, A), demonstrated (S,) bool (a demonstration visited the state), features (S, f):
-    returns the table with each undemonstrated row replaced by
-    `sum_j K(s, s_j) table[s_j] / sum_j K(s, s_j)` over the k demonstrated states s_j nearest in
-    feature space, `K = exp(-||x - x_j||^2 / (2 sigma^2))` (relative to the nearest, so far
-    states do not underflow), and the (S,) distance of each state to its nearest demonstrated
-    state (0 at the demonstrated ones).
-    """
-    out, dist = table.copy(), np.zeros(len(table))
-    todo = np.flatnonzero(~demonstrated)
-    known = np.flatnonzero(demonstrated)
-    if len(todo) == 0 or len(known) == 0:
-        return out, np.where(demonstrated, 0.0, np.inf)
-    kk = min(k, len(known))
-    d, idx = cKDTree(features[known] / sigma).query(features[todo] / sigma, k=kk)
-    d, idx = d.reshape(len(todo), kk), idx.reshape(len(todo), kk)
-    weight = np.exp(-0.5 * (d**2 - d[:, :1] ** 2))
-    out[todo] = np.einsum("qk,qka->qa", weight, table[known[idx]]) / weight.sum(axis=1)[:, None]
-    dist[todo] = d[:, 0] * sigma
-    return out, dist
+
+def nearest_distance(features: np.ndarray, demonstrated: np.ndarray) -> np.ndarray:
+    """(S,) the distance of each state's features (S, f) to the nearest demonstrated state's
+    (0 at those; inf when none is demonstrated): how far the expert's fit reaches."""
+    if not demonstrated.any():
+        return np.full(len(features), np.inf)
+    return cKDTree(features[demonstrated]).query(features)[0]
 
 
 SEEKS_SHARE = 0.5  # the share of absorbed demonstrations from which an expert seeks termination
@@ -184,3 +184,12 @@ def placed_point_values(values: np.ndarray, relation: str) -> np.ndarray:
     else:
         raise ValueError(f"unknown relation to termination '{relation}': seeks or avoids")
     return _onto(values, lo, hi, constant=hi if relation != "avoids" else lo)
+
+
+def state_only(table: np.ndarray) -> np.ndarray:
+    """(S, A) the state-only form of a learner's reward table (S, A): r(s) = max_a R(s, a) for every
+    action at s, a reward of being in a state, not of the action taken there (the form AIRL, Fu,
+    Luo & Levine 2018, argues is disentangled from the dynamics and transfers across them). With
+    the support-aware placement, a demonstrated state is worth its best supported step and an
+    undemonstrated one the fitted expert's best action's value."""
+    return np.repeat(table.max(axis=1, keepdims=True), table.shape[1], axis=1)

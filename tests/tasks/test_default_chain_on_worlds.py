@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from schemas.artifact import read_artifact
+from stages.common.tables import live_states
 from stages.method import select as sel
 from tests.cli.conftest import invoke
 from tests.tasks.worlds import Balance, alive_probability, greedy_policy, gridworlds, trapped_starts
@@ -85,3 +86,22 @@ def test_one_fall_of_a_balancing_expert_keeps_the_pole_up(tmp_path, drop):
     mine = alive_probability(greedy_policy(g["reward"], b), b)[1:-1]
     assert best.min() > 0.5
     np.testing.assert_array_less(0.9 * best, mine)
+
+
+@pytest.mark.parametrize("name, seed", [("keydoor", 0), ("keydoor", 1), ("tworooms", 0)])
+def test_no_trap_at_states_no_demonstration_visited(tmp_path, name, seed):
+    """From every state of the map (every cell, heading, key and door; most never demonstrated)
+    from which the task's own reward's optimal policy reaches the goal, the default reward's does
+    too, and so do the controls': the undemonstrated states' rows are the fitted expert's
+    log-probability. 0.2.0 copied the rows of the nearest demonstrated states there, which put
+    turning in place on the support and moving off it: 9 and 12 trapped states on these keydoor
+    seeds (issue 27)."""
+    w = gridworlds.world(name)
+    arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=seed)
+    g = default_chain(tmp_path, arrays)["extend"]
+    visited = np.zeros(w.n_states, bool)
+    visited[arrays["states"]] = True
+    everywhere = np.flatnonzero(live_states(w.P, w.n_states, w.n_actions))
+    assert (~visited[everywhere]).sum() > len(everywhere) / 2  # most states held out
+    for label in ("reward", *(f"controls/{c}" for c in ("support", "negated"))):
+        assert trapped_starts(g[label], w, everywhere).tolist() == [], label

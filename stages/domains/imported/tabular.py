@@ -43,8 +43,9 @@ from stages.method.support import (
     demonstrated_counts,
     expert_log_probability,
     expert_policy,
+    expert_rows,
     expert_termination,
-    generalise_rows,
+    nearest_distance,
     share_support,
     termination_info,
     termination_scaled,
@@ -142,10 +143,11 @@ def extend_imported_tabular(
     aware (stages.method.support): the share test drops the noisy expert's rare actions from the
     points (`share`, default 1/|A|; 0 keeps every visited pair; --fill min only), the option
     tables are filled and merged as in four rooms (`extend_tables`: the support indicator and
-    -R alike), the rows of undemonstrated states come from the nearest demonstrated ones in the
-    expert's state features (k, sigma_s; when the file has state_features), the expert's own
-    log-probability joins the controls, and every merged table is placed against the absorbing
-    value as the demonstrations show termination (`termination_scaled`). With `completion`
+    -R alike), every merged table is placed against the absorbing value as the demonstrations
+    show termination (`termination_scaled`), the rows of undemonstrated states are the fitted
+    expert's log-probability placed below the support (`expert_rows`, the same for every
+    reward), and the expert's own log-probability joins the controls. k and sigma_s are unused
+    (the fills here take none). With `completion`
     "optimal-value" each merged table R becomes Q*_R - V*_R on the model of the toy-text
     environment `env_id` (`optimal_value_completion`: the same optimal policies, dense
     guidance). "reward_option" keeps the filled option tables before all of this."""
@@ -188,19 +190,10 @@ def extend_imported_tabular(
     )
     features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
     relation = expert_termination(demos.absorbed)
-    nearest = np.where(demonstrated_states, 0.0, np.inf)
-    if features is not None:
-        spread, nearest = generalise_rows(
-            on_support.astype(float), demonstrated_states, features, k=k, sigma=sigma_s
-        )
-        on_support = spread >= 0.5
-    tables = {"reward": arrays["reward"]} | {
-        f"controls/{c}": arrays[f"controls/{c}"] for c in info["controls"]
-    }
-    for name, table in tables.items():
-        if features is not None:
-            table = generalise_rows(table, demonstrated_states, features, k=k, sigma=sigma_s)[0]
-        arrays[name] = termination_scaled(table, on_support, relation)
+    unseen = expert_rows(log_pi, demonstrated_states)  # nan at the demonstrated states
+    for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
+        placed = termination_scaled(arrays[name], on_support, relation)
+        arrays[name] = np.where(demonstrated_states[:, None], placed, unseen)
     arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
     info["controls"] = [*info["controls"], "log-likelihood"]
     if completion == "optimal-value":
@@ -218,14 +211,14 @@ def extend_imported_tabular(
     info |= {
         "support_share": float(share),
         "support_pairs": {"visited": int((counts > 0).sum()), "kept": int(support.sum())},
-        "generalised": "state features"
+        "generalised": "the fitted expert's log-probability (state features) at undemonstrated states"
         if features is not None
-        else "none: undemonstrated states keep the fill",
+        else "none: the tabular fit is uniform at undemonstrated states, their rows the fill",
         "coverage": {
             "demonstrated_states": int(demonstrated_states.sum()),
             "states": S,
             "median_distance_undemonstrated": (
-                float(np.median(nearest[~demonstrated_states]))
+                float(np.median(nearest_distance(features, demonstrated_states)[~demonstrated_states]))
                 if features is not None and (~demonstrated_states).any()
                 else None
             ),

@@ -14,8 +14,9 @@ from stages.method.support import (
     demonstrated_counts,
     expert_log_probability,
     expert_policy,
+    expert_rows,
     expert_termination,
-    generalise_rows,
+    nearest_distance,
     share_support,
     termination_scaled,
 )
@@ -42,23 +43,29 @@ def test_share_test_against_a_brute_force_count():
     assert (share_support(counts, 1 / A).any(axis=2) == (counts.sum(axis=2) > 0)).all()
 
 
-def test_generalised_rows_against_a_naive_loop():
+def test_expert_rows_place_the_fit_below_the_support_at_undemonstrated_states_only():
     rng = np.random.default_rng(1)
-    S, A, f, k, sigma = 30, 3, 4, 3, 0.7
-    table, features = rng.normal(size=(S, A)), rng.normal(size=(S, f))
+    S, A = 30, 3
+    log_pi = np.log(rng.dirichlet(np.ones(A), size=S))
     demonstrated = rng.random(S) < 0.5
-    out, dist = generalise_rows(table, demonstrated, features, k=k, sigma=sigma)
-    known = np.flatnonzero(demonstrated)
-    for s in range(S):
-        if demonstrated[s]:
-            np.testing.assert_array_equal(out[s], table[s])
-            assert dist[s] == 0
-            continue
-        d = np.linalg.norm(features[known] - features[s], axis=1)
-        near = known[np.argsort(d)[:k]]
-        w = np.exp(-(np.linalg.norm(features[near] - features[s], axis=1) ** 2) / (2 * sigma**2))
-        np.testing.assert_allclose(out[s], w @ table[near] / w.sum(), rtol=1e-10)
-        np.testing.assert_allclose(dist[s], d.min(), rtol=1e-12)
+    out = expert_rows(log_pi, demonstrated)
+    assert np.isnan(out[demonstrated]).all()
+    rest = out[~demonstrated]
+    lo, hi = log_pi[~demonstrated].min(), log_pi[~demonstrated].max()
+    np.testing.assert_allclose(rest, -1 + (1 - 3 * STEP_MARGIN) * (log_pi[~demonstrated] - lo) / (hi - lo))
+    # the order of the fit within every row is kept: the expert's action is the least costly
+    np.testing.assert_array_equal(rest.argmax(axis=1), log_pi[~demonstrated].argmax(axis=1))
+    # a uniform (tabular) fit knows nothing there: the fill
+    np.testing.assert_array_equal(expert_rows(np.full((S, A), -np.log(A)), demonstrated)[~demonstrated], -1)
+
+
+def test_nearest_distance_against_a_naive_loop():
+    rng = np.random.default_rng(4)
+    features, demonstrated = rng.normal(size=(20, 3)), rng.random(20) < 0.4
+    d = nearest_distance(features, demonstrated)
+    naive = [np.linalg.norm(features[demonstrated] - x, axis=1).min() for x in features]
+    np.testing.assert_allclose(d, naive, rtol=1e-12)
+    assert (d[demonstrated] == 0).all()
 
 
 def test_expert_log_probability_against_the_mixture_of_option_policies():
