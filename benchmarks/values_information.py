@@ -34,36 +34,9 @@ sys.path.insert(0, str(ROOT))
 from schemas.artifact import read_artifact  # noqa: E402
 from stages.common.tables import optimal_advantage  # noqa: E402
 from stages.common.values import values_information  # noqa: E402
-from stages.method.support import demonstrated_counts, expert_log_probability  # noqa: E402
+from stages.domains.imported.tabular_env import VALUE_BASE, point_scores  # noqa: E402
 
 SCORES = ("R", "-R", "count", "share", "log pi-hat")
-BASE = ("count", "share", "log pi-hat")
-
-
-def point_scores(art) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """The five scores of the points of a select artifact, their states and actions."""
-    d, p1 = art["demos"], art["phase1"]
-    S, A = d.info["domain"]["n_states"], d.info["domain"]["n_actions"]
-    K = p1.info["policy"]["n_options"]
-    w, s, a = (p1[f"points/{k}"] for k in ("option", "state", "action"))
-    counts = demonstrated_counts(d["option"], d["state"], d["action"], n_options=K, n_states=S, n_actions=A)
-    e = d.info["expert"]
-    log_pi = expert_log_probability(
-        d["expert/theta"],
-        d["expert/q_omega"],
-        temperature=e["temperature"],
-        temperature_omega=e["temperature_omega"],
-    )
-    R = art["select"]["reward"]
-    count = counts[w, s, a].astype(float)
-    scores = {
-        "R": R,
-        "-R": -R,
-        "count": count,
-        "share": count / counts.sum(axis=2)[w, s],
-        "log pi-hat": log_pi[s, a],
-    }
-    return scores, s, a
 
 
 def task_advantage(task_name: str, gamma: float) -> np.ndarray:
@@ -88,7 +61,7 @@ def analyse(folder: Path, n_boot: int) -> list[dict]:
             art = read_artifact(path)
             scores, s, a = point_scores(art)
             adv = task_advantage(name, art["demos"].info["domain"]["gamma"])[s, a]
-            out = values_information(scores, adv, s, n_boot=n_boot, seed=0, added_to=BASE)
+            out = values_information(scores, adv, s, n_boot=n_boot, seed=0, added_to=VALUE_BASE)
             rows.append({"task": name, "seed": int(run.name.split("-")[1])} | out)
             print(f"{name} {run.name}: {out['points']} points, {out['optimal']} optimal", flush=True)
     return rows

@@ -127,6 +127,27 @@ def contrast_rows(info: dict) -> list[tuple[str, str]]:
     ]
 
 
+def table_diagnostic_rows(info: dict) -> list[tuple[str, str]]:
+    """What the environment's table says of the rewards (`env_diagnostics`): the no-trap check
+    of each learner's reward, and the AUC of the recovered values and of the counts against the
+    task's optimal advantage (the share of demonstrated optimal actions each separates)."""
+    rows = []
+    for lab, t in info.get("traps", {}).items():
+        reached = f"{t['trapped']} of {t['reached']} ({t['trapped_starts']} of {t['start_states']} starts)"
+        rows.append((f"{lab}: trapped states (the env's own reaches the goal from)", reached))
+    v = info.get("values_information")
+    if v:
+        for name, row in v["scores"].items():
+            if name == "-R":
+                continue
+            auc = row["auc"]
+            shown = "n/a" if auc["value"] is None else f"{auc['value']:.2f} (p {auc['p']:.2g})"
+            adds = row.get("adds_to")
+            extra = f"; adds to count, share, log pi-hat: p {adds['p']:.2g}" if adds else ""
+            rows.append((f"{name}: AUC against the optimal advantage", shown + extra))
+    return rows
+
+
 def show(art: Artifact, out: str, plot: str | None) -> None:
     i = art["evaluate"].info
     if "final_start_return" in i:
@@ -172,6 +193,7 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
             ]
         if "bc_mean_return" in i:
             rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
+        rows += table_diagnostic_rows(i)
     rows += contrast_rows(i)
     rows.append(("written", out))
     if plot:

@@ -105,3 +105,22 @@ def test_no_trap_at_states_no_demonstration_visited(tmp_path, name, seed):
     assert (~visited[everywhere]).sum() > len(everywhere) / 2  # most states held out
     for label in ("reward", *(f"controls/{c}" for c in ("support", "negated"))):
         assert trapped_starts(g[label], w, everywhere).tolist() == [], label
+
+
+def test_evaluate_on_the_environment_reports_traps_and_what_the_values_know(tmp_path):
+    """`evaluate --env gridworlds:KeyDoor-v0` (a user's module:EnvId with a toy-text table): the
+    no-trap check of every learner's reward against the map's own, and the AUC of the recovered
+    values, counts, shares and log pi-hat against the optimal advantage, in /evaluate's info."""
+    w = gridworlds.world("keydoor")
+    default_chain(tmp_path, gridworlds.demonstrations(w, episodes=30, noise=0.1, seed=0))
+    args = ["evaluate", "--in", "model.h5", "--out", "eval.h5", "--env", "gridworlds:KeyDoor-v0"]
+    result = invoke([*args, "--runs", "1", "--episodes", "3"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    info = read_artifact(tmp_path / "eval.h5")["evaluate"].info
+    traps = info["traps"]["ocr-irl"]
+    assert traps["trapped"] == 0 and traps["start_states"] == len(w.start_states)
+    assert traps["reached"] == int(live_states(w.P, w.n_states, w.n_actions).sum())
+    scores = info["values_information"]["scores"]
+    assert set(scores) == {"R", "-R", "count", "share", "log pi-hat"}
+    assert scores["share"]["auc"]["value"] > 0.9  # the share knows the noisy expert's actions
+    assert "trapped states" in result.stderr

@@ -31,7 +31,13 @@ from stages.domains.base import (
     tabular_reward_models,
     training_tables,
 )
-from stages.domains.imported.tabular_env import check_env, env_epic, env_evaluation, env_model
+from stages.domains.imported.tabular_env import (
+    check_env,
+    env_diagnostics,
+    env_epic,
+    env_evaluation,
+    env_model,
+)
 from stages.learners.rollouts import Demonstrations, demos_from
 from stages.learners.sarsa import SarsaConfig
 from stages.method.expert import fit_expert, tabular_expert
@@ -370,10 +376,10 @@ class TabularDomain(Domain):
             progress=progress,
             rescale="termination" not in art["extend"].info,
         )
-        epic = env_epic(
-            p["env"], tables, demos_from(art["demos"].arrays), gamma=art["demos"].info["domain"]["gamma"]
-        )
-        return arrays, info | ({"epic": epic} if epic is not None else {})
+        gamma = art["demos"].info["domain"]["gamma"]
+        epic = env_epic(p["env"], tables, demos_from(art["demos"].arrays), gamma=gamma)
+        diagnostics = env_diagnostics(p["env"], art, tables, gamma=gamma)
+        return arrays, info | ({"epic": epic} if epic is not None else {}) | diagnostics
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
         g = art["evaluate"]

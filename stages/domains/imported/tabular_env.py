@@ -1,9 +1,12 @@
 """Imported tabular demonstrations on a gymnasium environment (`--env`): its transition table as
 the model of `extend --complete optimal-value` (`env_model`), and `evaluate --env`: SARSA with the
-environment's reward, the recovered one and its controls (`env_evaluation`), and the EPIC distances
-of the rewards to the environment's (`env_epic`)."""
+environment's reward, the recovered one and its controls (`env_evaluation`), the EPIC distances
+of the rewards to the environment's (`env_epic`), and where it has a table what the table says of
+them: the values against its optimal advantage and the no-trap check (`env_diagnostics`)."""
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -16,6 +19,7 @@ from stages.domains.base import (
 )
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig, rescale_to_default
+from stages.method.support import demonstrated_counts, expert_log_probability
 
 
 def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -145,3 +149,81 @@ def env_epic(
         }
         for name, c in coverages.items()
     }
+
+
+def env_table(env_id: str):
+    """The toy-text model `unwrapped.P` of the gymnasium environment `env_id` and its sizes, or
+    None when it has none."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    model = getattr(env.unwrapped, "P", None)
+    S, A = int(env.observation_space.n), int(env.action_space.n)
+    env.close()
+    return None if model is None else (model, S, A)
+
+
+def point_scores(art: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """The scores of the demonstrated points of an artifact (`stages.common.values`): the
+    recovered value R (/select/reward), -R, the point's demonstrated count, its share of its
+    (option, state)'s demonstrated steps, and the fitted expert's log pi-hat(a|s); and the points'
+    states and actions."""
+    d, p1 = art["demos"], art["phase1"]
+    S, A = d.info["domain"]["n_states"], d.info["domain"]["n_actions"]
+    K = p1.info["policy"]["n_options"]
+    w, s, a = (p1[f"points/{k}"] for k in ("option", "state", "action"))
+    counts = demonstrated_counts(d["option"], d["state"], d["action"], n_options=K, n_states=S, n_actions=A)
+    e = d.info["expert"]
+    log_pi = expert_log_probability(
+        d["expert/theta"],
+        d["expert/q_omega"],
+        temperature=e["temperature"],
+        temperature_omega=e["temperature_omega"],
+    )
+    R = art["select"]["reward"]
+    count = counts[w, s, a].astype(float)
+    scores = {
+        "R": R,
+        "-R": -R,
+        "count": count,
+        "share": count / counts.sum(axis=2)[w, s],
+        "log pi-hat": log_pi[s, a],
+    }
+    return scores, s, a
+
+
+VALUE_BASE = ("count", "share", "log pi-hat")  # what R must add to (values_information's added_to)
+
+
+def env_diagnostics(env_id: str, art: Any, rewards: list[tuple[str, np.ndarray]], *, gamma: float) -> dict:
+    """What a toy-text environment's table says of the rewards (issue 27), {} without a table:
+    "values_information" — the recovered values against its optimal advantage A* beside the
+    counts' and log pi-hat's (`stages.common.values.values_information`); "traps" — per (label,
+    (S, A) table) learner's reward, from how many states the task's own optimal policy reaches the
+    goal and from how many of them the reward's optimal policy does not
+    (`stages.common.tables.trapped_states`), over every state and over the start states."""
+    from stages.common.tables import optimal_advantage, trapped_states
+    from stages.common.values import values_information
+
+    found = env_table(env_id)
+    if found is None:
+        return {}
+    model, S, A = found
+    scores, s, a = point_scores(art)
+    info = values_information(scores, optimal_advantage(model, S, A, gamma)[s, a], s, added_to=VALUE_BASE)
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    isd = getattr(env.unwrapped, "initial_state_distrib", None)
+    env.close()
+    starts = np.asarray(isd) > 0 if isd is not None else np.zeros(S, bool)
+    traps = {}
+    for label, table in rewards:
+        reached, trapped = trapped_states(model, table, gamma)
+        traps[label] = {
+            "reached": int(reached.sum()),
+            "trapped": int(trapped.sum()),
+            "start_states": int((reached & starts).sum()),
+            "trapped_starts": int((trapped & starts).sum()),
+        }
+    return {"values_information": info, "traps": traps}

@@ -6,7 +6,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from stages.common.tables import optimal_advantage, optimal_q, table_arrays
+from stages.common.tables import (
+    goal_probability,
+    goal_reward,
+    live_states,
+    optimal_advantage,
+    optimal_q,
+    table_arrays,
+    trapped_states,
+)
 
 
 def test_table_arrays_of_a_hand_written_model():
@@ -45,3 +53,24 @@ def test_optimal_advantage_is_zero_at_the_optimal_actions_only():
     }
     adv = optimal_advantage(model, 2, 2, gamma=0.5)
     assert_allclose(adv, [[0.0, -0.5], [0.0, -1.0 + 0.25]])
+
+
+def test_the_no_trap_check_on_a_corridor_written_out():
+    """A corridor 0 - 1 - 2 - goal, action 1 right, action 0 stay; from 2, right reaches the goal
+    (reward 1, terminating). A reward that pays staying at 1 traps states 0 and 1 (its optimal
+    policy stays at 1 for ever), not 2 (already past)."""
+    model = {
+        s: {0: [(1.0, s, 0.0, False)], 1: [(1.0, s + 1, 0.0, False)] if s < 2 else [(1.0, 3, 1.0, True)]}
+        for s in range(3)
+    }
+    model[3] = {0: [(1.0, 3, 0.0, True)], 1: [(1.0, 3, 0.0, True)]}  # the goal's absorbing dummy
+    assert goal_reward(model, 4, 2) == 1.0
+    assert live_states(model, 4, 2).tolist() == [True, True, True, False]
+    pays_staying = np.full((4, 2), -0.1)
+    pays_staying[1, 0] = 0.0
+    reached, trapped = trapped_states(model, pays_staying, 0.9)
+    assert reached.tolist() == [True, True, True, False]
+    assert trapped.tolist() == [True, True, False, False]
+    reached, trapped = trapped_states(model, np.full((4, 2), -0.1), 0.9)  # a step cost: no trap
+    assert not trapped.any()
+    assert_allclose(goal_probability(model, np.array([1, 1, 1, 0]), 1.0), [1, 1, 1, 0])
