@@ -7,12 +7,14 @@ moving left: action 2 if the velocity is >= 0, else 0), which reaches the flag f
 with probability `--noise` it takes a uniformly random action. One option (no labels: the CR-IRL
 case). Writes OUT/datasets/mountaincar/pump-v0 (through MINARI_DATASETS_PATH); the observation
 space's bounds become the state box of `ocrirl demos import`.
+A rerun replaces the dataset (and a partial one left by a failed run).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,9 @@ def main() -> None:
     import gymnasium as gym
     from minari import DataCollector
 
+    # a rerun replaces this script's own dataset: Minari refuses an existing id, and a failed
+    # create_dataset leaves a partial folder behind
+    shutil.rmtree(out / "datasets" / DATASET_ID, ignore_errors=True)
     env = DataCollector(gym.make(ENV_ID), data_format="hdf5")
     rng = np.random.default_rng(args.seed)
     returns = []

@@ -12,12 +12,14 @@ the step where an option was (re)chosen. Writes OUT/datasets/taxi/expert-v0 (the
 through MINARI_DATASETS_PATH) and OUT/features.npy: per state one-hot taxi row, column,
 passenger location and destination and a constant (20 features), the expert's policy class for
 `ocrirl demos import --state-features`.
+A rerun replaces the dataset (and a partial one left by a failed run).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +82,9 @@ def main() -> None:
     import gymnasium as gym
     from minari import DataCollector
 
+    # a rerun replaces this script's own dataset: Minari refuses an existing id, and a failed
+    # create_dataset leaves a partial folder behind
+    shutil.rmtree(out / "datasets" / DATASET_ID, ignore_errors=True)
     base = gym.make(ENV_ID)
     policy = optimal_policy(*transition_tables(base))
 

@@ -105,3 +105,25 @@ def test_the_continuous_example_runs_and_its_model_agrees_with_the_export(mounta
         obs2, r, *_ = env.step(a)
         assert r == model(np.array([obs]), np.array([float(a)]))[0]
         obs = obs2
+
+
+@pytest.mark.parametrize(
+    "script, dataset", [("mountain_car.py", "mountaincar/pump-v0"), ("taxi.py", "taxi/expert-v0")]
+)
+def test_an_example_rerun_replaces_its_dataset_even_a_partial_one(tmp_path, monkeypatch, script, dataset):
+    """Minari refuses an existing dataset id, and a failed create_dataset leaves a partial folder:
+    each recorder removes its own dataset first, so a second run (over a planted partial folder)
+    succeeds and leaves the dataset of that run alone."""
+    import minari
+
+    command = [sys.executable, str(ROOT / "docs" / "examples" / script), "--out", "x", "--episodes"]
+    first = subprocess.run([*command, "1"], cwd=tmp_path, capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr[-2000:]
+    folder = tmp_path / "x" / "datasets" / dataset
+    (folder / "data").mkdir(exist_ok=True)
+    (folder / "data" / "partial.hdf5").write_bytes(b"left by a failed create_dataset")
+    second = subprocess.run([*command, "2"], cwd=tmp_path, capture_output=True, text=True)
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert not (folder / "data" / "partial.hdf5").exists()
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "x" / "datasets"))
+    assert minari.load_dataset(dataset, download=False).total_episodes == 2
