@@ -32,6 +32,9 @@ from schemas.artifact import Artifact, read_artifact
 from stages.common.errors import UserError
 from stages.domains import EvaluateOptions, domain_named
 
+SARSA = "SARSA (four rooms, --env with discrete states)"  # the options each learner reads
+FQI = "FQI (car on the hill, --env with continuous states)"
+
 
 def evaluate_stage(
     source: str | Artifact,
@@ -184,23 +187,46 @@ def command(
     source: InPath = "model.h5",
     out: OutPath = "eval.h5",
     runs: Annotated[
-        int | None, typer.Option(help="Independent runs per reward (default 20 four rooms, 10 car).", min=1)
+        int | None,
+        typer.Option(
+            help="Independent runs per reward (default: four rooms 20, car on the hill 10, --env with "
+            "discrete states 10, --env with continuous states 3).",
+            min=1,
+        ),
     ] = None,
-    episodes: Annotated[int, typer.Option(help="Four rooms: SARSA training episodes per run.", min=1)] = 200,
-    alpha: Annotated[float, typer.Option(help="Four rooms: SARSA step size.", min=0, max=1)] = 0.5,
+    episodes: Annotated[int, typer.Option(help=f"{SARSA}: training episodes per run.", min=1)] = 200,
+    alpha: Annotated[float, typer.Option(help=f"{SARSA}: step size.", min=0, max=1)] = 0.5,
     temperature: Annotated[
-        float, typer.Option(help="Four rooms: temperature of the Boltzmann policy.", min=0)
+        float, typer.Option(help=f"{SARSA}: temperature of the Boltzmann policy.", min=0)
     ] = 0.1,
     gamma: Annotated[
-        float, typer.Option(help="Four rooms: discount of the SARSA agent.", min=0, max=1)
+        float,
+        typer.Option(
+            help=f"{SARSA}: discount of the agent (FQI takes the domain's: car 0.95, --env with "
+            "continuous states the demonstrations', demos import --gamma).",
+            min=0,
+            max=1,
+        ),
     ] = 0.99,
-    max_steps: Annotated[int, typer.Option(help="Four rooms: step cap per episode.", min=1)] = 1000,
-    iterations: Annotated[int, typer.Option(help="Car: FQI iterations.", min=1)] = 20,
+    max_steps: Annotated[
+        int,
+        typer.Option(
+            help="Four rooms and --env: step cap per episode (SARSA's training episodes, FQI's greedy "
+            "episodes, the reference policies'; the environment's own time limit applies too).",
+            min=1,
+        ),
+    ] = 1000,
+    iterations: Annotated[int, typer.Option(help=f"{FQI}: iterations.", min=1)] = 20,
     samples: Annotated[
-        int, typer.Option(help="Car: FQI transitions (uniform states, random actions).", min=10)
+        int,
+        typer.Option(
+            help=f"{FQI}: transitions of a uniformly random policy per run (car: from uniform states; "
+            "--env: stepped from the environment's resets, beside the demonstrations' own).",
+            min=10,
+        ),
     ] = 10_000,
     grid: Annotated[
-        int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
+        int, typer.Option(help="Car on the hill: start states per dimension of the evaluation grid.", min=1)
     ] = 5,
     jobs: Jobs = CORES,
     cluster: Cluster = None,
@@ -227,8 +253,10 @@ def command(
         str | None,
         typer.Option(
             "--env",
-            help="Imported demonstrations: a gymnasium environment id (discrete observations and "
-            "actions) to run SARSA on with its own reward, the recovered one and the controls.",
+            help="Imported demonstrations: a gymnasium environment id to learn in with its own reward, "
+            "the recovered one and the controls (discrete actions): SARSA for discrete observations, "
+            "FQI for Box observations. MODULE:ID imports MODULE first (it must be on PYTHONPATH), "
+            "which registers your own environment.",
         ),
     ] = None,
     rollouts: Annotated[
@@ -238,7 +266,7 @@ def command(
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
         typer.Option(
-            help="Car and continuous --env: how FQI grows its extra-trees. regrow (default): on the "
+            help=f"{FQI}: how it grows its extra-trees. regrow (default): on the "
             "targets every 7 iterations, split to the end, leaf values refitted in between (3.9x "
             "faster; learning curves equal to refit's by our equivalence test); refit: new trees "
             "every iteration (the usual method, the reference); random-trees: once, on noise "
@@ -249,13 +277,14 @@ def command(
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
 ) -> None:
-    """RL with the recovered reward against the default reward: SARSA (four rooms), FQI (car).
+    """RL with the recovered reward against the default reward: SARSA (four rooms), FQI (car), --env.
 
     Four rooms: SARSA agents trained with the default reward and with the recovered merged reward
     (rescaled to the default reward's range [-1, 0]); their returns under the default reward.
     Car on the hill: FQI trained with the original reward and with the extended recovered reward;
     the greedy policy's discounted return per iteration, from (-0.5, 0) and over a grid of starts;
-    the noise-free expert and behavioural cloning as references.
+    the noise-free expert and behavioural cloning as references. Imported demonstrations: --env
+    names a gymnasium environment, learnt in by SARSA (discrete states) or FQI (continuous).
     """
     weights = None
     if mix is not None:

@@ -45,8 +45,9 @@ def check_env(env_id: str, n_states: int, n_actions: int) -> None:
     Discrete(A) actions matching the demonstrations' sizes."""
     from stages.domains.envs import discrete_sizes
 
+    spaces = env_spaces(env_id)  # its UserError names --env already
     try:
-        S, A = discrete_sizes(*env_spaces(env_id))
+        S, A = discrete_sizes(*spaces)
     except ValueError as e:
         raise UserError(f"--env {env_id}: {e}") from None
     if (S, A) != (n_states, n_actions):

@@ -1,0 +1,158 @@
+"""`ocrirl evaluate --env` on a user's own demonstrations: what its help says each option applies
+to, its one-line errors, its references (demonstrator, random policy, behavioural cloning) and
+normalised returns, on slippery FrozenLake recorded here by a noisy value-iteration expert."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import typer
+
+from ocrirl_cli.app import app
+from stages.domains import DOMAINS, EvaluateOptions
+from tests.cli.conftest import invoke
+
+IMPORTED_STEPS = [("phase1.h5", ["phase1"]), ("phase2.h5", ["phase2"]), ("reward.h5", ["select"])]
+
+
+def frozen_lake_policy(env: gym.Env, gamma: float = 0.99) -> np.ndarray:
+    """(16,) the greedy actions of Q* on FrozenLake's own table, by value iteration."""
+    P, S, A = env.unwrapped.P, env.observation_space.n, env.action_space.n
+    v = np.zeros(S)
+    for _ in range(2000):
+        q = np.array(
+            [
+                [sum(p * (r + gamma * (0.0 if t else v[s2])) for p, s2, r, t in P[s][a]) for a in range(A)]
+                for s in range(S)
+            ]
+        )
+        v = q.max(axis=1)
+    return q.argmax(axis=1)
+
+
+def record_frozen_lake(episodes: int, noise: float, seed: int) -> dict[str, np.ndarray]:
+    """The documented .npz arrays of a noisy optimal expert on slippery FrozenLake-v1 (one option)."""
+    env = gym.make("FrozenLake-v1")
+    policy = frozen_lake_policy(env)
+    rng = np.random.default_rng(seed)
+    states, actions, rewards, offsets, finals, terminated = [], [], [], [0], [], []
+    for e in range(episodes):
+        s, _ = env.reset(seed=seed * 1000 + e)
+        done = False
+        while not done:
+            a = int(policy[s]) if rng.random() >= noise else int(rng.integers(4))
+            s2, r, term, trunc, _ = env.step(a)
+            states.append(s), actions.append(a), rewards.append(r)
+            s, done = s2, term or trunc
+        offsets.append(len(states)), finals.append(s), terminated.append(term)
+    return {
+        "offsets": np.array(offsets),
+        "states": np.array(states),
+        "actions": np.array(actions),
+        "rewards": np.array(rewards, float),
+        "final_states": np.array(finals),
+        "terminated": np.array(terminated),
+        "n_states": np.array(16),
+        "n_actions": np.array(4),
+    }
+
+
+@pytest.fixture(scope="module")
+def frozen_lake(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("frozen-lake")
+    arrays = record_frozen_lake(40, 0.1, seed=0)
+    np.savez(folder / "demos.npz", **arrays, state_features=np.eye(16)[:, :15] + 0.0)
+    result = invoke(["demos", "import", "demos.npz", "--out", "demos.h5"], folder)
+    assert result.exit_code == 0, result.stderr
+    previous = "demos.h5"
+    for out, args in [*IMPORTED_STEPS, ("model.h5", ["extend"])]:
+        result = invoke(args + ["--in", previous, "--out", out], folder)
+        assert result.exit_code == 0, (args, result.stderr)
+        previous = out
+    return folder
+
+
+def evaluate_help() -> dict[str, str]:
+    """Each option of `ocrirl evaluate` -> its help text, whitespace normalised."""
+    command = typer.main.get_command(app).commands["evaluate"]
+    return {
+        p.opts[0]: " ".join((p.help or "").split()) for p in command.params if p.param_type_name == "option"
+    }
+
+
+def test_the_help_says_which_learners_read_each_option():
+    helps = evaluate_help()
+    for name in ("--episodes", "--alpha", "--temperature", "--gamma", "--max-steps"):
+        assert helps[name].startswith(
+            ("SARSA (four rooms, --env with discrete states)", "Four rooms and --env")
+        ), (
+            name,
+            helps[name],
+        )
+    for name in ("--iterations", "--samples", "--fqi"):
+        assert helps[name].startswith("FQI (car on the hill, --env with continuous states)"), (
+            name,
+            helps[name],
+        )
+    assert "SARSA for discrete observations, FQI for Box observations" in helps["--env"]
+    assert "MODULE:ID imports MODULE first" in helps["--env"]
+
+
+def test_the_help_gives_every_domain_its_own_default_number_of_runs():
+    """The defaults the domains apply (each domain's evaluate_params), one by one in --runs' help."""
+    named = {
+        "four-rooms": "four rooms",
+        "car-on-hill": "car on the hill",
+        "tabular": "--env with discrete states",
+        "continuous": "--env with continuous states",
+    }
+    runs_help = evaluate_help()["--runs"]
+    for name, domain in DOMAINS.items():
+        env = "X-v0" if name in ("tabular", "continuous") else None
+        runs = domain.evaluate_params(EvaluateOptions(env=env))["runs"]
+        assert f"{named[name]} {runs}" in runs_help, (name, runs, runs_help)
+
+
+@pytest.mark.parametrize(
+    "env, message",
+    [
+        ("NoSuchEnv-v0", "--env NoSuchEnv-v0: gymnasium cannot make it (NameNotFound"),
+        ("no_such_module:Thing-v0", "--env no_such_module:Thing-v0: gymnasium cannot make it"),
+        ("MountainCar-v0", "--env MountainCar-v0: the environment's observation space is Box"),
+        ("CliffWalking-v1", "--env CliffWalking-v1 has 48 states and 4 actions, the demonstrations 16 and 4"),
+    ],
+)
+def test_an_environment_that_does_not_fit_is_one_line_naming_it_once(frozen_lake, tmp_path, env, message):
+    result = invoke(
+        ["evaluate", "--in", str(frozen_lake / "model.h5"), "--out", "e.h5", "--env", env], tmp_path
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1, result.stderr
+    assert message in lines[0], lines[0]
+    assert lines[0].count(f"--env {env}") == 1, lines[0]
+    assert not (tmp_path / "e.h5").exists()
+
+
+def test_an_environment_of_ones_own_module_is_found_on_pythonpath_only(frozen_lake, tmp_path, monkeypatch):
+    """README: `--env MODULE:ID` imports MODULE, which registers ID; the module's folder must be on
+    the path (here sys.path, as PYTHONPATH puts it there)."""
+    (tmp_path / "my_lake_envs.py").write_text(
+        "import gymnasium\n"
+        'gymnasium.register(id="MyLake-v0", entry_point="gymnasium.envs.toy_text:FrozenLakeEnv", '
+        "max_episode_steps=100)\n"
+    )
+    args = ["evaluate", "--in", str(frozen_lake / "model.h5"), "--env", "my_lake_envs:MyLake-v0"]
+    args += ["--runs", "1", "--episodes", "3"]
+    result = invoke([*args, "--out", "e.h5"], frozen_lake)
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and "No module named 'my_lake_envs'" in lines[0]
+    monkeypatch.syspath_prepend(str(tmp_path))
+    result = invoke([*args, "--out", str(tmp_path / "e.h5")], frozen_lake)
+    assert result.exit_code == 0, result.stderr
+    from schemas.artifact import read_artifact
+
+    info = read_artifact(tmp_path / "e.h5")["evaluate"].info
+    assert info["env"] == "my_lake_envs:MyLake-v0" and info["dynamics"] == "transition table"
