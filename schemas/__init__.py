@@ -8,6 +8,7 @@ from schemas.artifact import (
     ArtifactError,
     Group,
     load_reward_model,
+    load_reward_models,
     read_artifact,
     write_artifact,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "ArtifactError",
     "Group",
     "load_reward_model",
+    "load_reward_models",
     "read_artifact",
     "write_artifact",
 ]

@@ -718,14 +718,42 @@ def _write_dataset(g: h5py.Group, key: str, arrays: Mapping, digest: BackgroundH
             start += len(slab)
 
 
-def load_reward_model(source: str | Path):
-    """The extended reward of an artifact (an `ocrirl extend` output or later) as a callable
-    `R(states, actions) -> (m,)`: car on the hill's kernel model (states (m, 2) as (p, v),
-    actions (m,) in {-4, 4}) or a tabular domain's merged table (states and actions (m,)
-    indices). Both raise ValueError for an action outside the action set or a state outside the
-    state space (car: p in [-1, 1], v in [-3, 3]; tabular: 0..S-1 and 0..A-1)."""
+def load_reward_models(source: str | Path) -> dict:
+    """Every reward of an artifact (an `ocrirl extend` output or later) as callables
+    `R(states, actions) -> (m,)`, by label: the recovered reward first ("ocr-irl", or a
+    baseline's name), then each control `extend` stored beside it: "support" (the support
+    indicator extended the same way: SQIL's reward), "negated" (-R) and, for imported tabular
+    data, "log-likelihood" (the fitted expert's log-probability). Files written before the
+    controls hold the recovered reward alone.
+
+    The callables by domain: a tabular domain's (four rooms, imported tabular data) merged (S, A)
+    table, states and actions (m,) indices (`stages.method.extend.TabularReward`); car on the
+    hill's and imported continuous data's kernel k-NN model (`stages.method.extend.RewardModel`),
+    states (m, d) floats (car: (p, v)) and actions (m,) (car: the values -4 and 4; imported: the
+    action indices 0..A-1), with `terminal_value(next_states, gamma=...)` and
+    `transition_reward(...)`, the value of ending an episode in an absorbing state that FQI and
+    `stages.domains.envs.RecoveredReward` add at such a step. Every model carries `gamma`, the
+    demonstrations' discount (/demos info domain.gamma). A tabular model raises ValueError for an
+    index outside 0..S-1 or 0..A-1, a kernel model for a state of another dimension or an action
+    outside its action set; a kernel model's state outside the demonstrations' box is off the
+    support (the fill value), not an error."""
     from stages.domains import domain_named
 
     art = read_artifact(source, needs=("demos", "extend"), stage="load_reward_model")
-    models = domain_named(art["demos"].params["domain"]).reward_models(art["extend"])
-    return next(iter(models.values()))
+    demos = art["demos"]
+    models = domain_named(demos.params["domain"]).reward_models(art["extend"])
+    for model in models.values():
+        model.gamma = float(demos.info["domain"]["gamma"])
+    return models
+
+
+def load_reward_model(source: str | Path, which: str | None = None):
+    """One reward of `load_reward_models(source)`: the recovered reward, or the one labelled
+    `which` ("support", "negated", "log-likelihood": the controls the artifact stores);
+    ValueError naming the labels the file holds for any other."""
+    models = load_reward_models(source)
+    if which is None:
+        return next(iter(models.values()))
+    if which not in models:
+        raise ValueError(f"which='{which}': '{source}' holds the rewards {', '.join(models)}")
+    return models[which]

@@ -1,11 +1,13 @@
 """Gymnasium environments with the recovered reward, and SARSA on them (the `gym` extra).
 
 `RecoveredReward` wraps an environment so that each step's reward is R(s, a) of the recovered
-model at the state the action was taken in (the environment's own reward goes to
-`info["env_reward"]`). `sarsa_on_env` trains tabular SARSA with a Boltzmann policy — the
-learner of four rooms (`stages.learners.sarsa`), here stepping a gymnasium environment with discrete
-observations — and scores every episode by the environment's own undiscounted return; it
-steps the environment one at a time (its `step` is Python).
+model at the state the action was taken in, plus, for a kernel model at a step into an absorbing
+state, gamma times the model's terminal value (what `evaluate --env`'s FQI trains on; the
+environment's own reward goes to `info["env_reward"]`). `sarsa_on_env`
+trains tabular SARSA with a Boltzmann policy — the learner of four rooms
+(`stages.learners.sarsa`), here stepping a gymnasium environment with discrete observations —
+and scores every episode by the environment's own undiscounted return; it steps the
+environment one at a time (its `step` is Python).
 
 Gymnasium's toy-text environments (FrozenLake, CliffWalking, Taxi without the fickle passenger)
 step by sampling their transition table `P[s][a]` = [(probability, next state, reward,
@@ -41,22 +43,68 @@ def discrete_sizes(obs: gym.Space, act: gym.Space) -> tuple[int, int]:
     return int(obs.n), int(act.n)
 
 
-class RecoveredReward(gym.Wrapper):
-    """`env` with its reward replaced by `reward(states (1, ...), actions (1,))` at the state
-    each action was taken in. A tabular model (with a `table` (S, A)) must match the
-    environment's Discrete(S) observations and Discrete(A) actions (ValueError otherwise); the
-    model itself refuses states or actions outside its domain (ValueError)."""
+def check_table_fits(reward: RewardFunction, obs: gym.Space, act: gym.Space) -> None:
+    """ValueError unless a tabular model (one with a `table` (S, A)) matches Discrete(S)
+    observations and Discrete(A) actions; nothing to check for other models."""
+    table = getattr(reward, "table", None)
+    if table is not None:
+        S, A = discrete_sizes(obs, act)
+        if table.shape != (S, A):
+            raise ValueError(
+                f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
+            )
 
-    def __init__(self, env: gym.Env, reward: RewardFunction) -> None:
+
+def discount_of(reward: RewardFunction, gamma: float | None) -> float | None:
+    """The discount of a model's terminal value: `gamma` if given, else the model's own (set by
+    `schemas.load_reward_models`: the demonstrations' discount). ValueError when a model with a
+    terminal value (`transition_reward`) has neither; None for a model without one."""
+    if not hasattr(reward, "transition_reward"):
+        return gamma
+    gamma = getattr(reward, "gamma", None) if gamma is None else gamma
+    if gamma is None:
+        raise ValueError(
+            "the reward model values the episode's end (terminal_value) with the demonstrations' "
+            "discount: pass gamma=, or load it with schemas.load_reward_model, which records it"
+        )
+    return float(gamma)
+
+
+def step_rewards(
+    reward: RewardFunction,
+    states: np.ndarray,
+    actions: np.ndarray,
+    next_states: np.ndarray,
+    terminated: np.ndarray,
+    gamma: float | None,
+) -> np.ndarray:
+    """(m,) the recovered reward of m steps (s, a, s'), what FQI trains on: `reward(states,
+    actions)`, and for a kernel model also gamma times its terminal value where s' is absorbing
+    (`terminated`, (m,) bool; a truncation is no end of the task: `RewardModel.transition_reward`)."""
+    if hasattr(reward, "transition_reward"):
+        return reward.transition_reward(states, actions, next_states, terminated, gamma=gamma)
+    return np.asarray(reward(states, actions), float)
+
+
+class RecoveredReward(gym.Wrapper):
+    """`env` with its reward replaced by the recovered one (the environment's own goes to
+    `info["env_reward"]`): R(s, a) at the state each action was taken in, `reward(states (1, ...),
+    actions (1,))`, and at a step that terminates the episode, for a kernel model (continuous
+    states, `stages.method.extend.RewardModel`), plus gamma times its terminal value of the
+    state reached — exactly what `evaluate --env`'s FQI trains on (`step_rewards`). gamma: the
+    demonstrations' discount, recorded by `schemas.load_reward_model` (or given here).
+
+    A tabular model (with a `table` (S, A)) must match the environment's Discrete(S)
+    observations and Discrete(A) actions (ValueError otherwise); the model itself refuses states
+    or actions outside its domain (ValueError). Episode statistics: gymnasium's
+    RecordEpisodeStatistics (or stable-baselines3's Monitor) applied to `env` before this wrapper
+    records the task's own return; applied to this wrapper, the recovered reward's."""
+
+    def __init__(self, env: gym.Env, reward: RewardFunction, *, gamma: float | None = None) -> None:
         super().__init__(env)
-        table = getattr(reward, "table", None)
-        if table is not None:
-            S, A = discrete_sizes(env.observation_space, env.action_space)
-            if table.shape != (S, A):
-                raise ValueError(
-                    f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
-                )
+        check_table_fits(reward, env.observation_space, env.action_space)
         self.reward_function = reward
+        self.gamma = discount_of(reward, gamma)
         self._state: Any = None
 
     def reset(self, **kwargs):
@@ -67,8 +115,15 @@ class RecoveredReward(gym.Wrapper):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        r = self.reward_function(np.asarray([self._state]), np.asarray([action]))
         obs, env_reward, terminated, truncated, info = self.env.step(action)
+        r = step_rewards(
+            self.reward_function,
+            np.asarray([self._state]),
+            np.asarray([action]),
+            np.asarray([obs]),
+            np.asarray([terminated]),
+            self.gamma,
+        )
         info = dict(info) | {"env_reward": env_reward}
         self._state = obs
         return obs, float(r[0]), terminated, truncated, info

@@ -162,10 +162,14 @@ def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[
 
 class TabularReward:
     """A tabular extended reward (four rooms' merged R(s, a), shape (S, A)) as a callable
-    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table."""
+    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table. It has no
+    terminal value: an imported table is placed against the absorbing value 0 already
+    (`stages.method.support.termination_scaled`). `gamma`: the demonstrations' discount where the
+    loader knows it (`schemas.load_reward_models`), else None."""
 
-    def __init__(self, table: np.ndarray) -> None:
+    def __init__(self, table: np.ndarray, gamma: float | None = None) -> None:
         self.table = np.asarray(table, float)
+        self.gamma = gamma
 
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         s, a = np.asarray(states), np.asarray(actions)
@@ -210,8 +214,12 @@ class RewardModel:
     With `terminal_states` (the absorbing states the demonstrations ended in) and
     `terminal_radius`, `terminal_value` gives an absorbing next state that no demonstration
     reached the value of staying off the support for ever, `fill / (1 - gamma)`, and 0 to the
-    demonstrated ones.
+    demonstrated ones; `transition_reward` adds gamma times it to R(s, a) at a step into an
+    absorbing state, the reward FQI trains on. `gamma`: the demonstrations' discount, which
+    `schemas.load_reward_models` sets (None for a model built by hand).
     """
+
+    gamma: float | None = None
 
     def __init__(
         self,
@@ -331,6 +339,26 @@ class RewardModel:
             s, a = np.asarray(states, float)[keep], np.asarray(actions, float)[keep]
             out[keep] = np.where(self.on_support(s, a), r, self.fill)
         return out
+
+    def transition_reward(
+        self,
+        states: np.ndarray,
+        actions: np.ndarray,
+        next_states: np.ndarray,
+        absorbing: np.ndarray,
+        *,
+        gamma: float,
+    ) -> np.ndarray:
+        """(m,) the reward of the transitions (s, a, s'): R(s, a), plus `gamma * terminal_value(s')`
+        where s' is absorbing (the episode ends there, so a learner's bootstrap from s' is 0 and
+        the model's value of ending there must come with the step). states and next_states
+        (m, d), actions (m,), absorbing (m,) bool. What `evaluate --env`'s and car's FQI train on
+        and what the gymnasium wrappers (`stages.domains.envs`) give: one reward inside and out."""
+        reward = self(states, actions)
+        done = np.asarray(absorbing, dtype=bool)
+        if done.any():
+            reward[done] += gamma * self.terminal_value(np.asarray(next_states, float)[done], gamma=gamma)
+        return reward
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
         """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`

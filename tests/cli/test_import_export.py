@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from schemas.artifact import load_reward_model, read_artifact
+from schemas.artifact import load_reward_model, load_reward_models, read_artifact
 from stages.domains.four_rooms.world import FourRooms
 from tests.cli.conftest import invoke, run_steps
 
@@ -143,6 +143,46 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
     ]:
         with pytest.raises(ValueError, match=message):
             model(np.array([bad_s]), np.array([bad_a]))
+
+
+def demos_gamma(path: Path) -> float:
+    """The discount /demos records (read with h5py from its JSON metadata)."""
+    import json
+
+    with h5py.File(path) as f:
+        return json.loads(f["demos"].attrs["meta"])["info"]["domain"]["gamma"]
+
+
+def test_every_reward_of_a_table_loads_by_its_label(imported):
+    """load_reward_models gives the recovered reward and each stored control, equal to the
+    datasets read with h5py; load_reward_model(which=) picks one, and refuses an unknown label."""
+    models = load_reward_models(imported / "model.h5")
+    assert list(models) == ["ocr-irl", "support", "negated", "log-likelihood"]
+    s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
+    with h5py.File(imported / "model.h5") as f:
+        tables = {"ocr-irl": f["extend/reward"][()]} | {
+            c: f[f"extend/controls/{c}"][()] for c in ("support", "negated", "log-likelihood")
+        }
+    for label, table in tables.items():
+        np.testing.assert_array_equal(models[label](s, a), table[s, a])
+        np.testing.assert_array_equal(
+            load_reward_model(imported / "model.h5", which=label)(s, a), table[s, a]
+        )
+        assert models[label].gamma == demos_gamma(imported / "model.h5")
+    with pytest.raises(ValueError, match="holds the rewards ocr-irl, support, negated, log-likelihood"):
+        load_reward_model(imported / "model.h5", which="sqil")
+
+
+def test_every_reward_of_a_kernel_model_loads_with_the_demonstrations_discount(continuous):
+    models = load_reward_models(continuous / "model.h5")
+    assert list(models) == ["ocr-irl", "support", "negated"]
+    with h5py.File(continuous / "model.h5") as f:
+        values = {"ocr-irl": f["extend/values"][()]} | {
+            c: f[f"extend/controls/{c}"][()] for c in ("support", "negated")
+        }
+    for label, model in models.items():
+        np.testing.assert_array_equal(model.values, values[label])
+        assert model.gamma == demos_gamma(continuous / "model.h5") == 0.99
 
 
 def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, continuous, tmp_path):

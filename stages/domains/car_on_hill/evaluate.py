@@ -138,10 +138,7 @@ def _car_run(task: tuple) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, int
     a = rng.integers(2, size=samples)
     s2, rew, done = car.step(s, car.ACTIONS[a])
     rewards = [rew]
-    for model in models:
-        arrival = np.zeros(samples)
-        arrival[done] = config.gamma * model.terminal_value(s2[done], gamma=config.gamma)
-        rewards.append(model(s, car.ACTIONS[a]) + arrival)
+    rewards += [model.transition_reward(s, car.ACTIONS[a], s2, done, gamma=config.gamma) for model in models]
     ret_start = np.zeros((len(rewards), config.iterations))
     ret_grid = np.zeros((len(rewards), config.iterations))
     final_q = None

@@ -94,8 +94,7 @@ def env_fqi_evaluation(
             if label == "env reward":
                 reward = r_env
             else:
-                reward = models[label](s, a.astype(float))
-                reward[done] += gamma * models[label].terminal_value(s2[done], gamma=gamma)
+                reward = models[label].transition_reward(s, a.astype(float), s2, done, gamma=gamma)
 
             def record(k, q, m=m, r=r, base=base):
                 out[m, r, k - 1] = greedy_returns(make_env, q, rollouts, base, max_steps).mean()
