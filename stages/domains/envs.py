@@ -3,7 +3,8 @@
 `RecoveredReward` wraps an environment so that each step's reward is R(s, a) of the recovered
 model at the state the action was taken in, plus, for a kernel model at a step into an absorbing
 state, gamma times the model's terminal value (what `evaluate --env`'s FQI trains on; the
-environment's own reward goes to `info["env_reward"]`). `sarsa_on_env`
+environment's own reward goes to `info["env_reward"]`); `RecoveredRewardVector` does the same for
+a gymnasium vector environment, every sub-environment in one call of the model. `sarsa_on_env`
 trains tabular SARSA with a Boltzmann policy — the learner of four rooms
 (`stages.learners.sarsa`), here stepping a gymnasium environment with discrete observations —
 and scores every episode by the environment's own undiscounted return; it steps the
@@ -98,7 +99,9 @@ class RecoveredReward(gym.Wrapper):
     observations and Discrete(A) actions (ValueError otherwise); the model itself refuses states
     or actions outside its domain (ValueError). Episode statistics: gymnasium's
     RecordEpisodeStatistics (or stable-baselines3's Monitor) applied to `env` before this wrapper
-    records the task's own return; applied to this wrapper, the recovered reward's."""
+    records the task's own return; applied to this wrapper, the recovered reward's. One step
+    costs one call of the model (a few k-d tree queries for a kernel model, ~0.3 ms):
+    `RecoveredRewardVector` scores all sub-environments of a vector environment in one."""
 
     def __init__(self, env: gym.Env, reward: RewardFunction, *, gamma: float | None = None) -> None:
         super().__init__(env)
@@ -127,6 +130,64 @@ class RecoveredReward(gym.Wrapper):
         info = dict(info) | {"env_reward": env_reward}
         self._state = obs
         return obs, float(r[0]), terminated, truncated, info
+
+
+class RecoveredRewardVector(gym.vector.VectorWrapper):
+    """A gymnasium vector environment with the recovered reward, every sub-environment's step
+    scored in one query of the model: the same rewards, step for step, as `RecoveredReward`
+    on each sub-environment (`step_rewards`; the environment's own rewards in
+    `infos["env_reward"]`). Its autoreset mode is respected: NEXT_STEP (gymnasium's default),
+    where the step after an episode's end only resets that sub-environment, ignores its action
+    and gives reward 0 (as the environment does); SAME_STEP, where the state reached at an
+    episode's end is `infos["final_obs"]`; DISABLED, where `reset(options={"reset_mask": m})`
+    restarts the ended ones. Episode statistics: gymnasium's
+    `gymnasium.wrappers.vector.RecordEpisodeStatistics` applied to `env` before this wrapper
+    records the task's own returns; applied to this wrapper, the recovered reward's."""
+
+    def __init__(
+        self, env: gym.vector.VectorEnv, reward: RewardFunction, *, gamma: float | None = None
+    ) -> None:
+        super().__init__(env)
+        check_table_fits(reward, env.single_observation_space, env.single_action_space)
+        self.reward_function = reward
+        self.gamma = discount_of(reward, gamma)
+        self.autoreset_mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        self._state: np.ndarray | None = None
+        self._ended = np.zeros(env.num_envs, dtype=bool)  # NEXT_STEP: their next step is a reset
+
+    def reset(self, *, seed=None, options=None):
+        mask = None if options is None else options.get("reset_mask")  # the env pops it
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._state = np.array(obs)
+        if mask is None:
+            self._ended[:] = False
+        else:
+            self._ended[np.asarray(mask, dtype=bool)] = False
+        return obs, info
+
+    def step(self, actions):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        obs, env_reward, terminated, truncated, infos = self.env.step(actions)
+        reached = np.array(obs)
+        if self.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP and "final_obs" in infos:
+            for i in np.flatnonzero(infos["_final_obs"]):
+                reached[i] = infos["final_obs"][i]
+        stepped = ~self._ended  # NEXT_STEP: the others were only reset
+        reward = np.zeros(self.num_envs)
+        if stepped.any():
+            reward[stepped] = step_rewards(
+                self.reward_function,
+                self._state[stepped],
+                np.asarray(actions)[stepped],
+                reached[stepped],
+                np.asarray(terminated)[stepped],
+                self.gamma,
+            )
+        if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
+            self._ended = np.asarray(terminated) | np.asarray(truncated)
+        self._state = np.array(obs)
+        return obs, reward, terminated, truncated, dict(infos) | {"env_reward": env_reward}
 
 
 def sarsa_on_env(

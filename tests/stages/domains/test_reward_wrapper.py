@@ -1,5 +1,6 @@
 """The recovered reward outside ocrirl: the gymnasium wrappers give what `evaluate --env`'s FQI
-trains on (the terminal value at a terminating step included)."""
+trains on (the terminal value at a terminating step included), the vector form the single one's
+rewards step for step, in every autoreset mode."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 import stages.domains.envs as envs
 import stages.learners.fqi as fqi
-from stages.domains.envs import RecoveredReward
+from stages.domains.envs import RecoveredReward, RecoveredRewardVector
 from stages.domains.imported.continuous_env import env_fqi_evaluation
 from stages.learners.rollouts import Demonstrations
 from stages.method.extend import RewardModel, TabularReward
@@ -124,3 +125,71 @@ def test_a_kernel_model_without_a_discount_is_refused_and_a_table_needs_none():
     s, _ = env.reset(seed=0)
     s2, r, terminated, *_ = env.step(2)
     assert env.gamma is None and r == 4 * s + 2  # the table's entry, no terminal value
+
+
+def single_rewards_as_the_vector_steps(
+    model, seeds: list[int], actions: np.ndarray, autoreset: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, n) rewards and observations of n single `RecoveredReward`s, each reset with its
+    seed, stepped with actions (steps, n) and restarted the way the vector environment's
+    autoreset mode does it (NEXT_STEP: the step after an end only resets, reward 0; SAME_STEP: the
+    end's step also resets and shows the new first observation)."""
+    singles = [RecoveredReward(gym.make("CartPole-v1"), model, gamma=GAMMA) for _ in seeds]
+    obs = [env.reset(seed=s)[0] for env, s in zip(singles, seeds, strict=True)]
+    ended = [False] * len(seeds)
+    rewards, observations = np.zeros(actions.shape), np.zeros((*actions.shape, 4))
+    for t, row in enumerate(actions):
+        for i, env in enumerate(singles):
+            if ended[i] and autoreset == "next":
+                obs[i], _ = env.reset()
+                ended[i] = False
+                continue
+            obs[i], rewards[t, i], terminated, truncated, _ = env.step(int(row[i]))
+            ended[i] = terminated or truncated
+            if ended[i] and autoreset == "same":
+                obs[i], _ = env.reset()
+                ended[i] = False
+        observations[t] = obs
+    return rewards, observations
+
+
+@pytest.mark.parametrize("autoreset", ["next", "same"])
+def test_the_vector_wrapper_gives_the_single_wrappers_rewards(autoreset):
+    # an arrival near the upright start would be worth 0, a fall is not: the end's own state counts
+    model = cart_pole_model(np.random.default_rng(2), ends=np.zeros((1, 4)))
+    seeds, steps = [11, 12, 13, 14, 15], 120  # several episodes end (random actions: ~20 steps each)
+    actions = np.random.default_rng(4).integers(2, size=(steps, len(seeds)))
+    mode = {"next": gym.vector.AutoresetMode.NEXT_STEP, "same": gym.vector.AutoresetMode.SAME_STEP}[autoreset]
+    vector = RecoveredRewardVector(
+        gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * len(seeds), autoreset_mode=mode),
+        model,
+        gamma=GAMMA,
+    )
+    vector.reset(seed=seeds)
+    got, seen, ends = np.zeros(actions.shape), np.zeros((*actions.shape, 4)), 0
+    for t, row in enumerate(actions):
+        seen[t], got[t], terminated, truncated, infos = vector.step(row)
+        ends += int(terminated.sum())
+        assert infos["env_reward"].shape == (len(seeds),)
+    want, observed = single_rewards_as_the_vector_steps(model, seeds, actions, autoreset)
+    assert ends >= 10
+    np.testing.assert_array_equal(seen, observed)  # the same transitions
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert (got < model.fill - 1.0).sum() == ends  # every end valued, as the single wrapper does
+
+
+def test_the_vector_wrapper_scores_every_sub_environment_in_one_query():
+    calls = []
+
+    class Counting(TabularReward):
+        def __call__(self, states, actions):
+            calls.append(len(states))
+            return super().__call__(states, actions)
+
+    vector = RecoveredRewardVector(
+        gym.vector.SyncVectorEnv([lambda: gym.make("FrozenLake-v1")] * 6), Counting(np.zeros((16, 4)))
+    )
+    vector.reset(seed=0)
+    for _ in range(5):
+        vector.step(np.zeros(6, np.int64))
+    assert calls[0] == 6 and len(calls) == 5  # one call a step (fewer rows after an end)
