@@ -133,7 +133,8 @@ def single_rewards_as_the_vector_steps(
     """(steps, n) rewards and observations of n single `RecoveredReward`s, each reset with its
     seed, stepped with actions (steps, n) and restarted the way the vector environment's
     autoreset mode does it (NEXT_STEP: the step after an end only resets, reward 0; SAME_STEP: the
-    end's step also resets and shows the new first observation)."""
+    end's step also resets and shows the new first observation; DISABLED: the caller resets the
+    ended ones after the step, which shows the end's own observation)."""
     singles = [RecoveredReward(gym.make("CartPole-v1"), model, gamma=GAMMA) for _ in seeds]
     obs = [env.reset(seed=s)[0] for env, s in zip(singles, seeds, strict=True)]
     ended = [False] * len(seeds)
@@ -145,21 +146,26 @@ def single_rewards_as_the_vector_steps(
                 ended[i] = False
                 continue
             obs[i], rewards[t, i], terminated, truncated, _ = env.step(int(row[i]))
+            observations[t, i] = obs[i]
             ended[i] = terminated or truncated
-            if ended[i] and autoreset == "same":
+            if ended[i] and autoreset in ("same", "disabled"):
                 obs[i], _ = env.reset()
                 ended[i] = False
-        observations[t] = obs
+                if autoreset == "same":
+                    observations[t, i] = obs[i]
+        if autoreset == "next":
+            observations[t] = obs
     return rewards, observations
 
 
-@pytest.mark.parametrize("autoreset", ["next", "same"])
+@pytest.mark.parametrize("autoreset", ["next", "same", "disabled"])
 def test_the_vector_wrapper_gives_the_single_wrappers_rewards(autoreset):
     # an arrival near the upright start would be worth 0, a fall is not: the end's own state counts
     model = cart_pole_model(np.random.default_rng(2), ends=np.zeros((1, 4)))
     seeds, steps = [11, 12, 13, 14, 15], 120  # several episodes end (random actions: ~20 steps each)
     actions = np.random.default_rng(4).integers(2, size=(steps, len(seeds)))
-    mode = {"next": gym.vector.AutoresetMode.NEXT_STEP, "same": gym.vector.AutoresetMode.SAME_STEP}[autoreset]
+    modes = gym.vector.AutoresetMode
+    mode = {"next": modes.NEXT_STEP, "same": modes.SAME_STEP, "disabled": modes.DISABLED}[autoreset]
     vector = RecoveredRewardVector(
         gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * len(seeds), autoreset_mode=mode),
         model,
@@ -171,6 +177,8 @@ def test_the_vector_wrapper_gives_the_single_wrappers_rewards(autoreset):
         seen[t], got[t], terminated, truncated, infos = vector.step(row)
         ends += int(terminated.sum())
         assert infos["env_reward"].shape == (len(seeds),)
+        if autoreset == "disabled" and (terminated | truncated).any():
+            vector.reset(options={"reset_mask": terminated | truncated})
     want, observed = single_rewards_as_the_vector_steps(model, seeds, actions, autoreset)
     assert ends >= 10
     np.testing.assert_array_equal(seen, observed)  # the same transitions
