@@ -21,8 +21,10 @@ def command(
 ) -> None:
     """Write the extended reward to .npz (the table, or car's kernel model) or .csv (tabular).
 
-    Tabular: reward (S, A), reward_option and visited (K, S, A), the controls. Car on the hill:
-    the support points, their values and the model's scalars. In Python,
+    Tabular: reward (S, A), reward_option (K, S, A) that merges into it with pi_omega (S, K),
+    visited (K, S, A), the demonstrated and support masks (S, A), the controls (README's table).
+    Continuous states (car on the hill, imported): the support points, their values and the
+    model's scalars. In Python,
     `schemas.load_reward_model(path)` gives the reward as a callable R(states, actions).
     """
     art = read_artifact(source, needs=("demos", "extend"), stage="export")

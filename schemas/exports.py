@@ -1,9 +1,15 @@
 """Taking a recovered reward out (`ocrirl export`): plain arrays in an `.npz`, or a `.csv` table.
 
 Tabular domains (four rooms, imported tabular data): `reward` (S, A), the merged reward a learner
-uses; `reward_option` (K, S, A) and `visited` (K, S, A); the controls `control_support` and
-`control_negated` (S, A) when stored. The CSV holds one row per (state, action): `state,action,
-reward,visited` (visited: a demonstration took the action there under some option).
+uses, as `extend` stored it (imported data: placed against the absorbing value); `reward_option`
+(K, S, A), the option-wise rewards it merges: `reward = sum_w pi_omega[:, w, None] *
+reward_option[w]` with `pi_omega` (S, K), the policy over options of the merge
+(`stages.method.extend.option_tables_merging_to`: /extend's option tables placed like the merged
+one); `visited` (K, S, A) the demonstrated (option, state, action), `demonstrated` (S, A) the
+same merged over options, `support` (S, A) the pairs the reward treats as the expert's (imported
+data: after the share test and the generalisation to undemonstrated states; else
+`demonstrated`); the controls `control_NAME` (S, A) when stored. The CSV holds one row per
+(state, action): `state,action,reward,visited,support` (visited: `demonstrated`).
 
 Car on the hill and imported continuous states (the kernel k-NN model of `/extend`): the
 support `support_states` (n, d), `support_actions` (n,), `values` (n,), `terminal_states` and
@@ -48,8 +54,7 @@ def reward_arrays(art: Artifact) -> dict[str, np.ndarray]:
     }
     controls = {f"control_{c}": g[f"controls/{c}"] for c in g.info.get("controls", [])}
     if "reward" in g.arrays:
-        out |= {"reward": g["reward"], "reward_option": g["reward_option"], "visited": g["visited"]}
-        return out | controls
+        return out | tabular_arrays(art) | controls
     out |= {
         "support_states": g["support_states"],
         "support_actions": g["support_actions"],
@@ -61,18 +66,66 @@ def reward_arrays(art: Artifact) -> dict[str, np.ndarray]:
     return out | controls
 
 
+def merge_weights(art: Artifact, n_options: int, n_states: int) -> np.ndarray:
+    """(S, K) the policy over options the merged reward was made with: /phase1's pi_omega_table
+    (ones for one option, as a baseline's single table)."""
+    if n_options == 1:
+        return np.ones((n_states, 1))
+    if "phase1" not in art or "pi_omega_table" not in art["phase1"].arrays:
+        raise ArtifactError("export: the option tables need /phase1's policy over options (pi_omega_table)")
+    return np.asarray(art["phase1"]["pi_omega_table"], float)
+
+
+def tabular_arrays(art: Artifact) -> dict[str, np.ndarray]:
+    """The tabular reward's arrays, consistent with each other (module docstring): the merged
+    reward, the option tables that merge into it, the merge's weights, the masks."""
+    g = art["extend"]
+    raw, reward, visited = g["reward_option"], g["reward"], g["visited"]
+    K, S, _ = raw.shape
+    pi_omega = merge_weights(art, K, S)
+    demonstrated = visited.any(axis=0)
+    placed, completed = "termination" in g.info, g.info.get("completion", "none") != "none"
+    if "support" in g.arrays:
+        support = np.asarray(g["support"], bool)
+    elif placed and not completed:  # written before /extend stored it: read off the placement
+        from stages.domains.imported.tabular import placed_support
+
+        support = placed_support(
+            reward, g.info["termination"]["relation"], g.info["termination"]["step_margin"]
+        )
+    else:
+        support = demonstrated
+    option = raw
+    if placed or completed:
+        from stages.method.extend import option_tables_merging_to
+
+        option = option_tables_merging_to(
+            raw, pi_omega, reward, part=support, rows=demonstrated.any(axis=1), affine=not completed
+        )
+    return {
+        "reward": reward,
+        "reward_option": option,
+        "pi_omega": pi_omega,
+        "visited": visited,
+        "demonstrated": demonstrated,
+        "support": support,
+    }
+
+
 def reward_csv(arrays: dict[str, np.ndarray]) -> str:
-    """One row per (state, action) of a tabular reward: state,action,reward,visited."""
+    """One row per (state, action) of a tabular reward: state,action,reward,visited,support."""
     if "reward" not in arrays:
         raise ArtifactError(
             "a .csv holds a reward table (tabular domains); the car-on-the-hill model is a kernel "
             "over its support points: export it to .npz"
         )
     S, A = arrays["reward"].shape
-    visited = arrays["visited"].any(axis=0)
-    lines = ["state,action,reward,visited"]
+    visited, support = arrays["demonstrated"], arrays["support"]
+    lines = ["state,action,reward,visited,support"]
     lines += [
-        f"{s},{a},{float(arrays['reward'][s, a])!r},{int(visited[s, a])}" for s in range(S) for a in range(A)
+        f"{s},{a},{float(arrays['reward'][s, a])!r},{int(visited[s, a])},{int(support[s, a])}"
+        for s in range(S)
+        for a in range(A)
     ]
     return "\n".join(lines) + "\n"
 

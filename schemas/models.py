@@ -369,7 +369,8 @@ DOMAIN_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
 OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
     ("demos", "tabular"): {"state_features": DatasetSpec(F, ("S", None))},
     ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
-    ("extend", "tabular"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
+    ("extend", "tabular"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")}
+    | {"support": DatasetSpec(B, ("S", "A"))},
     ("extend", "continuous"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, "d"))},
     ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}

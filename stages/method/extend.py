@@ -116,6 +116,38 @@ def merge_options(table: np.ndarray, pi_omega: np.ndarray) -> np.ndarray:
     return np.einsum("sw,wsa->sa", pi_omega, table)
 
 
+def option_tables_merging_to(
+    reward_option: np.ndarray,
+    pi_omega: np.ndarray,
+    reward: np.ndarray,
+    *,
+    part: np.ndarray,
+    rows: np.ndarray,
+    affine: bool = True,
+) -> np.ndarray:
+    """Option tables R'_w (K, S, A) whose merge `sum_w pi_Omega(w|s) R'_w(s, a)` is `reward` (S, A),
+    from the option tables `reward_option` (K, S, A) the merged reward was made from (pi_omega
+    (S, K), rows summing to 1) by a map that is affine on each part (`part` (S, A) bool: two
+    parts) at the states `rows` (S,) bool, and anything elsewhere (rows of undemonstrated
+    states taken from their neighbours).
+
+    `R'_w = reward + alpha_u (R_w - M)`, M = merge(reward_option), alpha_u the slope of the map on
+    part u (least squares of reward against M over the part's entries at `rows`; 0 where M is
+    constant there): at `rows` R'_w is the map applied to R_w itself, elsewhere each option keeps
+    its difference from M at that scale, and the merge is `reward` everywhere (the differences
+    average to 0). `affine=False` (a reward that is no affine image of M: the optimal-value
+    completion) takes alpha = 0: every option's table is the merged reward."""
+    merged = merge_options(reward_option, pi_omega)
+    alpha = np.zeros(reward.shape)
+    for u in (part, ~part) if affine else ():
+        x, y = merged[u & rows[:, None]], reward[u & rows[:, None]]
+        dx = x - x.mean() if len(x) else x
+        var = float(dx @ dx)
+        if var > 1e-24 * max(1.0, float(np.abs(x).max(initial=0.0))) ** 2:
+            alpha[u] = float(dx @ (y - y.mean())) / var
+    return reward[None] + alpha[None] * (reward_option - merged[None])
+
+
 def optimal_value_completion(
     reward: np.ndarray, transitions: np.ndarray, *, gamma: float, terminal: np.ndarray, tol: float = 1e-12
 ) -> np.ndarray:

@@ -129,10 +129,13 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
         np.testing.assert_array_equal(z["control_support"], support)
         assert str(z["domain"]) == "tabular" and str(z["source"]) == "ocr-irl"
     rows = (imported / "r.csv").read_text().splitlines()
-    assert rows[0] == "state,action,reward,visited" and len(rows) == 1 + 104 * 4
+    assert rows[0] == "state,action,reward,visited,support" and len(rows) == 1 + 104 * 4
+    with np.load(imported / "r.npz", allow_pickle=False) as z:
+        on_support = z["support"]
     for row in rows[1:]:
-        s, a, r, v = row.split(",")
+        s, a, r, v, u = row.split(",")
         assert float(r) == reward[int(s), int(a)] and int(v) == int(visited[:, int(s), int(a)].any())
+        assert int(u) == int(on_support[int(s), int(a)])
     model = load_reward_model(imported / "model.h5")
     s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
     np.testing.assert_array_equal(model(s, a), reward[s, a])
@@ -143,6 +146,46 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
     ]:
         with pytest.raises(ValueError, match=message):
             model(np.array([bad_s]), np.array([bad_a]))
+
+
+def test_the_exported_option_tables_merge_into_the_exported_reward(imported, four_rooms_demos):
+    """The .npz's arrays rebuild each other: reward = sum_w pi_omega[:, w] reward_option[w]; at
+    the demonstrated states `support` is the share test counted by a loop over the .npz's steps
+    (a's share of option w's steps at s at least 1/A for some w), and the placed reward lies in
+    the support's band [-2m, -m] exactly there (every demonstration reaches the goal: a seeker)."""
+    assert invoke(["export", "--in", "model.h5", "--out", "c.npz"], imported).exit_code == 0
+    with np.load(imported / "c.npz", allow_pickle=False) as z:
+        reward, option, pi_omega, support = z["reward"], z["reward_option"], z["pi_omega"], z["support"]
+        demonstrated = z["demonstrated"]
+    assert option.shape == (4, 104, 4) and pi_omega.shape == (104, 4)
+    np.testing.assert_allclose(np.einsum("sw,wsa->sa", pi_omega, option), reward, rtol=0, atol=1e-12)
+    counts: dict[tuple[int, int], dict[int, int]] = {}
+    for w, s, a in zip(
+        four_rooms_demos["options"], four_rooms_demos["states"], four_rooms_demos["actions"], strict=True
+    ):
+        counts.setdefault((int(w), int(s)), {}).setdefault(int(a), 0)
+        counts[int(w), int(s)][int(a)] += 1
+    by_hand = np.zeros((104, 4), bool)
+    for (_, s), actions in counts.items():
+        for a, c in actions.items():
+            by_hand[s, a] |= c / sum(actions.values()) >= 1 / 4
+    rows = demonstrated.any(axis=1)
+    np.testing.assert_array_equal(support[rows], by_hand[rows])
+    m = 0.01
+    assert np.all((reward[support] >= -2 * m - 1e-12) & (reward[support] <= -m + 1e-12))
+    assert np.all(reward[~support] <= -3 * m + 1e-12)
+    # at the demonstrated states every option's table is /extend's raw one under one positive
+    # affine map per part (support or not), the merged reward's: each option's order is kept
+    with h5py.File(imported / "model.h5") as f:
+        raw = f["extend/reward_option"][()]
+    for part in (support, ~support):
+        mask = np.broadcast_to(part & rows[:, None], raw.shape)
+        if np.ptp(raw[mask]) == 0:  # all filled (off the support): one value, mapped to one
+            assert np.ptp(option[mask]) <= 1e-12
+            continue
+        slope, shift = np.polyfit(raw[mask], option[mask], 1)
+        assert slope > 0
+        np.testing.assert_allclose(option[mask], slope * raw[mask] + shift, rtol=0, atol=1e-12)
 
 
 def demos_gamma(path: Path) -> float:
@@ -350,3 +393,20 @@ def test_extend_completes_an_imported_table_only_on_a_model_that_fits(imported, 
     assert result.exit_code != 0 and "internal error" not in result.stderr
     assert message in " ".join(result.stderr.split()), result.stderr
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_four_rooms_exports_its_option_tables_as_extend_stored_them(pipeline, tmp_path):
+    """Four rooms' merged reward is the plain merge of its option tables (no placement): the
+    export keeps them bit for bit, with /phase1's policy over options that rebuilds the reward,
+    and its support is the demonstrated pairs."""
+    assert invoke(["export", "--in", str(pipeline / "model.h5"), "--out", "f.npz"], tmp_path).exit_code == 0
+    with h5py.File(pipeline / "model.h5") as f:
+        raw, reward, visited = f["extend/reward_option"][()], f["extend/reward"][()], f["extend/visited"][()]
+        pi_omega = f["phase1/pi_omega_table"][()]
+    with np.load(tmp_path / "f.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["reward_option"], raw)
+        np.testing.assert_array_equal(z["pi_omega"], pi_omega)
+        np.testing.assert_array_equal(z["support"], visited.any(axis=0))
+        np.testing.assert_allclose(
+            np.einsum("sw,wsa->sa", z["pi_omega"], z["reward_option"]), reward, atol=1e-12
+        )

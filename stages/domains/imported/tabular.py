@@ -235,6 +235,15 @@ def extend_imported_tabular(
     return arrays, info
 
 
+def placed_support(table: np.ndarray, relation: str, margin: float) -> np.ndarray:
+    """(S, A) bool: the entries of a table placed against the absorbing value
+    (`stages.method.support.termination_scaled`: the support in [-2m, -m] for a seeker, [m, 2m]
+    for an avoider, everything else in [-1, -3m]) that lie in the support's band: above the
+    midpoint between the band's lower end and -3m, the rest's upper end. margin: m."""
+    low = margin if relation == "avoids" else -2.0 * margin
+    return table > 0.5 * (low - 3.0 * margin)
+
+
 class TabularDomain(Domain):
     name = "tabular"
     title = "imported tabular demonstrations"
@@ -322,16 +331,23 @@ class TabularDomain(Domain):
             raise ValueError("--support-share is the support test of --fill min")
 
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
-        return extend_imported_tabular(
-            art,
-            fill=options["fill"],
-            k=options["k"],
-            sigma_s=options["sigma_s"],
-            sigma_a=options["sigma_a"],
-            share=options.get("support_share"),
-            completion=options.get("completion", "none"),
-            env_id=options.get("env"),
+        """`extend_imported_tabular`, and "support" (S, A): the pairs its placement puts on the
+        support (`placed_support`; with a completion, read off the reward placed before it)."""
+        chosen = {
+            "fill": options["fill"],
+            "k": options["k"],
+            "sigma_s": options["sigma_s"],
+            "sigma_a": options["sigma_a"],
+            "share": options.get("support_share"),
+        }
+        completion = options.get("completion", "none")
+        arrays, info = extend_imported_tabular(
+            art, **chosen, completion=completion, env_id=options.get("env")
         )
+        placed = arrays if completion == "none" else extend_imported_tabular(art, **chosen)[0]
+        t = info["termination"]
+        arrays["support"] = placed_support(placed["reward"], t["relation"], t["step_margin"])
+        return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
         return tabular_reward_models(extend)

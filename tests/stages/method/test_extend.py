@@ -298,3 +298,37 @@ def test_continuous_ranking_against_a_loop():
     got = continuous_ranking(model, states, actions, np.array([-4.0, 4.0]))  # car's actions
     assert got["strict"] == np.mean([m > o for m, o in zip(mine, other, strict=True)])
     assert got["tie"] == np.mean([m == o for m, o in zip(mine, other, strict=True)])
+
+
+def test_option_tables_merging_to_a_reward_placed_affinely_per_part():
+    """Hand-made: two options, three states, two actions; the merged table M is mapped by
+    2 M + 1 on the part `part` and by 0.5 M - 3 off it at the rows 0 and 1, and row 2 (an
+    undemonstrated state) is set to anything. At rows 0-1 each option's table is mapped alike;
+    the merge is the reward at every state."""
+    from stages.method.extend import merge_options, option_tables_merging_to
+
+    raw = np.array(
+        [
+            [[1.0, 2.0], [3.0, -1.0], [0.0, 0.0]],
+            [[4.0, -2.0], [5.0, 0.5], [1.0, 2.0]],
+        ]
+    )
+    pi_omega = np.array([[0.25, 0.75], [0.5, 0.5], [1.0, 0.0]])
+    part = np.array([[True, False], [False, True], [False, True]])
+    rows = np.array([True, True, False])
+    merged = merge_options(raw, pi_omega)
+    reward = np.where(part, 2 * merged + 1, 0.5 * merged - 3)
+    reward[2] = [7.0, -7.0]
+    got = option_tables_merging_to(raw, pi_omega, reward, part=part, rows=rows)
+    by_hand = np.where(part[None], 2 * raw + 1, 0.5 * raw - 3)
+    np.testing.assert_allclose(got[:, :2], by_hand[:, :2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(merge_options(got, pi_omega), reward, rtol=0, atol=1e-12)
+    # row 2: option 0 alone is chosen there, so it carries the reward; option 1 keeps its
+    # difference from the merge at each part's slope (off the part 0.5, on it 2)
+    np.testing.assert_allclose(got[0, 2], reward[2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        got[1, 2], reward[2] + np.array([0.5, 2.0]) * (raw[1, 2] - raw[0, 2]), atol=1e-12
+    )
+    # not affine (a completion): every option's table is the merged reward
+    flat = option_tables_merging_to(raw, pi_omega, reward, part=part, rows=rows, affine=False)
+    np.testing.assert_array_equal(flat, np.broadcast_to(reward, raw.shape))
