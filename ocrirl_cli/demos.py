@@ -289,6 +289,12 @@ def import_demos(
         "episode_ends": episode_ends,
     }
     if imported.continuous:
+        source["rbf_grid"] = "default" if rbf_per_dim is None else "--rbf-per-dim"
+        source["state_box"] = (
+            ("the dataset's observation space" if fmt == "minari" else "the file's state_bounds")
+            if imported.bounds_given
+            else "the demonstrations' range"
+        )
         if rbf_per_dim is None:
             rbf_per_dim = default_rbf_per_dim(demos.state.shape[1])
         rbf_width = RBF_WIDTH if rbf_width is None else rbf_width

@@ -84,7 +84,7 @@ def show(art: Artifact, out: str) -> None:
         ("null space of X2 alone", i["nullity_x2"]),
         ("Q-features p", i["p"]),
         ("points pinned to zero", i["pinned"]),
-        ("path", i["path"]),
+        ("path", i["path"] + (f" (--path auto: {i['auto']})" if "auto" in i else "")),
         ("aggregation", i["aggregation"]),
         ("written", out),
     ]
@@ -93,10 +93,30 @@ def show(art: Artifact, out: str) -> None:
         from ocrirl_cli.common import console
 
         console.print(
-            "[yellow]warning:[/] no compatible Q-feature: every point is pinned to zero. With the "
-            "expert's own tabular Boltzmann policy every action has positive probability; try "
-            "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol."
+            "[yellow]warning:[/] no compatible Q-feature: every point is pinned to zero. "
+            + no_feature_hint(art["demos"].params["domain"], i),
+            soft_wrap=True,
         )
+
+
+def no_feature_hint(domain: str, info: dict) -> str:
+    """What to try when Phase 1 finds no Q-feature, by domain: a smaller policy class (fewer
+    parameters than points), or a larger --rank-tol."""
+    if domain in ("continuous", "car-on-hill"):
+        option = "demos import --rbf-per-dim" if domain == "continuous" else "demos car-on-hill --rbf-per-dim"
+        return (
+            f"The policy class has {info['n_theta']:,} parameters for {info['n_points']:,} points; try fewer "
+            f"RBF centres per dimension ({option}), more demonstrations or a larger --rank-tol."
+        )
+    if domain == "tabular":
+        return (
+            "A tabular policy class pins every point of a near-deterministic expert; try state features "
+            "(demos import --state-features, then --policy-features given) or a larger --rank-tol."
+        )
+    return (
+        "With the expert's own tabular Boltzmann policy every action has positive probability; try "
+        "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol."
+    )
 
 
 def command(
@@ -133,8 +153,8 @@ def command(
             help="dense: the Q-feature basis Phi (the reference path); reduced: only the "
             "constraints' row space, phase 2 forms no Psi and select keeps every feature "
             "(SPEC section 8); auto (the default): dense up to 3,000 points, within --max-memory and "
-            "while the dense Hessian test's work n k^3 (k policy parameters) is at most 1e11, else "
-            "reduced (the choice is recorded in the artifact)."
+            "while the dense Hessian test's work p k^3 (p the Q-features the dense SVD finds, k the "
+            "policy parameters) is at most 1e11, else reduced (the choice and why are recorded)."
         ),
     ] = "auto",
     max_memory: Annotated[

@@ -438,6 +438,9 @@ class Imported:
     ends: dict  # how the episodes ended, and how that was told (`episode_ends_of`)
     n_states: int | None = None
     bounds: np.ndarray | None = None
+    bounds_given: bool = (
+        False  # the file's state_bounds (a Minari dataset's observation space), not the data's
+    )
 
     @property
     def continuous(self) -> bool:
@@ -497,4 +500,4 @@ def imported_demonstrations(
         flat = high - low <= 0
         bounds = np.stack([np.where(flat, low - 1, low), np.where(flat, high + 1, high)], axis=1)
     demos = replace(demos, state=states.astype(float), final_state=final)
-    return Imported(demos, A, labelled, ends, bounds=bounds)
+    return Imported(demos, A, labelled, ends, bounds=bounds, bounds_given="state_bounds" in arrays)

@@ -65,10 +65,16 @@ def basis_info(spaces: p1.NullSpace | reduced.RowSpace, n: int, rank_tol: float,
 AUTO_DENSE_MAX = 3000  # points up to which --path auto keeps the dense reference path
 
 
-# ... and the work of the dense path's Hessian test, about n k^3 (one k x k eigenproblem per
-# feature, about n of them), up to which it does: 1e11 is about a minute here. A continuous
-# import of 2,744 steps with 5^4 RBFs and 2 actions (k = 1,252) is 5e12: hours on the dense path.
+# ... and the work of the dense path's Hessian test, about p k^3 (one k x k eigenproblem per
+# feature of Phase 1's p), up to which it does: 1e11 is about a minute here. A continuous import
+# of 2,744 steps with 5^4 RBFs and 2 actions (k = 1,252, p at least 1,492) is 3e12: hours on the
+# dense path; the same class on 61 steps has p = 0 (k > n: every point is pinned), no work.
 AUTO_DENSE_WORK = 1e11
+
+
+def dense_work(p: int, k: int) -> float:
+    """The dense Hessian test's work for p Phase-1 features and k policy parameters: p k^3."""
+    return p * float(k) ** 3
 
 
 def phase1_basis(
@@ -82,21 +88,35 @@ def phase1_basis(
 ) -> tuple[Arrays, dict]:
     """Phase 1's basis: Phi (dense path, refused beyond max_bytes) or the constraints' row space
     (reduced path, SPEC section 8), with the spectra, Pi and PiOmega, and their diagnostics.
-    `auto` takes the dense path up to AUTO_DENSE_MAX points, within max_bytes and while the
-    dense Hessian test's work n k^3 stays within AUTO_DENSE_WORK (k policy parameters), else
-    reduced.
+    `auto` takes the dense path up to AUTO_DENSE_MAX points and within max_bytes while the
+    dense Hessian test's work p k^3 (`dense_work`: p the Q-features the dense SVD finds, k the
+    policy parameters) stays within AUTO_DENSE_WORK; else reduced (after the dense SVD, the
+    reduced path factors the constraints again: a second SVD below 3,000 points). info["auto"]
+    says why.
 
     `constraints` holds X1 and X2 by their factors; the reduced path empties it as it copies them
     into its factorisation, so that they are freed early when the caller keeps no other
     reference."""
-    n = constraints.a1.shape[0]
+    n, k = constraints.a1.shape
+    auto = None
     if path == "auto":
-        k = constraints.a1.shape[1]
-        fits = n <= AUTO_DENSE_MAX and p1.dense_path_bytes(n) <= max_bytes
-        path = "dense" if fits and n * float(k) ** 3 <= AUTO_DENSE_WORK else "reduced"
+        if n > AUTO_DENSE_MAX or p1.dense_path_bytes(n) > max_bytes:
+            path, auto = "reduced", f"{n:,} points: beyond the dense path's {AUTO_DENSE_MAX:,} or its memory"
+        else:
+            ns = p1.compatible_q_features(*constraints.materialised(), rank_tol=rank_tol)
+            p = ns.phi.shape[1]
+            work = f"the Hessian test's work p k^3 = {p:,} x {k:,}^3 = {dense_work(p, k):.2g}"
+            if dense_work(p, k) <= AUTO_DENSE_WORK:
+                info = basis_info(ns, n, rank_tol, "dense") | {
+                    "auto": f"{work}, within {AUTO_DENSE_WORK:.0e}"
+                }
+                return basis_arrays("phi", ns.phi, ns, pi, pi_omega), info
+            del ns
+            path, auto = "reduced", f"{work}, above {AUTO_DENSE_WORK:.0e}"
     if path == "reduced":
         rs = reduced.row_space_of(constraints, rank_tol=rank_tol)
-        return basis_arrays("row_space", rs.q, rs, pi, pi_omega), basis_info(rs, n, rank_tol, "reduced")
+        info = basis_info(rs, n, rank_tol, "reduced") | ({"auto": auto} if auto else {})
+        return basis_arrays("row_space", rs.q, rs, pi, pi_omega), info
     p1.check_dense_path(n, max_bytes)
     ns = p1.compatible_q_features(*constraints.materialised(), rank_tol=rank_tol)
     return basis_arrays("phi", ns.phi, ns, pi, pi_omega), basis_info(ns, n, rank_tol, "dense")

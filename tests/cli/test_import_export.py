@@ -410,3 +410,71 @@ def test_four_rooms_exports_its_option_tables_as_extend_stored_them(pipeline, tm
         np.testing.assert_allclose(
             np.einsum("sw,wsa->sa", z["pi_omega"], z["reward_option"]), reward, atol=1e-12
         )
+
+
+def test_a_continuous_import_shows_its_rbf_grid_and_state_box(tmp_path):
+    """8-d states: the default grid falls back to 2 centres per dimension (5^8 would exceed
+    1,024), and the summary says so; the state box is the data's range unless the file gives
+    state_bounds, and says which."""
+    from stages.domains.imported.continuous import rbf_grid_line, state_box_line
+
+    rng = np.random.default_rng(0)
+    T = 60
+    states = rng.uniform(-1, 1, size=(T, 8))
+    arrays = {"offsets": np.array([0, 30, 60]), "states": states, "actions": (states[:, 0] > 0).astype(int)}
+    arrays["terminated"] = np.array([True, True])
+    np.savez(tmp_path / "d.npz", **arrays)
+    np.savez(tmp_path / "b.npz", **arrays, state_bounds=np.tile([-2.0, 2.0], (8, 1)))
+    for name, told_by in (("d", "the demonstrations' range"), ("b", "the file's state_bounds")):
+        result = invoke(["demos", "import", f"{name}.npz", "--out", f"{name}.h5"], tmp_path)
+        assert result.exit_code == 0, result.stderr
+        assert "RBF grid" in result.stderr and "state box" in result.stderr
+        info = read_artifact(tmp_path / f"{name}.h5")["demos"].info
+        with h5py.File(tmp_path / f"{name}.h5") as f:
+            np.testing.assert_array_equal(info["state_box"], f["demos/state_bounds"][()])
+        assert info["source"]["state_box"] == told_by and info["source"]["rbf_grid"] == "default"
+        assert info["expert"]["rbf_per_dim"] == 2
+    assert rbf_grid_line(2, 0.5, 8, "default") == (
+        "2 per dimension: 2^8 = 256 centres and a constant, width 0.5 (scaled units); fewer than 5 per "
+        "dimension, as 5^8 = 390,625 exceeds the default's 1,024 (--rbf-per-dim to choose)"
+    )
+    assert (
+        rbf_grid_line(5, 0.5, 2, "default")
+        == "5 per dimension: 5^2 = 25 centres and a constant, width 0.5 (scaled units)"
+    )
+    assert rbf_grid_line(3, 0.25, 2, "--rbf-per-dim").endswith(
+        "width 0.25 (scaled units), as --rbf-per-dim says"
+    )
+    box = [[-1.2, 0.6], [-0.07, 0.07]]
+    assert state_box_line(box, "the dataset's observation space") == (
+        "[-1.2, 0.6] x [-0.07, 0.07] (the dataset's observation space)"
+    )
+    assert state_box_line([[0.0, 1.0]] * 6, None) == "[0, 1] x [0, 1] x [0, 1] x [0, 1] x ... (2 more)"
+    result = invoke(["demos", "import", "d.npz", "--out", "e.h5", "--rbf-per-dim", "2"], tmp_path)
+    assert read_artifact(tmp_path / "e.h5")["demos"].info["source"]["rbf_grid"] == "--rbf-per-dim"
+
+
+def test_phase1_auto_stays_dense_where_no_q_feature_survives(tmp_path):
+    """61 steps of 4-d states, 5^4 RBFs and 2 actions: k = 1,252 > n pins every point (p = 0),
+    so the dense Hessian test has no work and auto keeps the dense path (it went reduced while
+    its rule read n k^3); the warning names the RBF grid, not four rooms' options."""
+    rng = np.random.default_rng(0)
+    states = np.cumsum(rng.normal(0, 0.1, size=(61, 4)), axis=0)
+    arrays = {
+        "offsets": np.array([0, 20, 40, 61]),
+        "states": states,
+        "actions": (states[:, 0] > 0).astype(int),
+    }
+    np.savez(tmp_path / "d.npz", **arrays, terminated=np.ones(3, bool))
+    assert invoke(["demos", "import", "d.npz", "--out", "d.h5"], tmp_path).exit_code == 0
+    result = invoke(["phase1", "--in", "d.h5", "--out", "p.h5"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    info = read_artifact(tmp_path / "p.h5")["phase1"].info
+    assert (info["path"], info["p"], info["n_theta"]) == ("dense", 0, 1252)
+    assert info["auto"] == "the Hessian test's work p k^3 = 0 x 1,252^3 = 0, within 1e+11"
+    text = " ".join(result.stderr.split())
+    assert (
+        "1,252 parameters for 61 points; try fewer RBF centres per dimension (demos import --rbf-per-dim)"
+        in text
+    )
+    assert "rooms-xy" not in text

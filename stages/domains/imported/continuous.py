@@ -162,8 +162,33 @@ def imported_continuous_demos(
         "mean_length": float(demos.lengths.mean()),
         "absorbed": int(demos.absorbed.sum()),
         "steps_per_option": np.bincount(demos.option, minlength=n_options).tolist(),
+        "state_box": np.asarray(bounds, float).tolist(),  # (d, 2) low and high, as /demos/state_bounds
     }
     return arrays, info
+
+
+def rbf_grid_line(rbf_per_dim: int, rbf_width: float, state_dim: int, chosen_by: str | None) -> str:
+    """The expert's RBF grid in one line: centres per dimension, their number, the width, and
+    why that many: the default's budget (at most DEFAULT_FEATURES centres, so fewer than
+    RBF_PER_DIM per dimension from 5-d on) or --rbf-per-dim."""
+    grid = f"{rbf_per_dim} per dimension: {rbf_per_dim}^{state_dim} = {rbf_per_dim**state_dim:,} centres"
+    line = f"{grid} and a constant, width {rbf_width:g} (scaled units)"
+    if chosen_by == "--rbf-per-dim":
+        return line + ", as --rbf-per-dim says"
+    if chosen_by == "default" and rbf_per_dim < RBF_PER_DIM:
+        return (
+            line + f"; fewer than {RBF_PER_DIM} per dimension, as {RBF_PER_DIM}^{state_dim} = "
+            f"{RBF_PER_DIM**state_dim:,} exceeds the default's {DEFAULT_FEATURES:,} (--rbf-per-dim to choose)"
+        )
+    return line
+
+
+def state_box_line(box: list[list[float]], told_by: str | None, shown: int = 4) -> str:
+    """The state box in one line: [low, high] of the first `shown` dimensions (and how many
+    more), and where it came from."""
+    sides = " x ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in box[:shown])
+    more = f" x ... ({len(box) - shown} more)" if len(box) > shown else ""
+    return sides + more + (f" ({told_by})" if told_by else "")
 
 
 def phase1_imported_continuous(
@@ -232,6 +257,15 @@ class ContinuousDomain(Domain):
             ("steps per option", info["steps_per_option"]),
             ("episode ends", episode_ends_line(info["source"])),
             ("expert", f"Boltzmann, linear in {e['rbf_per_dim']}^{d['state_dim']} RBF features, fitted"),
+            (
+                "RBF grid",
+                rbf_grid_line(e["rbf_per_dim"], e["rbf_width"], d["state_dim"], src.get("rbf_grid")),
+            ),
+            *(
+                [("state box", state_box_line(info["state_box"], src.get("state_box")))]
+                if "state_box" in info
+                else []
+            ),
             *([("expert fit", method_summary(e["fit"]))] if "fit" in e else []),
         ]
 
