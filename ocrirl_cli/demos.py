@@ -279,6 +279,7 @@ def import_demos(
         "format": fmt,
         "option_labels": imported.labelled,
         "episode_ends": imported.ends,
+        "rewards": "rewards" in arrays,  # the environment's rewards: the demonstrator's return
     }
     common = {
         "source": str(path),

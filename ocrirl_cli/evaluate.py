@@ -130,6 +130,41 @@ def contrast_rows(info: dict) -> list[tuple[str, str]]:
     ]
 
 
+def number_or_na(x: float | None, why: str = "n/a") -> str:
+    return why if x is None else f"{x:.3g}"
+
+
+def reference_rows(info: dict) -> list[tuple[str, str]]:
+    """`evaluate --env`'s references, normalised returns and termination shares
+    (`stages.domains.base.reference_scores`); none for files written before them."""
+    if "references" not in info:
+        return []
+    refs = info["references"]
+    d, rnd, bc = refs["demonstrator"], refs["random"], refs["bc"]
+    rows = [
+        (
+            f"demonstrator: mean return ({d['episodes']} episodes, {d['from']})",
+            number_or_na(d["mean_return"], "n/a: demos import saw no rewards"),
+        ),
+        (f"random policy: mean return ({rnd['episodes']} episodes)", number_or_na(rnd["mean_return"])),
+        (f"BC ({bc['policy']}): mean return, same reset seeds", number_or_na(bc["mean_return"])),
+    ]
+    why = "n/a: needs the demonstrator's return above random's"
+    for lab, v in info["normalised_return"].items():
+        value = f"{number_or_na(v['last_10_percent'], why)} / {number_or_na(v['over_training'], why)}"
+        rows.append((f"{lab}: normalised return (0 random, 1 demonstrator), last 10% / all", value))
+    for lab, v in info["terminated_share"].items():
+        value = f"{v['last_10_percent']:.0%} / {v['over_training']:.0%}"
+        rows.append((f"{lab}: episodes ended by termination, last 10% / all", value))
+    rows.append(
+        (
+            "episodes ended by termination: demonstrator / random / BC",
+            f"{d['terminated_share']:.0%} / {rnd['terminated_share']:.0%} / {bc['terminated_share']:.0%}",
+        )
+    )
+    return rows
+
+
 def show(art: Artifact, out: str, plot: str | None) -> None:
     i = art["evaluate"].info
     if "final_start_return" in i:
@@ -151,12 +186,19 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
             ),
             ("BC: from (-0.5, 0) / grid mean", f"{i['bc_start_return']:.4g} / {i['bc_grid_return']:.4g}"),
         ]
-    elif "final_return" in i:  # FQI on a gymnasium environment
-        rows = [(f"{lab}: greedy return, last iteration", v) for lab, v in i["final_return"].items()]
+    elif "mean_return_over_iterations" in i:  # FQI on a gymnasium environment
+        if "final_mean_return" in i:
+            rows = [
+                (f"{lab}: greedy return, last 10% of iterations", v)
+                for lab, v in i["final_mean_return"].items()
+            ]
+        else:  # files before the references: the last iteration
+            rows = [(f"{lab}: greedy return, last iteration", v) for lab, v in i["final_return"].items()]
         rows += [
             (f"{lab}: greedy return, mean over iterations", v)
             for lab, v in i["mean_return_over_iterations"].items()
         ]
+        rows += reference_rows(i)
     else:
         rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
         rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
@@ -175,6 +217,7 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
             ]
         if "bc_mean_return" in i:
             rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
+        rows += reference_rows(i)
     rows += contrast_rows(i)
     rows.append(("written", out))
     if plot:

@@ -373,6 +373,8 @@ OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
     | {"support": DatasetSpec(B, ("S", "A"))},
     ("extend", "continuous"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, "d"))},
+    ("evaluate", "tabular"): {"terminated": DatasetSpec(B, ("m", "R", "E"))},
+    ("evaluate", "continuous"): {"terminated_share": DatasetSpec(F, ("m", "R", "I"))},
     ("extend", "car-on-hill"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, 2))},
 }

@@ -51,3 +51,18 @@ def iterations_to_reach(returns: np.ndarray, target: float) -> np.ndarray:
         bad = np.flatnonzero(~ok[r])
         out[r] = 1 if len(bad) == 0 else (bad[-1] + 2 if bad[-1] < T - 1 else T + 1)
     return out
+
+
+def last_tenth(n: int) -> int:
+    """How many of n episodes or iterations make "the last 10%" the summaries report: n // 10,
+    at least one."""
+    return max(1, n // 10)
+
+
+def normalised_return(r: float, r_random: float | None, r_demonstrator: float | None) -> float | None:
+    """(R - R_random) / (R_demonstrator - R_random): 0 is a uniformly random policy's return, 1 the
+    demonstrator's (the imitation library's benchmark scale). None when a reference is unknown
+    or the demonstrator did no better than random (the scale has no unit)."""
+    if r_random is None or r_demonstrator is None or not r_demonstrator > r_random:
+        return None
+    return float((r - r_random) / (r_demonstrator - r_random))

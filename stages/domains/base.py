@@ -234,3 +234,76 @@ def contrasts_with_env(returns: np.ndarray, labels: list[str]) -> list[dict]:
     from stages.learners.contrasts import contrasts, first_against_rest
 
     return contrasts(returns, first_against_rest(labels))
+
+
+# --- the references of an evaluation on a user's environment (`evaluate --env`) --------------------
+
+REFERENCE_STREAM = 1  # the references' generator: default_rng([seed, REFERENCE_STREAM]), apart from the runs'
+
+
+def import_has_rewards(demos_group: Any) -> bool:
+    """Whether `demos import` was given the environment's rewards (/demos info source.rewards;
+    files imported before it was recorded: any reward not 0, as a file without them stores 0s)."""
+    recorded = demos_group.info.get("source", {}).get("rewards")
+    if recorded is not None:
+        return bool(recorded)
+    return "reward" in demos_group.arrays and bool(np.any(np.asarray(demos_group["reward"]) != 0))
+
+
+def demonstrator_reference(demos: Any, has_rewards: bool) -> dict:
+    """The noisy demonstrator as a reference: the mean over its episodes of their undiscounted
+    return under the rewards `demos import` recorded (None without them: `has_rewards` False),
+    and the share of its episodes that ended in an absorbing state."""
+    sums = np.add.reduceat(np.asarray(demos.reward, float), demos.offsets[:-1]) if has_rewards else None
+    return {
+        "mean_return": None if sums is None else float(sums.mean()),
+        "episodes": int(demos.n_trajectories),
+        "terminated_share": float(np.mean(demos.absorbed)),
+        "from": "the demonstrations' rewards" if has_rewards else "none: the import held no rewards",
+    }
+
+
+def rollout_reference(returns: np.ndarray, terminated: np.ndarray, what: str) -> dict:
+    """A policy rolled out on the environment as a reference: its mean return over the episodes
+    (n,), the share that ended by termination (n,) bool, and what the policy is."""
+    return {
+        "mean_return": float(np.mean(returns)),
+        "episodes": int(len(returns)),
+        "terminated_share": float(np.mean(terminated)),
+        "policy": what,
+    }
+
+
+def reference_scores(
+    returns: np.ndarray, terminated: np.ndarray, labels: list[str], references: dict
+) -> dict:
+    """What every `evaluate --env` summary gives beside the raw returns: the references (the
+    demonstrator, a uniformly random policy, BC), each condition's return normalised
+    (R - R_random) / (R_demonstrator - R_random) (`stages.common.report.normalised_return`)
+    over the last 10% of its episodes or iterations and over all of them, BC's alike, and each
+    condition's share of episodes that ended by termination over the same two spans.
+
+    returns (m, runs, E) mean returns; terminated (m, runs, E) the share (or 0/1) of episodes
+    ended by termination; labels (m,); references: "demonstrator", "random", "bc" dicts with a
+    "mean_return"."""
+    from stages.common.report import last_tenth, normalised_return
+
+    tail = last_tenth(returns.shape[2])
+    lo, hi = references["random"]["mean_return"], references["demonstrator"]["mean_return"]
+    normalised = {
+        lab: {
+            "last_10_percent": normalised_return(float(returns[i, :, -tail:].mean()), lo, hi),
+            "over_training": normalised_return(float(returns[i].mean()), lo, hi),
+        }
+        for i, lab in enumerate(labels)
+    }
+    bc = normalised_return(references["bc"]["mean_return"], lo, hi)
+    normalised["bc"] = {"last_10_percent": bc, "over_training": bc}  # BC does not learn: one number
+    shares = {
+        lab: {
+            "last_10_percent": float(terminated[i, :, -tail:].mean()),
+            "over_training": float(terminated[i].mean()),
+        }
+        for i, lab in enumerate(labels)
+    }
+    return {"references": references, "normalised_return": normalised, "terminated_share": shares}

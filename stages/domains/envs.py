@@ -193,7 +193,16 @@ class RecoveredRewardVector(gym.vector.VectorWrapper):
 def sarsa_on_env(
     make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
 ) -> np.ndarray:
-    """(runs, episodes) the environment's own undiscounted return of each SARSA episode.
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode
+    (`sarsa_episodes_on_env`)."""
+    return sarsa_episodes_on_env(make_env, config, seed)[0]
+
+
+def sarsa_episodes_on_env(
+    make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
+) -> tuple[np.ndarray, np.ndarray]:
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode, and
+    (runs, episodes) bool: the episode ended by the environment's termination.
 
     The agent learns from the reward each step returns — the environment's, or the recovered
     one when `make_env` gives a `RecoveredReward` (the episode is then scored by
@@ -202,6 +211,7 @@ def sarsa_on_env(
     `seed` and seeds the environment's first reset from it: the same seed gives the same returns.
     """
     returns = np.zeros((config.runs, config.episodes))
+    ended_by_termination = np.zeros((config.runs, config.episodes), dtype=bool)
     for r, stream in enumerate(seed.spawn(config.runs)):
         rng = np.random.default_rng(stream)
         env = make_env()
@@ -225,9 +235,9 @@ def sarsa_on_env(
                 s, a = s2, a2
                 if terminated or truncated:
                     break
-            returns[r, e] = total
+            returns[r, e], ended_by_termination[r, e] = total, terminated
         env.close()
-    return returns
+    return returns, ended_by_termination
 
 
 def random_transitions(
@@ -257,11 +267,24 @@ def batched_returns(
     act: Callable[[np.ndarray, np.ndarray], np.ndarray],
     max_steps: int,
 ) -> np.ndarray:
+    """(n,) the undiscounted returns of n episodes of `envs` (`batched_episodes`)."""
+    return batched_episodes(envs, states, act, max_steps)[0]
+
+
+def batched_episodes(
+    envs: list[gym.Env],
+    states: np.ndarray,
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """(n,) the undiscounted returns of n episodes of `envs` (already reset, at `states` (n, ...))
-    stepped together: `act(states of the live episodes, their indices)` gives one action each
-    per step; an episode stops at its end or after max_steps. The environments are closed."""
+    stepped together, and (n,) bool: the episode ended by the environment's termination (not a
+    truncation, not the step cap): `act(states of the live episodes, their indices)` gives one
+    action each per step; an episode stops at its end or after max_steps. The environments are
+    closed."""
     alive = np.ones(len(envs), dtype=bool)
     returns = np.zeros(len(envs))
+    ended_by_termination = np.zeros(len(envs), dtype=bool)
     for _ in range(max_steps):
         idx = np.flatnonzero(alive)
         if len(idx) == 0:
@@ -272,20 +295,45 @@ def batched_returns(
             returns[i] += float(r)
             states[i] = s2
             alive[i] = not (terminated or truncated)
+            ended_by_termination[i] = terminated
     for env in envs:
         env.close()
-    return returns
+    return returns, ended_by_termination
+
+
+def policy_episodes(
+    make_env: Callable[[], gym.Env],
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    seeds: list[int],
+    max_steps: int,
+    *,
+    dtype: type = float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) undiscounted returns and (n,) terminations (`batched_episodes`) of n episodes of a
+    policy, episode i reset with seeds[i]; `act(states (m, ...), episode indices (m,))` -> (m,)
+    actions, states as `dtype` (int for discrete observations)."""
+    envs = [make_env() for _ in seeds]
+    states = np.array([env.reset(seed=int(s))[0] for env, s in zip(envs, seeds, strict=True)], dtype)
+    return batched_episodes(envs, states, act, max_steps)
 
 
 def greedy_returns(
     make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
 ) -> np.ndarray:
+    """(episodes,) the environment's undiscounted return of the greedy policy of `q`
+    (`greedy_episodes`)."""
+    return greedy_episodes(make_env, q, episodes, seed, max_steps)[0]
+
+
+def greedy_episodes(
+    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
-    `stages.learners.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
-    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
-    envs = [make_env() for _ in range(episodes)]
-    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
-    return batched_returns(envs, states, lambda x, idx: q.greedy(x), max_steps)
+    `stages.learners.fqi.QFunction`) and (episodes,) its terminations, the episodes stepped
+    together (one batched Q prediction per step), episode i's first reset seeded with seed + i,
+    each stopped at its end or after max_steps."""
+    seeds = [seed + i for i in range(episodes)]
+    return policy_episodes(make_env, lambda x, idx: q.greedy(x), seeds, max_steps)
 
 
 @dataclass(frozen=True)
@@ -427,9 +475,26 @@ def sarsa_rewards_on_env(
     progress: Callable[..., None] | None = None,
     use_table: bool = True,
 ) -> tuple[list[np.ndarray], str]:
+    """(runs, episodes) returns per reward and the path taken (`sarsa_episodes_with_rewards`)."""
+    returns, _, taken = sarsa_episodes_with_rewards(
+        env_id, rewards, config, seeds, progress=progress, use_table=use_table
+    )
+    return returns, taken
+
+
+def sarsa_episodes_with_rewards(
+    env_id: str,
+    rewards: list[np.ndarray | None],
+    config: SarsaConfig,
+    seeds: list[np.random.SeedSequence],
+    *,
+    progress: Callable[..., None] | None = None,
+    use_table: bool = True,
+) -> tuple[list[np.ndarray], list[np.ndarray], str]:
     """SARSA on the gymnasium environment `env_id` trained with each reward — None for the
     environment's own, or an (S, A) table — condition i from seeds[i]; every episode scored by the
-    environment's own undiscounted return. Returns (runs, episodes) per reward and the path taken:
+    environment's own undiscounted return. Returns (runs, episodes) returns per reward, (runs,
+    episodes) bool per reward (the episode ended by termination) and the path taken:
 
     - "transition table" (toy-text environments, `toy_text_table`, unless `use_table` is False):
       `sarsa_conditions` on the table, all runs of all rewards in one numpy step, condition i
@@ -455,14 +520,18 @@ def sarsa_rewards_on_env(
         conditions = [
             Condition(r, capped, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)
         ]
-        return [ret for ret, _ in sarsa_conditions(table, conditions, progress=progress)], "transition table"
-    out = []
+        runs = sarsa_conditions(table, conditions, progress=progress, terminations=True)
+        return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "transition table"
+    out, ends = [], []
     for i, (reward, seed) in enumerate(zip(rewards, seeds, strict=True)):
         if reward is None:
-            out.append(sarsa_on_env(lambda: gym.make(env_id), config, seed))
+            ret, end = sarsa_episodes_on_env(lambda: gym.make(env_id), config, seed)
         else:
             model = TabularReward(reward)
-            out.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed))
+            ret, end = sarsa_episodes_on_env(
+                lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed
+            )
+        out.append(ret), ends.append(end)
         if progress is not None:
             progress((i + 1) / len(rewards), f"{i + 1}/{len(rewards)} rewards")
-    return out, "stepped"
+    return out, ends, "stepped"

@@ -57,6 +57,14 @@ class FQIConfig:
     jitter: float = 0.0  # frozen, m > 0: noise added to the targets the trees grow on, x their range
 
 
+def grows_at(config: FQIConfig, k: int) -> bool:
+    """Whether iteration k (1-based) grows new trees, as `fitted_q_iteration` runs it: every
+    iteration with "refit"; with "frozen" the first, and every `regrow_every` after it when set."""
+    if config.structure != "frozen":
+        return True
+    return k == 1 or bool(config.regrow_every and (k - 1) % config.regrow_every == 0)
+
+
 class FlatForest:
     """A fitted tree ensemble flattened into arrays and evaluated by vectorised traversal.
 

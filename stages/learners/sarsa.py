@@ -107,13 +107,19 @@ def sarsa_learning_curves(
 
 
 def sarsa_conditions(
-    env: TabularTask, conditions: list[Condition], *, progress: Callable[..., None] | None = None
-) -> list[tuple[np.ndarray, np.ndarray]]:
+    env: TabularTask,
+    conditions: list[Condition],
+    *,
+    progress: Callable[..., None] | None = None,
+    terminations: bool = False,
+) -> list[tuple[np.ndarray, ...]]:
     """SARSA for several conditions at once: all their runs advance together, one numpy
     operation per time step for all of them, each condition drawing from its own generator
     (`ConditionStreams`), so each returns exactly what it returns alone. Per condition:
-    (runs, episodes) default-reward returns and episode lengths. The conditions must share the
-    number of episodes. `progress(fraction, done)` each time another 5% of the episodes ended.
+    (runs, episodes) default-reward returns and episode lengths, and with `terminations` also
+    (runs, episodes) bool: the episode ended by termination (not by the step cap). The conditions
+    must share the number of episodes. `progress(fraction, done)` each time another 5% of the
+    episodes ended.
     `env`: four rooms or any `TabularTask`; goals are passed to its step only when a condition
     sets them."""
     episodes = {c.config.episodes for c in conditions}
@@ -142,6 +148,7 @@ def sarsa_conditions(
     streams = ConditionStreams([c.rng for c in conditions], cond)
     returns = np.zeros((R, E))
     steps = np.zeros((R, E), dtype=np.int64)
+    terminated = np.zeros((R, E), dtype=bool)
     episode = np.zeros(R, dtype=np.int64)
     ep_return = np.zeros(R)
     ep_steps = np.zeros(R, dtype=np.int64)
@@ -186,6 +193,7 @@ def sarsa_conditions(
             ended = active[end]
             returns[ended, episode[ended]] = ep_return[ended]
             steps[ended, episode[ended]] = ep_steps[ended]
+            terminated[ended, episode[ended]] = done[end]
             episode[ended] += 1
             ep_return[ended] = 0.0
             ep_steps[ended] = 0
@@ -200,6 +208,10 @@ def sarsa_conditions(
                 tick = done_now * 20 // total
                 progress(done_now / total, f"{done_now}/{total} episodes")
     bounds = np.cumsum([0, *sizes])
+    if terminations:
+        return [
+            (returns[i:j], steps[i:j], terminated[i:j]) for i, j in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
     return [(returns[i:j], steps[i:j]) for i, j in zip(bounds[:-1], bounds[1:], strict=True)]
 
 

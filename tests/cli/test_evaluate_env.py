@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import gymnasium as gym
+import h5py
 import numpy as np
 import pytest
 import typer
@@ -156,3 +157,63 @@ def test_an_environment_of_ones_own_module_is_found_on_pythonpath_only(frozen_la
 
     info = read_artifact(tmp_path / "e.h5")["evaluate"].info
     assert info["env"] == "my_lake_envs:MyLake-v0" and info["dynamics"] == "transition table"
+
+
+def evaluation_info(folder: Path, out: str, seed: int = 0) -> tuple[dict, str]:
+    args = ["evaluate", "--in", "model.h5", "--out", out, "--env", "FrozenLake-v1", "--runs", "2"]
+    result = invoke([*args, "--episodes", "20", "--seed", str(seed)], folder)
+    assert result.exit_code == 0, result.stderr
+    from schemas.artifact import read_artifact
+
+    return read_artifact(folder / out)["evaluate"].info, " ".join(result.stderr.split())
+
+
+def test_the_summary_gives_references_normalised_returns_and_terminations(frozen_lake):
+    """The demonstrator's return is the mean of its episodes' reward sums (counted from the
+    .npz here); random and BC are rolled out on 100 episodes; every condition's return is
+    normalised against them over the last 10% and over training, and says how often episodes
+    ended by termination. One seed in, the same numbers out."""
+    info, text = evaluation_info(frozen_lake, "e1.h5")
+    with np.load(frozen_lake / "demos.npz") as z:
+        sums = np.add.reduceat(z["rewards"], z["offsets"][:-1])
+    refs = info["references"]
+    assert refs["demonstrator"]["mean_return"] == pytest.approx(sums.mean(), abs=1e-12)
+    assert refs["random"]["episodes"] == refs["bc"]["episodes"] == 100
+    assert refs["random"]["mean_return"] < refs["bc"]["mean_return"]  # BC of a good expert beats chance
+    lo, hi = refs["random"]["mean_return"], refs["demonstrator"]["mean_return"]
+    with h5py.File(frozen_lake / "e1.h5") as f:
+        returns, terminated = f["evaluate/returns"][()], f["evaluate/terminated"][()]
+    for i, label in enumerate(info["labels"]):
+        by_hand = (returns[i, :, -2:].mean() - lo) / (hi - lo)  # 20 episodes: the last 10% is 2
+        assert info["normalised_return"][label]["last_10_percent"] == pytest.approx(by_hand, abs=1e-12)
+        assert info["terminated_share"][label]["over_training"] == pytest.approx(
+            terminated[i].mean(), abs=1e-12
+        )
+    for row in (
+        "demonstrator: mean return",
+        "random policy: mean",
+        "ocr-irl: normalised",
+        "ended by termination",
+    ):
+        assert row in text, row  # (the table wraps its long labels)
+    again, _ = evaluation_info(frozen_lake, "e2.h5")
+    assert again["references"] == refs and again["normalised_return"] == info["normalised_return"]
+    other, _ = evaluation_info(frozen_lake, "e3.h5", seed=1)
+    assert other["references"]["random"] != refs["random"]
+
+
+def test_without_rewards_in_the_import_there_is_no_normalised_return(frozen_lake, tmp_path):
+    with np.load(frozen_lake / "demos.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "rewards"}
+    np.savez(tmp_path / "demos.npz", **arrays)
+    assert invoke(["demos", "import", "demos.npz", "--out", "demos.h5"], tmp_path).exit_code == 0
+    previous = "demos.h5"
+    for out, args in [*IMPORTED_STEPS, ("model.h5", ["extend"])]:
+        assert invoke(args + ["--in", previous, "--out", out], tmp_path).exit_code == 0
+        previous = out
+    info, text = evaluation_info(tmp_path, "e.h5")
+    assert info["references"]["demonstrator"]["mean_return"] is None
+    assert all(
+        v == {"last_10_percent": None, "over_training": None} for v in info["normalised_return"].values()
+    )
+    assert "n/a: demos import saw no rewards" in text

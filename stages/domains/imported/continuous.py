@@ -30,6 +30,7 @@ from stages.domains.base import (
     Progress,
     control_labelled,
     episode_ends_line,
+    import_has_rewards,
     require_env,
 )
 from stages.domains.imported.continuous_env import check_box_env, env_fqi_evaluation
@@ -366,6 +367,7 @@ class ContinuousDomain(Domain):
             fqi=p["fqi"],
             seed=seed,
             progress=progress,
+            has_rewards=import_has_rewards(art["demos"]),
         )
 
     def check_reward_figure(self, art: Any) -> None:

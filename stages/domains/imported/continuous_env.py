@@ -10,10 +10,14 @@ import numpy as np
 
 from stages.common.errors import UserError
 from stages.domains.base import (
+    REFERENCE_STREAM,
     Arrays,
     Progress,
     contrasts_with_env,
+    demonstrator_reference,
     env_spaces,
+    reference_scores,
+    rollout_reference,
 )
 from stages.learners.rollouts import Demonstrations
 
@@ -50,6 +54,40 @@ def demonstrated_transitions(demos: Demonstrations) -> tuple[np.ndarray, ...]:
     )
 
 
+def continuous_references(
+    make_env,
+    demos: Demonstrations,
+    *,
+    seeds: list[int],
+    max_steps: int,
+    has_rewards: bool,
+    rng: np.random.Generator,
+) -> dict:
+    """The references of a continuous evaluation (`stages.domains.base`): the demonstrator's
+    mean return (from the import's rewards), and a uniformly random policy and BC (an
+    extra-trees classifier of the demonstrated (state, action) pairs, greedy:
+    `stages.learners.bc.ClassifierPolicy`, seeded from rng) rolled out from the reset seeds
+    `seeds`, the greedy FQI policies' own."""
+    from stages.domains.envs import policy_episodes
+    from stages.learners.bc import BC_TREES, ClassifierPolicy
+
+    env = make_env()
+    n_actions = int(env.action_space.n)
+    env.close()
+    bc = ClassifierPolicy(demos.state, demos.action, seed=int(rng.integers(2**31 - 1)))
+    random_ret, random_end = policy_episodes(
+        make_env, lambda x, idx: rng.integers(n_actions, size=len(idx)), seeds, max_steps
+    )
+    bc_ret, bc_end = policy_episodes(make_env, lambda x, idx: bc.act(x), seeds, max_steps)
+    return {
+        "demonstrator": demonstrator_reference(demos, has_rewards),
+        "random": rollout_reference(random_ret, random_end, "uniformly random actions"),
+        "bc": rollout_reference(
+            bc_ret, bc_end, f"greedy: an extra-trees classifier ({BC_TREES} trees) of the demonstrated (s, a)"
+        ),
+    }
+
+
 def env_fqi_evaluation(
     env_id: str,
     demos: Demonstrations,
@@ -65,57 +103,93 @@ def env_fqi_evaluation(
     seed: int,
     progress: Progress,
     fqi: str = "regrow",
+    has_rewards: bool = False,
 ) -> tuple[Arrays, dict]:
     """FQI (its trees grown as `fqi` names: `stages.learners.fqi.LEARNERS`) on the demonstrations'
     transitions and `samples` transitions of a uniformly random policy in the gymnasium
     environment (drawn per run), with the environment's own rewards
     ("env reward") and with each reward model (label -> R(s, a), an absorbing next state worth
-    its terminal value); after every iteration the greedy policy's mean return under the
-    environment's reward over `rollouts` episodes (the same reset seeds for every reward).
-    Returns (m, runs, iterations), mean and std over runs (m, iterations)."""
+    its terminal value: `RewardModel.transition_reward`); after every iteration the greedy
+    policy's mean return under the environment's reward over `rollouts` episodes (the same reset
+    seeds for every reward). Returns (m, runs, iterations), mean and std over runs (m,
+    iterations); info also holds the references (the demonstrator where `has_rewards`, a random
+    policy and BC rolled out from the greedy policies' reset seeds) and the normalised returns
+    and termination shares (`stages.domains.base.reference_scores`).
+
+    `progress` after the random samples of each run and after every FQI iteration of every
+    condition, its fraction by time with each kind of unit (samples, an iteration that grows
+    trees, one that refits leaves, the references) costed at its own measured mean
+    (`stages.common.pace.PacedWork`): the time left counts the work left, growths included."""
     import gymnasium as gym
 
-    from stages.domains.envs import greedy_returns, random_transitions
-    from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration
+    from stages.common.pace import PacedWork
+    from stages.common.report import last_tenth
+    from stages.domains.envs import greedy_episodes, random_transitions
+    from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration, grows_at
 
     def make_env():
         return gym.make(env_id)
 
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, iterations))
+    ended = np.zeros((len(labels), runs, iterations))  # the share of greedy episodes terminated
     config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs, **LEARNERS[fqi])
+    grows = sum(grows_at(config, k) for k in range(1, iterations + 1))
+    fits = runs * len(labels)
+    pace = PacedWork(
+        {"samples": runs, "grow": fits * grows, "refit": fits * (iterations - grows), "references": 1}
+    )
+    total, done = fits * iterations, [0]
+    progress(0.0, f"0/{total} FQI iterations")
     demo = demonstrated_transitions(demos)
+    bases = []
     for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
         sample_seed, fqi_seed, eval_seed = stream.spawn(3)
         rnd = random_transitions(make_env, samples, np.random.default_rng(sample_seed))
-        s, a, r_env, s2, done = (np.concatenate([x, y]) for x, y in zip(demo, rnd, strict=True))
+        s, a, r_env, s2, done_s = (np.concatenate([x, y]) for x, y in zip(demo, rnd, strict=True))
         base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
+        bases.append(base)
+        progress(pace.finished("samples"), f"{done[0]}/{total} FQI iterations, run {r + 1}/{runs}")
         for m, label in enumerate(labels):
             if label == "env reward":
                 reward = r_env
             else:
-                reward = models[label].transition_reward(s, a.astype(float), s2, done, gamma=gamma)
+                reward = models[label].transition_reward(s, a.astype(float), s2, done_s, gamma=gamma)
 
             def record(k, q, m=m, r=r, base=base):
-                out[m, r, k - 1] = greedy_returns(make_env, q, rollouts, base, max_steps).mean()
+                ret, term = greedy_episodes(make_env, q, rollouts, base, max_steps)
+                out[m, r, k - 1], ended[m, r, k - 1] = ret.mean(), term.mean()
+                done[0] += 1
+                kind = "grow" if grows_at(config, k) else "refit"
+                progress(pace.finished(kind), f"{done[0]}/{total} FQI iterations, run {r + 1}/{runs}")
 
             fitted_q_iteration(
                 s,
                 a,
                 reward,
                 s2,
-                done,
+                done_s,
                 n_actions=int(a.max()) + 1 if len(a) else 1,
                 config=config,
                 rng=np.random.default_rng(fqi_seed),
                 callback=record,
             )
-        progress((r + 1) / runs, f"{r + 1}/{runs} runs")
+    references = continuous_references(
+        make_env,
+        demos,
+        seeds=[b + i for b in bases for i in range(rollouts)],
+        max_steps=max_steps,
+        has_rewards=has_rewards,
+        rng=np.random.default_rng([seed, REFERENCE_STREAM]),
+    )
+    progress(pace.finished("references"), "references: random policy, BC")
+    tail = last_tenth(iterations)
     info = {
         "labels": labels,
         "env": env_id,
-        "final_return": {lab: float(out[i, :, -1].mean()) for i, lab in enumerate(labels)},
+        "final_mean_return": {lab: float(out[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
         "contrasts": contrasts_with_env(out, labels),
-    }
-    return {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1)}, info
+    } | reference_scores(out, ended, labels, references)
+    arrays = {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1), "terminated_share": ended}
+    return arrays, info

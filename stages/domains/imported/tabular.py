@@ -20,6 +20,7 @@ import numpy as np
 
 from stages.common.errors import UserError
 from stages.domains.base import (
+    REFERENCE_STREAM,
     Arrays,
     Domain,
     EvaluateOptions,
@@ -27,11 +28,19 @@ from stages.domains.base import (
     Figure,
     Progress,
     episode_ends_line,
+    import_has_rewards,
+    reference_scores,
     require_env,
     tabular_reward_models,
     training_tables,
 )
-from stages.domains.imported.tabular_env import check_env, env_epic, env_evaluation, env_model
+from stages.domains.imported.tabular_env import (
+    check_env,
+    env_epic,
+    env_evaluation,
+    env_model,
+    tabular_references,
+)
 from stages.learners.rollouts import Demonstrations, demos_from
 from stages.learners.sarsa import SarsaConfig
 from stages.method.expert import fit_expert, tabular_expert
@@ -51,6 +60,7 @@ from stages.method.support import (
 )
 
 TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
+REFERENCE_EPISODES = 100  # evaluate --env: episodes of the random policy and of BC, the same reset seeds
 
 
 class TabularSpace:
@@ -393,9 +403,24 @@ class TabularDomain(Domain):
             progress=progress,
             rescale="termination" not in art["extend"].info,
         )
-        epic = env_epic(
-            p["env"], tables, demos_from(art["demos"].arrays), gamma=art["demos"].info["domain"]["gamma"]
+        demos, d = demos_from(art["demos"].arrays), art["demos"].info
+        epic = env_epic(p["env"], tables, demos, gamma=d["domain"]["gamma"])
+        e = d["expert"]
+        references = tabular_references(
+            p["env"],
+            demos,
+            expert_policy(
+                art["demos"]["expert/theta"],
+                art["demos"]["expert/q_omega"],
+                temperature=e["temperature"],
+                temperature_omega=e["temperature_omega"],
+            ),
+            episodes=REFERENCE_EPISODES,
+            max_steps=p["max_steps"],
+            has_rewards=import_has_rewards(art["demos"]),
+            rng=np.random.default_rng([seed, REFERENCE_STREAM]),
         )
+        info |= reference_scores(arrays["returns"], arrays["terminated"], info["labels"], references)
         return arrays, info | ({"epic": epic} if epic is not None else {})
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:

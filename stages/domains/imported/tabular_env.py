@@ -12,7 +12,9 @@ from stages.domains.base import (
     Arrays,
     Progress,
     contrasts_with_env,
+    demonstrator_reference,
     env_spaces,
+    rollout_reference,
 )
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig, rescale_to_default
@@ -72,8 +74,10 @@ def env_evaluation(
     toy-text environment's transition table, all conditions in one vectorised SARSA; otherwise
     stepping the environment with the table put in by `RecoveredReward`; info["dynamics"] says
     which). Conditions draw from their own seed streams: returns (m, runs, episodes), mean and
-    std over runs (m, episodes)."""
-    from stages.domains.envs import sarsa_rewards_on_env
+    std over runs (m, episodes), terminated (m, runs, episodes) bool (the episode ended by the
+    environment's termination)."""
+    from stages.common.report import last_tenth
+    from stages.domains.envs import sarsa_episodes_with_rewards
 
     streams = np.random.SeedSequence(seed).spawn(1 + len(rewards))
     labels = ["env reward", *[label for label, _ in rewards]]
@@ -87,9 +91,9 @@ def env_evaluation(
             rescaled, lo, hi = table, float(table.min()), float(table.max())
             scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
         tables.append(rescaled)
-    returns, dynamics = sarsa_rewards_on_env(env_id, tables, config, streams, progress=progress)
+    returns, ends, dynamics = sarsa_episodes_with_rewards(env_id, tables, config, streams, progress=progress)
     ret = np.stack(returns)
-    tail = max(1, config.episodes // 10)
+    tail = last_tenth(config.episodes)
     info = {
         "labels": labels,
         "env": env_id,
@@ -99,7 +103,50 @@ def env_evaluation(
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
         "contrasts": contrasts_with_env(ret, labels),
     }
-    return {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1)}, info
+    arrays = {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1), "terminated": np.stack(ends)}
+    return arrays, info
+
+
+def tabular_references(
+    env_id: str,
+    demos: Demonstrations,
+    expert_probabilities: np.ndarray,
+    *,
+    episodes: int,
+    max_steps: int,
+    has_rewards: bool,
+    rng: np.random.Generator,
+) -> dict:
+    """The references of a tabular evaluation (`stages.domains.base`): the demonstrator's mean
+    return (from the import's rewards), and a uniformly random policy and BC (the most frequent
+    demonstrated action at each demonstrated state, the fitted expert's most probable one
+    elsewhere: `stages.learners.bc.tabular_bc_actions`; expert_probabilities (S, A)) rolled out
+    for `episodes` episodes on the environment from the same reset seeds, drawn from rng."""
+    import gymnasium as gym
+
+    from stages.domains.envs import policy_episodes
+    from stages.learners.bc import tabular_bc_actions
+
+    S, A = expert_probabilities.shape
+    seeds = [int(x) for x in rng.integers(2**31 - 1, size=episodes)]
+    bc = tabular_bc_actions(demos.state, demos.action, expert_probabilities)
+
+    def make_env():
+        return gym.make(env_id)
+
+    random_ret, random_end = policy_episodes(
+        make_env, lambda x, idx: rng.integers(A, size=len(idx)), seeds, max_steps, dtype=np.int64
+    )
+    bc_ret, bc_end = policy_episodes(make_env, lambda x, idx: bc[x], seeds, max_steps, dtype=np.int64)
+    return {
+        "demonstrator": demonstrator_reference(demos, has_rewards),
+        "random": rollout_reference(random_ret, random_end, "uniformly random actions"),
+        "bc": rollout_reference(
+            bc_ret,
+            bc_end,
+            "greedy: the most frequent demonstrated action, the fitted expert's elsewhere",
+        ),
+    }
 
 
 def next_states(demos: Demonstrations) -> np.ndarray:

@@ -45,3 +45,86 @@ def test_the_default_rbf_grid_is_the_largest_within_its_budget():
         assert n**d <= continuous.DEFAULT_FEATURES or n == 2
         assert n == continuous.RBF_PER_DIM or (n + 1) ** d > continuous.DEFAULT_FEATURES
     assert [continuous.default_rbf_per_dim(d) for d in (2, 4, 6)] == [5, 5, 3]
+
+
+def balancing_demonstrations(episodes: int, seed: int):
+    """CartPole episodes of a simple balancing rule (push towards the pole's fall), with rewards."""
+    import gymnasium as gym
+
+    from stages.learners.rollouts import Demonstrations
+
+    env = gym.make("CartPole-v1")
+    states, actions, rewards, offsets, finals, absorbed = [], [], [], [0], [], []
+    for e in range(episodes):
+        s, _ = env.reset(seed=seed + e)
+        for _ in range(60):
+            a = int(s[2] + 0.5 * s[3] > 0)
+            states.append(s), actions.append(a)
+            s, r, terminated, truncated, _ = env.step(a)
+            rewards.append(r)
+            if terminated:
+                break
+        offsets.append(len(states)), finals.append(s), absorbed.append(terminated)
+    T = len(states)
+    return Demonstrations(
+        offsets=np.array(offsets),
+        option=np.zeros(T, np.int64),
+        state=np.array(states, float),
+        action=np.array(actions, np.int64),
+        termination=np.isin(np.arange(T), offsets[:-1]),
+        reward=np.array(rewards),
+        final_state=np.array(finals, float),
+        absorbed=np.array(absorbed),
+    )
+
+
+def test_fqi_on_an_environment_reports_references_and_paced_progress():
+    """Progress at the start, after each run's samples, after every FQI iteration of every
+    condition and after the references, its fraction rising to 1; the references (demonstrator
+    from the rewards, random and BC from the greedy policies' reset seeds) and the last 10% of
+    the iterations; one seed in, the same numbers out."""
+    from stages.domains.imported.continuous_env import env_fqi_evaluation
+    from tests.stages.domains.test_reward_wrapper import cart_pole_model
+
+    demos = balancing_demonstrations(4, seed=7)
+    model = cart_pole_model(np.random.default_rng(0))
+    calls = []
+
+    def run(progress):
+        return env_fqi_evaluation(
+            "CartPole-v1",
+            demos,
+            {"ocr-irl": model},
+            gamma=0.9,
+            runs=2,
+            iterations=3,
+            samples=60,
+            rollouts=2,
+            max_steps=40,
+            n_jobs=1,
+            seed=5,
+            progress=progress,
+            fqi="regrow",
+            has_rewards=True,
+        )
+
+    arrays, info = run(lambda fraction, what="": calls.append((fraction, what)))
+    assert len(calls) == 1 + 2 + 2 * 2 * 3 + 1
+    fractions = [f for f, _ in calls]
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0 and all(np.diff(fractions) >= -1e-12)
+    assert [w for _, w in calls[1:4]] == [
+        "0/12 FQI iterations, run 1/2",
+        "1/12 FQI iterations, run 1/2",
+        "2/12 FQI iterations, run 1/2",
+    ]
+    refs = info["references"]
+    sums = np.add.reduceat(demos.reward, demos.offsets[:-1])
+    assert refs["demonstrator"]["mean_return"] == pytest.approx(sums.mean(), abs=1e-12)
+    assert refs["random"]["episodes"] == refs["bc"]["episodes"] == 4  # 2 runs x 2 greedy episodes
+    assert refs["bc"]["mean_return"] > refs["random"]["mean_return"]
+    np.testing.assert_allclose(
+        info["final_mean_return"]["ocr-irl"], arrays["returns"][1, :, -1].mean(), atol=1e-12
+    )
+    assert arrays["terminated_share"].shape == (2, 2, 3)
+    again = run(lambda *a: None)[1]
+    assert again["references"] == refs and again["normalised_return"] == info["normalised_return"]
