@@ -32,6 +32,9 @@ from schemas.artifact import Artifact, read_artifact
 from stages.common.errors import UserError
 from stages.domains import EvaluateOptions, domain_named
 
+SARSA = "SARSA (four rooms, --env with discrete states)"  # the options each learner reads
+FQI = "FQI (car on the hill, --env with continuous states)"
+
 
 def evaluate_stage(
     source: str | Artifact,
@@ -148,6 +151,41 @@ def table_diagnostic_rows(info: dict) -> list[tuple[str, str]]:
     return rows
 
 
+def number_or_na(x: float | None, why: str = "n/a") -> str:
+    return why if x is None else f"{x:.3g}"
+
+
+def reference_rows(info: dict) -> list[tuple[str, str]]:
+    """`evaluate --env`'s references, normalised returns and termination shares
+    (`stages.domains.base.reference_scores`); none for files written before them."""
+    if "references" not in info:
+        return []
+    refs = info["references"]
+    d, rnd, bc = refs["demonstrator"], refs["random"], refs["bc"]
+    rows = [
+        (
+            f"demonstrator: mean return ({d['episodes']} episodes, {d['from']})",
+            number_or_na(d["mean_return"], "n/a: demos import saw no rewards"),
+        ),
+        (f"random policy: mean return ({rnd['episodes']} episodes)", number_or_na(rnd["mean_return"])),
+        (f"BC ({bc['policy']}): mean return, same reset seeds", number_or_na(bc["mean_return"])),
+    ]
+    why = "n/a: needs the demonstrator's return above random's"
+    for lab, v in info["normalised_return"].items():
+        value = f"{number_or_na(v['last_10_percent'], why)} / {number_or_na(v['over_training'], why)}"
+        rows.append((f"{lab}: normalised return (0 random, 1 demonstrator), last 10% / all", value))
+    for lab, v in info["terminated_share"].items():
+        value = f"{v['last_10_percent']:.0%} / {v['over_training']:.0%}"
+        rows.append((f"{lab}: episodes ended by termination, last 10% / all", value))
+    rows.append(
+        (
+            "episodes ended by termination: demonstrator / random / BC",
+            f"{d['terminated_share']:.0%} / {rnd['terminated_share']:.0%} / {bc['terminated_share']:.0%}",
+        )
+    )
+    return rows
+
+
 def show(art: Artifact, out: str, plot: str | None) -> None:
     i = art["evaluate"].info
     if "final_start_return" in i:
@@ -169,12 +207,19 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
             ),
             ("BC: from (-0.5, 0) / grid mean", f"{i['bc_start_return']:.4g} / {i['bc_grid_return']:.4g}"),
         ]
-    elif "final_return" in i:  # FQI on a gymnasium environment
-        rows = [(f"{lab}: greedy return, last iteration", v) for lab, v in i["final_return"].items()]
+    elif "mean_return_over_iterations" in i:  # FQI on a gymnasium environment
+        if "final_mean_return" in i:
+            rows = [
+                (f"{lab}: greedy return, last 10% of iterations", v)
+                for lab, v in i["final_mean_return"].items()
+            ]
+        else:  # files before the references: the last iteration
+            rows = [(f"{lab}: greedy return, last iteration", v) for lab, v in i["final_return"].items()]
         rows += [
             (f"{lab}: greedy return, mean over iterations", v)
             for lab, v in i["mean_return_over_iterations"].items()
         ]
+        rows += reference_rows(i)
     else:
         rows = [(f"{lab}: mean return, last 10% of episodes", v) for lab, v in i["final_mean_return"].items()]
         rows += [(f"{lab}: mean return over all episodes", v) for lab, v in i["area_under_curve"].items()]
@@ -193,6 +238,7 @@ def show(art: Artifact, out: str, plot: str | None) -> None:
             ]
         if "bc_mean_return" in i:
             rows.append(("BC (empirical policy, no learning): mean return", i["bc_mean_return"]))
+        rows += reference_rows(i)
         rows += table_diagnostic_rows(i)
     rows += contrast_rows(i)
     rows.append(("written", out))
@@ -206,23 +252,46 @@ def command(
     source: InPath = "model.h5",
     out: OutPath = "eval.h5",
     runs: Annotated[
-        int | None, typer.Option(help="Independent runs per reward (default 20 four rooms, 10 car).", min=1)
+        int | None,
+        typer.Option(
+            help="Independent runs per reward (default: four rooms 20, car on the hill 10, --env with "
+            "discrete states 10, --env with continuous states 3).",
+            min=1,
+        ),
     ] = None,
-    episodes: Annotated[int, typer.Option(help="Four rooms: SARSA training episodes per run.", min=1)] = 200,
-    alpha: Annotated[float, typer.Option(help="Four rooms: SARSA step size.", min=0, max=1)] = 0.5,
+    episodes: Annotated[int, typer.Option(help=f"{SARSA}: training episodes per run.", min=1)] = 200,
+    alpha: Annotated[float, typer.Option(help=f"{SARSA}: step size.", min=0, max=1)] = 0.5,
     temperature: Annotated[
-        float, typer.Option(help="Four rooms: temperature of the Boltzmann policy.", min=0)
+        float, typer.Option(help=f"{SARSA}: temperature of the Boltzmann policy.", min=0)
     ] = 0.1,
     gamma: Annotated[
-        float, typer.Option(help="Four rooms: discount of the SARSA agent.", min=0, max=1)
+        float,
+        typer.Option(
+            help=f"{SARSA}: discount of the agent (FQI takes the domain's: car 0.95, --env with "
+            "continuous states the demonstrations', demos import --gamma).",
+            min=0,
+            max=1,
+        ),
     ] = 0.99,
-    max_steps: Annotated[int, typer.Option(help="Four rooms: step cap per episode.", min=1)] = 1000,
-    iterations: Annotated[int, typer.Option(help="Car: FQI iterations.", min=1)] = 20,
+    max_steps: Annotated[
+        int,
+        typer.Option(
+            help="Four rooms and --env: step cap per episode (SARSA's training episodes, FQI's greedy "
+            "episodes, the reference policies'; the environment's own time limit applies too).",
+            min=1,
+        ),
+    ] = 1000,
+    iterations: Annotated[int, typer.Option(help=f"{FQI}: iterations.", min=1)] = 20,
     samples: Annotated[
-        int, typer.Option(help="Car: FQI transitions (uniform states, random actions).", min=10)
+        int,
+        typer.Option(
+            help=f"{FQI}: transitions of a uniformly random policy per run (car: from uniform states; "
+            "--env: stepped from the environment's resets, beside the demonstrations' own).",
+            min=10,
+        ),
     ] = 10_000,
     grid: Annotated[
-        int, typer.Option(help="Car: start states per dimension of the evaluation grid.", min=1)
+        int, typer.Option(help="Car on the hill: start states per dimension of the evaluation grid.", min=1)
     ] = 5,
     jobs: Jobs = CORES,
     cluster: Cluster = None,
@@ -249,8 +318,10 @@ def command(
         str | None,
         typer.Option(
             "--env",
-            help="Imported demonstrations: a gymnasium environment id (discrete observations and "
-            "actions) to run SARSA on with its own reward, the recovered one and the controls.",
+            help="Imported demonstrations: a gymnasium environment id to learn in with its own reward, "
+            "the recovered one and the controls (discrete actions): SARSA for discrete observations, "
+            "FQI for Box observations. MODULE:ID imports MODULE first (it must be on PYTHONPATH), "
+            "which registers your own environment.",
         ),
     ] = None,
     rollouts: Annotated[
@@ -260,7 +331,7 @@ def command(
     fqi: Annotated[
         Literal["refit", "regrow", "random-trees"],
         typer.Option(
-            help="Car and continuous --env: how FQI grows its extra-trees. regrow (default): on the "
+            help=f"{FQI}: how it grows its extra-trees. regrow (default): on the "
             "targets every 7 iterations, split to the end, leaf values refitted in between (3.9x "
             "faster; learning curves equal to refit's by our equivalence test); refit: new trees "
             "every iteration (the usual method, the reference); random-trees: once, on noise "
@@ -271,13 +342,14 @@ def command(
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
 ) -> None:
-    """RL with the recovered reward against the default reward: SARSA (four rooms), FQI (car).
+    """RL with the recovered reward against the default reward: SARSA (four rooms), FQI (car), --env.
 
     Four rooms: SARSA agents trained with the default reward and with the recovered merged reward
     (rescaled to the default reward's range [-1, 0]); their returns under the default reward.
     Car on the hill: FQI trained with the original reward and with the extended recovered reward;
     the greedy policy's discounted return per iteration, from (-0.5, 0) and over a grid of starts;
-    the noise-free expert and behavioural cloning as references.
+    the noise-free expert and behavioural cloning as references. Imported demonstrations: --env
+    names a gymnasium environment, learnt in by SARSA (discrete states) or FQI (continuous).
     """
     weights = None
     if mix is not None:

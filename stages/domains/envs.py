@@ -1,11 +1,14 @@
 """Gymnasium environments with the recovered reward, and SARSA on them (the `gym` extra).
 
 `RecoveredReward` wraps an environment so that each step's reward is R(s, a) of the recovered
-model at the state the action was taken in (the environment's own reward goes to
-`info["env_reward"]`). `sarsa_on_env` trains tabular SARSA with a Boltzmann policy — the
-learner of four rooms (`stages.learners.sarsa`), here stepping a gymnasium environment with discrete
-observations — and scores every episode by the environment's own undiscounted return; it
-steps the environment one at a time (its `step` is Python).
+model at the state the action was taken in, plus, for a kernel model at a step into an absorbing
+state, gamma times the model's terminal value (what `evaluate --env`'s FQI trains on; the
+environment's own reward goes to `info["env_reward"]`); `RecoveredRewardVector` does the same for
+a gymnasium vector environment, every sub-environment in one call of the model. `sarsa_on_env`
+trains tabular SARSA with a Boltzmann policy — the learner of four rooms
+(`stages.learners.sarsa`), here stepping a gymnasium environment with discrete observations —
+and scores every episode by the environment's own undiscounted return; it steps the
+environment one at a time (its `step` is Python).
 
 Gymnasium's toy-text environments (FrozenLake, CliffWalking, Taxi without the fickle passenger)
 step by sampling their transition table `P[s][a]` = [(probability, next state, reward,
@@ -41,22 +44,70 @@ def discrete_sizes(obs: gym.Space, act: gym.Space) -> tuple[int, int]:
     return int(obs.n), int(act.n)
 
 
-class RecoveredReward(gym.Wrapper):
-    """`env` with its reward replaced by `reward(states (1, ...), actions (1,))` at the state
-    each action was taken in. A tabular model (with a `table` (S, A)) must match the
-    environment's Discrete(S) observations and Discrete(A) actions (ValueError otherwise); the
-    model itself refuses states or actions outside its domain (ValueError)."""
+def check_table_fits(reward: RewardFunction, obs: gym.Space, act: gym.Space) -> None:
+    """ValueError unless a tabular model (one with a `table` (S, A)) matches Discrete(S)
+    observations and Discrete(A) actions; nothing to check for other models."""
+    table = getattr(reward, "table", None)
+    if table is not None:
+        S, A = discrete_sizes(obs, act)
+        if table.shape != (S, A):
+            raise ValueError(
+                f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
+            )
 
-    def __init__(self, env: gym.Env, reward: RewardFunction) -> None:
+
+def discount_of(reward: RewardFunction, gamma: float | None) -> float | None:
+    """The discount of a model's terminal value: `gamma` if given, else the model's own (set by
+    `schemas.load_reward_models`: the demonstrations' discount). ValueError when a model with a
+    terminal value (`transition_reward`) has neither; None for a model without one."""
+    if not hasattr(reward, "transition_reward"):
+        return gamma
+    gamma = getattr(reward, "gamma", None) if gamma is None else gamma
+    if gamma is None:
+        raise ValueError(
+            "the reward model values the episode's end (terminal_value) with the demonstrations' "
+            "discount: pass gamma=, or load it with schemas.load_reward_model, which records it"
+        )
+    return float(gamma)
+
+
+def step_rewards(
+    reward: RewardFunction,
+    states: np.ndarray,
+    actions: np.ndarray,
+    next_states: np.ndarray,
+    terminated: np.ndarray,
+    gamma: float | None,
+) -> np.ndarray:
+    """(m,) the recovered reward of m steps (s, a, s'), what FQI trains on: `reward(states,
+    actions)`, and for a kernel model also gamma times its terminal value where s' is absorbing
+    (`terminated`, (m,) bool; a truncation is no end of the task: `RewardModel.transition_reward`)."""
+    if hasattr(reward, "transition_reward"):
+        return reward.transition_reward(states, actions, next_states, terminated, gamma=gamma)
+    return np.asarray(reward(states, actions), float)
+
+
+class RecoveredReward(gym.Wrapper):
+    """`env` with its reward replaced by the recovered one (the environment's own goes to
+    `info["env_reward"]`): R(s, a) at the state each action was taken in, `reward(states (1, ...),
+    actions (1,))`, and at a step that terminates the episode, for a kernel model (continuous
+    states, `stages.method.extend.RewardModel`), plus gamma times its terminal value of the
+    state reached — exactly what `evaluate --env`'s FQI trains on (`step_rewards`). gamma: the
+    demonstrations' discount, recorded by `schemas.load_reward_model` (or given here).
+
+    A tabular model (with a `table` (S, A)) must match the environment's Discrete(S)
+    observations and Discrete(A) actions (ValueError otherwise); the model itself refuses states
+    or actions outside its domain (ValueError). Episode statistics: gymnasium's
+    RecordEpisodeStatistics (or stable-baselines3's Monitor) applied to `env` before this wrapper
+    records the task's own return; applied to this wrapper, the recovered reward's. One step
+    costs one call of the model (a few k-d tree queries for a kernel model, ~0.3 ms):
+    `RecoveredRewardVector` scores all sub-environments of a vector environment in one."""
+
+    def __init__(self, env: gym.Env, reward: RewardFunction, *, gamma: float | None = None) -> None:
         super().__init__(env)
-        table = getattr(reward, "table", None)
-        if table is not None:
-            S, A = discrete_sizes(env.observation_space, env.action_space)
-            if table.shape != (S, A):
-                raise ValueError(
-                    f"the reward table is {table.shape} but the environment has {S} states and {A} actions"
-                )
+        check_table_fits(reward, env.observation_space, env.action_space)
         self.reward_function = reward
+        self.gamma = discount_of(reward, gamma)
         self._state: Any = None
 
     def reset(self, **kwargs):
@@ -67,17 +118,91 @@ class RecoveredReward(gym.Wrapper):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        r = self.reward_function(np.asarray([self._state]), np.asarray([action]))
         obs, env_reward, terminated, truncated, info = self.env.step(action)
+        r = step_rewards(
+            self.reward_function,
+            np.asarray([self._state]),
+            np.asarray([action]),
+            np.asarray([obs]),
+            np.asarray([terminated]),
+            self.gamma,
+        )
         info = dict(info) | {"env_reward": env_reward}
         self._state = obs
         return obs, float(r[0]), terminated, truncated, info
 
 
+class RecoveredRewardVector(gym.vector.VectorWrapper):
+    """A gymnasium vector environment with the recovered reward, every sub-environment's step
+    scored in one query of the model: the same rewards, step for step, as `RecoveredReward`
+    on each sub-environment (`step_rewards`; the environment's own rewards in
+    `infos["env_reward"]`). Its autoreset mode is respected: NEXT_STEP (gymnasium's default),
+    where the step after an episode's end only resets that sub-environment, ignores its action
+    and gives reward 0 (as the environment does); SAME_STEP, where the state reached at an
+    episode's end is `infos["final_obs"]`; DISABLED, where `reset(options={"reset_mask": m})`
+    restarts the ended ones. Episode statistics: gymnasium's
+    `gymnasium.wrappers.vector.RecordEpisodeStatistics` applied to `env` before this wrapper
+    records the task's own returns; applied to this wrapper, the recovered reward's."""
+
+    def __init__(
+        self, env: gym.vector.VectorEnv, reward: RewardFunction, *, gamma: float | None = None
+    ) -> None:
+        super().__init__(env)
+        check_table_fits(reward, env.single_observation_space, env.single_action_space)
+        self.reward_function = reward
+        self.gamma = discount_of(reward, gamma)
+        self.autoreset_mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        self._state: np.ndarray | None = None
+        self._ended = np.zeros(env.num_envs, dtype=bool)  # NEXT_STEP: their next step is a reset
+
+    def reset(self, *, seed=None, options=None):
+        mask = None if options is None else options.get("reset_mask")  # the env pops it
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._state = np.array(obs)
+        if mask is None:
+            self._ended[:] = False
+        else:
+            self._ended[np.asarray(mask, dtype=bool)] = False
+        return obs, info
+
+    def step(self, actions):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        obs, env_reward, terminated, truncated, infos = self.env.step(actions)
+        reached = np.array(obs)
+        if self.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP and "final_obs" in infos:
+            for i in np.flatnonzero(infos["_final_obs"]):
+                reached[i] = infos["final_obs"][i]
+        stepped = ~self._ended  # NEXT_STEP: the others were only reset
+        reward = np.zeros(self.num_envs)
+        if stepped.any():
+            reward[stepped] = step_rewards(
+                self.reward_function,
+                self._state[stepped],
+                np.asarray(actions)[stepped],
+                reached[stepped],
+                np.asarray(terminated)[stepped],
+                self.gamma,
+            )
+        if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
+            self._ended = np.asarray(terminated) | np.asarray(truncated)
+        self._state = np.array(obs)
+        return obs, reward, terminated, truncated, dict(infos) | {"env_reward": env_reward}
+
+
 def sarsa_on_env(
     make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
 ) -> np.ndarray:
-    """(runs, episodes) the environment's own undiscounted return of each SARSA episode.
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode
+    (`sarsa_episodes_on_env`)."""
+    return sarsa_episodes_on_env(make_env, config, seed)[0]
+
+
+def sarsa_episodes_on_env(
+    make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
+) -> tuple[np.ndarray, np.ndarray]:
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode, and
+    (runs, episodes) bool: the episode ended by the environment's termination.
 
     The agent learns from the reward each step returns — the environment's, or the recovered
     one when `make_env` gives a `RecoveredReward` (the episode is then scored by
@@ -86,6 +211,7 @@ def sarsa_on_env(
     `seed` and seeds the environment's first reset from it: the same seed gives the same returns.
     """
     returns = np.zeros((config.runs, config.episodes))
+    ended_by_termination = np.zeros((config.runs, config.episodes), dtype=bool)
     for r, stream in enumerate(seed.spawn(config.runs)):
         rng = np.random.default_rng(stream)
         env = make_env()
@@ -109,9 +235,9 @@ def sarsa_on_env(
                 s, a = s2, a2
                 if terminated or truncated:
                     break
-            returns[r, e] = total
+            returns[r, e], ended_by_termination[r, e] = total, terminated
         env.close()
-    return returns
+    return returns, ended_by_termination
 
 
 def random_transitions(
@@ -141,11 +267,24 @@ def batched_returns(
     act: Callable[[np.ndarray, np.ndarray], np.ndarray],
     max_steps: int,
 ) -> np.ndarray:
+    """(n,) the undiscounted returns of n episodes of `envs` (`batched_episodes`)."""
+    return batched_episodes(envs, states, act, max_steps)[0]
+
+
+def batched_episodes(
+    envs: list[gym.Env],
+    states: np.ndarray,
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """(n,) the undiscounted returns of n episodes of `envs` (already reset, at `states` (n, ...))
-    stepped together: `act(states of the live episodes, their indices)` gives one action each
-    per step; an episode stops at its end or after max_steps. The environments are closed."""
+    stepped together, and (n,) bool: the episode ended by the environment's termination (not a
+    truncation, not the step cap): `act(states of the live episodes, their indices)` gives one
+    action each per step; an episode stops at its end or after max_steps. The environments are
+    closed."""
     alive = np.ones(len(envs), dtype=bool)
     returns = np.zeros(len(envs))
+    ended_by_termination = np.zeros(len(envs), dtype=bool)
     for _ in range(max_steps):
         idx = np.flatnonzero(alive)
         if len(idx) == 0:
@@ -156,20 +295,45 @@ def batched_returns(
             returns[i] += float(r)
             states[i] = s2
             alive[i] = not (terminated or truncated)
+            ended_by_termination[i] = terminated
     for env in envs:
         env.close()
-    return returns
+    return returns, ended_by_termination
+
+
+def policy_episodes(
+    make_env: Callable[[], gym.Env],
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    seeds: list[int],
+    max_steps: int,
+    *,
+    dtype: type = float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) undiscounted returns and (n,) terminations (`batched_episodes`) of n episodes of a
+    policy, episode i reset with seeds[i]; `act(states (m, ...), episode indices (m,))` -> (m,)
+    actions, states as `dtype` (int for discrete observations)."""
+    envs = [make_env() for _ in seeds]
+    states = np.array([env.reset(seed=int(s))[0] for env, s in zip(envs, seeds, strict=True)], dtype)
+    return batched_episodes(envs, states, act, max_steps)
 
 
 def greedy_returns(
     make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
 ) -> np.ndarray:
+    """(episodes,) the environment's undiscounted return of the greedy policy of `q`
+    (`greedy_episodes`)."""
+    return greedy_episodes(make_env, q, episodes, seed, max_steps)[0]
+
+
+def greedy_episodes(
+    make_env: Callable[[], gym.Env], q, episodes: int, seed: int, max_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(episodes,) the environment's undiscounted return of the greedy policy of `q` (a
-    `stages.learners.fqi.QFunction`), the episodes stepped together (one batched Q prediction per step),
-    episode i's first reset seeded with seed + i, each stopped at its end or after max_steps."""
-    envs = [make_env() for _ in range(episodes)]
-    states = np.array([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)], float)
-    return batched_returns(envs, states, lambda x, idx: q.greedy(x), max_steps)
+    `stages.learners.fqi.QFunction`) and (episodes,) its terminations, the episodes stepped
+    together (one batched Q prediction per step), episode i's first reset seeded with seed + i,
+    each stopped at its end or after max_steps."""
+    seeds = [seed + i for i in range(episodes)]
+    return policy_episodes(make_env, lambda x, idx: q.greedy(x), seeds, max_steps)
 
 
 @dataclass(frozen=True)
@@ -311,9 +475,26 @@ def sarsa_rewards_on_env(
     progress: Callable[..., None] | None = None,
     use_table: bool = True,
 ) -> tuple[list[np.ndarray], str]:
+    """(runs, episodes) returns per reward and the path taken (`sarsa_episodes_with_rewards`)."""
+    returns, _, taken = sarsa_episodes_with_rewards(
+        env_id, rewards, config, seeds, progress=progress, use_table=use_table
+    )
+    return returns, taken
+
+
+def sarsa_episodes_with_rewards(
+    env_id: str,
+    rewards: list[np.ndarray | None],
+    config: SarsaConfig,
+    seeds: list[np.random.SeedSequence],
+    *,
+    progress: Callable[..., None] | None = None,
+    use_table: bool = True,
+) -> tuple[list[np.ndarray], list[np.ndarray], str]:
     """SARSA on the gymnasium environment `env_id` trained with each reward — None for the
     environment's own, or an (S, A) table — condition i from seeds[i]; every episode scored by the
-    environment's own undiscounted return. Returns (runs, episodes) per reward and the path taken:
+    environment's own undiscounted return. Returns (runs, episodes) returns per reward, (runs,
+    episodes) bool per reward (the episode ended by termination) and the path taken:
 
     - "transition table" (toy-text environments, `toy_text_table`, unless `use_table` is False):
       `sarsa_conditions` on the table, all runs of all rewards in one numpy step, condition i
@@ -339,14 +520,18 @@ def sarsa_rewards_on_env(
         conditions = [
             Condition(r, capped, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)
         ]
-        return [ret for ret, _ in sarsa_conditions(table, conditions, progress=progress)], "transition table"
-    out = []
+        runs = sarsa_conditions(table, conditions, progress=progress, terminations=True)
+        return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "transition table"
+    out, ends = [], []
     for i, (reward, seed) in enumerate(zip(rewards, seeds, strict=True)):
         if reward is None:
-            out.append(sarsa_on_env(lambda: gym.make(env_id), config, seed))
+            ret, end = sarsa_episodes_on_env(lambda: gym.make(env_id), config, seed)
         else:
             model = TabularReward(reward)
-            out.append(sarsa_on_env(lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed))
+            ret, end = sarsa_episodes_on_env(
+                lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed
+            )
+        out.append(ret), ends.append(end)
         if progress is not None:
             progress((i + 1) / len(rewards), f"{i + 1}/{len(rewards)} rewards")
-    return out, "stepped"
+    return out, ends, "stepped"

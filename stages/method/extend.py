@@ -116,6 +116,38 @@ def merge_options(table: np.ndarray, pi_omega: np.ndarray) -> np.ndarray:
     return np.einsum("sw,wsa->sa", pi_omega, table)
 
 
+def option_tables_merging_to(
+    reward_option: np.ndarray,
+    pi_omega: np.ndarray,
+    reward: np.ndarray,
+    *,
+    part: np.ndarray,
+    rows: np.ndarray,
+    affine: bool = True,
+) -> np.ndarray:
+    """Option tables R'_w (K, S, A) whose merge `sum_w pi_Omega(w|s) R'_w(s, a)` is `reward` (S, A),
+    from the option tables `reward_option` (K, S, A) the merged reward was made from (pi_omega
+    (S, K), rows summing to 1) by a map that is affine on each part (`part` (S, A) bool: two
+    parts) at the states `rows` (S,) bool, and anything elsewhere (rows of undemonstrated
+    states taken from their neighbours).
+
+    `R'_w = reward + alpha_u (R_w - M)`, M = merge(reward_option), alpha_u the slope of the map on
+    part u (least squares of reward against M over the part's entries at `rows`; 0 where M is
+    constant there): at `rows` R'_w is the map applied to R_w itself, elsewhere each option keeps
+    its difference from M at that scale, and the merge is `reward` everywhere (the differences
+    average to 0). `affine=False` (a reward that is no affine image of M: the optimal-value
+    completion) takes alpha = 0: every option's table is the merged reward."""
+    merged = merge_options(reward_option, pi_omega)
+    alpha = np.zeros(reward.shape)
+    for u in (part, ~part) if affine else ():
+        x, y = merged[u & rows[:, None]], reward[u & rows[:, None]]
+        dx = x - x.mean() if len(x) else x
+        var = float(dx @ dx)
+        if var > 1e-24 * max(1.0, float(np.abs(x).max(initial=0.0))) ** 2:
+            alpha[u] = float(dx @ (y - y.mean())) / var
+    return reward[None] + alpha[None] * (reward_option - merged[None])
+
+
 def optimal_value_completion(
     reward: np.ndarray, transitions: np.ndarray, *, gamma: float, terminal: np.ndarray, tol: float = 1e-12
 ) -> np.ndarray:
@@ -162,10 +194,14 @@ def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[
 
 class TabularReward:
     """A tabular extended reward (four rooms' merged R(s, a), shape (S, A)) as a callable
-    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table."""
+    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table. It has no
+    terminal value: an imported table is placed against the absorbing value 0 already
+    (`stages.method.support.termination_scaled`). `gamma`: the demonstrations' discount where the
+    loader knows it (`schemas.load_reward_models`), else None."""
 
-    def __init__(self, table: np.ndarray) -> None:
+    def __init__(self, table: np.ndarray, gamma: float | None = None) -> None:
         self.table = np.asarray(table, float)
+        self.gamma = gamma
 
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         s, a = np.asarray(states), np.asarray(actions)
@@ -210,8 +246,12 @@ class RewardModel:
     With `terminal_states` (the absorbing states the demonstrations ended in) and
     `terminal_radius`, `terminal_value` gives an absorbing next state that no demonstration
     reached the value of staying off the support for ever, `fill / (1 - gamma)`, and 0 to the
-    demonstrated ones.
+    demonstrated ones; `transition_reward` adds gamma times it to R(s, a) at a step into an
+    absorbing state, the reward FQI trains on. `gamma`: the demonstrations' discount, which
+    `schemas.load_reward_models` sets (None for a model built by hand).
     """
+
+    gamma: float | None = None
 
     def __init__(
         self,
@@ -331,6 +371,26 @@ class RewardModel:
             s, a = np.asarray(states, float)[keep], np.asarray(actions, float)[keep]
             out[keep] = np.where(self.on_support(s, a), r, self.fill)
         return out
+
+    def transition_reward(
+        self,
+        states: np.ndarray,
+        actions: np.ndarray,
+        next_states: np.ndarray,
+        absorbing: np.ndarray,
+        *,
+        gamma: float,
+    ) -> np.ndarray:
+        """(m,) the reward of the transitions (s, a, s'): R(s, a), plus `gamma * terminal_value(s')`
+        where s' is absorbing (the episode ends there, so a learner's bootstrap from s' is 0 and
+        the model's value of ending there must come with the step). states and next_states
+        (m, d), actions (m,), absorbing (m,) bool. What `evaluate --env`'s and car's FQI train on
+        and what the gymnasium wrappers (`stages.domains.envs`) give: one reward inside and out."""
+        reward = self(states, actions)
+        done = np.asarray(absorbing, dtype=bool)
+        if done.any():
+            reward[done] += gamma * self.terminal_value(np.asarray(next_states, float)[done], gamma=gamma)
+        return reward
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
         """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from schemas.artifact import load_reward_model, read_artifact
+from schemas.artifact import load_reward_model, load_reward_models, read_artifact
 from stages.domains.four_rooms.world import FourRooms
 from tests.cli.conftest import invoke, run_steps
 
@@ -129,10 +129,13 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
         np.testing.assert_array_equal(z["control_support"], support)
         assert str(z["domain"]) == "tabular" and str(z["source"]) == "ocr-irl"
     rows = (imported / "r.csv").read_text().splitlines()
-    assert rows[0] == "state,action,reward,visited" and len(rows) == 1 + 104 * 4
+    assert rows[0] == "state,action,reward,visited,support" and len(rows) == 1 + 104 * 4
+    with np.load(imported / "r.npz", allow_pickle=False) as z:
+        on_support = z["support"]
     for row in rows[1:]:
-        s, a, r, v = row.split(",")
+        s, a, r, v, u = row.split(",")
         assert float(r) == reward[int(s), int(a)] and int(v) == int(visited[:, int(s), int(a)].any())
+        assert int(u) == int(on_support[int(s), int(a)])
     model = load_reward_model(imported / "model.h5")
     s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
     np.testing.assert_array_equal(model(s, a), reward[s, a])
@@ -143,6 +146,86 @@ def test_export_npz_and_csv_hold_the_artifact_reward(imported):
     ]:
         with pytest.raises(ValueError, match=message):
             model(np.array([bad_s]), np.array([bad_a]))
+
+
+def test_the_exported_option_tables_merge_into_the_exported_reward(imported, four_rooms_demos):
+    """The .npz's arrays rebuild each other: reward = sum_w pi_omega[:, w] reward_option[w]; at
+    the demonstrated states `support` is the share test counted by a loop over the .npz's steps
+    (a's share of option w's steps at s at least 1/A for some w), and the placed reward lies in
+    the support's band [-2m, -m] exactly there (every demonstration reaches the goal: a seeker)."""
+    assert invoke(["export", "--in", "model.h5", "--out", "c.npz"], imported).exit_code == 0
+    with np.load(imported / "c.npz", allow_pickle=False) as z:
+        reward, option, pi_omega, support = z["reward"], z["reward_option"], z["pi_omega"], z["support"]
+        demonstrated = z["demonstrated"]
+    assert option.shape == (4, 104, 4) and pi_omega.shape == (104, 4)
+    np.testing.assert_allclose(np.einsum("sw,wsa->sa", pi_omega, option), reward, rtol=0, atol=1e-12)
+    counts: dict[tuple[int, int], dict[int, int]] = {}
+    for w, s, a in zip(
+        four_rooms_demos["options"], four_rooms_demos["states"], four_rooms_demos["actions"], strict=True
+    ):
+        counts.setdefault((int(w), int(s)), {}).setdefault(int(a), 0)
+        counts[int(w), int(s)][int(a)] += 1
+    by_hand = np.zeros((104, 4), bool)
+    for (_, s), actions in counts.items():
+        for a, c in actions.items():
+            by_hand[s, a] |= c / sum(actions.values()) >= 1 / 4
+    rows = demonstrated.any(axis=1)
+    np.testing.assert_array_equal(support[rows], by_hand[rows])
+    m = 0.01
+    assert np.all((reward[support] >= -2 * m - 1e-12) & (reward[support] <= -m + 1e-12))
+    assert np.all(reward[~support] <= -3 * m + 1e-12)
+    # at the demonstrated states every option's table is /extend's raw one under one positive
+    # affine map per part (support or not), the merged reward's: each option's order is kept
+    with h5py.File(imported / "model.h5") as f:
+        raw = f["extend/reward_option"][()]
+    for part in (support, ~support):
+        mask = np.broadcast_to(part & rows[:, None], raw.shape)
+        if np.ptp(raw[mask]) == 0:  # all filled (off the support): one value, mapped to one
+            assert np.ptp(option[mask]) <= 1e-12
+            continue
+        slope, shift = np.polyfit(raw[mask], option[mask], 1)
+        assert slope > 0
+        np.testing.assert_allclose(option[mask], slope * raw[mask] + shift, rtol=0, atol=1e-12)
+
+
+def demos_gamma(path: Path) -> float:
+    """The discount /demos records (read with h5py from its JSON metadata)."""
+    import json
+
+    with h5py.File(path) as f:
+        return json.loads(f["demos"].attrs["meta"])["info"]["domain"]["gamma"]
+
+
+def test_every_reward_of_a_table_loads_by_its_label(imported):
+    """load_reward_models gives the recovered reward and each stored control, equal to the
+    datasets read with h5py; load_reward_model(which=) picks one, and refuses an unknown label."""
+    models = load_reward_models(imported / "model.h5")
+    assert list(models) == ["ocr-irl", "support", "negated", "log-likelihood"]
+    s, a = np.repeat(np.arange(104), 4), np.tile(np.arange(4), 104)
+    with h5py.File(imported / "model.h5") as f:
+        tables = {"ocr-irl": f["extend/reward"][()]} | {
+            c: f[f"extend/controls/{c}"][()] for c in ("support", "negated", "log-likelihood")
+        }
+    for label, table in tables.items():
+        np.testing.assert_array_equal(models[label](s, a), table[s, a])
+        np.testing.assert_array_equal(
+            load_reward_model(imported / "model.h5", which=label)(s, a), table[s, a]
+        )
+        assert models[label].gamma == demos_gamma(imported / "model.h5")
+    with pytest.raises(ValueError, match="holds the rewards ocr-irl, support, negated, log-likelihood"):
+        load_reward_model(imported / "model.h5", which="sqil")
+
+
+def test_every_reward_of_a_kernel_model_loads_with_the_demonstrations_discount(continuous):
+    models = load_reward_models(continuous / "model.h5")
+    assert list(models) == ["ocr-irl", "support", "negated"]
+    with h5py.File(continuous / "model.h5") as f:
+        values = {"ocr-irl": f["extend/values"][()]} | {
+            c: f[f"extend/controls/{c}"][()] for c in ("support", "negated")
+        }
+    for label, model in models.items():
+        np.testing.assert_array_equal(model.values, values[label])
+        assert model.gamma == demos_gamma(continuous / "model.h5") == 0.99
 
 
 def test_export_refuses_a_csv_of_a_kernel_model_and_unknown_suffixes(imported, continuous, tmp_path):
@@ -310,3 +393,88 @@ def test_extend_completes_an_imported_table_only_on_a_model_that_fits(imported, 
     assert result.exit_code != 0 and "internal error" not in result.stderr
     assert message in " ".join(result.stderr.split()), result.stderr
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_four_rooms_exports_its_option_tables_as_extend_stored_them(pipeline, tmp_path):
+    """Four rooms' merged reward is the plain merge of its option tables (no placement): the
+    export keeps them bit for bit, with /phase1's policy over options that rebuilds the reward,
+    and its support is the demonstrated pairs."""
+    assert invoke(["export", "--in", str(pipeline / "model.h5"), "--out", "f.npz"], tmp_path).exit_code == 0
+    with h5py.File(pipeline / "model.h5") as f:
+        raw, reward, visited = f["extend/reward_option"][()], f["extend/reward"][()], f["extend/visited"][()]
+        pi_omega = f["phase1/pi_omega_table"][()]
+    with np.load(tmp_path / "f.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["reward_option"], raw)
+        np.testing.assert_array_equal(z["pi_omega"], pi_omega)
+        np.testing.assert_array_equal(z["support"], visited.any(axis=0))
+        np.testing.assert_allclose(
+            np.einsum("sw,wsa->sa", z["pi_omega"], z["reward_option"]), reward, atol=1e-12
+        )
+
+
+def test_a_continuous_import_shows_its_rbf_grid_and_state_box(tmp_path):
+    """8-d states: the default grid falls back to 2 centres per dimension (5^8 would exceed
+    1,024), and the summary says so; the state box is the data's range unless the file gives
+    state_bounds, and says which."""
+    from stages.domains.imported.continuous import rbf_grid_line, state_box_line
+
+    rng = np.random.default_rng(0)
+    T = 60
+    states = rng.uniform(-1, 1, size=(T, 8))
+    arrays = {"offsets": np.array([0, 30, 60]), "states": states, "actions": (states[:, 0] > 0).astype(int)}
+    arrays["terminated"] = np.array([True, True])
+    np.savez(tmp_path / "d.npz", **arrays)
+    np.savez(tmp_path / "b.npz", **arrays, state_bounds=np.tile([-2.0, 2.0], (8, 1)))
+    for name, told_by in (("d", "the demonstrations' range"), ("b", "the file's state_bounds")):
+        result = invoke(["demos", "import", f"{name}.npz", "--out", f"{name}.h5"], tmp_path)
+        assert result.exit_code == 0, result.stderr
+        assert "RBF grid" in result.stderr and "state box" in result.stderr
+        info = read_artifact(tmp_path / f"{name}.h5")["demos"].info
+        with h5py.File(tmp_path / f"{name}.h5") as f:
+            np.testing.assert_array_equal(info["state_box"], f["demos/state_bounds"][()])
+        assert info["source"]["state_box"] == told_by and info["source"]["rbf_grid"] == "default"
+        assert info["expert"]["rbf_per_dim"] == 2
+    assert rbf_grid_line(2, 0.5, 8, "default") == (
+        "2 per dimension: 2^8 = 256 centres and a constant, width 0.5 (scaled units); fewer than 5 per "
+        "dimension, as 5^8 = 390,625 exceeds the default's 1,024 (--rbf-per-dim to choose)"
+    )
+    assert (
+        rbf_grid_line(5, 0.5, 2, "default")
+        == "5 per dimension: 5^2 = 25 centres and a constant, width 0.5 (scaled units)"
+    )
+    assert rbf_grid_line(3, 0.25, 2, "--rbf-per-dim").endswith(
+        "width 0.25 (scaled units), as --rbf-per-dim says"
+    )
+    box = [[-1.2, 0.6], [-0.07, 0.07]]
+    assert state_box_line(box, "the dataset's observation space") == (
+        "[-1.2, 0.6] x [-0.07, 0.07] (the dataset's observation space)"
+    )
+    assert state_box_line([[0.0, 1.0]] * 6, None) == "[0, 1] x [0, 1] x [0, 1] x [0, 1] x ... (2 more)"
+    result = invoke(["demos", "import", "d.npz", "--out", "e.h5", "--rbf-per-dim", "2"], tmp_path)
+    assert read_artifact(tmp_path / "e.h5")["demos"].info["source"]["rbf_grid"] == "--rbf-per-dim"
+
+
+def test_phase1_auto_stays_dense_where_no_q_feature_survives(tmp_path):
+    """61 steps of 4-d states, 5^4 RBFs and 2 actions: k = 1,252 > n pins every point (p = 0),
+    so the dense Hessian test has no work and auto keeps the dense path (it went reduced while
+    its rule read n k^3); the warning names the RBF grid, not four rooms' options."""
+    rng = np.random.default_rng(0)
+    states = np.cumsum(rng.normal(0, 0.1, size=(61, 4)), axis=0)
+    arrays = {
+        "offsets": np.array([0, 20, 40, 61]),
+        "states": states,
+        "actions": (states[:, 0] > 0).astype(int),
+    }
+    np.savez(tmp_path / "d.npz", **arrays, terminated=np.ones(3, bool))
+    assert invoke(["demos", "import", "d.npz", "--out", "d.h5"], tmp_path).exit_code == 0
+    result = invoke(["phase1", "--in", "d.h5", "--out", "p.h5"], tmp_path)
+    assert result.exit_code == 0, result.stderr
+    info = read_artifact(tmp_path / "p.h5")["phase1"].info
+    assert (info["path"], info["p"], info["n_theta"]) == ("dense", 0, 1252)
+    assert info["auto"] == "the Hessian test's work p k^3 = 0 x 1,252^3 = 0, within 1e+11"
+    text = " ".join(result.stderr.split())
+    assert (
+        "1,252 parameters for 61 points; try fewer RBF centres per dimension (demos import --rbf-per-dim)"
+        in text
+    )
+    assert "rooms-xy" not in text

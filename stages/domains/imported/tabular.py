@@ -5,7 +5,7 @@ imported (tabular Boltzmann intra-option policies, tabular sigmoid terminations 
 policy over options, all at temperature 1, by L2-regularised maximum likelihood: `fit_expert`),
 Phase 1 aggregates per (option, state, action) as in four rooms, and `extend` fills the pairs no
 demonstration visited (min or zero) and makes the reward support-aware (`extend_imported_tabular`,
-stages.method.support: the share test, the rows of undemonstrated states from their neighbours in the
+stages.method.support: the share test, the fitted expert's log-probability at undemonstrated states in the
 expert's state features, the placement against the absorbing value, the expert's log-probability
 as a third control, and a completion on the model of a toy-text `--env`). Without option labels
 every step belongs to one option (the CR-IRL case). `evaluate --env` (`tabular_env`) trains SARSA on the
@@ -20,6 +20,7 @@ import numpy as np
 
 from stages.common.errors import UserError
 from stages.domains.base import (
+    REFERENCE_STREAM,
     Arrays,
     Domain,
     EvaluateOptions,
@@ -27,6 +28,8 @@ from stages.domains.base import (
     Figure,
     Progress,
     episode_ends_line,
+    import_has_rewards,
+    reference_scores,
     require_env,
     tabular_reward_models,
     training_tables,
@@ -37,6 +40,7 @@ from stages.domains.imported.tabular_env import (
     env_epic,
     env_evaluation,
     env_model,
+    tabular_references,
 )
 from stages.learners.rollouts import Demonstrations, demos_from
 from stages.learners.sarsa import SarsaConfig
@@ -58,6 +62,7 @@ from stages.method.support import (
 )
 
 TEMPERATURE = 1.0  # the fitted expert's temperatures (the fit's scale is the parameters')
+REFERENCE_EPISODES = 100  # evaluate --env: episodes of the random policy and of BC, the same reset seeds
 
 
 class TabularSpace:
@@ -234,6 +239,15 @@ def extend_imported_tabular(
     return arrays, info
 
 
+def placed_support(table: np.ndarray, relation: str, margin: float) -> np.ndarray:
+    """(S, A) bool: the entries of a table placed against the absorbing value
+    (`stages.method.support.termination_scaled`: the support in [-2m, -m] for a seeker, [m, 2m]
+    for an avoider, everything else in [-1, -3m]) that lie in the support's band: above the
+    midpoint between the band's lower end and -3m, the rest's upper end. margin: m."""
+    low = margin if relation == "avoids" else -2.0 * margin
+    return table > 0.5 * (low - 3.0 * margin)
+
+
 class TabularDomain(Domain):
     name = "tabular"
     title = "imported tabular demonstrations"
@@ -321,16 +335,23 @@ class TabularDomain(Domain):
             raise ValueError("--support-share is the support test of --fill min")
 
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
-        return extend_imported_tabular(
-            art,
-            fill=options["fill"],
-            k=options["k"],
-            sigma_s=options["sigma_s"],
-            sigma_a=options["sigma_a"],
-            share=options.get("support_share"),
-            completion=options.get("completion", "none"),
-            env_id=options.get("env"),
+        """`extend_imported_tabular`, and "support" (S, A): the pairs its placement puts on the
+        support (`placed_support`; with a completion, read off the reward placed before it)."""
+        chosen = {
+            "fill": options["fill"],
+            "k": options["k"],
+            "sigma_s": options["sigma_s"],
+            "sigma_a": options["sigma_a"],
+            "share": options.get("support_share"),
+        }
+        completion = options.get("completion", "none")
+        arrays, info = extend_imported_tabular(
+            art, **chosen, completion=completion, env_id=options.get("env")
         )
+        placed = arrays if completion == "none" else extend_imported_tabular(art, **chosen)[0]
+        t = info["termination"]
+        arrays["support"] = placed_support(placed["reward"], t["relation"], t["step_margin"])
+        return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
         return tabular_reward_models(extend)
@@ -376,9 +397,25 @@ class TabularDomain(Domain):
             progress=progress,
             rescale="termination" not in art["extend"].info,
         )
-        gamma = art["demos"].info["domain"]["gamma"]
-        epic = env_epic(p["env"], tables, demos_from(art["demos"].arrays), gamma=gamma)
-        diagnostics = env_diagnostics(p["env"], art, tables, gamma=gamma)
+        demos, d = demos_from(art["demos"].arrays), art["demos"].info
+        epic = env_epic(p["env"], tables, demos, gamma=d["domain"]["gamma"])
+        diagnostics = env_diagnostics(p["env"], art, tables, gamma=d["domain"]["gamma"])
+        e = d["expert"]
+        references = tabular_references(
+            p["env"],
+            demos,
+            expert_policy(
+                art["demos"]["expert/theta"],
+                art["demos"]["expert/q_omega"],
+                temperature=e["temperature"],
+                temperature_omega=e["temperature_omega"],
+            ),
+            episodes=REFERENCE_EPISODES,
+            max_steps=p["max_steps"],
+            has_rewards=import_has_rewards(art["demos"]),
+            rng=np.random.default_rng([seed, REFERENCE_STREAM]),
+        )
+        info |= reference_scores(arrays["returns"], arrays["terminated"], info["labels"], references)
         return arrays, info | ({"epic": epic} if epic is not None else {}) | diagnostics
 
     def evaluation_figure(self, art: Any, options: EvaluateOptions) -> Figure:
