@@ -94,29 +94,9 @@ def show(art: Artifact, out: str) -> None:
 
         console.print(
             "[yellow]warning:[/] no compatible Q-feature: every point is pinned to zero. "
-            + no_feature_hint(art["demos"].params["domain"], i),
+            + domain_named(art["demos"].params["domain"]).no_feature_hint(i),
             soft_wrap=True,
         )
-
-
-def no_feature_hint(domain: str, info: dict) -> str:
-    """What to try when Phase 1 finds no Q-feature, by domain: a smaller policy class (fewer
-    parameters than points), or a larger --rank-tol."""
-    if domain in ("continuous", "car-on-hill"):
-        option = "demos import --rbf-per-dim" if domain == "continuous" else "demos car-on-hill --rbf-per-dim"
-        return (
-            f"The policy class has {info['n_theta']:,} parameters for {info['n_points']:,} points; try fewer "
-            f"RBF centres per dimension ({option}), more demonstrations or a larger --rank-tol."
-        )
-    if domain == "tabular":
-        return (
-            "A tabular policy class pins every point of a near-deterministic expert; try state features "
-            "(demos import --state-features, then --policy-features given) or a larger --rank-tol."
-        )
-    return (
-        "With the expert's own tabular Boltzmann policy every action has positive probability; try "
-        "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol."
-    )
 
 
 def command(

@@ -99,6 +99,14 @@ class Domain:
     def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
         raise NotImplementedError
 
+    def no_feature_hint(self, info: dict) -> str:
+        """What to try when Phase 1 finds no Q-feature (`info`: /phase1's info): a smaller policy
+        class (fewer parameters than points), or a larger --rank-tol."""
+        return (
+            "With the expert's own tabular Boltzmann policy every action has positive probability; try "
+            "--fit-expert --policy-features rooms-xy (a smaller policy class) or a larger --rank-tol."
+        )
+
     # --- extend --------------------------------------------------------------------------------
 
     def check_extend(

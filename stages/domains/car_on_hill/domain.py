@@ -54,6 +54,13 @@ class CarOnHillDomain(Domain):
             raise ValueError(f"--policy-features {features} does not apply to {self.name}")
         return fit_expert, features
 
+    def no_feature_hint(self, info: dict) -> str:
+        return (
+            f"The policy class has {info['n_theta']:,} parameters for {info['n_points']:,} points; try fewer "
+            "RBF centres per dimension (demos car-on-hill --rbf-per-dim), more demonstrations or a "
+            "larger --rank-tol."
+        )
+
     def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
         return phase1_continuous(
             demos_from(demos.arrays),

@@ -279,6 +279,13 @@ class ContinuousDomain(Domain):
             raise ValueError(f"--policy-features {policy_features}: continuous states use rbf")
         return False, "rbf"
 
+    def no_feature_hint(self, info: dict) -> str:
+        return (
+            f"The policy class has {info['n_theta']:,} parameters for {info['n_points']:,} points; try fewer "
+            "RBF centres per dimension (demos import --rbf-per-dim), more demonstrations or a larger "
+            "--rank-tol."
+        )
+
     def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
         return phase1_imported_continuous(
             demos_from(demos.arrays),

@@ -289,6 +289,12 @@ class TabularDomain(Domain):
             raise ValueError("--policy-features given: the imported file held no state_features")
         return fit_expert, features
 
+    def no_feature_hint(self, info: dict) -> str:
+        return (
+            "A tabular policy class pins every point of a near-deterministic expert; try state features "
+            "(demos import --state-features, then --policy-features given) or a larger --rank-tol."
+        )
+
     def phase1(self, demos: Any, *, features: str, fit_expert: bool, **options: Any) -> tuple[Arrays, dict]:
         e, S = demos.info["expert"], demos.info["domain"]["n_states"]
         expert = tabular_expert(
