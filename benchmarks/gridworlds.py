@@ -24,7 +24,7 @@ Maps: "#" wall, "." floor, "K" key, "D" door (closed), "G" goal, "L" lava, "S" a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -285,8 +285,10 @@ def demonstrations(
     }
 
 
+@cache
 def world(name: str, *, slip: float = 0.0, starts: str = "map") -> World:
-    """The World of map `name` (MAPS)."""
+    """The World of map `name` (MAPS), one per arguments (its table is built once: environments
+    made again share it, and never change it)."""
     if name not in MAPS:
         raise KeyError(f"unknown map '{name}': choose from {', '.join(MAPS)}")
     return World(MAPS[name], slip=slip, starts=starts)

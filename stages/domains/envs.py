@@ -240,6 +240,62 @@ def sarsa_episodes_on_env(
     return returns, ended_by_termination
 
 
+class SteppedEnvs:
+    """One gymnasium environment per SARSA run, stepped one after the other: the per-run task
+    `sarsa_conditions` runs every condition's runs on together (an environment with no
+    transition table that `toy_text_table` trusts). Run i is envs[i]; its first reset is seeded
+    with seeds[i], later ones continue the environment's own generator. Each restart and step
+    draws one uniform per run from `rng` and leaves it unused, so the conditions' streams advance
+    as on the table path (`ToyTextTable.step`, `sample_start`): on a deterministic environment
+    with one start state both paths give the same numbers. step returns the environment's
+    truncations as a fourth array (the episode ends there)."""
+
+    per_run = True
+
+    def __init__(self, make_env: Callable[[], gym.Env], seeds: list[int]) -> None:
+        self.envs = [make_env() for _ in seeds]
+        self.seeds = [int(x) for x in seeds]
+        self.started = np.zeros(len(seeds), dtype=bool)
+        self.n_states, self.n_actions = discrete_sizes(
+            self.envs[0].observation_space, self.envs[0].action_space
+        )
+
+    def sample_start(self, size: int, rng, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) the first observations of the runs `rows`, restarted."""
+        rng.random(size)
+        out = np.empty(len(rows), dtype=np.int64)
+        for k, i in enumerate(rows):
+            out[k] = self.envs[i].reset(seed=None if self.started[i] else self.seeds[i])[0]
+            self.started[i] = True
+        return out
+
+    def step(
+        self,
+        s: np.ndarray,
+        a: np.ndarray,
+        rng,
+        goals: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The runs `rows` take actions a (B,): next observations, the environment's rewards,
+        terminations and truncations (B,) each."""
+        if goals is not None:
+            raise ValueError("a gymnasium environment has no goal to move")
+        rng.random(len(a))
+        out = [self.envs[i].step(int(x)) for i, x in zip(rows, a, strict=True)]
+        s2, r, terminated, truncated = (np.array(c) for c in list(zip(*out, strict=True))[:4])
+        return s2.astype(np.int64), r.astype(float), terminated.astype(bool), truncated.astype(bool)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def run_seeds(seed: np.random.SeedSequence, runs: int) -> list[int]:
+    """The first-reset seeds of a condition's `runs` environments, from its seed sequence."""
+    return [int(np.random.default_rng(child).integers(2**31)) for child in seed.spawn(runs)]
+
+
 def random_transitions(
     make_env: Callable[[], gym.Env], samples: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -501,13 +557,15 @@ def sarsa_episodes_with_rewards(
       drawing from default_rng(seeds[i]); an episode ends on termination or after the smaller of
       `config.max_steps` and the TimeLimit's steps (SARSA bootstraps through the cut, as on the
       environment);
-    - "stepped" (any other): `sarsa_on_env` per reward, the table put in by `RecoveredReward`.
+    - "stepped" (any other): `sarsa_conditions` on `SteppedEnvs`, one environment per run of
+      every reward, the time step's decisions and updates in one numpy step for all of them;
+      an episode ends on termination, truncation or after `config.max_steps` steps.
 
-    The two paths draw differently (the environment samples its transitions from its own
-    generator) and so give other numbers for the same seed, from the same distribution: given the
-    same uniforms, the table lands where gymnasium's `step` and `reset` land.
-    `progress(fraction, what)` as the episodes (table) or the rewards (stepped) complete."""
-    from stages.method.extend import TabularReward
+    The two paths draw the agent's actions alike; the environment samples its transitions and
+    starts from its own generator, so on a stochastic environment they give other numbers for the
+    same seed, from the same distribution (given the same uniforms, the table lands where
+    gymnasium's `step` and `reset` land), and on a deterministic one with one start the same.
+    `progress(fraction, what)` as the episodes complete."""
 
     table = None
     if use_table:
@@ -522,16 +580,10 @@ def sarsa_episodes_with_rewards(
         ]
         runs = sarsa_conditions(table, conditions, progress=progress, terminations=True)
         return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "transition table"
-    out, ends = [], []
-    for i, (reward, seed) in enumerate(zip(rewards, seeds, strict=True)):
-        if reward is None:
-            ret, end = sarsa_episodes_on_env(lambda: gym.make(env_id), config, seed)
-        else:
-            model = TabularReward(reward)
-            ret, end = sarsa_episodes_on_env(
-                lambda m=model: RecoveredReward(gym.make(env_id), m), config, seed
-            )
-        out.append(ret), ends.append(end)
-        if progress is not None:
-            progress((i + 1) / len(rewards), f"{i + 1}/{len(rewards)} rewards")
-    return out, ends, "stepped"
+    envs = SteppedEnvs(lambda: gym.make(env_id), [x for seed in seeds for x in run_seeds(seed, config.runs)])
+    conditions = [Condition(r, config, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)]
+    try:
+        runs = sarsa_conditions(envs, conditions, progress=progress, terminations=True)
+    finally:
+        envs.close()
+    return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "stepped"

@@ -121,7 +121,9 @@ def sarsa_conditions(
     must share the number of episodes. `progress(fraction, done)` each time another 5% of the
     episodes ended.
     `env`: four rooms or any `TabularTask`; goals are passed to its step only when a condition
-    sets them."""
+    sets them. A task of one environment per run (`per_run`, stages.domains.envs.SteppedEnvs) is
+    told which runs it steps or restarts (`rows`), and its step may end an episode without
+    termination (a fourth array, truncated: the episode ends and SARSA bootstraps through it)."""
     episodes = {c.config.episodes for c in conditions}
     if len(episodes) != 1:
         raise ValueError("conditions run together must have the same number of episodes")
@@ -169,7 +171,12 @@ def sarsa_conditions(
             goals,
         )
 
-    s = env.sample_start(R, streams.at(runs))
+    per_run = getattr(env, "per_run", False)
+
+    def start(rows: np.ndarray) -> np.ndarray:
+        return env.sample_start(len(rows), streams.at(rows), **({"rows": rows} if per_run else {}))
+
+    s = start(runs)
     a = boltzmann_actions(q[runs, s], temperature[:, None], streams.at(runs))
     active = runs
     row, sa_row, temperature_a, alpha_a, gamma_a, max_steps_a, default_a, goals = of_active(active)
@@ -177,7 +184,8 @@ def sarsa_conditions(
     while len(active):
         rng = streams.at(active)
         s_act, a_act = s[active], a[active]
-        s2, r_default, done = env.step(s_act, a_act, rng, goals=goals)
+        stepped = env.step(s_act, a_act, rng, goals=goals, **({"rows": active} if per_run else {}))
+        s2, r_default, done = stepped[:3]
         sa = sa_row + s_act * A + a_act  # q[active, s_act, a_act] is q_flat[sa]
         r = np.where(default_a, r_default, table_flat[sa])
         a2 = boltzmann_actions(q_rows[row + s2], temperature_a, rng)
@@ -188,6 +196,8 @@ def sarsa_conditions(
         ep_return[active] += r_default
         ep_steps[active] += 1
         end = done | (ep_steps[active] >= max_steps_a)
+        if len(stepped) == 4:
+            end |= stepped[3]
         s[active], a[active] = s2, a2
         if end.any():
             ended = active[end]
@@ -197,7 +207,7 @@ def sarsa_conditions(
             episode[ended] += 1
             ep_return[ended] = 0.0
             ep_steps[ended] = 0
-            s[ended] = env.sample_start(len(ended), streams.at(ended))
+            s[ended] = start(ended)
             a[ended] = boltzmann_actions(q[ended, s[ended]], temperature[ended, None], streams.at(ended))
             if (episode[ended] >= E).any():
                 active = active[episode[active] < E]

@@ -10,7 +10,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.special import softmax
 
-from stages.domains.envs import RecoveredReward, sarsa_on_env, sarsa_rewards_on_env, toy_text_table
+from stages.domains.envs import RecoveredReward, sarsa_rewards_on_env, toy_text_table
 from stages.domains.imported.tabular_env import env_evaluation
 from stages.learners.sarsa import SarsaConfig
 from stages.method.extend import TabularReward
@@ -185,9 +185,28 @@ def test_environments_without_their_tables_dynamics_are_stepped():
         gym.registry[env_id].kwargs = {"fickle_passenger": True}
     config = SarsaConfig(runs=2, episodes=3, max_steps=40)
     got, taken = sarsa_rewards_on_env(env_id, [None], config, np.random.SeedSequence(3).spawn(1))
-    assert taken == "stepped"  # spawn changes a SeedSequence: a fresh one for the same streams
-    expected = sarsa_on_env(lambda: gym.make(env_id), config, np.random.SeedSequence(3).spawn(1)[0])
-    assert_array_equal(got[0], expected)
+    assert taken == "stepped" and got[0].shape == (2, 3) and np.isfinite(got[0]).all()
+
+
+def test_on_a_deterministic_environment_the_stepped_path_is_the_table_path():
+    """FrozenLake without slipping starts in one state and moves deterministically: the agent's
+    draws are all the randomness, and the stepped path (one environment per run, `SteppedEnvs`)
+    draws them as the table path does, so both give the same returns, run for run; the TimeLimit
+    (100 steps) cuts on both."""
+    env_id = "ocrirl-test/FrozenLakeIce-v1"
+    if env_id not in gym.registry:
+        gym.register(env_id, "gymnasium.envs.toy_text:FrozenLakeEnv", max_episode_steps=100)
+        gym.registry[env_id].kwargs = {"map_name": "4x4", "is_slippery": False}
+    rewards = [None, -np.random.default_rng(3).random((16, 4))]
+    config = SarsaConfig(runs=4, episodes=40)
+    table, taken = sarsa_rewards_on_env(env_id, rewards, config, np.random.SeedSequence(8).spawn(2))
+    stepped, taken_stepped = sarsa_rewards_on_env(
+        env_id, rewards, config, np.random.SeedSequence(8).spawn(2), use_table=False
+    )
+    assert (taken, taken_stepped) == ("transition table", "stepped")
+    for x, y in zip(table, stepped, strict=True):
+        assert_array_equal(x, y)
+    assert table[0].any() and table[1].any()  # some runs reach the goal: not a comparison of zeros
 
 
 def test_env_evaluation_on_a_toy_text_environment_runs_on_its_table():
