@@ -10,7 +10,16 @@ from schemas.artifact import read_artifact
 from stages.common.tables import live_states
 from stages.method import select as sel
 from tests.cli.conftest import invoke
-from tests.tasks.worlds import Balance, alive_probability, greedy_policy, gridworlds, trapped_starts
+from tests.tasks.worlds import (
+    Balance,
+    ToyText,
+    alive_probability,
+    goal_probability,
+    greedy_policy,
+    grid_features,
+    gridworlds,
+    trapped_starts,
+)
 
 
 def default_chain(folder, arrays: dict, *, until: str = "extend") -> dict:
@@ -124,3 +133,38 @@ def test_evaluate_on_the_environment_reports_traps_and_what_the_values_know(tmp_
     assert set(scores) == {"R", "-R", "count", "share", "log pi-hat"}
     assert scores["share"]["auc"]["value"] > 0.9  # the share knows the noisy expert's actions
     assert "trapped states" in result.stderr
+
+
+def test_slippery_frozenlake_keeps_the_noisy_experts_random_actions_off_the_support(tmp_path):
+    """200 demonstrations of slippery FrozenLake by a planned expert with 10% random actions: the
+    share test keeps the random ones off the support, and the reward's optimal policy reaches the
+    goal from the start as often as the task's own optimal policy (0.82). With every demonstrated
+    action on the support (no share test) the support holds the random actions that lead into
+    holes, and its optimal policy reaches the goal 2% of the time."""
+    lake = ToyText("FrozenLake-v1", grid_features(4, 4), map_name="4x4", is_slippery=True)
+    arrays = gridworlds.demonstrations(lake, episodes=200, noise=0.1, seed=0)
+    g = default_chain(tmp_path, arrays)["extend"]
+    own = gridworlds.table_arrays(lake.P, 16, 4)[0]
+    best = goal_probability(greedy_policy(own, lake), lake)[0]
+    mine = goal_probability(greedy_policy(g["reward"], lake), lake)[0]
+    assert best > 0.8 and mine >= 0.95 * best
+    assert g.info["support_pairs"]["kept"] < g.info["support_pairs"]["visited"]
+
+
+def test_beside_the_demonstrated_route_the_lava_is_walked_around(tmp_path):
+    """LavaCorridor: from every cell of the rows the demonstrations walk (rows 2 and 3, beside
+    the lava, every heading, most never visited) the reward's optimal policy reaches the goal:
+    the fitted expert's rows at undemonstrated states make stepping back towards the route
+    cheaper than into the lava. With the fill there instead, every action of an undemonstrated
+    state costs the same, and from the cells facing the lava one step into it ends the episode
+    sooner than the way round (seeds 0-2: 3-4 such cells trapped). Only where the expert never
+    walked and its fit cannot tell the lava is ahead (row 1) may the reward still lead into it."""
+    w = gridworlds.world("lavacorridor")
+    for seed in (0, 1):
+        arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=seed)
+        (tmp_path / str(seed)).mkdir()
+        g = default_chain(tmp_path / str(seed), arrays)["extend"]
+        states = np.arange(w.n_states)
+        rows = w.cell_of(w.decode(states)[0])[:, 0]
+        beside = states[live_states(w.P, w.n_states, w.n_actions) & (rows >= 2)]
+        assert trapped_starts(g["reward"], w, beside).tolist() == []

@@ -65,6 +65,35 @@ class Balance:
         return np.hstack([np.ones((self.n_states, 1)), np.eye(self.n_states)])
 
 
+class ToyText:
+    """A gymnasium toy-text environment as a task of `gridworlds.demonstrations`: its table, its
+    start states (repeated by their probability), one option, the state features `features`."""
+
+    def __init__(self, env_id: str, features: np.ndarray, **kwargs) -> None:
+        import gymnasium as gym
+
+        env = gym.make(env_id, **kwargs)
+        u = env.unwrapped
+        self.P, self.n_states, self.n_actions = u.P, int(env.observation_space.n), int(env.action_space.n)
+        isd = np.asarray(u.initial_state_distrib)
+        starts = np.flatnonzero(isd > 0)
+        self.start_states = np.repeat(starts, np.round(isd[starts] / isd[starts].min()).astype(int))
+        self._features = features
+        env.close()
+
+    def option_of(self, s) -> int:
+        return 0
+
+    def features(self) -> np.ndarray:
+        return self._features
+
+
+def grid_features(n_rows: int, n_cols: int) -> np.ndarray:
+    """(S, 1 + rows + cols): a constant and one-hot row and column (the suite's FrozenLake's)."""
+    s = np.arange(n_rows * n_cols)
+    return np.hstack([np.ones((len(s), 1)), np.eye(n_rows)[s // n_cols], np.eye(n_cols)[s % n_cols]])
+
+
 def alive_probability(policy: np.ndarray, w, horizon: int = 200) -> np.ndarray:
     """(S,) the probability that `policy` (S,) has not ended an episode started at each state
     within `horizon` steps (exact)."""

@@ -41,6 +41,12 @@ def test_share_test_against_a_brute_force_count():
     assert share_support(counts, 0.25).sum() < share_support(counts, 0.0).sum()  # the test drops some
     # at least one action of every visited (w, s) survives 1/|A| (its largest share is at least that)
     assert (share_support(counts, 1 / A).any(axis=2) == (counts.sum(axis=2) > 0)).all()
+    # at the boundary: every action taken equally often keeps all of them, at share 1/|A| exactly
+    even = np.zeros((1, 2, A), dtype=np.int64)
+    even[0, 0] = 3  # each action 3 times: shares 1/A
+    even[0, 1, :2] = [1, 3]  # shares 1/4 and 3/4
+    kept = share_support(even, 1 / A)
+    assert kept[0, 0].all() and kept[0, 1].tolist() == [True, True, False, False]
 
 
 def test_expert_rows_place_the_fit_below_the_support_at_undemonstrated_states_only():
@@ -182,10 +188,19 @@ def test_env_epic_measures_against_the_environments_own_expected_reward():
     )
     np.testing.assert_array_equal(next_states(demos)[[23, 24, 39]], [state[24], 15, 3])
     shaped = 3.0 * own + 2.0  # a positive affine copy: distance 0
-    found = env_epic("FrozenLake-v1", [("copy", shaped), ("negated", -own)], demos, gamma=0.99)
+    other = rng.normal(size=(16, 4))
+    rewards = [("copy", shaped), ("negated", -own), ("other", other)]
+    found = env_epic("FrozenLake-v1", rewards, demos, gamma=0.99)
     for coverage in ("uniform", "demonstrations"):
         assert found[coverage]["copy"] == pytest.approx(0.0, abs=1e-10)
         assert found[coverage]["negated"] == pytest.approx(1.0, abs=1e-10)
+    # the demonstrations' coverage is theirs: their own transitions, not the uniform one
+    from stages.common.epic import empirical_coverage, epic_distance
+
+    theirs = empirical_coverage(demos.state, demos.action, next_states(demos), 16, 4)
+    expected = epic_distance(other, own, gamma=0.99, coverage=theirs)
+    assert found["demonstrations"]["other"] == pytest.approx(expected, rel=1e-12)
+    assert abs(found["demonstrations"]["other"] - found["uniform"]["other"]) > 0.01
 
 
 @pytest.mark.parametrize("relation", ["seeks", "avoids"])
