@@ -89,8 +89,10 @@ def first_settled(curve, target):
 
 
 def returns(q, starts):
+    """The greedy policy's discounted return from the first start and the mean over the rest
+    (nan with one start)."""
     ret, _, _ = rollout(lambda st, _ids: car.ACTIONS[q.greedy(st)], starts, horizon=100)
-    return ret[0], ret[1:].mean()
+    return ret[0], ret[1:].mean() if len(ret) > 1 else float("nan")
 
 
 def main() -> None:

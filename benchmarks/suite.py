@@ -25,7 +25,9 @@ environment's reward, the recovered reward `ocr-irl`, each control) the normalis
 end of training (the mean over runs and over the last 10% of episodes or FQI iterations) and the
 normalised mean over training; behavioural cloning (`bc`: the empirical policy of tabular
 demonstrations, the expert `demos import` fitted in /demos/expert for continuous ones, rolled out
-without learning on the same reset seeds) is another row with one number for both. Over the seeds:
+without learning on the same reset seeds) is another row with one number for both, and so is
+"bc (classifier)", evaluate's own BC reference: a greedy classifier of the demonstrated
+(state, action) pairs as the imitation library's BC, rolled out by evaluate on its own seeds. Over the seeds:
 mean ± standard error, and the recovered reward minus each other condition as the mean ± s.e. of
 the per-seed differences.
 
@@ -61,6 +63,7 @@ from suite_tasks import ROOT, TASKS, RandomPolicy, Task, bc_policy, record, roll
 RECOVERED = "ocr-irl"
 FRAME = " \t│┃╭╮╰╯─━┌┐└┘├┤┬┴┼"  # rich's table and panel borders
 BC = "bc"
+BC_CLASSIFIER = "bc (classifier)"
 
 
 @dataclass(frozen=True)
@@ -211,6 +214,15 @@ def read_evaluation(path: Path) -> tuple[list[str], np.ndarray, dict]:
         return info["labels"], g["returns"][()], info.get("epic", {})
 
 
+def classifier_bc(path: Path) -> float | None:
+    """The mean return of `evaluate --env`'s BC reference (a greedy classifier trained on the
+    demonstrations, rolled out on the environment), None in files written before it."""
+    with h5py.File(path, "r") as f:
+        info = json.loads(f["evaluate"].attrs["meta"])["info"]
+    bc = info.get("references", {}).get("bc", {})
+    return None if bc.get("mean_return") is None else float(bc["mean_return"])
+
+
 def condition_scores(returns: np.ndarray, labels: list[str], r_random: float, r_expert: float) -> dict:
     """Per condition: the raw and normalised return at the end of training (mean over runs and
     the last 10% of episodes or iterations, at least one) and the mean over training."""
@@ -288,6 +300,10 @@ def run_one(task: Task, seed: int, out: Path, settings: Settings, options: argpa
     if result["failed"] is None:
         labels, returns, epic = read_evaluation(folder / FILES["evaluate"])
         scores = condition_scores(returns, labels, r_random, r_expert) | scores
+        bc = classifier_bc(folder / FILES["evaluate"])
+        if bc is not None:  # evaluate's greedy classifier (the imitation library's BC), normalised here
+            value = float(normalised(bc, r_random, r_expert))
+            scores[BC_CLASSIFIER] = {"final": value, "mean": value, "final_raw": bc, "mean_raw": bc}
         result["evaluation_shape"] = list(returns.shape)
         result["epic"] = epic
     result["conditions"] = scores

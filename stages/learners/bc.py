@@ -37,9 +37,20 @@ class ClassifierPolicy:
     def __init__(self, states: np.ndarray, actions: np.ndarray, *, seed: int) -> None:
         from sklearn.ensemble import ExtraTreesClassifier  # imported where used, as FQI's trees
 
+        from stages.learners.fqi import FlatForest
+
         self.classifier = ExtraTreesClassifier(n_estimators=BC_TREES, random_state=seed, n_jobs=1)
         self.classifier.fit(np.asarray(states, float), np.asarray(actions, np.int64))
+        # the trees flattened (FQI's traversal: a rollout step is one call, not one per tree) and
+        # each node's class probabilities, the trees' nodes concatenated as FlatForest does
+        self.flat = FlatForest(self.classifier)
+        values = [t.tree_.value[:, 0, :] for t in self.classifier.estimators_]
+        self.node_probabilities = np.concatenate([v / v.sum(axis=1, keepdims=True) for v in values])
+
+    def probabilities(self, states: np.ndarray) -> np.ndarray:
+        """(m, C) the forest's class probabilities at states (m, d): the mean over the trees of
+        the class shares at the leaf each state reaches (scikit-learn's predict_proba)."""
+        return self.node_probabilities[self.flat.leaves(np.asarray(states, float))].mean(axis=1)
 
     def act(self, states: np.ndarray) -> np.ndarray:
-        probabilities = self.classifier.predict_proba(np.asarray(states, float))
-        return self.classifier.classes_[probabilities.argmax(axis=1)]
+        return self.classifier.classes_[self.probabilities(states).argmax(axis=1)]

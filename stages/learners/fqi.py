@@ -96,6 +96,11 @@ class FlatForest:
         self.is_leaf = self.left == np.arange(len(self.left))
         self.roots = starts
         self.depth = max(t.max_depth for t in trees)
+        # one record a node, so the compiled traversal reads one cache line a visit
+        self.nodes = np.zeros(len(self.left), dtype=NODE)
+        for name, column in (("left", self.left), ("right", self.right), ("feature", self.feature)):
+            self.nodes[name] = column
+        self.nodes["leaf"], self.nodes["threshold"] = self.is_leaf, self.threshold
 
     def with_values(self, value: np.ndarray) -> FlatForest:
         """The same trees with other node values (the frozen structure's refitted leaves)."""
@@ -112,14 +117,57 @@ class FlatForest:
         return self.value[self.leaves(x)].mean(axis=1)
 
     def leaves(self, x: np.ndarray) -> np.ndarray:
-        """(B, T) the global index of the leaf each x (B, d) reaches in each tree, by the
-        vectorised traversal (any batch size)."""
+        """(B, T) the global index of the leaf each x (B, d) reaches in each tree (any batch
+        size): compiled (`compiled_leaves`) where numba is installed, else by the vectorised
+        traversal (`numpy_leaves`); the same comparisons in double precision, the same leaves."""
+        x = np.ascontiguousarray(x, dtype=float)
+        if COMPILED is not None:
+            return COMPILED(x, self.roots, self.nodes)
+        return self.numpy_leaves(x)
+
+    def numpy_leaves(self, x: np.ndarray) -> np.ndarray:
+        """`leaves` by the vectorised traversal: every (sample, tree) pair down one level per numpy
+        step, `depth` steps (a leaf's children are itself)."""
         node = np.broadcast_to(self.roots, (len(x), len(self.roots))).copy()
         rows = np.arange(len(x))[:, None]
         for _ in range(self.depth):
             go_left = x[rows, self.feature[node]] <= self.threshold[node]
             node = np.where(go_left, self.left[node], self.right[node])
         return node
+
+
+NODE = np.dtype(
+    [("left", np.int64), ("right", np.int64), ("feature", np.int32), ("leaf", np.int32), ("threshold", float)]
+)
+
+
+def compiled_traversal():
+    """The leaves of a flattened forest by a compiled loop (numba, cached on disk), or None where
+    numba is not installed: tree by tree (the nodes near a root stay in cache across the batch),
+    each sample down from the root while the node is not a leaf, left where x[feature] <=
+    threshold (NaN goes right, as in the numpy traversal): the same comparisons, the same leaves.
+    A rollout batch of 10 states through 50 trees of 16,000 samples takes about 150 us against
+    the numpy traversal's 960 us (docs/performance.md); the visits are memory-bound."""
+    try:
+        from numba import njit
+    except ImportError:  # numba is a dependency; without it the numpy traversal serves
+        return None
+
+    @njit(cache=True, nogil=True)
+    def leaves(x, roots, nodes):  # pragma: no cover - compiled; tested against numpy_leaves
+        out = np.empty((x.shape[0], roots.shape[0]), dtype=np.int64)
+        for t in range(roots.shape[0]):
+            for i in range(x.shape[0]):
+                n = roots[t]
+                while nodes[n].leaf == 0:
+                    n = nodes[n].left if x[i, nodes[n].feature] <= nodes[n].threshold else nodes[n].right
+                out[i, t] = n
+        return out
+
+    return leaves
+
+
+COMPILED = compiled_traversal()
 
 
 @dataclass

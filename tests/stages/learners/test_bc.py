@@ -38,5 +38,6 @@ def test_the_classifier_is_greedy_and_its_seed_fixes_it():
     np.testing.assert_array_equal(bc.act(probe), [2, 0, 2, 0])
     grid = rng.uniform(-1, 1, size=(200, 2))
     proba = bc.classifier.predict_proba(grid)
+    np.testing.assert_allclose(bc.probabilities(grid), proba, rtol=0, atol=1e-12)  # the flattened trees
     np.testing.assert_array_equal(bc.act(grid), bc.classifier.classes_[proba.argmax(axis=1)])
     np.testing.assert_array_equal(ClassifierPolicy(x, a, seed=3).act(grid), bc.act(grid))

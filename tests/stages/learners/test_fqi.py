@@ -21,6 +21,27 @@ def test_flat_forest_matches_sklearn_predict():
         assert_allclose(flat.predict(Q), forest.predict(Q), rtol=1e-12, atol=1e-12)
 
 
+def test_the_compiled_traversal_reaches_the_numpy_traversals_leaves():
+    """numba's traversal (FlatForest.leaves where numba is installed, a dependency) against the
+    vectorised numpy one: the same leaf in every tree for random states, for states lying exactly
+    on split thresholds (x <= threshold goes left in both), and for NaN (right in both); and the
+    numba path is the one taken."""
+    from stages.learners import fqi
+
+    assert fqi.COMPILED is not None
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(3000, 3))
+    forest = ExtraTreesRegressor(20, min_samples_leaf=2, random_state=1).fit(x, rng.normal(size=3000))
+    flat = FlatForest(forest)
+    query = rng.normal(size=(257, 3))
+    internal = np.flatnonzero(~flat.is_leaf)[:40]
+    on_split = rng.normal(size=(len(internal), 3))
+    on_split[np.arange(len(internal)), flat.feature[internal]] = flat.threshold[internal]
+    query = np.vstack([query, on_split, np.full((1, 3), np.nan)])
+    np.testing.assert_array_equal(flat.leaves(query), flat.numpy_leaves(query))
+    assert flat.is_leaf[flat.leaves(query)].all()
+
+
 def test_fqi_equals_value_iteration_on_a_deterministic_chain():
     """States 0..5 on a line, actions left/right, +1 for arriving at 5 (absorbing). With every
     (s, a) sampled many times the trees fit the targets exactly, so Q_k is value iteration's."""
