@@ -214,12 +214,16 @@ def read_evaluation(path: Path) -> tuple[list[str], np.ndarray, dict]:
         return info["labels"], g["returns"][()], info.get("epic", {})
 
 
+def evaluation_info(path: Path) -> dict:
+    """/evaluate's info."""
+    with h5py.File(path, "r") as f:
+        return json.loads(f["evaluate"].attrs["meta"])["info"]
+
+
 def classifier_bc(path: Path) -> float | None:
     """The mean return of `evaluate --env`'s BC reference (a greedy classifier trained on the
     demonstrations, rolled out on the environment), None in files written before it."""
-    with h5py.File(path, "r") as f:
-        info = json.loads(f["evaluate"].attrs["meta"])["info"]
-    bc = info.get("references", {}).get("bc", {})
+    bc = evaluation_info(path).get("references", {}).get("bc", {})
     return None if bc.get("mean_return") is None else float(bc["mean_return"])
 
 
@@ -300,6 +304,7 @@ def run_one(task: Task, seed: int, out: Path, settings: Settings, options: argpa
     if result["failed"] is None:
         labels, returns, epic = read_evaluation(folder / FILES["evaluate"])
         scores = condition_scores(returns, labels, r_random, r_expert) | scores
+        result["traps"] = evaluation_info(folder / FILES["evaluate"]).get("traps", {})
         bc = classifier_bc(folder / FILES["evaluate"])
         if bc is not None:  # evaluate's greedy classifier (the imitation library's BC), normalised here
             value = float(normalised(bc, r_random, r_expert))
@@ -364,6 +369,7 @@ def summarise(results: list[dict]) -> dict:
         }
         summary[name] = {
             "env": rows[0]["env"],
+            "traps": trap_summary(rows),
             "epic": epic,
             "seeds": [r["seed"] for r in rows],
             "expert_return": mean_se([r["demos"]["expert_return"] for r in rows if "demos" in r]),
@@ -373,6 +379,41 @@ def summarise(results: list[dict]) -> dict:
             "failures": failures,
         }
     return summary
+
+
+def trap_summary(rows: list[dict]) -> dict:
+    """Per reward, over the seeds' no-trap checks (evaluate's `traps`): the most trapped states
+    on one seed and in all, the most trapped start states, the states reaching the goal."""
+    out = {}
+    for lab in dict.fromkeys(lab for r in rows for lab in r.get("traps", {})):
+        checks = [r["traps"][lab] for r in rows if lab in r.get("traps", {})]
+        out[lab] = {
+            "seeds": len(checks),
+            "trapped_max": max(c["trapped"] for c in checks),
+            "trapped_total": sum(c["trapped"] for c in checks),
+            "trapped_starts_max": max(c["trapped_starts"] for c in checks),
+            "reached": max(c["reached"] for c in checks),
+        }
+    return out
+
+
+def trap_table(traps: dict) -> list[str]:
+    """The report's lines of the no-trap check ([] without one)."""
+    if not traps:
+        return []
+    out = [
+        "",
+        "No-trap check (value iteration on the table): the states from which the task's own optimal "
+        "policy reaches the goal and the reward's does not, the most on one seed (in all seeds), and "
+        "the start states among them:",
+        "",
+        "| reward | trapped states | trapped start states | states reaching the goal |",
+        "| --- | --- | --- | --- |",
+    ]
+    for lab, t in traps.items():
+        trapped = f"{t['trapped_max']} ({t['trapped_total']})"
+        out.append(f"| {lab} | {trapped} | {t['trapped_starts_max']} | {t['reached']} |")
+    return out
 
 
 def fmt(stat: tuple[float, float, int]) -> str:
@@ -428,6 +469,7 @@ def markdown(summary: dict, settings: Settings, seeds: list[int]) -> str:
                     + " | ".join(fmt(s["epic"][c].get(lab, (0, 0, 0))) for c in coverages)
                     + " |"
                 )
+        out += trap_table(s.get("traps", {}))
         if s["failures"]:
             out += ["", "Failures:", ""]
             out += [

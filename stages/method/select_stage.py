@@ -119,8 +119,10 @@ def expected_over_actions(phase1: Arrays, psi: np.ndarray) -> np.ndarray:
     state) (SPEC section 2's aggregation), columns below NUMERICAL_ZERO of the feature's norm set
     to 0. The terminations change which (state, option) pairs a trajectory visits, never the
     action taken there, so a feature's return depends on vartheta exactly as that of Pi psi does
-    (the tower property over each step's action): select's termination Hessians weigh the returns
-    of Pi psi, which have the same expectation as psi's and none of the actions' noise. For the
+    (the tower property over each step's action; exactly where Pi averages a tabular point's
+    visited actions by the policy, as its Monte-Carlo estimate where Pi is a k-NN mean): select's
+    termination Hessians weigh the returns of Pi psi, which have the same expectation as psi's
+    and none of the actions' noise. For the
     within-option advantage (I - Pi) q, Pi psi = 0 (Pi (I - Pi) = 0): its termination Hessian is
     zero, and so is every feature's where phase 2's option term vanishes (one demonstrated option
     per state, or terminations expressive enough that Phase 1 zeroes A_Omega at every arrival)."""
