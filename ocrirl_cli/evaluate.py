@@ -60,12 +60,19 @@ def evaluate_stage(
     env: str | None = None,
     rollouts: int = 10,
     fqi: str = "regrow",
+    learner: str = "default",
+    steps: int = 60_000,
 ) -> Artifact:
     artifact = load_input("evaluate", source, out=out, force=force)
     existing_file(plot, force=force, what="figure")
     domain = domain_named(artifact["demos"].params["domain"])
     if mix and not transfer:
         raise typer.BadParameter("--mix weighs the transfer task's rewards: add --transfer")
+    if learner not in domain.learners:
+        raise typer.BadParameter(
+            f"--learner {learner}: {domain.title} learns with its own learner only (--learner dqn: "
+            "imported demonstrations with continuous states and --env)"
+        )
     if plot is not None and not domain.has_figures:
         raise typer.BadParameter(f"--plot: there is no figure of a {domain.name} evaluation")
     options = EvaluateOptions(
@@ -86,6 +93,8 @@ def evaluate_stage(
         env=env,
         rollouts=rollouts,
         fqi=fqi,
+        learner=learner,
+        steps=steps,
     )
     params = make_params("evaluate", domain=domain.name, **domain.evaluate_params(options))
     others = [
@@ -338,6 +347,17 @@ def command(
             "(fastest, converges later). docs/choices.md.",
         ),
     ] = "regrow",
+    learner: Annotated[
+        Literal["default", "dqn"],
+        typer.Option(
+            help="default: the domain's learner (SARSA, FQI); dqn: stable-baselines3's DQN trained on "
+            "--env with continuous (Box) states (the sb3 extra: pip install -e '.[sb3]'; --iterations "
+            "is then its number of checkpoints, --steps its budget).",
+        ),
+    ] = "default",
+    steps: Annotated[
+        int, typer.Option(help="--learner dqn: environment steps each condition trains for.", min=100)
+    ] = 60_000,
     seed: Seed = 0,
     plot: Annotated[str | None, typer.Option(help="Write the learning curves to this PNG file.")] = None,
     force: Force = False,
@@ -382,5 +402,7 @@ def command(
         env=env,
         rollouts=rollouts,
         fqi=fqi,
+        learner=learner,
+        steps=steps,
     )
     show(art, out, plot)

@@ -169,6 +169,8 @@ class ContinuousEvaluateParams(Frozen):
     max_steps: int = Field(gt=0)
     n_jobs: int = Field(gt=0)
     fqi: Literal["refit", "regrow", "random-trees"] = "refit"
+    learner: Literal["default", "dqn"] = "default"  # dqn: stable-baselines3 (iterations: its checkpoints)
+    steps: int | None = Field(default=None, gt=0)  # dqn: environment steps per condition
 
 
 EvaluateParams = Annotated[

@@ -60,6 +60,8 @@ class EvaluateOptions:
     env: str | None = None  # a gymnasium environment id (imported demonstrations)
     rollouts: int = 10  # greedy episodes per FQI iteration on a gymnasium environment
     fqi: str = "regrow"  # how FQI grows its trees (stages.learners.fqi.LEARNERS)
+    learner: str = "default"  # the domain's own (SARSA, FQI), or dqn: stable-baselines3 (the sb3 extra)
+    steps: int = 60_000  # --learner dqn: environment steps a condition trains for
 
 
 class Domain:
@@ -73,6 +75,7 @@ class Domain:
     fills: tuple[str, ...] = ("min", "zero")
     completions: tuple[str, ...] = ("none",)
     support_test = False  # --support-radius and --support-share apply
+    learners: tuple[str, ...] = ("default",)  # what `evaluate --learner` may name
     has_baselines = False
     has_figures = False  # reward_figure and evaluation_figure draw something
 

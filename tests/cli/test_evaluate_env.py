@@ -217,3 +217,19 @@ def test_without_rewards_in_the_import_there_is_no_normalised_return(frozen_lake
         v == {"last_10_percent": None, "over_training": None} for v in info["normalised_return"].values()
     )
     assert "n/a: demos import saw no rewards" in text
+
+
+def test_dqn_is_refused_where_the_domain_learns_tables(frozen_lake, tmp_path):
+    args = [
+        "evaluate",
+        "--in",
+        str(frozen_lake),
+        "--out",
+        "e.h5",
+        "--env",
+        "FrozenLake-v1",
+        "--learner",
+        "dqn",
+    ]
+    result = invoke(args, tmp_path)
+    assert result.exit_code == 2 and "--learner dqn" in result.stderr and not (tmp_path / "e.h5").exists()

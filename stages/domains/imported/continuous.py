@@ -33,7 +33,7 @@ from stages.domains.base import (
     import_has_rewards,
     require_env,
 )
-from stages.domains.imported.continuous_env import check_box_env, env_fqi_evaluation
+from stages.domains.imported.continuous_env import check_box_env, env_dqn_evaluation, env_fqi_evaluation
 from stages.learners.rollouts import Demonstrations, demos_from
 from stages.method.expert import termination_events
 from stages.method.extend_stage import extend_kernel, kernel_reward_models, reward_on_grid
@@ -240,6 +240,7 @@ def phase1_imported_continuous(
 
 
 class ContinuousDomain(Domain):
+    learners = ("default", "dqn")
     name = "continuous"
     title = "imported continuous-state demonstrations"
     tabular = False
@@ -350,16 +351,40 @@ class ContinuousDomain(Domain):
             "max_steps": options.max_steps,
             "n_jobs": options.jobs,
             "fqi": options.fqi,
+            "learner": options.learner,
+            "steps": options.steps if options.learner == "dqn" else None,
         }
 
     def check_evaluation(self, art: Any, options: EvaluateOptions) -> None:
         d = art["demos"].info["domain"]
         check_box_env(options.env, d["state_dim"], d["n_actions"])
+        if options.learner == "dqn":
+            from stages.learners.dqn import require_sb3
+
+            try:
+                require_sb3()
+            except ImportError as e:
+                raise UserError(str(e)) from None
 
     def evaluate(
         self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
     ) -> tuple[Arrays, dict]:
         p = self.evaluate_params(options)
+        if p["learner"] == "dqn":
+            return env_dqn_evaluation(
+                p["env"],
+                demos_from(art["demos"].arrays),
+                control_labelled(self.reward_models(art["extend"])),
+                gamma=art["demos"].info["domain"]["gamma"],
+                runs=p["runs"],
+                steps=p["steps"],
+                checkpoints=p["iterations"],
+                rollouts=p["rollouts"],
+                max_steps=p["max_steps"],
+                seed=seed,
+                progress=progress,
+                has_rewards=import_has_rewards(art["demos"]),
+            )
         return env_fqi_evaluation(
             p["env"],
             demos_from(art["demos"].arrays),

@@ -193,3 +193,88 @@ def env_fqi_evaluation(
     } | reference_scores(out, ended, labels, references)
     arrays = {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1), "terminated_share": ended}
     return arrays, info
+
+
+def env_dqn_evaluation(
+    env_id: str,
+    demos: Demonstrations,
+    models: dict[str, Any],
+    *,
+    gamma: float,
+    runs: int,
+    steps: int,
+    checkpoints: int,
+    rollouts: int,
+    max_steps: int,
+    seed: int,
+    progress: Progress,
+    has_rewards: bool = False,
+) -> tuple[Arrays, dict]:
+    """`evaluate --env ID --learner dqn`: stable-baselines3's DQN (`stages.learners.dqn`) trained
+    for `steps` steps on the environment with its own reward ("env reward") and with each reward
+    model in place of it (`RecoveredReward`, the terminal value included), run r seeded from its
+    own stream of `seed`; at `checkpoints` evenly spaced points the greedy policy's mean return
+    under the environment's own reward over `rollouts` episodes, the same reset seeds for every
+    condition. Returns and info as `env_fqi_evaluation`'s, checkpoints in place of iterations:
+    (m, runs, checkpoints), the references and the contrasts."""
+    import gymnasium as gym
+
+    from stages.common.report import last_tenth
+    from stages.domains.envs import RecoveredReward, policy_episodes
+    from stages.learners.dqn import dqn_learning_curve
+
+    def make_env():
+        return gym.make(env_id)
+
+    labels = ["env reward", *models]
+    out = np.zeros((len(labels), runs, checkpoints))
+    ended = np.zeros((len(labels), runs, checkpoints))
+    total, done = len(labels) * runs * checkpoints, [0]
+    progress(0.0, f"0/{total} checkpoints")
+    bases = []
+    for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+        train_seed, eval_seed = stream.spawn(2)
+        base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
+        bases.append(base)
+        seeds = [base + i for i in range(rollouts)]
+        learner_seed = int(np.random.default_rng(train_seed).integers(2**31 - 1))
+        for m, label in enumerate(labels):
+
+            def make_train_env(label=label):
+                env = make_env()
+                return env if label == "env reward" else RecoveredReward(env, models[label], gamma=gamma)
+
+            def evaluate(act, seeds=seeds):
+                return policy_episodes(make_env, lambda x, idx: act(x), seeds, max_steps)
+
+            def tick(c, r=r):
+                done[0] += 1
+                progress(done[0] / total, f"{done[0]}/{total} checkpoints, run {r + 1}/{runs}")
+
+            out[m, r], ended[m, r] = dqn_learning_curve(
+                make_train_env,
+                evaluate,
+                steps=steps,
+                checkpoints=checkpoints,
+                seed=learner_seed,
+                on_checkpoint=tick,
+            )
+    references = continuous_references(
+        make_env,
+        demos,
+        seeds=[b + i for b in bases for i in range(rollouts)],
+        max_steps=max_steps,
+        has_rewards=has_rewards,
+        rng=np.random.default_rng([seed, REFERENCE_STREAM]),
+    )
+    tail = last_tenth(checkpoints)
+    info = {
+        "labels": labels,
+        "env": env_id,
+        "learner": "dqn (stable-baselines3)",
+        "final_mean_return": {lab: float(out[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
+        "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
+        "contrasts": contrasts_with_env(out, labels),
+    } | reference_scores(out, ended, labels, references)
+    arrays = {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1), "terminated_share": ended}
+    return arrays, info
