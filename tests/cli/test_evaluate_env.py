@@ -220,16 +220,8 @@ def test_without_rewards_in_the_import_there_is_no_normalised_return(frozen_lake
 
 
 def test_dqn_is_refused_where_the_domain_learns_tables(frozen_lake, tmp_path):
-    args = [
-        "evaluate",
-        "--in",
-        str(frozen_lake),
-        "--out",
-        "e.h5",
-        "--env",
-        "FrozenLake-v1",
-        "--learner",
-        "dqn",
-    ]
+    model = str(frozen_lake / "model.h5")
+    args = ["evaluate", "--in", model, "--out", "e.h5", "--env", "FrozenLake-v1", "--learner", "dqn"]
     result = invoke(args, tmp_path)
-    assert result.exit_code == 2 and "--learner dqn" in result.stderr and not (tmp_path / "e.h5").exists()
+    assert result.exit_code == 2, result.stderr
+    assert "--learner dqn" in result.stderr and not (tmp_path / "e.h5").exists()
