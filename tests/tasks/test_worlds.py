@@ -44,3 +44,42 @@ def test_lava_ends_the_episode_as_a_failure_and_a_step_cost_seeks_it():
     # a -1 step cost makes ending anywhere good: from the starts next to the lava it dives in
     assert len(trapped_starts(step_cost, w)) > 0
     assert len(trapped_starts(own, w)) == 0
+
+
+def test_the_changed_worlds_agree_with_the_original_where_they_must():
+    """The transfer suite's targets change only what they say: the start spread over the map keeps
+    every transition; the moved door changes only the moves into or through the two door cells;
+    the slip changes only forward moves, each keeping the original's outcome with probability 1 -
+    slip; and one state numbering serves all (a reward recovered on one is read on the other)."""
+    base = gridworlds.world("keydoor")
+    anywhere = gridworlds.world("keydoor", starts="anywhere")
+    moved = gridworlds.world("keydoor-door-moved")
+    slippery = gridworlds.world("keydoor", slip=0.2)
+    assert base.n_states == moved.n_states == anywhere.n_states == slippery.n_states
+    assert anywhere.P == base.P and len(anywhere.start_states) > len(base.start_states)
+    old_door, new_door = base._position(3, 3), base._position(2, 3)
+    changed = 0
+    for s in range(base.n_states):
+        pos = base.decode(s)[0]
+        for a in range(base.n_actions):
+            outcome_base, outcome_moved = base.P[s][a], moved.P[s][a]
+            if outcome_base != outcome_moved:
+                changed += 1
+                front = base.cell_of(pos) + gridworlds.HEADINGS[base.decode(s)[1]]
+                touches = {
+                    int(pos),
+                    base._position(*front)
+                    if base.grid[front[0], front[1]] != "#" or moved.grid[front[0], front[1]] != "#"
+                    else -1,
+                }
+                assert touches & {old_door, new_door}, (s, a)
+            (p, s2, r, d), *rest = slippery.P[s][a]
+            if a != gridworlds.FORWARD or outcome_base[0][1] == s:
+                assert slippery.P[s][a] == outcome_base
+            else:
+                assert (
+                    (s2, r, d) == outcome_base[0][1:]
+                    and np.isclose(p, 0.8)
+                    and rest == [(0.2, s, 0.0, False)]
+                )
+    assert changed > 0
