@@ -61,6 +61,14 @@ def extend_stage(
     domain = domain_named(artifact["demos"].params["domain"])
     if plot is not None:
         domain.check_reward_figure(artifact)
+    given = [
+        name for name, v in (("--k", k), ("--sigma-s", sigma_s), ("--sigma-a", sigma_a)) if v is not None
+    ]
+    if given and not domain.kernel_settings:
+        raise typer.BadParameter(
+            f"{', '.join(given)}: {domain.title} extend without a kernel (the share test, the fitted expert "
+            "at undemonstrated states); drop the option"
+        )
     d = domain.extend_defaults
     method, k = method or d.fill, k or d.k
     sigma_s = d.sigma_s if sigma_s is None else sigma_s  # 0 is refused by ExtendParams, not replaced

@@ -76,6 +76,7 @@ class Domain:
     completions: tuple[str, ...] = ("none",)
     support_test = False  # --support-radius and --support-share apply
     learners: tuple[str, ...] = ("default",)  # what `evaluate --learner` may name
+    kernel_settings = True  # extend's --k, --sigma-s and --sigma-a mean something here
     has_baselines = False
     has_figures = False  # reward_figure and evaluation_figure draw something
 

@@ -134,17 +134,19 @@ def termination_scaled(table: np.ndarray, on_support: np.ndarray, relation: str)
     at the goal beats any loop), [m, 2 m] for "avoids" (staying on the support beats ending) —
     and the rest to [-1, -3 m], far below: leaving the support costs far more than any choice
     within it, where the recovered values order the actions. Order within each part is kept.
+    Constant support values (the support indicator) go to the band's edge next to 0, -m or m, as
+    `placed_point_values` puts a kernel model's; a constant rest goes to -1.
     """
     m = STEP_MARGIN
     if relation in ("seeks", "mixed"):  # "mixed": files of 0.2.0, whose rule had a third answer
-        band = (-2.0 * m, -m)
+        band, edge = (-2.0 * m, -m), -m
     elif relation == "avoids":
-        band = (m, 2.0 * m)
+        band, edge = (m, 2.0 * m), m
     else:
         raise ValueError(f"unknown relation to termination '{relation}': seeks or avoids")
     out = np.empty_like(table)
     if on_support.any():
-        out[on_support] = _onto(table[on_support], *band)
+        out[on_support] = _onto(table[on_support], *band, constant=edge)
     if (~on_support).any():
         out[~on_support] = _onto(table[~on_support], -1.0, -3.0 * m)
     return out

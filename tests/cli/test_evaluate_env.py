@@ -225,3 +225,12 @@ def test_dqn_is_refused_where_the_domain_learns_tables(frozen_lake, tmp_path):
     result = invoke(args, tmp_path)
     assert result.exit_code == 2, result.stderr
     assert "--learner dqn" in result.stderr and not (tmp_path / "e.h5").exists()
+
+
+@pytest.mark.parametrize("option", ["--k", "--sigma-s", "--sigma-a"])
+def test_kernel_settings_are_refused_where_no_kernel_extends(frozen_lake, tmp_path, option):
+    """Imported tabular data extend by the share test and the fitted expert, without a kernel:
+    its settings would be recorded and ignored, so they are a usage error naming the option."""
+    args = ["extend", "--in", str(frozen_lake / "reward.h5"), "--out", "m.h5", option, "2"]
+    result = invoke(args, tmp_path)
+    assert result.exit_code == 2 and option in result.stderr and not (tmp_path / "m.h5").exists()

@@ -40,6 +40,7 @@ from stages.domains.imported.tabular_env import (
     env_epic,
     env_evaluation,
     env_model,
+    fitted_expert_tables,
     tabular_references,
 )
 from stages.learners.rollouts import Demonstrations, demos_from
@@ -51,8 +52,6 @@ from stages.method.fit import METHOD, method_summary
 from stages.method.phase1_stage import phase1_tabular
 from stages.method.support import (
     demonstrated_counts,
-    expert_log_probability,
-    expert_policy,
     expert_rows,
     expert_termination,
     nearest_distance,
@@ -139,13 +138,34 @@ def imported_tabular_demos(
     return arrays, info
 
 
+def ranking_info(arrays: Arrays, labels: list[str], demonstrated: np.ndarray) -> dict:
+    """Per reward ("ocr-irl" and each control), the share of demonstrated states at which a
+    demonstrated action (demonstrated (S, A) bool) ranks strictly first, and the ties."""
+    return {
+        label: dict(zip(("strict", "tie"), demonstrated_ranking(arrays[name], demonstrated), strict=True))
+        for label, name in (("ocr-irl", "reward"), *((c, f"controls/{c}") for c in labels))
+    }
+
+
+def coverage_info(features: np.ndarray | None, demonstrated_states: np.ndarray) -> dict:
+    """How much of the state space the demonstrations visited and, with state features, how far
+    (in feature units) the others lie from the nearest demonstrated state (the median)."""
+    far = (
+        float(np.median(nearest_distance(features, demonstrated_states)[~demonstrated_states]))
+        if features is not None and (~demonstrated_states).any()
+        else None
+    )
+    return {
+        "demonstrated_states": int(demonstrated_states.sum()),
+        "states": len(demonstrated_states),
+        "median_distance_undemonstrated": far,
+    }
+
+
 def extend_imported_tabular(
     art: Any,
     *,
     fill: str,
-    k: int,
-    sigma_s: float,
-    sigma_a: float,
     share: float | None,
     completion: str = "none",
     env_id: str | None = None,
@@ -157,11 +177,11 @@ def extend_imported_tabular(
     -R alike), every merged table is placed against the absorbing value as the demonstrations
     show termination (`termination_scaled`), the rows of undemonstrated states are the fitted
     expert's log-probability placed below the support (`expert_rows`, the same for every
-    reward), and the expert's own log-probability joins the controls. k and sigma_s are unused
-    (the fills here take none). With `completion`
+    reward), and the expert's own log-probability joins the controls. With `completion`
     "optimal-value" each merged table R becomes Q*_R - V*_R on the model of the toy-text
     environment `env_id` (`optimal_value_completion`: the same optimal policies, dense
-    guidance). "reward_option" keeps the filled option tables before all of this."""
+    guidance). "reward_option" keeps the filled option tables before all of this; "support" (S, A)
+    the merged pairs the placement put in the support's band."""
     d = art["demos"].info["domain"]
     S, A = d["n_states"], d["n_actions"]
     phase1 = art["phase1"].arrays
@@ -180,63 +200,50 @@ def extend_imported_tabular(
         art["select"]["reward"][keep],
         n_options=K,
         fill=fill,
-        k=k,
-        sigma_s=sigma_s,
-        sigma_a=sigma_a,
+        k=1,  # the kernel fill's settings: unused, imported tabular data have no kernel fill
+        sigma_s=1.0,
+        sigma_a=1.0,
     )
-    on_support = support.any(axis=0)
-    demonstrated_states = counts.sum(axis=(0, 2)) > 0
-    e = art["demos"].info["expert"]
-    pi_hat = expert_policy(
-        art["demos"]["expert/theta"],
-        art["demos"]["expert/q_omega"],
-        temperature=e["temperature"],
-        temperature_omega=e["temperature_omega"],
-    )
-    log_pi = expert_log_probability(
-        art["demos"]["expert/theta"],
-        art["demos"]["expert/q_omega"],
-        temperature=e["temperature"],
-        temperature_omega=e["temperature_omega"],
-    )
-    features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
+    on_support, demonstrated_states = support.any(axis=0), counts.sum(axis=(0, 2)) > 0
+    pi_hat, log_pi = fitted_expert_tables(art["demos"])
     relation = expert_termination(demos.absorbed)
     unseen = expert_rows(log_pi, demonstrated_states)  # nan at the demonstrated states
     for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
         placed = termination_scaled(arrays[name], on_support, relation)
         arrays[name] = np.where(demonstrated_states[:, None], placed, unseen)
     arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
+    arrays["support"] = on_support & demonstrated_states[:, None]  # the merged pairs in the band
     info["controls"] = [*info["controls"], "log-likelihood"]
     if completion == "optimal-value":
         P, terminal = env_model(env_id, S, A)
-        gamma = art["demos"].info["domain"]["gamma"]
         for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
-            arrays[name] = optimal_value_completion(arrays[name], P, gamma=gamma, terminal=terminal)
-    info["completion"] = completion
+            arrays[name] = optimal_value_completion(arrays[name], P, gamma=d["gamma"], terminal=terminal)
     demonstrated = np.zeros((S, A), dtype=bool)
     demonstrated[kept["points/state"], kept["points/action"]] = True
-    info["ranking"] = {
-        label: dict(zip(("strict", "tie"), demonstrated_ranking(arrays[name], demonstrated), strict=True))
-        for label, name in (("ocr-irl", "reward"), *((c, f"controls/{c}") for c in info["controls"]))
-    }
+    features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
     info |= {
+        "completion": completion,
+        "ranking": ranking_info(arrays, info["controls"], demonstrated),
         "support_share": float(share),
         "support_pairs": {"visited": int((counts > 0).sum()), "kept": int(support.sum())},
         "generalised": "the fitted expert's log-probability (state features) at undemonstrated states"
         if features is not None
         else "none: the tabular fit is uniform at undemonstrated states, their rows the fill",
-        "coverage": {
-            "demonstrated_states": int(demonstrated_states.sum()),
-            "states": S,
-            "median_distance_undemonstrated": (
-                float(np.median(nearest_distance(features, demonstrated_states)[~demonstrated_states]))
-                if features is not None and (~demonstrated_states).any()
-                else None
-            ),
-        },
+        "coverage": coverage_info(features, demonstrated_states),
         "termination": termination_info(demos.absorbed),
+        "training": AS_PLACED,
     }
     return arrays, info
+
+
+AS_PLACED = "as placed"  # /extend info "training": evaluate trains on the tables as they are
+
+
+def trained_as_placed(extend_info: dict) -> bool:
+    """Whether evaluate trains on an /extend group's tables as they are (placed against the
+    absorbing value, `termination_scaled`) rather than rescaled onto [-1, 0]: said by its
+    "training" (files of 0.2.0: by the termination record they carry)."""
+    return extend_info.get("training", AS_PLACED if "termination" in extend_info else None) == AS_PLACED
 
 
 def placed_support(table: np.ndarray, relation: str, margin: float) -> np.ndarray:
@@ -252,7 +259,8 @@ class TabularDomain(Domain):
     name = "tabular"
     title = "imported tabular demonstrations"
     tabular = True
-    extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)
+    extend_defaults = ExtendDefaults("min", 4, 1.0, 1.0)  # k, sigma: recorded, unused (no kernel fill)
+    kernel_settings = False
     fills = ("min", "zero")
     completions = ("none", "optimal-value")
     has_figures = True
@@ -341,23 +349,13 @@ class TabularDomain(Domain):
             raise ValueError("--support-share is the support test of --fill min")
 
     def extend(self, art: Any, **options: Any) -> tuple[Arrays, dict]:
-        """`extend_imported_tabular`, and "support" (S, A): the pairs its placement puts on the
-        support (`placed_support`; with a completion, read off the reward placed before it)."""
-        chosen = {
-            "fill": options["fill"],
-            "k": options["k"],
-            "sigma_s": options["sigma_s"],
-            "sigma_a": options["sigma_a"],
-            "share": options.get("support_share"),
-        }
-        completion = options.get("completion", "none")
-        arrays, info = extend_imported_tabular(
-            art, **chosen, completion=completion, env_id=options.get("env")
+        return extend_imported_tabular(
+            art,
+            fill=options["fill"],
+            share=options.get("support_share"),
+            completion=options.get("completion", "none"),
+            env_id=options.get("env"),
         )
-        placed = arrays if completion == "none" else extend_imported_tabular(art, **chosen)[0]
-        t = info["termination"]
-        arrays["support"] = placed_support(placed["reward"], t["relation"], t["step_margin"])
-        return arrays, info
 
     def reward_models(self, extend: Any) -> dict[str, TabularReward]:
         return tabular_reward_models(extend)
@@ -401,21 +399,15 @@ class TabularDomain(Domain):
             config,
             seed=seed,
             progress=progress,
-            rescale="termination" not in art["extend"].info,
+            rescale=not trained_as_placed(art["extend"].info),
         )
         demos, d = demos_from(art["demos"].arrays), art["demos"].info
         epic = env_epic(p["env"], tables, demos, gamma=d["domain"]["gamma"])
         diagnostics = env_diagnostics(p["env"], art, tables, gamma=d["domain"]["gamma"])
-        e = d["expert"]
         references = tabular_references(
             p["env"],
             demos,
-            expert_policy(
-                art["demos"]["expert/theta"],
-                art["demos"]["expert/q_omega"],
-                temperature=e["temperature"],
-                temperature_omega=e["temperature_omega"],
-            ),
+            fitted_expert_tables(art["demos"])[0],
             episodes=REFERENCE_EPISODES,
             max_steps=p["max_steps"],
             has_rewards=import_has_rewards(art["demos"]),

@@ -21,7 +21,7 @@ from stages.domains.base import (
 )
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig, rescale_to_default
-from stages.method.support import demonstrated_counts, expert_log_probability
+from stages.method.support import demonstrated_counts, expert_log_probability, expert_policy
 
 
 def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -211,6 +211,15 @@ def env_table(env_id: str):
     return None if model is None else (model, S, A)
 
 
+def fitted_expert_tables(demos_group: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(S, A) the fitted expert's action distribution pi-hat(a|s) = sum_w pi_Omega(w|s) pi_w(a|s)
+    and its logarithm, from a /demos group's expert (`stages.method.support.expert_policy`)."""
+    e = demos_group.info["expert"]
+    args = (demos_group["expert/theta"], demos_group["expert/q_omega"])
+    temperatures = {"temperature": e["temperature"], "temperature_omega": e["temperature_omega"]}
+    return expert_policy(*args, **temperatures), expert_log_probability(*args, **temperatures)
+
+
 def point_scores(art: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
     """The scores of the demonstrated points of an artifact (`stages.common.values`): the
     recovered value R (/select/reward), -R, the point's demonstrated count, its share of its
@@ -221,13 +230,7 @@ def point_scores(art: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarra
     K = p1.info["policy"]["n_options"]
     w, s, a = (p1[f"points/{k}"] for k in ("option", "state", "action"))
     counts = demonstrated_counts(d["option"], d["state"], d["action"], n_options=K, n_states=S, n_actions=A)
-    e = d.info["expert"]
-    log_pi = expert_log_probability(
-        d["expert/theta"],
-        d["expert/q_omega"],
-        temperature=e["temperature"],
-        temperature_omega=e["temperature_omega"],
-    )
+    log_pi = fitted_expert_tables(d)[1]
     R = art["select"]["reward"]
     count = counts[w, s, a].astype(float)
     scores = {

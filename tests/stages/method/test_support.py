@@ -256,3 +256,15 @@ def test_env_model_reads_the_toy_text_table():
     np.testing.assert_allclose(P, brute, atol=1e-15)
     np.testing.assert_array_equal(terminal, ends)
     np.testing.assert_array_equal(np.flatnonzero(terminal), [5, 7, 11, 12, 15])  # the holes and the goal
+
+
+@pytest.mark.parametrize("relation, edge", [("seeks", -STEP_MARGIN), ("avoids", STEP_MARGIN)])
+def test_a_constant_support_goes_to_the_bands_edge_next_to_zero_in_tables_and_kernels(relation, edge):
+    from stages.method.support import placed_point_values
+
+    support = np.zeros((3, 2), bool)
+    support[:, 0] = True
+    table = termination_scaled(np.zeros((3, 2)), support, relation)  # the support indicator's
+    np.testing.assert_array_equal(table[:, 0], edge)
+    np.testing.assert_array_equal(table[:, 1], -1.0)
+    np.testing.assert_array_equal(placed_point_values(np.zeros(5), relation), edge)
