@@ -370,37 +370,29 @@ class ContinuousDomain(Domain):
         self, art: Any, options: EvaluateOptions, *, seed: int, progress: Progress
     ) -> tuple[Arrays, dict]:
         p = self.evaluate_params(options)
-        if p["learner"] == "dqn":
-            return env_dqn_evaluation(
-                p["env"],
-                demos_from(art["demos"].arrays),
-                control_labelled(self.reward_models(art["extend"])),
-                gamma=art["demos"].info["domain"]["gamma"],
-                runs=p["runs"],
-                steps=p["steps"],
-                checkpoints=p["iterations"],
-                rollouts=p["rollouts"],
-                max_steps=p["max_steps"],
-                seed=seed,
-                progress=progress,
-                has_rewards=import_has_rewards(art["demos"]),
-            )
-        return env_fqi_evaluation(
+        common = {
+            "gamma": art["demos"].info["domain"]["gamma"],
+            "runs": p["runs"],
+            "rollouts": p["rollouts"],
+            "max_steps": p["max_steps"],
+            "seed": seed,
+            "progress": progress,
+            "has_rewards": import_has_rewards(art["demos"]),
+        }
+        data = (
             p["env"],
             demos_from(art["demos"].arrays),
             control_labelled(self.reward_models(art["extend"])),
-            gamma=art["demos"].info["domain"]["gamma"],
-            runs=p["runs"],
-            iterations=p["iterations"],
-            samples=p["samples"],
-            rollouts=p["rollouts"],
-            max_steps=p["max_steps"],
-            n_jobs=p["n_jobs"],
-            fqi=p["fqi"],
-            seed=seed,
-            progress=progress,
-            has_rewards=import_has_rewards(art["demos"]),
         )
+        if p["learner"] == "dqn":
+            return env_dqn_evaluation(*data, steps=p["steps"], checkpoints=p["iterations"], **common)
+        learner = {
+            "iterations": p["iterations"],
+            "samples": p["samples"],
+            "n_jobs": p["n_jobs"],
+            "fqi": p["fqi"],
+        }
+        return env_fqi_evaluation(*data, **learner, **common)
 
     def check_reward_figure(self, art: Any) -> None:
         d = art["demos"].info["domain"]["state_dim"]

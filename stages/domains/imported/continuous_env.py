@@ -123,7 +123,6 @@ def env_fqi_evaluation(
     import gymnasium as gym
 
     from stages.common.pace import PacedWork
-    from stages.common.report import last_tenth
     from stages.domains.envs import greedy_episodes, random_transitions
     from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration, grows_at
 
@@ -183,10 +182,23 @@ def env_fqi_evaluation(
         rng=np.random.default_rng([seed, REFERENCE_STREAM]),
     )
     progress(pace.finished("references"), "references: random policy, BC")
-    tail = last_tenth(iterations)
+    return evaluation_outcome(env_id, labels, out, ended, references)
+
+
+def evaluation_outcome(
+    env_id: str, labels: list[str], out: np.ndarray, ended: np.ndarray, references: dict, **info: Any
+) -> tuple[Arrays, dict]:
+    """/evaluate's arrays and info of a continuous evaluation from the greedy policies' mean
+    returns and terminated shares (m, runs, points) and the references: the last 10% of the
+    points and the mean over them per condition, the contrasts, the references' scores, and
+    `info`'s own entries."""
+    from stages.common.report import last_tenth
+
+    tail = last_tenth(out.shape[2])
     info = {
         "labels": labels,
         "env": env_id,
+        **info,
         "final_mean_return": {lab: float(out[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
         "contrasts": contrasts_with_env(out, labels),
@@ -219,7 +231,6 @@ def env_dqn_evaluation(
     (m, runs, checkpoints), the references and the contrasts."""
     import gymnasium as gym
 
-    from stages.common.report import last_tenth
     from stages.domains.envs import RecoveredReward, policy_episodes
     from stages.learners.dqn import dqn_learning_curve
 
@@ -267,14 +278,4 @@ def env_dqn_evaluation(
         has_rewards=has_rewards,
         rng=np.random.default_rng([seed, REFERENCE_STREAM]),
     )
-    tail = last_tenth(checkpoints)
-    info = {
-        "labels": labels,
-        "env": env_id,
-        "learner": "dqn (stable-baselines3)",
-        "final_mean_return": {lab: float(out[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
-        "mean_return_over_iterations": {lab: float(out[i].mean()) for i, lab in enumerate(labels)},
-        "contrasts": contrasts_with_env(out, labels),
-    } | reference_scores(out, ended, labels, references)
-    arrays = {"returns": out, "mean": out.mean(axis=1), "std": out.std(axis=1), "terminated_share": ended}
-    return arrays, info
+    return evaluation_outcome(env_id, labels, out, ended, references, learner="dqn (stable-baselines3)")
