@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 
 from stages.domains.four_rooms.world import FourRooms
@@ -332,3 +335,158 @@ def test_option_tables_merging_to_a_reward_placed_affinely_per_part():
     # not affine (a completion): every option's table is the merged reward
     flat = option_tables_merging_to(raw, pi_omega, reward, part=part, rows=rows, affine=False)
     np.testing.assert_array_equal(flat, np.broadcast_to(reward, raw.shape))
+
+
+def test_demonstrated_ranking_ties_within_its_tolerance_and_with_no_or_one_state():
+    """Values within 1e-12 of the top (relative beyond 1, absolute below) tie with it; none
+    further; one demonstrated state counts alone; none gives (0, 0)."""
+    demonstrated = np.array([[True, False, False]])
+    for row, expected in (
+        ([10.0, 10.0 - 5e-12, 0.0], (0.0, 1.0)),  # within 1e-12 * 10
+        ([10.0, 10.0 - 2e-10, 0.0], (1.0, 0.0)),
+        ([0.0, -5e-13, -1.0], (0.0, 1.0)),  # within the absolute 1e-12
+        ([0.0, -1.5e-12, -1.0], (1.0, 0.0)),
+        ([-1.0, 0.0, -2.0], (0.0, 0.0)),
+    ):
+        assert demonstrated_ranking(np.array([row]), demonstrated) == expected, row
+    assert demonstrated_ranking(np.zeros((2, 3)), np.zeros((2, 3), bool)) == (0.0, 0.0)
+
+
+def test_tabular_extension_refuses_an_unknown_fill_and_fills_every_option_by_kernel():
+    """--fill knn fills each option that has points from its own points, whatever the options
+    before it hold (option 0 has none here: its table stays 0)."""
+    cells = np.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    args = dict(
+        option=np.array([1, 1]),
+        state=np.array([0, 2]),
+        action=np.array([0, 1]),
+        reward=np.array([1.0, -2.0]),
+        cells=cells,
+        n_options=2,
+        n_actions=2,
+        k=2,
+        sigma_s=1.0,
+        sigma_a=1.0,
+    )
+    table, visited = extend_tabular(fill="knn", **args)
+    np.testing.assert_array_equal(table[0], 0.0)
+    support = tabular_coordinates(cells[[0, 2]], np.array([0, 1]), n_actions=2, sigma_s=1.0, sigma_a=1.0)
+    query = tabular_coordinates(
+        cells[[0, 1, 1, 2]], np.array([1, 0, 1, 0]), n_actions=2, sigma_s=1.0, sigma_a=1.0
+    )
+    assert_allclose(
+        table[1][[0, 1, 1, 2], [1, 0, 1, 0]],
+        naive_kernel_knn(support, np.array([1.0, -2.0]), query, 2),
+        rtol=1e-12,
+    )
+    assert table[1, 0, 0] == 1.0 and table[1, 2, 1] == -2.0 and visited.sum() == 2
+    with pytest.raises(ValueError, match="unknown fill 'mean': choose min, zero or knn"):
+        extend_tabular(fill="mean", **args)
+
+
+def test_kernel_knn_refuses_a_query_of_another_dimension():
+    with pytest.raises(ValueError, match="query has dimension 3, the model 2"):
+        kernel_knn(np.zeros((4, 2)), np.zeros(4), np.zeros((1, 3)), k=2)
+
+
+def test_median_neighbour_distance_against_a_loop():
+    """Per action, each point's distance to the nearest other point of the same action; an action
+    with one point has none; no action with two points gives 0."""
+    states = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 1.0], [5.0, 5.0], [5.0, 7.0], [9.0, 9.0], [2.0, 0.0]])
+    actions = np.array([0, 0, 0, 1, 1, 2, 1])
+    dists = []
+    for i, (x, u) in enumerate(zip(states, actions, strict=True)):
+        others = [
+            np.linalg.norm(x - y)
+            for j, (y, v) in enumerate(zip(states, actions, strict=True))
+            if v == u and j != i
+        ]
+        dists += [min(others)] if others else []
+    assert median_neighbour_distance(states, actions) == np.median(dists)
+    assert median_neighbour_distance(states[[0, 3, 5]], actions[[0, 3, 5]]) == 0.0
+    assert median_neighbour_distance(states[[3, 4]], actions[[3, 4]]) == 2.0  # an action with exactly two
+
+
+def test_optimal_value_completion_at_a_large_reward_scale():
+    """Its stopping rule is relative to the reward's scale: a reward of 1e8 completes (to Q* - V*
+    from a linear solve of the optimal policy's values) as a reward of 1 does."""
+    P = np.zeros((3, 2, 3))
+    P[0, 0, 1] = P[0, 1, 2] = P[1, 0, 2] = P[1, 1, 0] = 1.0
+    P[2, :, 2] = 1.0
+    terminal = np.array([False, False, True])
+    for scale in (1.0, 1e8):
+        reward = scale * np.array([[0.2, -0.5], [1.0, -1.0], [0.0, 0.0]])
+        out = optimal_value_completion(reward, P, gamma=0.9, terminal=terminal)
+        policy = np.array([0, 0])  # 0 -> 1 -> goal: 0.2 + 0.9 * 1.0 beats -0.5, 1.0 beats -1 + 0.9 v0
+        v = np.zeros(3)
+        v[:2] = np.linalg.solve(np.eye(2) - 0.9 * P[[0, 1], policy][:, :2], reward[[0, 1], policy])
+        q = reward + 0.9 * P @ np.where(terminal, 0.0, v)
+        assert_allclose(out, q - v[:, None], rtol=1e-9, atol=1e-9 * scale)
+
+
+def test_option_tables_merging_to_at_an_empty_part_and_near_constant_merges():
+    """A part with no entry at the rows leaves its slope 0 (no warning of an empty mean); a merge
+    constant up to rounding at a scale of 1e6 (spread 3e-8) has no slope, a merge that varies by
+    1e-4 there does."""
+    import warnings
+
+    pi_omega = np.array([[1.0, 0.0], [1.0, 0.0]])
+    rows = np.array([True, True])
+    for spread, slope in ((3e-8, 0.0), (1e-4, 2.0)):
+        base = 1e6 + spread * np.array([[0.0, 1.0], [2.0, 3.0]])
+        raw = np.stack([base, base + 1.0])  # option 1 one above the merge (option 0 alone chosen)
+        merged = merge_options(raw, pi_omega)
+        reward = 2.0 * (merged - 1e6)
+        part = np.ones((2, 2), bool)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            from stages.method.extend import option_tables_merging_to
+
+            got = option_tables_merging_to(raw, pi_omega, reward, part=part, rows=rows)
+        assert_allclose(got[1], reward + slope, rtol=0, atol=1e-5, err_msg=str(spread))
+
+
+def test_tabular_reward_reads_its_table_and_names_the_first_bad_index():
+    from stages.method.extend import TabularReward
+
+    R = TabularReward(np.arange(6).reshape(2, 3), gamma=0.9)
+    assert R.gamma == 0.9 and TabularReward(np.zeros((2, 3))).gamma is None
+    out = R(np.array([1, 0, 1]), np.array([2, 0, 1.0]))
+    np.testing.assert_array_equal(out, np.array([5.0, 0.0, 4.0]), strict=True)  # floats from an int table
+    for states, actions, message in (
+        ([0, 2], [0, 1], "states[1] = 2 is not an index in 0..1"),  # one past the last state
+        ([0, -1, 5], [0, 1, 1], "states[1] = -1 is not an index in 0..1"),
+        ([0.5, 1], [0, 1], "states[0] = 0.5 is not an index in 0..1"),
+        ([0, 1], [1, 3], "actions[1] = 3 is not an index in 0..2"),
+        ([1, 1], [1.5, 0], "actions[0] = 1.5 is not an index in 0..2"),
+    ):
+        with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+            R(np.array(states), np.array(actions))
+    for states, actions in (([0, 1], [0]), ([[0]], [[0]])):
+        s, a = np.array(states), np.array(actions)
+        with pytest.raises(
+            ValueError,
+            match="^"
+            + re.escape(f"states and actions must be two arrays of shape (m,), got {s.shape} and {a.shape}")
+            + "$",
+        ):
+            R(s, a)
+
+
+def test_transition_reward_adds_the_terminal_value_at_absorbing_steps_only():
+    """absorbing as 0/1 integers is a mask, not indices; an absorbing arrival that no demonstration
+    reached is worth fill / (1 - gamma), one near a demonstrated end 0; without terminal states
+    given, 0 at every state (one value a state)."""
+    rng = np.random.default_rng(8)
+    states, actions = rng.uniform(-1, 1, (30, 2)), rng.integers(0, 2, 30).astype(float)
+    common = dict(state_scale=np.ones(2), action_scale=1.0, sigma_s=0.5, sigma_a=1.0, k=3, support_radius=0.5)
+    model = RewardModel(
+        states, actions, rng.normal(size=30), terminal_states=states[:1], terminal_radius=0.01, **common
+    )
+    s, a = states[:4], actions[:4]
+    nxt = np.array([states[0], [5.0, 5.0], [5.0, 5.0], [5.0, 5.0]])
+    got = model.transition_reward(s, a, nxt, np.array([1, 0, 0, 1]), gamma=0.9)
+    base = model(s, a)
+    np.testing.assert_allclose(got, base + 0.9 * np.array([0.0, 0.0, 0.0, model.fill / 0.1]), rtol=1e-12)
+    loose = RewardModel(states, actions, rng.normal(size=30), terminal_radius=0.01, **common)
+    np.testing.assert_array_equal(loose.terminal_value(nxt, gamma=0.9), np.zeros(4), strict=True)

@@ -304,3 +304,22 @@ def test_boltzmann_rbf_trajectory_sums_against_per_point_loop_and_finite_differe
     ev = np.linalg.eigvalsh(np.einsum("t,tij->ij", c, loop))
     monkeypatch.setattr(sel, "DENSE_EIG_MAX", 0)  # Lanczos on the implicit operator
     assert_allclose(th.extreme_eigenvalues(c), [ev[0], ev[-1]], atol=1e-8)
+
+
+def test_no_survivor_message_in_full():
+    """The one line of a dead end, word for word: each Hessian's classes counted, then only the
+    options not in force."""
+    ct = np.array([sel.INDEFINITE, sel.INDEFINITE, sel.PSD, sel.ZERO])
+    cv = np.array([sel.NSD, sel.INDEFINITE, sel.INDEFINITE, sel.INDEFINITE])
+    assert sel.no_survivor_message(ct, cv, rule="strict", hessian="both") == (
+        "no reward feature survived the Hessian test (theta classes {'zero': 1, 'nsd': 0, 'psd': 1, "
+        "'indefinite': 2}; vartheta classes {'zero': 0, 'nsd': 1, 'psd': 0, 'indefinite': 3}): try "
+        "--definiteness dominant, a larger --definiteness-tol, --hessian theta, --hessian vartheta"
+    )
+    assert sel.no_survivor_message(ct, cv, rule="dominant", hessian="vartheta") == (
+        "no reward feature survived the Hessian test (vartheta classes {'zero': 0, 'nsd': 1, 'psd': 0, "
+        "'indefinite': 3}): try --hessian both, --hessian theta"
+    )
+    assert sel.no_survivor_message(ct, cv, rule="dominant", hessian="theta").endswith(
+        "try --hessian both, --hessian vartheta"
+    )

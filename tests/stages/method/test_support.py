@@ -268,3 +268,125 @@ def test_a_constant_support_goes_to_the_bands_edge_next_to_zero_in_tables_and_ke
     np.testing.assert_array_equal(table[:, 0], edge)
     np.testing.assert_array_equal(table[:, 1], -1.0)
     np.testing.assert_array_equal(placed_point_values(np.zeros(5), relation), edge)
+
+
+def test_a_span_within_the_tolerance_is_constant_and_one_beyond_it_is_spread():
+    """`_onto`'s constant test: a span of at most 1e-12 of max(1, |values|) maps to the constant, a
+    larger one onto [lo, hi] — at scale 1 (1e-12 exactly is constant, 1.5e-12 is not; 5e-13 is
+    constant however small the values are) and at scale 10 (5e-12 is within 1e-11)."""
+    from stages.method.support import _onto
+
+    for values, constant in (
+        ([0.0, 1e-12], True),
+        ([0.0, 5e-13], True),
+        ([0.0, 1.5e-12], False),
+        ([10.0, 10.0 + 5e-12], True),
+        ([0.0, 2.0], False),
+    ):
+        out = _onto(np.array(values), -1.0, -0.5)
+        expected = [-1.0, -1.0] if constant else [-1.0, -0.5]
+        np.testing.assert_array_equal(out, expected, err_msg=str(values), strict=True)
+    np.testing.assert_array_equal(
+        _onto(np.zeros(3), -1.0, -0.5, constant=-0.7), np.full(3, -0.7), strict=True
+    )
+
+
+@pytest.mark.parametrize("relation", ["seeks", "mixed", "avoids"])
+def test_placed_constant_values_sit_at_the_band_next_to_the_absorbing_value(relation):
+    """The support indicator (every point value equal) lands at -m for a seeker (and a 0.2.0 file's
+    "mixed", read as seeking) and at m for an avoider, one value per point; an unknown relation is
+    refused."""
+    from stages.method.support import placed_point_values
+
+    m = STEP_MARGIN
+    expected = m if relation == "avoids" else -m
+    placed = placed_point_values(np.full(4, 3.0), relation)
+    np.testing.assert_array_equal(placed, np.full(4, expected), strict=True)
+    values = np.array([2.0, -1.0, 0.5])
+    lo, hi = (m, 1.0) if relation == "avoids" else (-(1 + m) / 2, -m)
+    np.testing.assert_allclose(
+        placed_point_values(values, relation), lo + (hi - lo) * (values + 1.0) / 3.0, rtol=1e-14, atol=1e-15
+    )
+    with pytest.raises(ValueError, match="unknown relation to termination 'never': seeks or avoids"):
+        placed_point_values(values, "never")
+
+
+@pytest.mark.parametrize("relation", ["seeks", "mixed", "avoids"])
+def test_termination_scaled_puts_the_support_in_its_band_and_the_rest_below(relation):
+    """Exact bands against a direct affine map: the support onto [-2m, -m] (seeks, mixed) or
+    [m, 2m] (avoids), the rest onto [-1, -3m]; a table all on the support, or all off it, is
+    placed the same way (no empty part is mapped)."""
+    m = STEP_MARGIN
+    table = np.array([[0.3, -2.0, 1.0], [0.1, 4.0, -1.0]])
+    support = np.array([[True, False, True], [True, False, False]])
+    band = (m, 2 * m) if relation == "avoids" else (-2 * m, -m)
+
+    def onto(x, lo, hi):
+        return lo + (hi - lo) * (x - x.min()) / (x.max() - x.min())
+
+    expected = np.empty_like(table)
+    expected[support] = onto(table[support], *band)
+    expected[~support] = onto(table[~support], -1.0, -3 * m)
+    np.testing.assert_allclose(termination_scaled(table, support, relation), expected, rtol=1e-14, atol=1e-15)
+    everywhere = np.ones_like(support)
+    np.testing.assert_allclose(
+        termination_scaled(table, everywhere, relation), onto(table, *band), rtol=1e-14, atol=1e-15
+    )
+    nowhere = np.zeros_like(support)
+    np.testing.assert_allclose(
+        termination_scaled(table, nowhere, relation), onto(table, -1.0, -3 * m), rtol=1e-14, atol=1e-15
+    )
+    with pytest.raises(ValueError, match="unknown relation to termination 'never': seeks or avoids"):
+        termination_scaled(table, support, "never")
+
+
+def test_counts_and_shares_at_sparse_visits():
+    """The last (option, state, action) never demonstrated (the count table keeps its shape), a
+    state visited once (its one action has share 1), states never visited (no share, and no
+    warning of a division by zero)."""
+    import warnings
+
+    option, state, action = np.array([0, 0, 1, 1, 1]), np.array([0, 1, 1, 1, 0]), np.array([2, 0, 1, 1, 0])
+    counts = demonstrated_counts(option, state, action, n_options=2, n_states=3, n_actions=3)
+    expected = np.zeros((2, 3, 3), np.int64)
+    for w, s, a in zip(option, state, action, strict=True):
+        expected[w, s, a] += 1
+    np.testing.assert_array_equal(counts, expected, strict=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kept = share_support(counts, 1 / 3)
+    np.testing.assert_array_equal(kept, counts > 0)  # every visited pair holds its state's whole share
+    assert kept[0, 0, 2] and kept[0, 1, 0] and kept[1, 0, 0]  # the states visited once keep their action
+
+
+def test_no_demonstration_tells_nothing_of_termination_or_distance():
+    """An empty set of demonstrations avoids termination (no absorbed share, no warning of an empty
+    mean), and with no demonstrated state every distance is infinite."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert expert_termination(np.zeros(0, bool)) == "avoids"
+    np.testing.assert_array_equal(
+        nearest_distance(np.zeros((3, 2)), np.zeros(3, bool)), np.full(3, np.inf), strict=True
+    )
+
+
+def test_termination_info_counts_the_absorbed_demonstrations():
+    from stages.method.support import termination_info
+
+    absorbed = np.array([True, False, True, True])
+    assert termination_info(absorbed) == {
+        "relation": "seeks",
+        "absorbed": 3,
+        "episodes": 4,
+        "step_margin": 0.01,
+    }
+    assert termination_info(absorbed[1:2])["relation"] == "avoids"
+
+
+def test_state_only_is_each_states_best_entry_for_every_action():
+    from stages.method.support import state_only
+
+    table = np.array([[0.2, -1.0, 0.5], [-3.0, -2.0, -4.0]])
+    np.testing.assert_array_equal(state_only(table), [[0.5, 0.5, 0.5], [-2.0, -2.0, -2.0]], strict=True)
