@@ -1,0 +1,808 @@
+"""What the imported domains (`TabularDomain`, `ContinuousDomain`) tell the command line, and what
+they hand to the computations: every summary row and hint word for word, every refusal with its
+message, every figure's data, and the arguments each stage passes on (the computations replaced
+by recorders, so that a test needs no environment run and no learner)."""
+
+from __future__ import annotations
+
+import re
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import stages.domains.imported.continuous as continuous
+import stages.domains.imported.tabular as tabular
+from stages.common.errors import UserError
+from stages.domains.base import EvaluateOptions, Figure
+from stages.method.fit import METHOD, method_summary
+from stages.method.support import STEP_MARGIN, expert_policy, placed_point_values
+
+TAB, CONT = tabular.TabularDomain(), continuous.ContinuousDomain()
+
+
+class Group(SimpleNamespace):
+    def __getitem__(self, key):
+        return self.arrays[key]
+
+
+def exactly(message: str) -> str:
+    return "^" + re.escape(message) + "$"
+
+
+class Recorder:
+    """A stand-in for a computation: records its arguments, returns `result`."""
+
+    def __init__(self, result=None) -> None:
+        self.result, self.calls = result, []
+
+    def __call__(self, *args, **kwargs):
+        self.calls.append((args, kwargs))
+        return self.result
+
+    @property
+    def args(self):
+        assert len(self.calls) == 1, self.calls
+        return self.calls[0]
+
+
+ENDS = {
+    "absorbed": 3,
+    "truncated": 1,
+    "told_by": "the data",
+}  # episode_ends_line: "3 absorbed, 1 truncated (...)"
+
+
+# --- tabular ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_tabular_demos_summary(labelled):
+    info = {
+        "domain": {"n_states": 16, "n_actions": 4},
+        "source": {"format": "npz", "option_labels": labelled, "episode_ends": ENDS},
+        "expert": {"n_options": 2, "fitted": {"features": "given"}, "fit": METHOD},
+        "n_trajectories": 4,
+        "n_steps": 30,
+        "steps_per_option": [20, 10],
+    }
+    title, rows = TAB.demos_summary(info)
+    assert title == "demos import (npz)"
+    labels = "from the data" if labelled else "none: one option (the CR-IRL case)"
+    assert rows == [
+        ("trajectories", 4),
+        ("steps", 30),
+        ("states / actions", "16 / 4"),
+        ("options", f"2 ({labels})"),
+        ("steps per option", [20, 10]),
+        ("episode ends", "3 absorbed, 1 truncated (as the data say)"),
+        ("expert", "Boltzmann, fitted by maximum likelihood (given features)"),
+        ("expert fit", method_summary(METHOD)),
+    ]
+    del info["expert"]["fit"]
+    assert TAB.demos_summary(info)[1][-1][0] == "expert"
+
+
+def test_tabular_phase1_choices_and_hint():
+    given, bare = SimpleNamespace(arrays={"state_features": 0}), SimpleNamespace(arrays={})
+    assert TAB.phase1_choices(None, None, given) == (True, "given")
+    assert TAB.phase1_choices(None, None, bare) == (False, "tabular")
+    assert TAB.phase1_choices(None, "tabular", given) == (True, "tabular")
+    assert TAB.phase1_choices(False, None, given) == (False, "tabular")
+    assert TAB.phase1_choices(True, None, bare) == (True, "tabular")
+    with pytest.raises(
+        ValueError, match=exactly("--policy-features rbf: choose tabular or given (the imported features)")
+    ):
+        TAB.phase1_choices(None, "rbf", given)
+    with pytest.raises(
+        ValueError, match=exactly("--policy-features given: the imported file held no state_features")
+    ):
+        TAB.phase1_choices(None, "given", bare)
+    assert TAB.no_feature_hint({}) == (
+        "A tabular policy class pins every point of a near-deterministic expert; try state features "
+        "(demos import --state-features, then --policy-features given) or a larger --rank-tol."
+    )
+
+
+@pytest.mark.parametrize("features, fit", [("tabular", True), ("given", True), ("tabular", False)])
+def test_tabular_phase1_hands_the_expert_and_every_option_on(monkeypatch, features, fit):
+    expert, run = Recorder("expert"), Recorder(({}, {}))
+    monkeypatch.setattr(tabular, "tabular_expert", expert)
+    monkeypatch.setattr(tabular, "phase1_tabular", run)
+    monkeypatch.setattr(tabular, "demos_from", lambda arrays: ("steps of", arrays))
+    S = 3
+    arrays = {"expert/theta": 1, "expert/vartheta": 2, "expert/q_omega": 3, "state_features": np.ones((S, 2))}
+    demos = Group(
+        arrays=arrays,
+        info={
+            "expert": {"temperature": 0.5, "temperature_omega": 2.0},
+            "domain": {"n_states": S, "gamma": 0.9},
+        },
+    )
+    out = TAB.phase1(
+        demos, features=features, fit_expert=fit, rank_tol=1e-3, l2=0.1, max_bytes=7, path="dense"
+    )
+    assert out == ({}, {})
+    assert expert.args == ((1, 2, 3), {"temperature": 0.5, "temperature_omega": 2.0})
+    args, kwargs = run.args
+    assert args == (("steps of", arrays), "expert")
+    policy = kwargs.pop("policy_features")
+    assert kwargs == {"gamma": 0.9, "rank_tol": 1e-3, "l2": 0.1, "max_bytes": 7, "path": "dense"}
+    if not fit:
+        assert policy is None
+    else:
+        np.testing.assert_array_equal(
+            policy, np.eye(S) if features == "tabular" else arrays["state_features"]
+        )
+    with pytest.raises(
+        UserError, match=exactly("--policy-features given: the imported file held no state_features")
+    ):
+        TAB._features(Group(arrays={}), "given", S)
+
+
+def test_tabular_extend_options_refused_with_their_reason():
+    TAB.check_extend(fill="min", completion="none", support_radius=None, support_share=0.3)
+    TAB.check_extend(fill="zero", completion="optimal-value", support_radius=None, support_share=None)
+    for kwargs, message in (
+        (dict(fill="knn"), "--fill knn does not apply to tabular: choose min, zero"),
+        (
+            dict(completion="exact"),
+            "--complete exact: tabular has no known model to complete the reward with",
+        ),
+        (
+            dict(support_radius=0.5),
+            "--support-radius: tabular states have no distance; the share test applies",
+        ),
+        (dict(fill="zero", support_share=0.5), "--support-share is the support test of --fill min"),
+    ):
+        full = dict(fill="min", completion="none", support_radius=None, support_share=None) | kwargs
+        with pytest.raises(ValueError, match=exactly(message)):
+            TAB.check_extend(**full)
+    TAB.check_completion_env("optimal-value", "FrozenLake-v1")
+    TAB.check_completion_env("none", None)
+    with pytest.raises(
+        ValueError,
+        match=exactly(
+            "--complete optimal-value needs the model: name the toy-text environment with --env ID"
+        ),
+    ):
+        TAB.check_completion_env("optimal-value", None)
+    with pytest.raises(
+        ValueError, match=exactly("--env is the model of --complete optimal-value; add it, or drop --env")
+    ):
+        TAB.check_completion_env("none", "FrozenLake-v1")
+
+
+def test_tabular_reward_models_and_figures():
+    reward, visited = np.arange(6.0).reshape(2, 3), np.zeros((2, 2, 3), bool)
+    visited[1, 0, 2] = True
+    g = Group(
+        arrays={"reward": reward, "visited": visited, "controls/support": -reward},
+        info={"controls": ["support"]},
+        params={},
+    )
+    models = TAB.reward_models(g)
+    assert set(models) == {"ocr-irl", "support"}
+    np.testing.assert_array_equal(models["support"](np.array([1]), np.array([2])), [-5.0])
+    figure = TAB.reward_figure({"extend": g})
+    assert figure.kind == "reward_table" and figure.data.keys() == {"reward", "visited"}
+    np.testing.assert_array_equal(figure.data["reward"], reward)
+    np.testing.assert_array_equal(figure.data["visited"], [[False, False, True], [False, False, False]])
+    ev = Group(
+        arrays={"mean": 1, "std": 2},
+        info={"labels": ["env reward", "ocr-irl"]},
+        params={"runs": 3, "env": "FrozenLake-v1"},
+    )
+    assert TAB.evaluation_figure({"evaluate": ev}, EvaluateOptions()) == Figure(
+        "learning_curves",
+        {
+            "mean": 1,
+            "std": 2,
+            "labels": ["env reward", "ocr-irl"],
+            "runs": 3,
+            "title": "FrozenLake-v1: SARSA, 3 runs",
+            "ylabel": "return under the environment's reward",
+        },
+    )
+
+
+def test_tabular_evaluation_parameters(monkeypatch):
+    with pytest.raises(UserError, match=r"\(discrete observations and actions\)"):
+        TAB.evaluate_params(EvaluateOptions())
+    options = EvaluateOptions(
+        env="FrozenLake-v1", episodes=7, alpha=0.3, temperature=0.2, gamma=0.9, max_steps=50
+    )
+    expected = {
+        "env": "FrozenLake-v1",
+        "episodes": 7,
+        "alpha": 0.3,
+        "temperature": 0.2,
+        "gamma": 0.9,
+        "max_steps": 50,
+    }
+    assert TAB.evaluate_params(options) == expected | {"runs": 10}
+    assert TAB.evaluate_params(EvaluateOptions(**{**options.__dict__, "runs": 2})) == expected | {"runs": 2}
+    check = Recorder()
+    monkeypatch.setattr(tabular, "check_env", check)
+    TAB.check_evaluation({"demos": Group(info={"domain": {"n_states": 16, "n_actions": 4}})}, options)
+    assert check.args == (("FrozenLake-v1", 16, 4), {})
+
+
+@pytest.mark.parametrize("placed, epic", [(True, {"uniform": {}}), (False, None)])
+def test_tabular_evaluate_hands_every_table_and_reference_on(monkeypatch, placed, epic):
+    """SARSA's configuration from the options, the tables from /extend (rescaled only when the
+    extension did not place them against the absorbing value), EPIC and the table diagnostics with
+    the demonstrations' discount, the references from the fitted expert's policy and their own
+    generator; the info is the evaluation's, the references' scores, EPIC (when there is one) and
+    the diagnostics."""
+    from stages.learners.sarsa import SarsaConfig
+
+    rng = np.random.default_rng(0)
+    theta, q_omega = rng.normal(size=(2, 5, 3)), rng.normal(size=(5, 2))
+    returns, terminated = rng.normal(size=(3, 2, 4)), rng.random((3, 2, 4)) < 0.5
+    run = Recorder(({"returns": returns, "terminated": terminated}, {"labels": ["a", "b", "c"]}))
+    epic_r, diag, refs = Recorder(epic), Recorder({"traps": 1}), Recorder({"random": 2})
+    scores = Recorder({"normalised": 3})
+    for name, fake in (
+        ("env_evaluation", run),
+        ("env_epic", epic_r),
+        ("env_diagnostics", diag),
+        ("tabular_references", refs),
+        ("reference_scores", scores),
+        ("demos_from", lambda arrays: ("steps", len(arrays))),
+        ("training_tables", lambda g: ["tables of", g]),
+        ("import_has_rewards", lambda g: ("rewards of", g)),
+    ):
+        monkeypatch.setattr(tabular, name, fake)
+    demos = Group(
+        arrays={"expert/theta": theta, "expert/q_omega": q_omega},
+        info={"domain": {"gamma": 0.8}, "expert": {"temperature": 0.5, "temperature_omega": 2.0}},
+    )
+    extend = Group(arrays={}, info={"termination": {}} if placed else {})
+    art = {"demos": demos, "extend": extend}
+    options = EvaluateOptions(
+        env="FrozenLake-v1", runs=2, episodes=4, alpha=0.3, temperature=0.2, gamma=0.9, max_steps=50
+    )
+    progress = Recorder()
+    arrays, info = TAB.evaluate(art, options, seed=11, progress=progress)
+    assert arrays == run.result[0]
+    expected = {"labels": ["a", "b", "c"], "normalised": 3, "traps": 1} | ({"epic": epic} if epic else {})
+    assert info == expected
+    args, kwargs = run.args
+    assert args == ("FrozenLake-v1", ["tables of", extend], SarsaConfig(2, 4, 0.3, 0.2, 0.9, 50))
+    assert kwargs == {"seed": 11, "progress": progress, "rescale": not placed}
+    assert epic_r.args == (("FrozenLake-v1", ["tables of", extend], ("steps", 2)), {"gamma": 0.8})
+    assert diag.args == (("FrozenLake-v1", art, ["tables of", extend]), {"gamma": 0.8})
+    args, kwargs = refs.args
+    assert args[:2] == ("FrozenLake-v1", ("steps", 2))
+    np.testing.assert_allclose(
+        args[2], expert_policy(theta, q_omega, temperature=0.5, temperature_omega=2.0), rtol=1e-15
+    )
+    generator = kwargs.pop("rng")
+    assert generator.integers(2**31) == np.random.default_rng([11, 1]).integers(2**31)
+    assert kwargs == {"episodes": 100, "max_steps": 50, "has_rewards": ("rewards of", demos)}
+    args, kwargs = scores.args
+    assert args[0] is returns and args[1] is terminated and args[2:] == (["a", "b", "c"], {"random": 2})
+
+
+# --- continuous ------------------------------------------------------------------------------
+
+
+def test_rbf_grid_and_state_box_lines():
+    assert continuous.rbf_grid_line(5, 0.5, 2, "default") == (
+        "5 per dimension: 5^2 = 25 centres and a constant, width 0.5 (scaled units)"
+    )
+    assert continuous.rbf_grid_line(3, 0.25, 6, "default") == (
+        "3 per dimension: 3^6 = 729 centres and a constant, width 0.25 (scaled units); fewer than 5 per "
+        "dimension, as 5^6 = 15,625 exceeds the default's 1,024 (--rbf-per-dim to choose)"
+    )
+    assert continuous.rbf_grid_line(3, 0.5, 6, "--rbf-per-dim") == (
+        "3 per dimension: 3^6 = 729 centres and a constant, width 0.5 (scaled units), as --rbf-per-dim says"
+    )
+    assert continuous.rbf_grid_line(5, 0.5, 3, None).endswith("(scaled units)")
+    box = [[-1.2, 0.6], [-0.07, 0.07], [0.0, 1.0], [2.0, 3.0], [4.0, 5.0], [6.0, 7.0]]
+    assert continuous.state_box_line(box[:2], "the file's state_bounds") == (
+        "[-1.2, 0.6] x [-0.07, 0.07] (the file's state_bounds)"
+    )
+    assert continuous.state_box_line(box[:4], None) == "[-1.2, 0.6] x [-0.07, 0.07] x [0, 1] x [2, 3]"
+    assert continuous.state_box_line(box, "the demonstrations' range") == (
+        "[-1.2, 0.6] x [-0.07, 0.07] x [0, 1] x [2, 3] x ... (2 more) (the demonstrations' range)"
+    )
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_continuous_demos_summary(labelled):
+    info = {
+        "domain": {"state_dim": 2, "n_actions": 3},
+        "source": {
+            "format": "minari",
+            "option_labels": labelled,
+            "episode_ends": ENDS,
+            "rbf_grid": "default",
+            "state_box": "the dataset's observation space",
+        },
+        "expert": {"n_options": 1, "rbf_per_dim": 5, "rbf_width": 0.5, "fit": METHOD},
+        "n_trajectories": 4,
+        "n_steps": 30,
+        "steps_per_option": [30],
+        "state_box": [[-1.2, 0.6], [-0.07, 0.07]],
+    }
+    title, rows = CONT.demos_summary(info)
+    assert title == "demos import (minari)"
+    labels = "from the data" if labelled else "none: one option (the CR-IRL case)"
+    assert rows == [
+        ("trajectories", 4),
+        ("steps", 30),
+        ("state dimension / actions", "2 / 3"),
+        ("options", f"1 ({labels})"),
+        ("steps per option", [30]),
+        ("episode ends", "3 absorbed, 1 truncated (as the data say)"),
+        ("expert", "Boltzmann, linear in 5^2 RBF features, fitted"),
+        ("RBF grid", "5 per dimension: 5^2 = 25 centres and a constant, width 0.5 (scaled units)"),
+        ("state box", "[-1.2, 0.6] x [-0.07, 0.07] (the dataset's observation space)"),
+        ("expert fit", method_summary(METHOD)),
+    ]
+    del info["state_box"], info["expert"]["fit"]
+    assert [r[0] for r in CONT.demos_summary(info)[1]][-2:] == ["expert", "RBF grid"]
+
+
+def test_continuous_phase1_choices_hint_and_extend_options():
+    assert CONT.phase1_choices(None, None, None) == (False, "rbf")
+    assert CONT.phase1_choices(False, "rbf", None) == (False, "rbf")
+    with pytest.raises(
+        ValueError,
+        match=exactly("--fit-expert: the expert of imported data was fitted by `demos import` already"),
+    ):
+        CONT.phase1_choices(True, None, None)
+    with pytest.raises(ValueError, match=exactly("--policy-features tabular: continuous states use rbf")):
+        CONT.phase1_choices(None, "tabular", None)
+    assert CONT.no_feature_hint({"n_theta": 12345, "n_points": 2000}) == (
+        "The policy class has 12,345 parameters for 2,000 points; try fewer RBF centres per dimension "
+        "(demos import --rbf-per-dim), more demonstrations or a larger --rank-tol."
+    )
+    CONT.check_extend(fill="min", completion="none", support_radius=0.1, support_share=0.3)
+    CONT.check_extend(fill="knn", completion="none", support_radius=None, support_share=None)
+    for kwargs, message in (
+        (dict(completion="optimal-value"), "--complete: optimal-value needs a known tabular model"),
+        (dict(fill="zero"), "--fill zero does not apply to continuous: choose min, knn"),
+        (dict(fill="knn", support_radius=0.1), "--support-radius is the support test of --fill min"),
+    ):
+        full = dict(fill="min", completion="none", support_radius=None, support_share=None) | kwargs
+        with pytest.raises(ValueError, match=exactly(message)):
+            CONT.check_extend(**full)
+
+
+def test_continuous_phase1_hands_the_stored_recipe_to_the_k_nn_phase1(monkeypatch):
+    """The features of the stored RBF recipe over the states scaled to the box (computed here by
+    hand), the expert's stored parameters, and every option; the info names the policy class."""
+    from stages.method.policies import LinearBoltzmann, LinearSigmoid, grid_rbf_features
+
+    run = Recorder(({"points": 1}, {"shared": 2}, 26))
+    monkeypatch.setattr(continuous, "phase1_samples", run)
+    rng = np.random.default_rng(1)
+    bounds = np.array([[-1.0, 3.0], [0.0, 0.5]])
+    states = rng.uniform(bounds[:, 0], bounds[:, 1], size=(6, 2))
+    steps = SimpleNamespace(state=states, action=np.array([0, 1, 2, 0, 1, 2], np.int32))
+    arrays = {
+        "state_bounds": bounds,
+        "expert/theta": rng.normal(size=(2, 26, 3)),
+        "expert/vartheta": rng.normal(size=(2, 26)),
+        "expert/pi_omega": rng.random((6, 2)),
+    }
+    info = {
+        "expert": {"rbf_per_dim": 5, "rbf_width": 0.5, "n_options": 2},
+        "domain": {"gamma": 0.9, "n_actions": 3},
+    }
+    demos = Group(arrays=arrays, info=info)
+    monkeypatch.setattr(continuous, "demos_from", lambda a: steps if a is arrays else None)
+    out, out_info = CONT.phase1(
+        demos, features="rbf", fit_expert=False, rank_tol=1e-4, knn=7, max_bytes=9, path="reduced"
+    )
+    assert out == {"points": 1}
+    assert out_info == {
+        "expert_source": "demos/expert",
+        "policy": {
+            "kind": "linear-boltzmann",
+            "temperature": 1.0,
+            "n_options": 2,
+            "n_actions": 3,
+            "n_features": 26,
+        },
+        "termination": {"kind": "linear-sigmoid", "n_features": 26},
+        "shared": 2,
+    }
+    args, kwargs = run.args
+    scaled = 2.0 * (states - bounds[:, 0]) / (bounds[:, 1] - bounds[:, 0]) - 1.0
+    features = grid_rbf_features(scaled, 5, 0.5)
+    assert args[0] is steps
+    np.testing.assert_array_equal(args[1], steps.action)
+    assert args[1].dtype == np.int64
+    np.testing.assert_allclose(args[2], scaled, rtol=1e-14, atol=1e-15)
+    policy, termination = args[3](), args[4]()
+    assert isinstance(policy, LinearBoltzmann) and isinstance(termination, LinearSigmoid)
+    probe = LinearBoltzmann(features, 2, 3, 1.0)
+    theta = rng.normal(size=2 * 26 * 3)
+    w, s = np.array([0, 1, 1]), np.array([0, 3, 5])
+    np.testing.assert_allclose(policy.logits(theta, w, s), probe.logits(theta, w, s), rtol=1e-12)
+    sig = LinearSigmoid(features, 2)
+    vt = rng.normal(size=2 * 26)
+    np.testing.assert_allclose(termination.logit(vt, w, s), sig.logit(vt, w, s), rtol=1e-12)
+    np.testing.assert_array_equal(args[5], arrays["expert/theta"].ravel())
+    np.testing.assert_array_equal(args[6], arrays["expert/vartheta"].ravel())
+    assert args[7] is arrays["expert/pi_omega"] and len(args) == 8
+    np.testing.assert_allclose(kwargs.pop("policy_features"), features, rtol=1e-12)
+    assert kwargs == {
+        "n_options": 2,
+        "gamma": 0.9,
+        "knn": 7,
+        "basis": {"rank_tol": 1e-4, "path": "reduced", "max_bytes": 9},
+    }
+
+
+@pytest.mark.parametrize(
+    "absorbed, relation", [([True, True, False], "seeks"), ([False, True, False], "avoids")]
+)
+def test_continuous_extend_places_the_kernel_values_against_the_absorbing_value(
+    monkeypatch, absorbed, relation
+):
+    """The kernel model of every step, the state scale half the box, the action indices, the
+    absorbing states the episodes ended in (none for an avoider), each point value and control
+    placed against the absorbing value, and the termination's record."""
+    rng = np.random.default_rng(2)
+    values, negated = rng.normal(size=5), rng.normal(size=5)
+    run = Recorder(
+        ({"values": values, "controls/negated": negated, "support_states": 1}, {"controls": ["negated"]})
+    )
+    monkeypatch.setattr(continuous, "extend_kernel", run)
+    bounds = np.array([[-1.0, 3.0], [0.0, 0.5]])
+    finals = rng.normal(size=(3, 2))
+    steps = SimpleNamespace(absorbed=np.array(absorbed), final_state=finals)
+    demos = Group(arrays={"state_bounds": bounds}, info={"domain": {"n_actions": 3}})
+    monkeypatch.setattr(continuous, "demos_from", lambda a: steps if a is demos.arrays else None)
+    art = {"demos": demos, "select": Group(arrays={"reward": "R"})}
+    options = dict(k=4, sigma_s=0.05, sigma_a=1e-3, fill="min", support_radius=0.2, support_share=0.3)
+    arrays, info = CONT.extend(art, **options)
+    np.testing.assert_allclose(arrays["values"], placed_point_values(values, relation), rtol=1e-15)
+    np.testing.assert_allclose(arrays["controls/negated"], placed_point_values(negated, relation), rtol=1e-15)
+    assert arrays["support_states"] == 1
+    assert info == {
+        "controls": ["negated"],
+        "termination": {
+            "relation": relation,
+            "absorbed": sum(absorbed),
+            "episodes": 3,
+            "step_margin": STEP_MARGIN,
+        },
+    }
+    args, kwargs = run.args
+    assert args == (steps, "R")
+    for key, expected in (
+        ("state_scale", [2.0, 0.25]),
+        ("actions", [0.0, 1.0, 2.0]),
+        ("state_bounds", bounds),
+        ("terminal_states", finals[np.array(absorbed)] if relation == "seeks" else np.zeros((0, 2))),
+    ):
+        np.testing.assert_array_equal(kwargs.pop(key), expected, strict=key != "actions")
+    assert kwargs == options | {"action_scale": 1.0}
+
+
+def test_continuous_reward_models_figures_and_evaluation(monkeypatch):
+    models = Recorder({"ocr-irl": "R", "negated": "N"})
+    monkeypatch.setattr(continuous, "kernel_reward_models", models)
+    g = Group(
+        arrays={"support_states": "S", "support_actions": "A"},
+        info={"actions": [0, 1], "state_bounds": [[0, 1], [2, 3]]},
+    )
+    assert CONT.reward_models(g) == {"ocr-irl": "R", "negated": "N"}
+    assert models.args == ((g.arrays, g.info), {"actions": [0, 1], "bounds": [[0, 1], [2, 3]]})
+    grid = Recorder(("x", "y", "v"))
+    monkeypatch.setattr(continuous, "reward_on_grid", grid)
+    figure = CONT.reward_figure({"extend": g})
+    (model,), kwargs = grid.args
+    assert model == "R"
+    np.testing.assert_array_equal(kwargs.pop("bounds"), [[0, 1], [2, 3]])
+    np.testing.assert_array_equal(kwargs.pop("actions"), [0, 1])
+    assert kwargs == {}
+    assert figure == Figure(
+        "car_reward",
+        {
+            "grid_p": "x",
+            "grid_v": "y",
+            "values": "v",
+            "actions": figure.data["actions"],
+            "demos": ("S", "A"),
+            "axis_labels": ("state[0]", "state[1]"),
+        },
+    )
+    np.testing.assert_array_equal(figure.data["actions"], [0, 1])
+    for d in (2,):
+        CONT.check_reward_figure({"demos": Group(info={"domain": {"state_dim": d}})})
+    with pytest.raises(
+        UserError,
+        match=exactly("--plot draws the reward over a plane of 2-d states; these have 3 dimensions"),
+    ):
+        CONT.check_reward_figure({"demos": Group(info={"domain": {"state_dim": 3}})})
+    ev = Group(
+        arrays={"mean": 1, "std": 2},
+        info={"labels": ["env reward"]},
+        params={"runs": 3, "env": "CartPole-v1"},
+    )
+    assert CONT.evaluation_figure({"evaluate": ev}, EvaluateOptions()) == Figure(
+        "learning_curves",
+        {
+            "mean": 1,
+            "std": 2,
+            "labels": ["env reward"],
+            "runs": 3,
+            "title": "CartPole-v1: FQI, 3 runs",
+            "ylabel": "greedy policy's return under the environment's reward",
+            "xlabel": "FQI iteration",
+        },
+    )
+
+
+def test_continuous_evaluation_parameters_and_what_fqi_is_handed(monkeypatch):
+    with pytest.raises(UserError, match=r"\(box observations, discrete actions\)"):
+        CONT.evaluate_params(EvaluateOptions())
+    options = EvaluateOptions(
+        env="CartPole-v1", iterations=3, samples=50, rollouts=2, max_steps=40, jobs=2, fqi="refit"
+    )
+    expected = {
+        "env": "CartPole-v1",
+        "iterations": 3,
+        "samples": 50,
+        "rollouts": 2,
+        "max_steps": 40,
+        "n_jobs": 2,
+        "fqi": "refit",
+    }
+    assert CONT.evaluate_params(options) == expected | {"runs": 3}
+    assert CONT.evaluate_params(EvaluateOptions(**{**options.__dict__, "runs": 5})) == expected | {"runs": 5}
+    check = Recorder()
+    monkeypatch.setattr(continuous, "check_box_env", check)
+    CONT.check_evaluation({"demos": Group(info={"domain": {"state_dim": 4, "n_actions": 2}})}, options)
+    assert check.args == (("CartPole-v1", 4, 2), {})
+    run = Recorder(("arrays", "info"))
+    monkeypatch.setattr(continuous, "env_fqi_evaluation", run)
+    monkeypatch.setattr(continuous, "demos_from", lambda arrays: ("steps", arrays))
+    monkeypatch.setattr(
+        continuous.ContinuousDomain, "reward_models", lambda self, g: {"ocr-irl": 1, "negated": 2}
+    )
+    demos = Group(
+        arrays={"reward": np.ones(3)}, info={"domain": {"gamma": 0.95}, "source": {"rewards": True}}
+    )
+    progress = Recorder()
+    assert CONT.evaluate({"demos": demos, "extend": "E"}, options, seed=4, progress=progress) == (
+        "arrays",
+        "info",
+    )
+    args, kwargs = run.args
+    assert args == ("CartPole-v1", ("steps", demos.arrays), {"ocr-irl": 1, "control: negated": 2})
+    assert kwargs == {
+        "gamma": 0.95,
+        "runs": 3,
+        "iterations": 3,
+        "samples": 50,
+        "rollouts": 2,
+        "max_steps": 40,
+        "n_jobs": 2,
+        "fqi": "refit",
+        "seed": 4,
+        "progress": progress,
+        "has_rewards": True,
+    }
+
+
+def test_check_box_env_names_what_does_not_fit():
+    from stages.domains.imported.continuous_env import check_box_env
+
+    check_box_env("MountainCar-v0", 2, 3)
+    with pytest.raises(
+        UserError,
+        match=exactly(
+            "--env MountainCar-v0 observes Box([-1.2  -0.07], [0.6  0.07], (2,), float32), "
+            "the demonstrations 3-d states"
+        ),
+    ):
+        check_box_env("MountainCar-v0", 3, 3)
+    with pytest.raises(
+        UserError,
+        match=exactly("--env MountainCar-v0 acts in Discrete(3), the demonstrations with 2 actions"),
+    ):
+        check_box_env("MountainCar-v0", 2, 2)
+    with pytest.raises(
+        UserError, match=r"^--env FrozenLake-v1 observes Discrete\(16\), the demonstrations 2-d states$"
+    ):
+        check_box_env("FrozenLake-v1", 2, 4)
+
+
+# --- tabular_env -----------------------------------------------------------------------------
+
+NO_TABLE = "OcrirlTestNoTable-v0"  # discrete spaces, no transition table `P`
+
+
+def no_table_env():
+    import gymnasium as gym
+
+    class NoTable(gym.Env):
+        observation_space, action_space = gym.spaces.Discrete(3), gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return 0, {}
+
+        def step(self, action):
+            return 0, 0.0, True, False, {}
+
+    return NoTable()
+
+
+def setup_module():
+    import gymnasium as gym
+
+    if NO_TABLE not in gym.registry:
+        gym.register(id=NO_TABLE, entry_point=no_table_env)
+
+
+def test_env_table_is_the_toy_text_model_or_none():
+    import gymnasium as gym
+
+    from stages.domains.imported.tabular_env import env_table
+
+    model, S, A = env_table("FrozenLake-v1")
+    assert (S, A) == (16, 4) and type(S) is int and type(A) is int
+    assert model == gym.make("FrozenLake-v1").unwrapped.P
+    assert env_table(NO_TABLE) is None
+
+
+def test_point_scores_against_counting():
+    """R and -R from /select, each point's demonstrated count and its share of its (option,
+    state)'s steps by counting, and the fitted expert's log-probability by its mixture."""
+    from collections import Counter
+
+    from stages.domains.imported.tabular_env import point_scores
+    from tests.stages.domains.test_imported_tabular import expert_log_pi, tabular_art
+
+    art = tabular_art([True, False, True, True])
+    d, p1 = art["demos"], art["phase1"]
+    steps = list(zip(d["option"].tolist(), d["state"].tolist(), d["action"].tolist(), strict=True))
+    count, at = Counter(steps), Counter((w, s) for w, s, _ in steps)
+    points = list(
+        zip(
+            p1["points/option"].tolist(),
+            p1["points/state"].tolist(),
+            p1["points/action"].tolist(),
+            strict=True,
+        )
+    )
+    scores, s, a = point_scores(art)
+    R = art["select"]["reward"]
+    assert list(scores) == ["R", "-R", "count", "share", "log pi-hat"]
+    np.testing.assert_array_equal(scores["R"], R)
+    np.testing.assert_array_equal(scores["-R"], -R)
+    np.testing.assert_array_equal(scores["count"], np.array([count[p] for p in points], float), strict=True)
+    np.testing.assert_allclose(scores["share"], [count[p] / at[p[:2]] for p in points], rtol=1e-15)
+    log_pi = expert_log_pi(art)
+    np.testing.assert_allclose(scores["log pi-hat"], [log_pi[p[1], p[2]] for p in points], rtol=1e-12)
+    np.testing.assert_array_equal(s, [p[1] for p in points])
+    np.testing.assert_array_equal(a, [p[2] for p in points])
+
+
+def cliff_demos(has_rewards: bool):
+    from stages.learners.rollouts import Demonstrations
+
+    state, action = np.array([36, 24, 25, 26, 36, 24, 24]), np.array([0, 1, 1, 2, 0, 1, 3])
+    return Demonstrations(
+        offsets=np.array([0, 4, 7]),
+        option=np.zeros(7, np.int64),
+        state=state,
+        action=action,
+        termination=np.array([True, False, False, False, True, False, False]),
+        reward=np.array([-1.0, -1.0, -1.0, -100.0, -1.0, -1.0, -1.0]) if has_rewards else np.zeros(7),
+        final_state=np.array([36, 25]),
+        absorbed=np.array([False, False]),
+    )
+
+
+@pytest.mark.parametrize("has_rewards", [True, False])
+def test_tabular_references_roll_out_a_random_policy_and_bc_from_the_same_seeds(has_rewards):
+    """On CliffWalking (deterministic): BC, the most frequent demonstrated action at the
+    demonstrated states and the fitted expert's most probable one elsewhere, stepped here episode
+    by episode from each reset seed; the random policy from the same seeds; the demonstrator's
+    mean return from the recorded rewards."""
+    import gymnasium as gym
+
+    from stages.domains.envs import policy_episodes
+    from stages.domains.imported.tabular_env import tabular_references
+
+    demos = cliff_demos(has_rewards)
+    probs = np.random.default_rng(3).dirichlet(np.ones(4), size=48)
+    got = tabular_references(
+        "CliffWalking-v1",
+        demos,
+        probs,
+        episodes=5,
+        max_steps=30,
+        has_rewards=has_rewards,
+        rng=np.random.default_rng(9),
+    )
+    bc = probs.argmax(axis=1)
+    bc[[36, 25, 26]] = [0, 1, 2]
+    bc[24] = 1  # twice 1, once 3
+    rng = np.random.default_rng(9)
+    seeds = [int(x) for x in rng.integers(2**31 - 1, size=5)]
+    env = gym.make("CliffWalking-v1")
+    returns, ended = [], []
+    for seed in seeds:
+        s, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        for _ in range(30):
+            s, r, done, truncated, _ = env.step(int(bc[s]))
+            total += r
+            if done or truncated:
+                break
+        returns.append(total), ended.append(done)
+    random_ret, random_end = policy_episodes(
+        lambda: gym.make("CliffWalking-v1"),
+        lambda x, idx: rng.integers(4, size=len(idx)),
+        seeds,
+        30,
+        dtype=np.int64,
+    )
+    assert got == {
+        "demonstrator": {
+            "mean_return": -53.0 if has_rewards else None,  # (-103 - 3) / 2
+            "episodes": 2,
+            "terminated_share": 0.0,
+            "from": "the demonstrations' rewards" if has_rewards else "none: the import held no rewards",
+        },
+        "random": {
+            "mean_return": float(np.mean(random_ret)),
+            "episodes": 5,
+            "terminated_share": float(np.mean(random_end)),
+            "policy": "uniformly random actions",
+        },
+        "bc": {
+            "mean_return": float(np.mean(returns)),
+            "episodes": 5,
+            "terminated_share": float(np.mean(ended)),
+            "policy": "greedy: the most frequent demonstrated action, the fitted expert's elsewhere",
+        },
+    }
+
+
+def test_env_diagnostics_on_frozenlake_and_none_without_a_table():
+    """The values against the lake's optimal advantage (`values_information` on the points'
+    scores) and, per reward, the reached and trapped states over every state and over the start
+    state, from the lake's own table; {} for an environment without one."""
+    import gymnasium as gym
+
+    from stages.common.tables import optimal_advantage, trapped_states
+    from stages.common.values import values_information
+    from stages.domains.imported.tabular_env import env_diagnostics, point_scores
+    from tests.stages.domains.test_imported_tabular import tabular_art
+
+    art = tabular_art([True, True, False, True], n_states=16, n_actions=4, seed=5)
+    rng = np.random.default_rng(6)
+    rewards = [("ocr-irl", rng.normal(size=(16, 4))), ("control: support", -np.ones((16, 4)))]
+    got = env_diagnostics("FrozenLake-v1", art, rewards, gamma=0.95)
+    model = gym.make("FrozenLake-v1").unwrapped.P
+    scores, s, a = point_scores(art)
+    expected = values_information(
+        scores, optimal_advantage(model, 16, 4, 0.95)[s, a], s, added_to=("count", "share", "log pi-hat")
+    )
+    assert got["values_information"] == expected
+    for label, table in rewards:
+        reached, trapped = trapped_states(model, table, 0.95)
+        assert got["traps"][label] == {
+            "reached": int(reached.sum()),
+            "trapped": int(trapped.sum()),
+            "start_states": int(reached[0]),
+            "trapped_starts": int(trapped[0]),
+        }
+    assert list(got) == ["values_information", "traps"] and list(got["traps"]) == [
+        "ocr-irl",
+        "control: support",
+    ]
+    assert got["traps"]["control: support"]["trapped"] > 0  # a constant reward does not lead to the goal
+    assert env_diagnostics(NO_TABLE, art, rewards, gamma=0.95) == {}
