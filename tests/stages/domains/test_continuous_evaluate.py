@@ -128,3 +128,69 @@ def test_fqi_on_an_environment_reports_references_and_paced_progress():
     assert arrays["terminated_share"].shape == (2, 2, 3)
     again = run(lambda *a: None)[1]
     assert again["references"] == refs and again["normalised_return"] == info["normalised_return"]
+
+
+def test_fqi_evaluation_hands_fqi_its_configuration_and_summarises_every_iteration(monkeypatch):
+    """FQI gets the discount, the jobs and the learner `fqi` names, the demonstrations' and the
+    random transitions with each reward, and the number of actions; the references are rolled out
+    from every run's greedy reset seeds; the arrays are the returns with their mean and spread over
+    runs, the info their last tenth and mean over the iterations per condition."""
+    import stages.domains.imported.continuous_env as cenv
+    import stages.learners.fqi as fqi
+    from stages.common.report import last_tenth
+    from stages.domains.base import contrasts_with_env
+    from tests.stages.domains.test_reward_wrapper import cart_pole_model
+
+    configs, refs = [], []
+    real_fqi, real_refs = fqi.fitted_q_iteration, cenv.continuous_references
+
+    def recording_fqi(s, a, reward, s2, done, *, n_actions, config, rng, callback):
+        configs.append((config, n_actions, len(s)))
+        return real_fqi(
+            s, a, reward, s2, done, n_actions=n_actions, config=config, rng=rng, callback=callback
+        )
+
+    def recording_refs(make_env, demos, **kwargs):
+        refs.append(kwargs)
+        return real_refs(make_env, demos, **kwargs)
+
+    monkeypatch.setattr(fqi, "fitted_q_iteration", recording_fqi)
+    monkeypatch.setattr(cenv, "continuous_references", recording_refs)
+    demos = balancing_demonstrations(3, seed=2)
+    calls = []
+    arrays, info = cenv.env_fqi_evaluation(
+        "CartPole-v1",
+        demos,
+        {"ocr-irl": cart_pole_model(np.random.default_rng(1))},
+        gamma=0.8,
+        runs=2,
+        iterations=2,
+        samples=30,
+        rollouts=2,
+        max_steps=20,
+        n_jobs=1,
+        seed=3,
+        progress=lambda fraction, what="": calls.append(what),
+        fqi="refit",
+    )
+    expected = fqi.FQIConfig(iterations=2, gamma=0.8, n_jobs=1, **fqi.LEARNERS["refit"])
+    assert configs == [(expected, 2, len(demos.action) + 30)] * 4  # 2 runs x (env reward, ocr-irl)
+    assert calls[0] == "0/8 FQI iterations" and calls[-1] == "references: random policy, BC"
+    bases = [
+        int(np.random.default_rng(stream.spawn(3)[2]).integers(2**31 - 2))
+        for stream in np.random.SeedSequence(3).spawn(2)
+    ]
+    (kwargs,) = refs
+    assert kwargs["seeds"] == [b + i for b in bases for i in range(2)]
+    assert kwargs["max_steps"] == 20 and kwargs["has_rewards"] is False
+    out = arrays["returns"]
+    assert out.shape == (2, 2, 2) and arrays.keys() == {"returns", "mean", "std", "terminated_share"}
+    np.testing.assert_allclose(arrays["mean"], out.mean(axis=1), rtol=1e-15)
+    np.testing.assert_allclose(arrays["std"], out.std(axis=1), rtol=1e-15)
+    labels = ["env reward", "ocr-irl"]
+    tail = last_tenth(2)
+    assert info["labels"] == labels and info["env"] == "CartPole-v1"
+    assert info["final_mean_return"] == {lab: float(out[i, :, -tail:].mean()) for i, lab in enumerate(labels)}
+    assert info["mean_return_over_iterations"] == {lab: float(out[i].mean()) for i, lab in enumerate(labels)}
+    assert info["contrasts"] == contrasts_with_env(out, labels)
+    assert info["references"]["demonstrator"]["mean_return"] is None  # has_rewards defaults to False

@@ -806,3 +806,305 @@ def test_env_diagnostics_on_frozenlake_and_none_without_a_table():
     ]
     assert got["traps"]["control: support"]["trapped"] > 0  # a constant reward does not lead to the goal
     assert env_diagnostics(NO_TABLE, art, rewards, gamma=0.95) == {}
+
+
+# --- the /demos groups of imports, and the evaluations' bookkeeping ----------------------------
+
+
+def two_option_demos():
+    from stages.learners.rollouts import Demonstrations
+
+    option = np.array([0, 0, 1, 1, 0, 1, 1, 1])
+    return Demonstrations(
+        offsets=np.array([0, 4, 8]),
+        option=option,
+        state=np.array([0, 1, 2, 1, 0, 2, 2, 1]),
+        action=np.array([1, 0, 2, 2, 1, 0, 2, 1]),
+        termination=np.array([True, False, True, False, True, True, False, False]),
+        reward=np.zeros(8),
+        final_state=np.array([2, 0]),
+        absorbed=np.array([True, False]),
+    )
+
+
+@pytest.mark.parametrize("with_features", [True, False])
+def test_imported_tabular_demos_record_the_expert_and_the_steps(with_features):
+    features = np.array([[1, 0], [1, 1], [0, 1], [2, 2]]) if with_features else None
+    demos = two_option_demos()
+    source = {"format": "npz", "option_labels": True}
+    arrays, info = tabular.imported_tabular_demos(
+        demos, n_states=4, n_actions=3, gamma=0.9, l2=0.01, source=source, state_features=features
+    )
+    assert info == {
+        "domain": {"name": "tabular", "gamma": 0.9, "n_states": 4, "n_actions": 3},
+        "expert": {
+            "policy": "tabular-boltzmann",
+            "temperature": 1.0,
+            "termination": "tabular-sigmoid",
+            "policy_over_options": "boltzmann-over-q-omega",
+            "temperature_omega": 1.0,
+            "n_options": 2,
+            "fitted": {"l2": 0.01, "features": "given" if with_features else "tabular"},
+            "fit": METHOD,
+        },
+        "terminations_recorded": True,
+        "noise": 0.0,
+        "source": source,
+        "n_trajectories": 2,
+        "n_steps": 8,
+        "mean_length": 4.0,
+        "absorbed": 1,
+        "steps_per_option": [3, 5],
+    }
+    assert arrays["expert/theta"].shape == (2, 4, 3) and arrays["expert/q_omega"].shape == (4, 2)
+    assert arrays["expert/vartheta"].shape == (2, 4)
+    if with_features:
+        np.testing.assert_array_equal(arrays["state_features"], features.astype(float), strict=True)
+        # the fit is linear in the features: state 3's features are twice state 1's, so are its logits
+        np.testing.assert_allclose(arrays["expert/theta"][:, 3], 2 * arrays["expert/theta"][:, 1], rtol=1e-10)
+    else:
+        assert "state_features" not in arrays
+    info_none = tabular.imported_tabular_demos(
+        demos, n_states=4, n_actions=3, gamma=0.9, l2=0.01, source={"format": "npz"}
+    )[1]
+    assert info_none["terminations_recorded"] is False
+    one = tabular.imported_tabular_demos(
+        demos.__class__(**{**demos.as_arrays(), "option": np.zeros(8, np.int64)}),
+        n_states=4,
+        n_actions=3,
+        gamma=0.9,
+        l2=0.01,
+        source=source,
+    )[1]
+    assert one["steps_per_option"] == [8] and one["expert"]["n_options"] == 1
+
+
+def test_imported_continuous_demos_record_the_rbf_expert(monkeypatch):
+    """The info of a continuous import, the fits' record, the policy over options fitted at
+    temperature 1 (its stored parameters give the stored probabilities, whose mean over the choices
+    is the choices' frequency), and the refusal of too large a grid: at its limit, and one past it."""
+    from stages.learners.rollouts import Demonstrations
+
+    rng = np.random.default_rng(3)
+    T = 40
+    option = np.repeat(rng.integers(0, 2, 10), 4)
+    demos = Demonstrations(
+        offsets=np.array([0, 20, 40]),
+        option=option,
+        state=rng.uniform(-1, 1, (T, 2)),
+        action=rng.integers(0, 2, T),
+        termination=np.isin(np.arange(T), np.arange(0, T, 4)),
+        reward=np.zeros(T),
+        final_state=np.zeros((2, 2)),
+        absorbed=np.array([False, True]),
+    )
+    bounds = np.array([[-1, 1], [-1, 1]])  # integers: stored as floats
+    source = {"format": "npz", "option_labels": False}
+    kwargs = dict(
+        n_actions=2, bounds=bounds, gamma=0.95, l2=1e-6, rbf_per_dim=2, rbf_width=0.5, source=source
+    )
+    arrays, info = continuous.imported_continuous_demos(demos, **kwargs)
+    fit = info["expert"].pop("fit")
+    assert fit.keys() == METHOD.keys() | {"fits"}
+    assert list(fit["fits"]) == ["policy", "termination", "policy_over_options"]
+    assert info == {
+        "domain": {"name": "continuous", "gamma": 0.95, "state_dim": 2, "n_actions": 2, "actions": [0, 1]},
+        "expert": {
+            "policy": "linear-boltzmann",
+            "termination": "linear-sigmoid",
+            "policy_over_options": "linear-boltzmann",
+            "temperature": 1.0,
+            "rbf_per_dim": 2,
+            "rbf_width": 0.5,
+            "l2": 1e-6,
+            "n_options": 2,
+        },
+        "terminations_recorded": False,
+        "noise": 0.0,
+        "source": source,
+        "n_trajectories": 2,
+        "n_steps": 40,
+        "mean_length": 20.0,
+        "absorbed": 1,
+        "steps_per_option": np.bincount(option, minlength=2).tolist(),
+        "state_box": [[-1.0, 1.0], [-1.0, 1.0]],
+    }
+    np.testing.assert_array_equal(arrays["state_bounds"], bounds.astype(float), strict=True)
+    features = continuous.state_features(demos.state, bounds.astype(float), 2, 0.5)
+    logits = features @ arrays["expert/omega"]
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    np.testing.assert_allclose(arrays["expert/pi_omega"], p / p.sum(axis=1, keepdims=True), rtol=1e-10)
+    # maximum likelihood with a constant feature: the fitted probabilities at the steps where an option
+    # was chosen sum to the counts of the choices (at temperature 1, the temperature they are stored at)
+    chosen = demos.termination
+    np.testing.assert_allclose(
+        arrays["expert/pi_omega"][chosen].mean(axis=0),
+        np.bincount(option[chosen], minlength=2) / chosen.sum(),
+        atol=1e-4,
+    )
+    monkeypatch.setattr(continuous, "MAX_FEATURES", 9)
+    continuous.imported_continuous_demos(demos, **(kwargs | {"rbf_per_dim": 3}))  # 3^2 = 9: at the limit
+    with pytest.raises(
+        UserError,
+        match=exactly(
+            "--rbf-per-dim 4 gives 16 RBF centres in 2 dimensions (at most 9): "
+            "choose fewer centres per dimension"
+        ),
+    ):
+        continuous.imported_continuous_demos(demos, **(kwargs | {"rbf_per_dim": 4}))
+
+
+def test_env_evaluation_hands_each_table_to_sarsa_and_summarises_its_returns(monkeypatch):
+    """The tables rescaled onto [-1, 0] (or handed on as placed), each condition with its own
+    seed stream, and the arrays and info from the returns SARSA gives (a recorder here)."""
+    import stages.domains.envs as envs
+    from stages.common.report import last_tenth
+    from stages.domains.base import contrasts_with_env
+    from stages.domains.imported.tabular_env import env_evaluation
+    from stages.learners.sarsa import SarsaConfig
+
+    rng = np.random.default_rng(4)
+    tables = [
+        ("ocr-irl", rng.normal(size=(16, 4))),
+        ("control: support", np.where(rng.random((16, 4)) < 0.5, 0.0, -1.0)),
+    ]
+    returns = [rng.normal(size=(3, 20)) for _ in range(3)]
+    ends = [rng.random((3, 20)) < 0.5 for _ in range(3)]
+    sarsa = Recorder((returns, ends, "the table"))
+    monkeypatch.setattr(envs, "sarsa_episodes_with_rewards", sarsa)
+    config = SarsaConfig(runs=3, episodes=20)
+    progress = Recorder()
+    for rescale in (True, False):
+        sarsa.calls.clear()
+        arrays, info = env_evaluation(
+            "FrozenLake-v1", tables, config, seed=8, progress=progress, rescale=rescale
+        )
+        (env_id, handed, cfg, streams), kwargs = sarsa.args
+        assert (env_id, cfg, kwargs) == ("FrozenLake-v1", config, {"progress": progress})
+        assert handed[0] is None and len(handed) == 3
+        for (label, table), got in zip(tables, handed[1:], strict=True):
+            lo, hi = table.min(), table.max()
+            np.testing.assert_allclose(
+                got, (table - lo) / (hi - lo) - 1.0 if rescale else table, rtol=1e-14, atol=1e-15
+            )
+            assert info["rescale"][label] == (
+                {"from_min": lo, "from_max": hi, "to_min": -1.0, "to_max": 0.0}
+                if rescale
+                else {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
+            )
+        assert [s.entropy for s in streams] == [8] * 3 and [s.spawn_key for s in streams] == [
+            (0,),
+            (1,),
+            (2,),
+        ]
+        ret = np.stack(returns)
+        assert arrays.keys() == {"returns", "mean", "std", "terminated"}
+        np.testing.assert_array_equal(arrays["returns"], ret)
+        np.testing.assert_allclose(arrays["mean"], ret.mean(axis=1), rtol=1e-15)
+        np.testing.assert_allclose(arrays["std"], ret.std(axis=1), rtol=1e-15)
+        np.testing.assert_array_equal(arrays["terminated"], np.stack(ends))
+        labels = ["env reward", "ocr-irl", "control: support"]
+        tail = last_tenth(20)
+        assert info == {
+            "labels": labels,
+            "env": "FrozenLake-v1",
+            "dynamics": "the table",
+            "rescale": info["rescale"],
+            "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
+            "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
+            "contrasts": contrasts_with_env(ret, labels),
+        }
+
+
+def test_the_environment_checks_and_the_model_say_what_does_not_fit():
+    from stages.domains.imported.tabular_env import check_env, env_epic, env_model, finite_or_none
+
+    P, terminal = env_model("FrozenLake-v1", 16, 4)
+    assert terminal.dtype == bool and P.shape == (16, 4, 16)
+    with pytest.raises(
+        UserError,
+        match=exactly("--env FrozenLake-v1 has 16 states and 4 actions, the demonstrations 15 and 4"),
+    ):
+        check_env("FrozenLake-v1", 15, 4)
+    with pytest.raises(UserError, match=r"^--env MountainCar-v0: .+"):
+        check_env("MountainCar-v0", 2, 3)
+    with pytest.raises(
+        UserError,
+        match=exactly(
+            f"--env {NO_TABLE}: not a toy-text environment with a transition table (FrozenLake, "
+            "CliffWalking, Taxi); --complete optimal-value needs the model"
+        ),
+    ):
+        env_model(NO_TABLE, 3, 2)
+    assert env_epic(NO_TABLE, [("ocr-irl", np.zeros((3, 2)))], cliff_demos(False), gamma=0.9) is None
+    assert finite_or_none(float("nan")) is None and finite_or_none(np.float64(0.25)) == 0.25
+
+
+def test_demonstrated_transitions_have_the_documented_types():
+    from stages.domains.imported.continuous_env import demonstrated_transitions
+    from stages.learners.rollouts import Demonstrations
+
+    demos = Demonstrations(
+        offsets=np.array([0, 2, 3]),
+        option=np.zeros(3, np.int64),
+        state=np.array([[0, 1], [2, 3], [4, 5]]),  # integers: floats out
+        action=np.array([1, 0, 1], np.int32),
+        termination=np.array([True, False, True]),
+        reward=np.array([1, 2, 3]),
+        final_state=np.array([[6, 7], [8, 9]]),
+        absorbed=np.array([0, 1]),
+    )
+    s, a, r, s2, done = demonstrated_transitions(demos)
+    np.testing.assert_array_equal(s, demos.state.astype(float), strict=True)
+    np.testing.assert_array_equal(a, demos.action.astype(np.int64), strict=True)
+    np.testing.assert_array_equal(r, [1.0, 2.0, 3.0], strict=False)
+    assert r.dtype == float
+    np.testing.assert_array_equal(s2, np.array([[2.0, 3.0], [6.0, 7.0], [8.0, 9.0]]), strict=True)
+    np.testing.assert_array_equal(done, np.array([False, False, True]), strict=True)
+
+
+def test_continuous_references_seed_bc_from_their_generator(monkeypatch):
+    import gymnasium as gym
+
+    import stages.domains.envs as envs
+    import stages.learners.bc as bc
+    from stages.domains.imported.continuous_env import continuous_references
+
+    seen = {}
+
+    class FakeBC:
+        def __init__(self, states, actions, *, seed):
+            seen["seed"] = seed
+
+        def act(self, x):
+            return np.zeros(len(x), np.int64)
+
+    monkeypatch.setattr(bc, "ClassifierPolicy", FakeBC)
+    monkeypatch.setattr(
+        envs,
+        "policy_episodes",
+        lambda make, act, seeds, steps: (np.array([1.0, 3.0]), np.array([True, False])),
+    )
+    demos = SimpleNamespace(
+        state=np.zeros((2, 4)), action=np.zeros(2, np.int64), reward=np.zeros(2), offsets=np.array([0, 2])
+    )
+    demos.n_trajectories, demos.absorbed = 1, np.array([True])
+    got = continuous_references(
+        lambda: gym.make("CartPole-v1"),
+        demos,
+        seeds=[1, 2],
+        max_steps=5,
+        has_rewards=False,
+        rng=np.random.default_rng(6),
+    )
+    assert seen["seed"] == int(np.random.default_rng(6).integers(2**31 - 1))
+    assert got["random"] == {
+        "mean_return": 2.0,
+        "episodes": 2,
+        "terminated_share": 0.5,
+        "policy": "uniformly random actions",
+    }
+    assert (
+        got["bc"]["policy"]
+        == f"greedy: an extra-trees classifier ({bc.BC_TREES} trees) of the demonstrated (s, a)"
+    )
