@@ -323,3 +323,104 @@ def test_no_survivor_message_in_full():
     assert sel.no_survivor_message(ct, cv, rule="dominant", hessian="theta").endswith(
         "try --hessian both, --hessian vartheta"
     )
+
+
+def test_dense_block_hessians_frobenius_norms_against_a_loop():
+    """General dense blocks (`HessianBlocks`, the class no policy here builds but select accepts):
+    ||H_tau||_F^2 of the summed blocks per trajectory, the last trajectory without a step."""
+    from stages.method.derivatives import HessianBlocks
+
+    rng = np.random.default_rng(12)
+    N, T, m, k = 4, 9, 3, 6
+    idx = np.array([rng.choice(k, m, replace=False) for _ in range(T)])
+    blocks = rng.normal(size=(T, m, m))
+    traj = np.sort(rng.integers(N - 1, size=T))
+    th = sel.TrajectoryHessians(g=rng.normal(size=(N, k)), hess=HessianBlocks(idx, blocks, k), step_traj=traj)
+    dense = np.zeros((N, k, k))
+    for t in range(T):
+        dense[traj[t]][np.ix_(idx[t], idx[t])] += blocks[t]
+    assert_allclose(th.hessian_frobenius_sq(), (dense**2).sum(axis=(1, 2)), rtol=1e-12)
+
+
+def test_extreme_eigenvalues_by_lanczos_are_the_dense_ones_reproducibly(monkeypatch):
+    """Beyond DENSE_EIG_MAX active parameters: Lanczos to 1e-10 from a fixed start, the same
+    numbers on every call, the dense eigenvalues where ARPACK does not converge; a zero
+    combination, and a single parameter, exactly."""
+    model = MODELS["linear-boltzmann"]
+    rng = np.random.default_rng(13)
+    N, T = 4, 30
+    traj = np.sort(rng.integers(N, size=T))
+    w, s, a = rng.integers(2, size=T), rng.integers(5, size=T), rng.integers(3, size=T)
+    x = rng.normal(size=model.n_params)
+    th = sel.trajectory_hessians(model.grad_log_prob(x, w, s, a), model.hess_log_prob(x, w, s, a), traj, N)
+    c = rng.normal(size=N)
+    ev = np.linalg.eigvalsh(th.combination_dense(c))
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", 0)
+    first = th.extreme_eigenvalues(c)
+    assert_allclose(first, [ev[0], ev[-1]], rtol=1e-8, atol=1e-8)
+    assert [th.extreme_eigenvalues(c) for _ in range(3)] == [first] * 3
+    assert th.extreme_eigenvalues(np.zeros(N)) == (0.0, 0.0)
+
+    def no_convergence(*args, **kwargs):
+        raise sel.spla.ArpackNoConvergence("no", None, None)
+
+    monkeypatch.setattr(sel.spla, "eigsh", no_convergence)
+    assert th.extreme_eigenvalues(c) == (float(ev[0]), float(ev[-1]))
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", 400)
+    one = sel.TrajectoryHessians(g=np.array([[2.0], [1.0]]), hess=_NoSteps(), step_traj=np.zeros(0, np.int64))
+    assert one.extreme_eigenvalues(np.array([1.0, -2.0])) == (2.0, 2.0)  # 1 x 2^2 - 2 x 1^2: one parameter
+
+
+class _NoSteps:
+    """Per-step Hessians of no step at all (a trajectory sum g g^T alone)."""
+
+    idx = np.zeros((0, 1), np.int64)
+
+    def weighted_sum(self, d):
+        return np.zeros((1, 1))
+
+    def traces(self):
+        return np.zeros(0)
+
+
+def test_length_batches_are_as_large_as_the_budget_allows(monkeypatch):
+    """Each batch takes the next (longer) trajectory unless the padded size would exceed the budget;
+    a trajectory alone above the budget is a batch of its own; a budget met exactly is kept."""
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 30)
+    lengths = np.array([5, 0, 3, 9, 1, 3, 2, 40, 5])
+    batches = sel.length_batches(lengths, 2)
+    order = np.argsort(lengths, kind="stable")
+    assert np.concatenate(batches).tolist() == order.tolist()
+    for b, nxt in zip(batches, batches[1:], strict=False):
+        longest = max(lengths[b].max(), 1)
+        assert len(b) * longest * 2 <= 30
+        grown = np.concatenate([b, nxt[:1]])
+        assert len(grown) * max(lengths[grown].max(), 1) * 2 > 30
+    assert [len(b) for b in sel.length_batches(np.array([3, 3, 3, 3, 3]), 2)] == [5]  # 5 x 3 x 2 = 30
+    assert [len(b) for b in sel.length_batches(np.array([20, 20]), 2)] == [1, 1]  # each above the budget
+
+
+def test_select_reward_with_no_feature_and_with_one():
+    """No reward feature: empty selections and a zero reward at every point, with the note; one
+    feature: kept with the sign its Hessians give, the reward its trace-weighted column."""
+    none = sel.select_reward(
+        np.zeros((4, 0)),
+        summary(np.zeros(0), np.zeros(0), np.zeros(0)),
+        summary(np.zeros(0), np.zeros(0), np.zeros(0)),
+        rule="dominant",
+        tol=0.0,
+        hessian="both",
+    )
+    np.testing.assert_array_equal(none.kept, np.zeros(0, bool), strict=True)
+    for arr in (none.sign, none.weight):
+        np.testing.assert_array_equal(arr, np.zeros(0), strict=True)
+    for arr in (none.class_theta, none.class_vartheta):
+        np.testing.assert_array_equal(arr, np.zeros(0, np.int64), strict=True)
+    np.testing.assert_array_equal(none.reward, np.zeros(4), strict=True)
+    assert none.note == sel.NO_FEATURE_NOTE
+    psi = np.array([[1.0], [-2.0], [0.5]])
+    nsd = summary(np.array([3.0]), np.array([-2.0]), np.array([-1.0]))
+    one = sel.select_reward(psi, nsd, nsd, rule="dominant", tol=0.0, hessian="both")
+    assert one.kept.tolist() == [True] and one.sign.tolist() == [1.0] and one.note is None
+    assert_allclose(one.weight, [-1.0])  # -v / ||v|| with v = tr / |tr| + tr / |tr|
+    assert_allclose(one.reward, -psi[:, 0])
