@@ -555,8 +555,12 @@ def test_continuous_evaluation_parameters_and_what_fqi_is_handed(monkeypatch):
         "max_steps": 40,
         "n_jobs": 2,
         "fqi": "refit",
+        "learner": "default",
+        "steps": None,  # DQN's steps: only with --learner dqn
     }
     assert CONT.evaluate_params(options) == expected | {"runs": 3}
+    dqn = EvaluateOptions(**{**options.__dict__, "learner": "dqn", "steps": 700})
+    assert CONT.evaluate_params(dqn) == expected | {"runs": 3, "learner": "dqn", "steps": 700}
     assert CONT.evaluate_params(EvaluateOptions(**{**options.__dict__, "runs": 5})) == expected | {"runs": 5}
     check = Recorder()
     monkeypatch.setattr(continuous, "check_box_env", check)

@@ -77,16 +77,20 @@ def tabular_art(
     }
 
 
-def onto(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """The affine map onto [lo, hi]; values equal up to rounding (1e-12) are constant: lo."""
+def onto(x: np.ndarray, lo: float, hi: float, constant: float | None = None) -> np.ndarray:
+    """The affine map onto [lo, hi]; values equal up to rounding (1e-12) are constant: `constant`
+    (default lo)."""
     if x.max() - x.min() <= 1e-12 * max(1.0, abs(x.min()), abs(x.max())):
-        return np.full_like(x, lo)
+        return np.full_like(x, lo if constant is None else constant)
     return lo + (hi - lo) * (x - x.min()) / (x.max() - x.min())
 
 
 def placed(table: np.ndarray, on: np.ndarray, relation: str) -> np.ndarray:
+    """The support onto its band, a constant support at the band's edge next to 0 (-m, or m for an
+    avoider); the rest onto [-1, -3m]."""
     out = np.empty_like(table)
-    out[on] = onto(table[on], *((M, 2 * M) if relation == "avoids" else (-2 * M, -M)))
+    band, edge = ((M, 2 * M), M) if relation == "avoids" else ((-2 * M, -M), -M)
+    out[on] = onto(table[on], *band, constant=edge)
     out[~on] = onto(table[~on], -1.0, -3 * M)
     return out
 
@@ -155,6 +159,7 @@ def expected_extension(art, *, share: float, fill: str) -> tuple[dict, dict]:
         arrays[name] = np.where(demonstrated_states[:, None], placed(merged, on_support, relation), unseen)
     pi_hat = np.exp(log_pi)
     arrays["controls/log-likelihood"] = placed(log_pi, pi_hat >= 1 / A - 1e-12, relation)
+    arrays["support"] = on_support & demonstrated_states[:, None]  # the pairs placed in the band
     demonstrated = np.zeros((S, A), bool)
     for i in keep:
         demonstrated[points[i][1], points[i][2]] = True
@@ -192,6 +197,7 @@ def expected_extension(art, *, share: float, fill: str) -> tuple[dict, dict]:
             "episodes": 4,
             "step_margin": M,
         },
+        "training": "as placed",
     }
     return arrays, info
 
@@ -216,7 +222,7 @@ def assert_same_extension(arrays, info, expected_arrays, expected_info):
 )
 def test_the_extension_is_each_documented_step(absorbed, features):
     art = tabular_art(absorbed, features=features)
-    arrays, info = extend_imported_tabular(art, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, share=None)
+    arrays, info = extend_imported_tabular(art, fill="min", share=None)
     expected_arrays, expected_info = expected_extension(art, share=1 / A, fill="min")
     assert_same_extension(arrays, info, expected_arrays, expected_info)
     assert not arrays["visited"][0, 1, 2] and not arrays["visited"][1, 2, 0]  # the two rare pairs
@@ -231,7 +237,7 @@ def test_the_share_and_the_fill_chosen(fill, share, expected_share):
     """--support-share 0.5 keeps only majorities; 0 keeps every visited pair; --fill zero has no share
     test (every visited pair kept) and zero-filled option tables."""
     art = tabular_art([True, True, False, False])
-    arrays, info = extend_imported_tabular(art, fill=fill, k=4, sigma_s=1.0, sigma_a=1.0, share=share)
+    arrays, info = extend_imported_tabular(art, fill=fill, share=share)
     expected_arrays, expected_info = expected_extension(art, share=expected_share, fill=fill)
     assert_same_extension(arrays, info, expected_arrays, expected_info)
 
@@ -243,8 +249,8 @@ def test_the_domain_marks_the_placed_support_and_passes_every_option():
     for absorbed, relation in (([True, True, True, False], "seeks"), ([False, False, False, True], "avoids")):
         art = tabular_art(absorbed)
         arrays, info = TABULAR.extend(art, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, support_share=0.5)
-        direct, _ = extend_imported_tabular(art, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, share=0.5)
-        assert arrays.keys() == direct.keys() | {"support"}
+        direct, _ = extend_imported_tabular(art, fill="min", share=0.5)
+        assert arrays.keys() == direct.keys()
         for name in direct:
             np.testing.assert_array_equal(arrays[name], direct[name], err_msg=name)
         assert info["termination"]["relation"] == relation and info["support_share"] == 0.5
@@ -273,7 +279,7 @@ def test_the_completion_on_frozenlake_has_the_placed_rewards_optimal_policies():
     import gymnasium as gym
 
     art = tabular_art([True, True, True, False], seed=7, n_states=16, n_actions=4)
-    plain, _ = extend_imported_tabular(art, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, share=None)
+    plain, _ = extend_imported_tabular(art, fill="min", share=None)
     arrays, info = TABULAR.extend(
         art, fill="min", k=4, sigma_s=1.0, sigma_a=1.0, completion="optimal-value", env="FrozenLake-v1"
     )
@@ -291,4 +297,4 @@ def test_the_completion_on_frozenlake_has_the_placed_rewards_optimal_policies():
             v = np.where(terminal, 0.0, (R + 0.9 * P @ np.where(terminal, 0.0, v)).max(axis=1))
         q = R + 0.9 * P @ np.where(terminal, 0.0, v)
         np.testing.assert_allclose(arrays[name], q - v[:, None], atol=1e-9, err_msg=name)
-    np.testing.assert_array_equal(arrays["support"], placed_support(plain["reward"], "seeks", M))
+    np.testing.assert_array_equal(arrays["support"], plain["support"])  # the placement's mask
