@@ -727,7 +727,8 @@ def load_reward_models(source: str | Path) -> dict:
     controls hold the recovered reward alone.
 
     The callables by domain: a tabular domain's (four rooms, imported tabular data) merged (S, A)
-    table, states and actions (m,) indices (`stages.method.extend.TabularReward`); car on the
+    table, states and actions (m,) indices (`stages.method.extend.TabularReward`, whose
+    `state_only()` is the state-only form r(s) = max_a R(s, a), for changed dynamics); car on the
     hill's and imported continuous data's kernel k-NN model (`stages.method.extend.RewardModel`),
     states (m, d) floats (car: (p, v)) and actions (m,) (car: the values -4 and 4; imported: the
     action indices 0..A-1), with `terminal_value(next_states, gamma=...)` and

@@ -216,6 +216,13 @@ class TabularReward:
                 raise ValueError(f"{name}[{i}] = {x[i]} is not an index in 0..{size - 1}")
         return self.table[s.astype(np.int64), a.astype(np.int64)]
 
+    def state_only(self) -> TabularReward:
+        """The state-only form r(s) = max_a R(s, a) for every action (the form AIRL argues
+        transfers across dynamics; `stages.method.support.state_only`), the same gamma."""
+        from stages.method.support import state_only
+
+        return TabularReward(state_only(self.table), self.gamma)
+
 
 def median_neighbour_distance(states: np.ndarray, actions: np.ndarray) -> float:
     """The median, over support points, of the distance to the nearest other support point of the

@@ -490,3 +490,44 @@ def test_transition_reward_adds_the_terminal_value_at_absorbing_steps_only():
     np.testing.assert_allclose(got, base + 0.9 * np.array([0.0, 0.0, 0.0, model.fill / 0.1]), rtol=1e-12)
     loose = RewardModel(states, actions, rng.normal(size=30), terminal_radius=0.01, **common)
     np.testing.assert_array_equal(loose.terminal_value(nxt, gamma=0.9), np.zeros(4), strict=True)
+
+
+def _chain(n: int, swapped: bool) -> dict:
+    """A corridor of n cells as a toy-text model: action 1 moves right (0 when swapped), the other
+    left; moving right from the last cell ends the episode with reward 1 (the goal)."""
+    model: dict = {}
+    for s in range(n):
+        moves = {}
+        for a in (0, 1):
+            right = (a == 1) != swapped
+            if right and s == n - 1:
+                moves[a] = [(1.0, s, 1.0, True)]
+            else:
+                moves[a] = [(1.0, min(n - 1, s + 1) if right else max(0, s - 1), 0.0, False)]
+        model[s] = moves
+    return model
+
+
+def test_the_state_only_form_reaches_the_goal_where_the_actions_dynamics_changed():
+    """A corridor demonstrated going right, its reward placed as for a seeker (-m on the support,
+    -1 off it): on the corridor itself both the table and its state-only form (`TabularReward.
+    state_only`, max over actions) lead value iteration's policy to the goal from every cell;
+    with the actions swapped, the table pays for repeating the demonstrated action, which now
+    walks into the wall for ever, while the state-only form, the same for every action, still
+    reaches the goal from every cell (AIRL's argument, exactly)."""
+    from stages.common.tables import trapped_states
+    from stages.method.extend import TabularReward
+
+    n, m = 5, 0.01
+    table = np.tile([-1.0, -m], (n, 1))
+    R = TabularReward(table, gamma=0.95)
+    form = R.state_only()
+    np.testing.assert_array_equal(form.table, np.full((n, 2), -m), strict=True)
+    assert form.gamma == 0.95 and np.array_equal(R.table, table)  # the original untouched
+    for reward in (R.table, form.table):
+        reached, trapped = trapped_states(_chain(n, swapped=False), reward, 0.95)
+        assert reached.all() and not trapped.any()
+    reached, trapped = trapped_states(_chain(n, swapped=True), R.table, 0.95)
+    assert reached.all() and trapped.all()  # -m for ever (-0.2 in all) beats a -1 step to the goal
+    reached, trapped = trapped_states(_chain(n, swapped=True), form.table, 0.95)
+    assert reached.all() and not trapped.any()
