@@ -50,8 +50,8 @@ FAULTS = {
         Fault(
             "all-on-support",
             "stages/domains/imported/tabular.py",
-            "    on_support = support.any(axis=0)\n",
-            "    on_support = np.ones_like(support.any(axis=0))\n",
+            "on_support, demonstrated_states = support.any(axis=0), counts",
+            "on_support, demonstrated_states = np.ones_like(support.any(axis=0)), counts",
             TABULAR_TESTS,
         ),
         Fault(
