@@ -306,6 +306,48 @@ def summarise(results: list[dict]) -> dict:
     return summary
 
 
+OVERVIEW = ("control: support", "control: negated", "control: log-likelihood", STATE_ONLY, STEP_COST, "bc")
+
+
+def overview(summary: dict) -> list[str]:
+    """One row per case: the target's own reward and the recovered reward (final), and the
+    recovered reward minus each other condition (final, ± s.e. over seeds)."""
+    head = "| case | env reward | ocr-irl | " + " | ".join(f"− {lab}" for lab in OVERVIEW) + " |"
+    out = [
+        "Final normalised return on the target, and ocr-irl minus each other condition:",
+        "",
+        head,
+        "|" + " --- |" * (3 + len(OVERVIEW)),
+    ]
+    for name, s in summary.items():
+        c, d = s["conditions"], s["recovered_minus"]
+        cells = [fmt(c[lab]["final"]) if lab in c else "—" for lab in ("env reward", "ocr-irl")]
+        cells += [fmt(d[lab]["final"]) if lab in d else "—" for lab in OVERVIEW]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return [*out, ""]
+
+
+def merge(folders: list[str], out: Path) -> None:
+    """One report of several runs' results.json, in case order, the first (case, seed) kept."""
+    runs = [json.loads((Path(f) / "results.json").read_text()) for f in folders]
+    if any(r["settings"] != runs[0]["settings"] for r in runs):
+        raise SystemExit("the runs were made with other settings: merge only runs of one protocol")
+    seen, results = set(), []
+    for r in (r for run in runs for r in run["results"]):
+        if (r["case"], r["seed"]) not in seen:
+            seen.add((r["case"], r["seed"]))
+            results.append(r)
+    order = list(CASES)
+    results.sort(key=lambda r: (order.index(r["case"]), r["seed"]))
+    seeds = sorted({r["seed"] for r in results})
+    summary = summarise(results)
+    blob = {"settings": runs[0]["settings"], "seeds": seeds, "results": results, "summary": summary}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(blob, indent=1, default=str))
+    (out / "report.md").write_text(markdown(summary, Settings(**runs[0]["settings"]), seeds))
+    print(f"{out / 'results.json'}, {out / 'report.md'}")
+
+
 def markdown(summary: dict, settings: Settings, seeds: list[int]) -> str:
     out = [
         f"# Transfer: the source's reward on a changed target, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)})",
@@ -315,6 +357,7 @@ def markdown(summary: dict, settings: Settings, seeds: list[int]) -> str:
         f"10% of training. Settings: {json.dumps(settings.__dict__)}.",
         "",
     ]
+    out += overview(summary)
     for name, s in summary.items():
         out += [f"## {name}: {s['source']} → {s['target']} ({s['change']})", ""]
         out += [
@@ -339,7 +382,17 @@ def main() -> None:
     parser.add_argument("--out", default="transfer")
     parser.add_argument("--small", action="store_true", help="smoke-run sizes")
     parser.add_argument("--timeout", type=float, help="seconds before a stage is stopped (a failure)")
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        metavar="FOLDER",
+        help="write OUT's results.json and report.md from these runs' results.json instead of running "
+        "(the first run of a case and seed wins): a transfer suite split over several processes",
+    )
     args = parser.parse_args()
+    if args.merge:
+        merge(args.merge, Path(args.out))
+        return
     unknown = [c for c in args.cases.split(",") if c not in CASES]
     if unknown:
         parser.error(f"unknown case(s) {', '.join(unknown)}: choose from {', '.join(CASES)}")
