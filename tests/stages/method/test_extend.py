@@ -490,3 +490,69 @@ def test_transition_reward_adds_the_terminal_value_at_absorbing_steps_only():
     np.testing.assert_allclose(got, base + 0.9 * np.array([0.0, 0.0, 0.0, model.fill / 0.1]), rtol=1e-12)
     loose = RewardModel(states, actions, rng.normal(size=30), terminal_radius=0.01, **common)
     np.testing.assert_array_equal(loose.terminal_value(nxt, gamma=0.9), np.zeros(4), strict=True)
+
+
+def test_fill_below_treats_a_span_within_its_tolerance_as_constant():
+    """A span of at most 1e-12 of max(1, |values|) is a constant (fill: min - 1), a larger one the
+    range below (fill: min - span): 1e-12 exactly and 5e-13 at scale 1, 5e-12 at scale 10 are
+    constant; 1.5e-12 at scale 1 is not."""
+    assert fill_below(np.array([0.0, 1e-12])) == -1.0
+    assert fill_below(np.array([0.0, 5e-13])) == -1.0
+    assert fill_below(np.array([10.0, 10.0 + 5e-12])) == 9.0
+    assert fill_below(np.array([0.0, 1.5e-12])) == -1.5e-12
+
+
+def one_dimensional_model(**options):
+    """Support points at states 0, 0.25, 1 (one dimension, unit scale) with actions 0, 0, 1."""
+    states, actions = np.array([[0.0], [0.25], [1.0]]), np.array([0.0, 0.0, 1.0])
+    common = dict(state_scale=np.ones(1), action_scale=1.0, sigma_s=0.1, sigma_a=0.1, k=1)
+    return RewardModel(states, actions, options.pop("values", np.array([1.0, 2.0, 3.0])), **common, **options)
+
+
+def test_the_support_radius_and_share_hold_at_their_bounds():
+    """A query within support_radius of a point of its action is on the support (a bool mask, all
+    True without a radius); one farther is off it however often its action is taken there; an
+    action holding exactly the share of the state's nearest points is on it, and one within 1e-12
+    below the share still is."""
+    model = one_dimensional_model(support_radius=0.5)
+    on = model.on_support(np.array([[0.7], [0.8], [0.6]]), np.array([0.0, 0.0, 1.0]))
+    assert on.dtype == bool and on.tolist() == [True, False, True]  # 0.45, 0.55 and 0.4 away
+    assert one_dimensional_model().on_support(np.array([[9.0]]), np.array([1.0])).dtype == bool
+    # state 0.6: its two nearest points (0.25, 1.0) hold actions 0 and 1, each a share of 1/2
+    for share in (0.5, 0.5 + 1e-12):
+        shared = one_dimensional_model(support_radius=0.5, support_share=share, support_k=2)
+        assert shared.on_support(np.array([[0.6], [0.6]]), np.array([0.0, 1.0])).tolist() == [True, True]
+    far = one_dimensional_model(support_radius=0.1, support_share=0.5, support_k=2)
+    assert far.on_support(np.array([[0.6]]), np.array([0.0])).tolist() == [False]  # 0.35 from 0.25
+
+
+def test_the_box_bounds_are_inclusive_per_state_and_a_state_must_be_finite():
+    model = one_dimensional_model(state_bounds=np.array([[-np.inf, np.inf]]))
+    assert model.inside_box(np.array([[0.0], [np.inf], [np.nan]])).tolist() == [True, False, False]
+    boxed = one_dimensional_model(state_bounds=np.array([[0.0, 1.0]]))
+    assert boxed.inside_box(np.array([[0.0], [1.0], [1.5], [-0.1]])).tolist() == [True, True, False, False]
+
+
+def test_integer_values_are_averaged_as_floats():
+    """Values given as integers: the kernel average of two equidistant points of one action is
+    their mean (1.5), not a truncated integer; k = 2, both points at distance 0.125 of 0.125."""
+    states, actions = np.array([[0.0], [0.25], [1.0]]), np.array([0.0, 0.0, 1.0])
+    common = dict(state_scale=np.ones(1), action_scale=1.0, sigma_s=0.1, sigma_a=0.1, k=2)
+    model = RewardModel(states, actions, np.array([1, 2, 3]), **common)
+    assert_allclose(model(np.array([[0.125]]), np.array([0.0])), [1.5], rtol=1e-12)
+    assert model.fill == 1 - (3 - 1)
+
+
+def test_an_action_outside_the_domain_is_named_by_its_first_index():
+    model = one_dimensional_model(admissible_actions=[0, 1])
+    with pytest.raises(ValueError) as e:
+        model(np.zeros((4, 1)), np.array([0.0, 5.0, 1.0, 7.0]))
+    assert str(e.value) == "actions[1] = 5 is not an action of the domain ([0.0, 1.0])"
+    model(np.zeros((2, 1)), np.array([0.0, 1.0]))  # admissible: no error
+
+
+def test_a_terminal_arrival_exactly_at_the_radius_is_a_demonstrated_end():
+    model = one_dimensional_model(terminal_states=np.array([[0.0]]), terminal_radius=0.5)
+    fill = model.fill  # 1 - 2 = -1
+    got = model.terminal_value(np.array([[0.5], [-0.5], [0.6]]), gamma=0.5)
+    np.testing.assert_array_equal(got, [0.0, 0.0, fill / 0.5])

@@ -424,3 +424,107 @@ def test_select_reward_with_no_feature_and_with_one():
     assert one.kept.tolist() == [True] and one.sign.tolist() == [1.0] and one.note is None
     assert_allclose(one.weight, [-1.0])  # -v / ||v|| with v = tr / |tr| + tr / |tr|
     assert_allclose(one.reward, -psi[:, 0])
+
+
+@pytest.mark.parametrize("k", [6, sel.DENSE_EIG_MAX, sel.DENSE_EIG_MAX + 1])
+def test_memory_bytes_is_the_bytes_of_the_arrays_its_docstring_lists(k):
+    """The estimate against the float64 arrays it names, summed shape by shape: Psi (n, p) with the
+    basis (n, basis), the returns (N, p) twice, five (T', width) step arrays, three CHUNK_ENTRIES
+    Gram buffers, and either the (N, k, k) stack with 2 x 64 k x k combinations (k <= DENSE_EIG_MAX)
+    or 40 Lanczos vectors of k (beyond)."""
+    n, p, basis, N, T, width = 10, 3, 2, 4, 20, 5
+    shapes = [(n, p + basis), (N, p), (N, p), *[(T, width)] * 5, *[(sel.CHUNK_ENTRIES,)] * 3]
+    shapes += [(N, k, k), (2 * 64, k, k)] if k <= sel.DENSE_EIG_MAX else [(40, k)]
+    expected = sum(8 * int(np.prod(shape)) for shape in shapes)
+    got = sel.memory_bytes(n_points=n, p=p, n_traj=N, n_steps=T, width=width, k=k, basis=basis)
+    assert got == expected
+    # the basis defaults to none: the features alone
+    without = sel.memory_bytes(n_points=n, p=p, n_traj=N, n_steps=T, width=width, k=k)
+    assert without == expected - 8 * n * basis
+
+
+def test_classify_at_its_boundaries():
+    """strict: lambda_max = tol * max|lambda| exactly is NSD and lambda_min = -tol * max|lambda|
+    exactly is PSD (tol 0.5, scale 2: the bound is 1); dominant: lambda_max = -lambda_min is not
+    below it, so PSD; an unknown rule is refused by name."""
+    lo, hi = np.array([-2.0, -1.0, -1.0]), np.array([1.0, 2.0, 1.0])
+    assert sel.classify(lo, hi, rule="strict", tol=0.5).tolist() == [sel.NSD, sel.PSD, sel.INDEFINITE]
+    assert sel.classify(lo, hi, rule="strict", tol=0.49).tolist() == [sel.INDEFINITE] * 3
+    assert sel.classify(lo, hi, rule="dominant", tol=0).tolist() == [sel.NSD, sel.PSD, sel.PSD]
+    with pytest.raises(ValueError, match="unknown definiteness rule 'loose': choose strict or dominant"):
+        sel.classify(lo, hi, rule="loose", tol=0)
+
+
+def test_baseline_kinds_against_direct_averages():
+    rng = np.random.default_rng(3)
+    returns = rng.normal(size=(4, 3))
+    frob = np.array([0.1, 0.2, 0.3, 0.4])  # sums to 1
+    weighted = sum(frob[i] * returns[i] for i in range(4)) / frob.sum()
+    assert_allclose(sel.baseline(returns, frob, "weighted"), weighted, rtol=1e-12)
+    assert_allclose(sel.baseline(returns, 2 * frob, "weighted"), weighted, rtol=1e-12)
+    assert_allclose(sel.baseline(returns, frob, "mean"), sum(returns) / 4, rtol=1e-12)
+    np.testing.assert_array_equal(sel.baseline(returns, frob, "none"), np.zeros(3), strict=True)
+    # no trajectory with a nonzero M_tau: no weighting, so the zero baseline, one per feature
+    np.testing.assert_array_equal(sel.baseline(returns, np.zeros(4), "weighted"), np.zeros(3), strict=True)
+    with pytest.raises(ValueError, match="unknown baseline 'median': choose none, mean or weighted"):
+        sel.baseline(returns, frob, "median")
+
+
+def test_disagreements_against_a_loop_over_the_features():
+    rng = np.random.default_rng(4)
+    codes = [sel.NSD, sel.PSD, sel.ZERO, sel.INDEFINITE]
+    ct, cv = rng.choice(codes, 200), rng.choice(codes, 200)
+    sign = rng.choice([-1.0, 1.0], 200)
+    opposite = by_theta = by_vartheta = 0
+    for t, v, s in zip(ct, cv, sign, strict=True):
+        if {int(t), int(v)} == {sel.NSD, sel.PSD}:
+            opposite += 1
+            theta_keeps = t == sel.NSD  # theta NSD: its sign is +1 (keep), PSD: -1 (flip)
+            by_theta += (s > 0) == theta_keeps
+            by_vartheta += (s > 0) != theta_keeps
+    assert opposite > 0 and by_theta > 0 and by_vartheta > 0
+    assert sel.disagreements(ct, cv, sign) == {
+        "opposite": opposite,
+        "decided_by_theta": by_theta,
+        "decided_by_vartheta": by_vartheta,
+    }
+
+
+def test_inverse_norm_is_one_over_the_length_and_zero_for_a_zero_vector():
+    assert sel.inverse_norm(np.array([3.0, 4.0])) == 0.2
+    assert sel.inverse_norm(np.zeros(3)) == 0.0
+
+
+def test_scalarised_sign_at_zero_and_at_a_tie():
+    """Both blocks zero: +1 (agrees with either sign); a largest eigenvalue of zero above a smallest
+    of zero, or one equal to minus the smallest (a tie under the dominant rule), is not NSD: -1.
+    Traces of norm 1 (lambda 1) for theta, 0 for vartheta (lambda 0: its block is zero)."""
+    theta = summary([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, -1.0], [0.0, 1.0, 0.5, 1.0])
+    vartheta = summary(np.zeros(4), np.zeros(4), np.zeros(4))
+    assert sel.scalarised_sign(theta, vartheta).tolist() == [1.0, -1.0, -1.0, -1.0]
+    # one zero block each: vartheta's own extremes at lambda 1, theta's block zero
+    assert sel.scalarised_sign(vartheta, theta).tolist() == [1.0, -1.0, -1.0, -1.0]
+
+
+def test_trace_weights_with_given_lambdas_and_the_zero_trace_message():
+    tt, tv = np.array([3.0, 4.0]), np.array([1.0, -1.0])
+    v = 2.0 * tt + 0.5 * tv  # not the default lambdas 1/5 and 1/sqrt(2)
+    assert_allclose(sel.trace_weights(tt, tv, lambda_theta=2.0, lambda_vartheta=0.5), -v / np.linalg.norm(v))
+    message = (
+        "every kept feature has zero Hessian trace, so no weighting is preferred: more demonstrations "
+        "or a policy class with fewer parameters (--policy-features) help"
+    )
+    with pytest.raises(UserError) as e:
+        sel.trace_weights(np.zeros(2), np.zeros(2))
+    assert str(e.value) == message
+
+
+def test_length_batches_keep_equal_lengths_in_index_order_and_pad_empty_ones_to_one_step(monkeypatch):
+    """A stable sort (the batches do not depend on the platform's sort); an empty trajectory is
+    padded to one step: with a budget of 6 and width 2, three of them fit a batch."""
+    lengths = np.random.default_rng(5).integers(0, 3, 200)
+    batches = sel.length_batches(lengths, 2)
+    expected = [i for n in range(3) for i in range(200) if lengths[i] == n]
+    assert np.concatenate(batches).tolist() == expected
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 6)
+    assert [b.tolist() for b in sel.length_batches(np.array([0, 1, 0, 1]), 2)] == [[0, 2, 1], [3]]
