@@ -1112,3 +1112,42 @@ def test_continuous_references_seed_bc_from_their_generator(monkeypatch):
         got["bc"]["policy"]
         == f"greedy: an extra-trees classifier ({bc.BC_TREES} trees) of the demonstrated (s, a)"
     )
+
+
+def test_continuous_check_evaluation_asks_for_stable_baselines3_only_for_dqn(monkeypatch):
+    import stages.learners.dqn as dqn
+
+    def missing():
+        raise ImportError("--learner dqn needs stable-baselines3 (a stand-in)")
+
+    monkeypatch.setattr(dqn, "require_sb3", missing)
+    monkeypatch.setattr(continuous, "check_box_env", Recorder())
+    art = {"demos": Group(info={"domain": {"state_dim": 4, "n_actions": 2}})}
+    options = EvaluateOptions(env="CartPole-v1")
+    CONT.check_evaluation(art, options)  # the default learner needs no stable-baselines3
+    dqn_options = EvaluateOptions(env="CartPole-v1", learner="dqn", steps=100)
+    with pytest.raises(UserError, match=exactly("--learner dqn needs stable-baselines3 (a stand-in)")):
+        CONT.check_evaluation(art, dqn_options)
+
+
+def test_continuous_evaluate_trains_on_the_extension_it_is_given_and_names_the_rbf_choice(monkeypatch):
+    run = Recorder(("arrays", "info"))
+    monkeypatch.setattr(continuous, "env_fqi_evaluation", run)
+    monkeypatch.setattr(continuous, "demos_from", lambda arrays: "steps")
+    monkeypatch.setattr(continuous.ContinuousDomain, "reward_models", lambda self, g: {"ocr-irl": g})
+    demos = Group(arrays={}, info={"domain": {"gamma": 0.9}, "source": {"rewards": False}})
+    options = EvaluateOptions(env="CartPole-v1", iterations=1)
+    CONT.evaluate({"demos": demos, "extend": "the extension"}, options, seed=0, progress=Recorder())
+    assert run.args[0] == ("CartPole-v1", "steps", {"ocr-irl": "the extension"})
+    info = {
+        "domain": {"state_dim": 2, "n_actions": 3},
+        "source": {"format": "npz", "episode_ends": ENDS, "rbf_grid": "--rbf-per-dim"},
+        "expert": {"n_options": 1, "rbf_per_dim": 4, "rbf_width": 0.5},
+        "n_trajectories": 4,
+        "n_steps": 30,
+        "steps_per_option": [30],
+    }
+    rows = dict(CONT.demos_summary(info)[1])
+    assert rows["RBF grid"] == (
+        "4 per dimension: 4^2 = 16 centres and a constant, width 0.5 (scaled units), as --rbf-per-dim says"
+    )

@@ -390,3 +390,11 @@ def test_state_only_is_each_states_best_entry_for_every_action():
 
     table = np.array([[0.2, -1.0, 0.5], [-3.0, -2.0, -4.0]])
     np.testing.assert_array_equal(state_only(table), [[0.5, 0.5, 0.5], [-2.0, -2.0, -2.0]], strict=True)
+
+
+def test_a_share_within_rounding_below_the_threshold_passes_the_share_test():
+    """`share_support` keeps a share within 1e-12 below `share` (rounding of 1/|A| and the like):
+    two actions taken once each hold 1/2, which passes a threshold of 1/2 + 1e-12 and not 1/2 + 1e-9."""
+    counts = np.array([[[1, 1, 0]]])
+    assert share_support(counts, 0.5 + 1e-12).tolist() == [[[True, True, False]]]
+    assert share_support(counts, 0.5 + 1e-9).tolist() == [[[False, False, False]]]
