@@ -528,3 +528,130 @@ def test_length_batches_keep_equal_lengths_in_index_order_and_pad_empty_ones_to_
     assert np.concatenate(batches).tolist() == expected
     monkeypatch.setattr(sel, "CHUNK_ENTRIES", 6)
     assert [b.tolist() for b in sel.length_batches(np.array([0, 1, 0, 1]), 2)] == [[0, 2, 1], [3]]
+
+
+def block_hessians(rng, N, T, m, k):
+    """TrajectoryHessians of random gradients (N, k) and dense step blocks, with the dense
+    per-trajectory matrices M_tau summed by a loop."""
+    from stages.method.derivatives import HessianBlocks
+
+    idx = np.array([rng.choice(k, m, replace=False) for _ in range(T)])
+    blocks = rng.normal(size=(T, m, m))
+    blocks = blocks + blocks.transpose(0, 2, 1)
+    traj = np.sort(rng.integers(N, size=T))
+    g = rng.normal(size=(N, k))
+    th = sel.TrajectoryHessians(g=g, hess=HessianBlocks(idx, blocks, k), step_traj=traj)
+    Ms = np.array([np.outer(g[i], g[i]) for i in range(N)])
+    for t in range(T):
+        Ms[traj[t]][np.ix_(idx[t], idx[t])] += blocks[t]
+    return th, Ms
+
+
+@pytest.mark.parametrize("dense_max", [400, 0])
+def test_extreme_eigenvalues_of_many_combinations_against_dense_ones(dense_max, monkeypatch):
+    """(lambda_min, lambda_max) of sum_tau coef[tau, i] M_tau for every column i, dense or by
+    Lanczos (DENSE_EIG_MAX 0), against eigvalsh of the combination summed by a loop: 120
+    parameters, so that Lanczos must reach its 1e-10 tolerance to agree; one feature alone, and a
+    zero column's (0, 0). 200 trajectories: the combinations have full rank."""
+    monkeypatch.setattr(sel, "DENSE_EIG_MAX", dense_max)
+    rng = np.random.default_rng(20)
+    N, k = 200, 120
+    th, Ms = block_hessians(rng, N, 200, 4, k)
+    coef = rng.normal(size=(N, 3))
+    coef[:, 1] = 0.0
+    expected = []
+    for i in range(3):
+        ev = np.linalg.eigvalsh(sum(coef[t, i] * Ms[t] for t in range(N)))
+        expected.append([ev[0], ev[-1]] if coef[:, i].any() else [0.0, 0.0])
+    got = th.extreme_eigenvalues_many(coef)
+    assert got.shape == (3, 2)
+    assert_allclose(got, expected, rtol=1e-10, atol=1e-10)  # Lanczos's own tolerance
+    assert_allclose(th.extreme_eigenvalues_many(coef[:, :1]), expected[:1], rtol=1e-10, atol=1e-10)
+    for i in (0, 2):
+        assert_allclose(th.extreme_eigenvalues(coef[:, i]), expected[i], rtol=1e-10, atol=1e-10)
+
+
+def test_extreme_eigenvalues_of_one_and_of_no_parameter():
+    one = sel.TrajectoryHessians(g=np.array([[2.0], [1.0]]), hess=_NoSteps(), step_traj=np.zeros(0, np.int64))
+    # 1 x 2^2 - 2 x 1^2 = 2 and 3 x 2^2 + 1 x 1^2 = 13: one parameter, one eigenvalue
+    assert_allclose(one.extreme_eigenvalues_many(np.array([[1.0, 3.0], [-2.0, 1.0]])), [[2, 2], [13, 13]])
+    none = sel.TrajectoryHessians(g=np.zeros((2, 0)), hess=_NoSteps(), step_traj=np.zeros(0, np.int64))
+    np.testing.assert_array_equal(none.extreme_eigenvalues_many(np.ones((2, 3))), np.zeros((3, 2)))
+
+
+def test_frobenius_norms_without_the_stack_at_one_step_and_at_none(monkeypatch):
+    """||M_tau||_F^2 by ||g||^4 + 2 g^T H g + ||H||_F^2 (STACK_MAX 0) against the dense matrices,
+    with a single Hessian step, and with none (||g g^T||_F^2 = ||g||^4)."""
+    monkeypatch.setattr(sel, "STACK_MAX", 0)
+    rng = np.random.default_rng(21)
+    th, Ms = block_hessians(rng, 3, 1, 2, 4)
+    assert_allclose(th.frobenius_sq(), (Ms**2).sum(axis=(1, 2)), rtol=1e-12)
+    g = np.array([[1.0, 2.0], [0.5, 0.0]])
+    bare = sel.TrajectoryHessians(g=g, hess=_NoSteps(), step_traj=np.zeros(0, np.int64))
+    assert_allclose(bare.frobenius_sq(), [25.0, 0.0625], rtol=1e-12)  # (1 + 4)^2, (0.25)^2
+
+
+def test_mark_columns_marks_every_chunk_the_first_row_included(monkeypatch):
+    monkeypatch.setattr(sel, "CHUNK_ENTRIES", 4)  # two rows of two entries a chunk
+    idx = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [8, 9]])
+    where = np.array([[True, False], [False, True], [True, True], [False, False], [False, True]])
+    mask = np.zeros(10, dtype=bool)
+    sel.mark_columns(mask, idx, where)
+    expected = [c in {int(idx[r, j]) for r in range(5) for j in range(2) if where[r, j]} for c in range(10)]
+    assert mask.tolist() == expected
+
+
+def test_select_reward_uses_the_traces_of_the_hessians_it_tests_and_the_given_lambdas():
+    """Weights w = -v / ||v|| by hand: v = lambda_theta tr_theta + lambda_vartheta tr_vartheta over
+    the kept features, with the traces of the Hessians the test uses only (theta, vartheta or
+    both), default lambdas 1 / ||tr||, or the ones given."""
+    nsd = summary([3.0, 4.0], [-1.0, -1.0], [-0.5, -0.5])  # both features NSD: sign +1
+    nsd_v = summary([1.0, -1.0], [-1.0, -1.0], [-0.5, -0.5])
+    tt, tv = np.array([3.0, 4.0]), np.array([1.0, -1.0])
+
+    def unit(v):
+        return -v / np.linalg.norm(v)
+
+    for hessian, v in (
+        ("theta", tt / 5.0),
+        ("vartheta", tv / np.sqrt(2.0)),
+        ("both", tt / 5.0 + tv / np.sqrt(2.0)),
+    ):
+        out = sel.select_reward(np.eye(2), nsd, nsd_v, rule="strict", tol=1e-6, hessian=hessian)
+        assert_allclose(out.weight, unit(v), rtol=1e-12, err_msg=hessian)
+        assert out.note is None
+    given = sel.select_reward(
+        np.eye(2), nsd, nsd_v, rule="strict", tol=1e-6, hessian="both", lambda_theta=2.0, lambda_vartheta=0.5
+    )
+    assert_allclose(given.weight, unit(2.0 * tt + 0.5 * tv), rtol=1e-12)
+    # theta's traces zero, vartheta's not: the weights come from vartheta alone
+    zero_t = summary([0.0, 0.0], [-1.0, -1.0], [-0.5, -0.5])
+    out = sel.select_reward(np.eye(2), zero_t, nsd_v, rule="strict", tol=1e-6, hessian="both")
+    assert_allclose(out.weight, unit(tv), rtol=1e-12)
+
+
+def test_select_reward_with_zero_traces_keeps_the_features_and_gives_zero_reward():
+    """Every kept feature of zero trace: the features are kept with their signs and classes, the
+    weights and the reward at every point are 0, and the note says why."""
+    zero_trace = summary([0.0, 0.0, 0.0], [-1.0, 0.0, -1.0], [-0.5, 2.0, 1.0])  # NSD, PSD, indefinite
+    psi = np.arange(12.0).reshape(4, 3)
+    out = sel.select_reward(psi, zero_trace, zero_trace, rule="strict", tol=1e-6, hessian="theta")
+    assert out.kept.tolist() == [True, True, False]
+    assert out.sign.tolist() == [1.0, -1.0, 0.0]
+    np.testing.assert_array_equal(out.weight, np.zeros(3), strict=True)
+    np.testing.assert_array_equal(out.reward, np.zeros(4), strict=True)
+    assert out.class_theta.tolist() == [sel.NSD, sel.PSD, sel.INDEFINITE]
+    assert out.class_vartheta.tolist() == [sel.NSD, sel.PSD, sel.INDEFINITE]
+    assert out.note == sel.NO_TRACE_NOTE and "zero Hessian trace" in out.note
+
+
+def test_select_reward_names_both_hessians_classes_when_no_feature_survives():
+    theta = summary(np.ones(3), -np.ones(3), np.ones(3))  # three indefinite
+    vartheta = summary(np.ones(3), [-1.0, 0.5, -1.0], [-0.5, 1.0, 1.0])  # NSD, PSD, indefinite
+    with pytest.raises(UserError) as e:
+        sel.select_reward(np.eye(3), theta, vartheta, rule="strict", tol=1e-6, hessian="both")
+    assert str(e.value) == (
+        "no reward feature survived the Hessian test (theta classes {'zero': 0, 'nsd': 0, 'psd': 0, "
+        "'indefinite': 3}; vartheta classes {'zero': 0, 'nsd': 1, 'psd': 1, 'indefinite': 1}): try "
+        "--definiteness dominant, a larger --definiteness-tol, --hessian theta, --hessian vartheta"
+    )
