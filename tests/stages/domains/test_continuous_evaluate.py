@@ -194,3 +194,55 @@ def test_fqi_evaluation_hands_fqi_its_configuration_and_summarises_every_iterati
     assert info["mean_return_over_iterations"] == {lab: float(out[i].mean()) for i, lab in enumerate(labels)}
     assert info["contrasts"] == contrasts_with_env(out, labels)
     assert info["references"]["demonstrator"]["mean_return"] is None  # has_rewards defaults to False
+
+
+def test_fqi_evaluation_scores_each_iteration_in_its_place_with_the_named_learner(monkeypatch):
+    """FQI replaced by a recorder that calls back after each iteration, the greedy rollouts by one
+    that numbers its calls: the i-th score lands at (condition, run, iteration) in the order FQI
+    ran them, the mean over the last tenth (1 of 3 iterations) is the last iteration's; FQI gets
+    the learner `fqi` names ("regrow" is not the default configuration), the jobs and the number
+    of actions."""
+    import stages.domains.envs as envs
+    import stages.domains.imported.continuous_env as cenv
+    import stages.learners.fqi as fqi
+    from tests.stages.domains.test_reward_wrapper import cart_pole_model
+
+    configs, calls = [], []
+
+    def fake_fqi(s, a, reward, s2, done, *, n_actions, config, rng, callback):
+        configs.append((config, n_actions))
+        for k in range(1, config.iterations + 1):
+            callback(k, None)
+
+    def fake_greedy(make_env, q, episodes, seed, max_steps):
+        calls.append(seed)
+        return np.full(episodes, float(len(calls))), np.full(episodes, len(calls) / 100)
+
+    monkeypatch.setattr(fqi, "fitted_q_iteration", fake_fqi)
+    monkeypatch.setattr(envs, "greedy_episodes", fake_greedy)
+    arrays, info = cenv.env_fqi_evaluation(
+        "CartPole-v1",
+        balancing_demonstrations(2, seed=4),
+        {"ocr-irl": cart_pole_model(np.random.default_rng(2))},
+        gamma=0.7,
+        runs=2,
+        iterations=3,
+        samples=10,
+        rollouts=2,
+        max_steps=10,
+        n_jobs=3,
+        seed=1,
+        progress=lambda *a: None,
+        fqi="regrow",
+    )
+    expected = fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=3, **fqi.LEARNERS["regrow"])
+    assert expected != fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=3)
+    assert configs == [(expected, 2)] * 4
+    order = [(r, m, k) for r in range(2) for m in range(2) for k in range(3)]  # runs, conditions, iterations
+    for i, (r, m, k) in enumerate(order, start=1):
+        assert arrays["returns"][m, r, k] == float(i)
+        assert arrays["terminated_share"][m, r, k] == i / 100
+    assert info["final_mean_return"] == {
+        "env reward": (3.0 + 9.0) / 2,  # iteration 3 of runs 0 and 1
+        "ocr-irl": (6.0 + 12.0) / 2,
+    }

@@ -93,3 +93,83 @@ def test_the_learner_option_reaches_dqn(monkeypatch):
     options = EvaluateOptions(env="CartPole-v1", learner="dqn", steps=1234, iterations=4, runs=2)
     continuous.ContinuousDomain().evaluate(art, options, seed=0, progress=lambda *a: None)
     assert seen["steps"] == 1234 and seen["checkpoints"] == 4 and seen["runs"] == 2
+
+
+def test_dqn_evaluation_seeds_progress_and_arrays_with_the_learner_replaced(monkeypatch):
+    """env_dqn_evaluation with DQN and the rollouts replaced by recorders: each run's learner seed
+    and greedy reset seeds drawn from its own stream of `seed` (a train and an evaluation child),
+    the same reset seeds for every condition and the references' seeds all runs' in turn; the
+    environment's own reward for "env reward" and `RecoveredReward` for each model; a progress
+    report per checkpoint; each curve at its (condition, run); the references' rng its own stream,
+    the demonstrator's return absent by default."""
+    import stages.domains.envs as envs
+    import stages.domains.imported.continuous_env as cenv
+    import stages.learners.dqn as dqn
+    from stages.domains.base import REFERENCE_STREAM
+
+    trained, rolled, states = [], [], []
+
+    def fake_curve(make_train_env, evaluate, *, steps, checkpoints, seed, on_checkpoint):
+        trained.append((make_train_env(), steps, checkpoints, seed))
+        for c in range(checkpoints):
+            evaluate(lambda x: np.zeros(len(x), np.int64))
+            on_checkpoint(c)
+        j = len(trained)
+        return np.arange(checkpoints) + 100.0 * j, np.full(checkpoints, j / 10)
+
+    def fake_episodes(make_env, act, seeds, max_steps, dtype=float):
+        rolled.append((list(seeds), max_steps))
+        return np.asarray(seeds, float) % 7, np.zeros(len(seeds))
+
+    real_refs = cenv.continuous_references
+
+    def recording_refs(make_env, demos, **kwargs):
+        states.append((kwargs["rng"].bit_generator.state, kwargs))
+        return real_refs(make_env, demos, **kwargs)
+
+    monkeypatch.setattr(dqn, "dqn_learning_curve", fake_curve)
+    monkeypatch.setattr(envs, "policy_episodes", fake_episodes)
+    monkeypatch.setattr(cenv, "continuous_references", recording_refs)
+    model = cart_pole_model(np.random.default_rng(0))
+    progress = []
+    arrays, info = cenv.env_dqn_evaluation(
+        "CartPole-v1",
+        balancing_demonstrations(3, seed=7),
+        {"ocr-irl": model},
+        gamma=0.9,
+        runs=2,
+        steps=300,
+        checkpoints=3,
+        rollouts=2,
+        max_steps=30,
+        seed=5,
+        progress=lambda fraction, what: progress.append((fraction, what)),
+    )
+    learner, bases = [], []
+    for stream in np.random.SeedSequence(5).spawn(2):
+        train_seed, eval_seed = stream.spawn(2)
+        learner.append(int(np.random.default_rng(train_seed).integers(2**31 - 1)))
+        bases.append(int(np.random.default_rng(eval_seed).integers(2**31 - 2)))
+    assert [t[1:] for t in trained] == [(300, 3, learner[r]) for r in range(2) for _ in range(2)]
+    for (env, *_), wrapped in zip(trained, [False, True, False, True], strict=True):
+        assert isinstance(env, envs.RecoveredReward) == wrapped
+        if wrapped:
+            assert env.reward_function is model and env.gamma == 0.9
+    evaluated = [([bases[r], bases[r] + 1], 30) for r in range(2) for _ in range(2) for _ in range(3)]
+    assert rolled[:12] == evaluated
+    # the references: random and BC rolled out from every run's reset seeds
+    refs_seeds = [bases[0], bases[0] + 1, bases[1], bases[1] + 1]
+    assert rolled[12:] == [(refs_seeds, 30)] * 2
+    ((state, kwargs),) = states
+    assert state == np.random.default_rng([5, REFERENCE_STREAM]).bit_generator.state
+    assert kwargs["seeds"] == refs_seeds and kwargs["has_rewards"] is False
+    total = 2 * 2 * 3
+    assert progress == [(0.0, f"0/{total} checkpoints")] + [
+        (i / total, f"{i}/{total} checkpoints, run {(i - 1) // 6 + 1}/2") for i in range(1, total + 1)
+    ]
+    # curve j (1-based, runs outer, conditions inner) at (condition, run)
+    for j, (r, m) in enumerate([(0, 0), (0, 1), (1, 0), (1, 1)], start=1):
+        np.testing.assert_array_equal(arrays["returns"][m, r], np.arange(3) + 100.0 * j)
+        np.testing.assert_array_equal(arrays["terminated_share"][m, r], np.full(3, j / 10))
+    assert info["env"] == "CartPole-v1" and info["labels"] == ["env reward", "ocr-irl"]
+    assert info["learner"] == "dqn (stable-baselines3)"

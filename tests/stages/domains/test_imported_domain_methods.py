@@ -1151,3 +1151,15 @@ def test_continuous_evaluate_trains_on_the_extension_it_is_given_and_names_the_r
     assert rows["RBF grid"] == (
         "4 per dimension: 4^2 = 16 centres and a constant, width 0.5 (scaled units), as --rbf-per-dim says"
     )
+
+
+def test_check_box_env_refuses_continuous_actions():
+    from stages.domains.imported.continuous_env import check_box_env
+
+    with pytest.raises(
+        UserError,
+        match=exactly(
+            "--env Pendulum-v1 acts in Box(-2.0, 2.0, (1,), float32), the demonstrations with 1 actions"
+        ),
+    ):
+        check_box_env("Pendulum-v1", 3, 1)
