@@ -946,6 +946,11 @@ def test_imported_continuous_demos_record_the_rbf_expert(monkeypatch):
         np.bincount(option[chosen], minlength=2) / chosen.sum(),
         atol=1e-4,
     )
+    assert all(type(x) is float for row in info["state_box"] for x in row)  # floats, as /demos/state_bounds
+    labelled = {"format": "npz", "option_labels": True}
+    assert continuous.imported_continuous_demos(demos, **(kwargs | {"source": labelled}))[1][
+        "terminations_recorded"
+    ]
     monkeypatch.setattr(continuous, "MAX_FEATURES", 9)
     continuous.imported_continuous_demos(demos, **(kwargs | {"rbf_per_dim": 3}))  # 3^2 = 9: at the limit
     with pytest.raises(
@@ -1163,3 +1168,30 @@ def test_check_box_env_refuses_continuous_actions():
         ),
     ):
         check_box_env("Pendulum-v1", 3, 1)
+
+
+def test_continuous_check_extend_passes_the_support_share_on():
+    with pytest.raises(ValueError, match=exactly("--support-share is the support test of --fill min")):
+        CONT.check_extend(fill="knn", completion="none", support_radius=None, support_share=0.5)
+
+
+def test_coverage_info_with_every_state_or_none_demonstrated():
+    """The median distance of the undemonstrated states: none when every state is demonstrated,
+    inf when none is (no demonstrated state to be near), the median of a hand count otherwise."""
+    features = np.array([[0.0], [1.0], [3.0], [7.0]])
+    assert tabular.coverage_info(features, np.ones(4, bool)) == {
+        "demonstrated_states": 4,
+        "states": 4,
+        "median_distance_undemonstrated": None,
+    }
+    assert tabular.coverage_info(features, np.zeros(4, bool))["median_distance_undemonstrated"] == np.inf
+    some = tabular.coverage_info(features, np.array([True, False, False, True]))
+    assert some["median_distance_undemonstrated"] == (1.0 + 3.0) / 2  # 1 from 0, 3 from 0 (4 from 7)
+    assert tabular.coverage_info(None, np.array([True, False]))["median_distance_undemonstrated"] is None
+
+
+def test_trained_as_placed_reads_the_training_record_before_the_termination_record():
+    assert tabular.trained_as_placed({"training": tabular.AS_PLACED})
+    assert not tabular.trained_as_placed({"training": "rescaled", "termination": {"relation": "seeks"}})
+    assert tabular.trained_as_placed({"termination": {"relation": "seeks"}})  # a file of 0.2.0
+    assert not tabular.trained_as_placed({})
