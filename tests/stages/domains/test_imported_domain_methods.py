@@ -1195,3 +1195,55 @@ def test_trained_as_placed_reads_the_training_record_before_the_termination_reco
     assert not tabular.trained_as_placed({"training": "rescaled", "termination": {"relation": "seeks"}})
     assert tabular.trained_as_placed({"termination": {"relation": "seeks"}})  # a file of 0.2.0
     assert not tabular.trained_as_placed({})
+
+
+NO_STARTS = "OcrirlTestLakeWithoutStarts-v0"  # FrozenLake's table P, no initial_state_distrib
+
+
+def lake_without_starts():
+    import gymnasium as gym
+
+    class LakeWithoutStarts(gym.Env):
+        observation_space, action_space = gym.spaces.Discrete(16), gym.spaces.Discrete(4)
+
+        def __init__(self):
+            self.P = gym.make("FrozenLake-v1").unwrapped.P
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return 0, {}
+
+        def step(self, action):
+            return 0, 0.0, True, False, {}
+
+    return LakeWithoutStarts()
+
+
+def test_env_diagnostics_without_start_states_counts_none():
+    """A table but no initial state distribution: the traps over every state as the lake's own,
+    none over the start states (there are none to count)."""
+    import gymnasium as gym
+
+    from stages.common.tables import trapped_states
+    from stages.domains.imported.tabular_env import env_diagnostics
+    from tests.stages.domains.test_imported_tabular import tabular_art
+
+    if NO_STARTS not in gym.registry:
+        gym.register(id=NO_STARTS, entry_point=lake_without_starts)
+    art = tabular_art([True, True, False, True], n_states=16, n_actions=4, seed=5)
+    table = np.random.default_rng(7).normal(size=(16, 4))
+    got = env_diagnostics(NO_STARTS, art, [("ocr-irl", table)], gamma=0.95)
+    reached, trapped = trapped_states(gym.make("FrozenLake-v1").unwrapped.P, table, 0.95)
+    assert got["traps"]["ocr-irl"] == {
+        "reached": int(reached.sum()),
+        "trapped": int(trapped.sum()),
+        "start_states": 0,
+        "trapped_starts": 0,
+    }
+
+
+def test_tabular_extend_defaults_to_no_completion_share_or_environment(monkeypatch):
+    run = Recorder(("arrays", "info"))
+    monkeypatch.setattr(tabular, "extend_imported_tabular", run)
+    assert TAB.extend("art", fill="min") == ("arrays", "info")
+    assert run.args == (("art",), {"fill": "min", "share": None, "completion": "none", "env_id": None})
