@@ -556,3 +556,27 @@ def test_a_terminal_arrival_exactly_at_the_radius_is_a_demonstrated_end():
     fill = model.fill  # 1 - 2 = -1
     got = model.terminal_value(np.array([[0.5], [-0.5], [0.6]]), gamma=0.5)
     np.testing.assert_array_equal(got, [0.0, 0.0, fill / 0.5])
+
+
+def test_demonstrated_ranking_ties_at_the_edge_of_its_tolerance():
+    """A value exactly 1e-12 (relative) below the maximum ties with it: the demonstrated action 1
+    of [1, 1 - 1e-12] shares the largest reward."""
+    reward = np.array([[1.0, 1.0 - 1e-12 * max(1.0, abs(1.0))]])
+    assert demonstrated_ranking(reward, np.array([[False, True]])) == (0.0, 1.0)
+
+
+def test_option_tables_merge_with_the_slope_of_a_part_just_above_its_tolerance():
+    """A part whose merged values spread by 2e-12 (variance 2e-24, above the tolerance 1e-24 at
+    scale 1) has a slope: the reward spreads 3 times as much, so each option keeps 3 times its
+    difference from the merge (+-1 -> +-3)."""
+    from stages.method.extend import option_tables_merging_to
+
+    merged = np.array([[0.0], [2e-12]])  # (S, A) = (2, 1)
+    reward_option = np.stack([merged + 1.0, merged - 1.0])  # (K, S, A): differences +-1 from the merge
+    reward = np.array([[5.0], [5.0 + 6e-12]])
+    pi_omega = np.full((2, 2), 0.5)
+    got = option_tables_merging_to(
+        reward_option, pi_omega, reward, part=np.ones((2, 1), bool), rows=np.ones(2, bool)
+    )
+    assert_allclose(got[0], reward + 3.0, atol=1e-3)
+    assert_allclose(got[1], reward - 3.0, atol=1e-3)
