@@ -946,6 +946,11 @@ def test_imported_continuous_demos_record_the_rbf_expert(monkeypatch):
         np.bincount(option[chosen], minlength=2) / chosen.sum(),
         atol=1e-4,
     )
+    assert all(type(x) is float for row in info["state_box"] for x in row)  # floats, as /demos/state_bounds
+    labelled = {"format": "npz", "option_labels": True}
+    assert continuous.imported_continuous_demos(demos, **(kwargs | {"source": labelled}))[1][
+        "terminations_recorded"
+    ]
     monkeypatch.setattr(continuous, "MAX_FEATURES", 9)
     continuous.imported_continuous_demos(demos, **(kwargs | {"rbf_per_dim": 3}))  # 3^2 = 9: at the limit
     with pytest.raises(
@@ -1112,3 +1117,133 @@ def test_continuous_references_seed_bc_from_their_generator(monkeypatch):
         got["bc"]["policy"]
         == f"greedy: an extra-trees classifier ({bc.BC_TREES} trees) of the demonstrated (s, a)"
     )
+
+
+def test_continuous_check_evaluation_asks_for_stable_baselines3_only_for_dqn(monkeypatch):
+    import stages.learners.dqn as dqn
+
+    def missing():
+        raise ImportError("--learner dqn needs stable-baselines3 (a stand-in)")
+
+    monkeypatch.setattr(dqn, "require_sb3", missing)
+    monkeypatch.setattr(continuous, "check_box_env", Recorder())
+    art = {"demos": Group(info={"domain": {"state_dim": 4, "n_actions": 2}})}
+    options = EvaluateOptions(env="CartPole-v1")
+    CONT.check_evaluation(art, options)  # the default learner needs no stable-baselines3
+    dqn_options = EvaluateOptions(env="CartPole-v1", learner="dqn", steps=100)
+    with pytest.raises(UserError, match=exactly("--learner dqn needs stable-baselines3 (a stand-in)")):
+        CONT.check_evaluation(art, dqn_options)
+
+
+def test_continuous_evaluate_trains_on_the_extension_it_is_given_and_names_the_rbf_choice(monkeypatch):
+    run = Recorder(("arrays", "info"))
+    monkeypatch.setattr(continuous, "env_fqi_evaluation", run)
+    monkeypatch.setattr(continuous, "demos_from", lambda arrays: "steps")
+    monkeypatch.setattr(continuous.ContinuousDomain, "reward_models", lambda self, g: {"ocr-irl": g})
+    demos = Group(arrays={}, info={"domain": {"gamma": 0.9}, "source": {"rewards": False}})
+    options = EvaluateOptions(env="CartPole-v1", iterations=1)
+    CONT.evaluate({"demos": demos, "extend": "the extension"}, options, seed=0, progress=Recorder())
+    assert run.args[0] == ("CartPole-v1", "steps", {"ocr-irl": "the extension"})
+    info = {
+        "domain": {"state_dim": 2, "n_actions": 3},
+        "source": {"format": "npz", "episode_ends": ENDS, "rbf_grid": "--rbf-per-dim"},
+        "expert": {"n_options": 1, "rbf_per_dim": 4, "rbf_width": 0.5},
+        "n_trajectories": 4,
+        "n_steps": 30,
+        "steps_per_option": [30],
+    }
+    rows = dict(CONT.demos_summary(info)[1])
+    assert rows["RBF grid"] == (
+        "4 per dimension: 4^2 = 16 centres and a constant, width 0.5 (scaled units), as --rbf-per-dim says"
+    )
+
+
+def test_check_box_env_refuses_continuous_actions():
+    from stages.domains.imported.continuous_env import check_box_env
+
+    with pytest.raises(
+        UserError,
+        match=exactly(
+            "--env Pendulum-v1 acts in Box(-2.0, 2.0, (1,), float32), the demonstrations with 1 actions"
+        ),
+    ):
+        check_box_env("Pendulum-v1", 3, 1)
+
+
+def test_continuous_check_extend_passes_the_support_share_on():
+    with pytest.raises(ValueError, match=exactly("--support-share is the support test of --fill min")):
+        CONT.check_extend(fill="knn", completion="none", support_radius=None, support_share=0.5)
+
+
+def test_coverage_info_with_every_state_or_none_demonstrated():
+    """The median distance of the undemonstrated states: none when every state is demonstrated,
+    inf when none is (no demonstrated state to be near), the median of a hand count otherwise."""
+    features = np.array([[0.0], [1.0], [3.0], [7.0]])
+    assert tabular.coverage_info(features, np.ones(4, bool)) == {
+        "demonstrated_states": 4,
+        "states": 4,
+        "median_distance_undemonstrated": None,
+    }
+    assert tabular.coverage_info(features, np.zeros(4, bool))["median_distance_undemonstrated"] == np.inf
+    some = tabular.coverage_info(features, np.array([True, False, False, True]))
+    assert some["median_distance_undemonstrated"] == (1.0 + 3.0) / 2  # 1 from 0, 3 from 0 (4 from 7)
+    assert tabular.coverage_info(None, np.array([True, False]))["median_distance_undemonstrated"] is None
+
+
+def test_trained_as_placed_reads_the_training_record_before_the_termination_record():
+    assert tabular.trained_as_placed({"training": tabular.AS_PLACED})
+    assert not tabular.trained_as_placed({"training": "rescaled", "termination": {"relation": "seeks"}})
+    assert tabular.trained_as_placed({"termination": {"relation": "seeks"}})  # a file of 0.2.0
+    assert not tabular.trained_as_placed({})
+
+
+NO_STARTS = "OcrirlTestLakeWithoutStarts-v0"  # FrozenLake's table P, no initial_state_distrib
+
+
+def lake_without_starts():
+    import gymnasium as gym
+
+    class LakeWithoutStarts(gym.Env):
+        observation_space, action_space = gym.spaces.Discrete(16), gym.spaces.Discrete(4)
+
+        def __init__(self):
+            self.P = gym.make("FrozenLake-v1").unwrapped.P
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return 0, {}
+
+        def step(self, action):
+            return 0, 0.0, True, False, {}
+
+    return LakeWithoutStarts()
+
+
+def test_env_diagnostics_without_start_states_counts_none():
+    """A table but no initial state distribution: the traps over every state as the lake's own,
+    none over the start states (there are none to count)."""
+    import gymnasium as gym
+
+    from stages.common.tables import trapped_states
+    from stages.domains.imported.tabular_env import env_diagnostics
+    from tests.stages.domains.test_imported_tabular import tabular_art
+
+    if NO_STARTS not in gym.registry:
+        gym.register(id=NO_STARTS, entry_point=lake_without_starts)
+    art = tabular_art([True, True, False, True], n_states=16, n_actions=4, seed=5)
+    table = np.random.default_rng(7).normal(size=(16, 4))
+    got = env_diagnostics(NO_STARTS, art, [("ocr-irl", table)], gamma=0.95)
+    reached, trapped = trapped_states(gym.make("FrozenLake-v1").unwrapped.P, table, 0.95)
+    assert got["traps"]["ocr-irl"] == {
+        "reached": int(reached.sum()),
+        "trapped": int(trapped.sum()),
+        "start_states": 0,
+        "trapped_starts": 0,
+    }
+
+
+def test_tabular_extend_defaults_to_no_completion_share_or_environment(monkeypatch):
+    run = Recorder(("arrays", "info"))
+    monkeypatch.setattr(tabular, "extend_imported_tabular", run)
+    assert TAB.extend("art", fill="min") == ("arrays", "info")
+    assert run.args == (("art",), {"fill": "min", "share": None, "completion": "none", "env_id": None})
