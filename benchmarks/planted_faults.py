@@ -71,8 +71,8 @@ FAULTS = {
         Fault(
             "band-edge-at-minus-50m",
             "stages/method/support.py",
-            "        band = (-2.0 * m, -m)\n",
-            "        band = (-50.0 * m, -m)\n",
+            "        band, edge = (-2.0 * m, -m), -m\n",
+            "        band, edge = (-50.0 * m, -m), -m\n",
             TABULAR_TESTS,
         ),
         Fault(  # ">" for ">=" alone is equivalent under the 1e-12 tolerance: it goes too
