@@ -329,9 +329,9 @@ class RewardModel:
         for u, tree in self._by_action.items():
             mine = actions == u
             if mine.any():
-                inside[mine] = tree.query(scaled[mine], distance_upper_bound=self.support_radius)[0] <= (
-                    self.support_radius
-                )
+                # cKDTree's bound is strict: one float above it, so that a point at the radius is found
+                bound = np.nextafter(self.support_radius, np.inf)
+                inside[mine] = tree.query(scaled[mine], distance_upper_bound=bound)[0] <= self.support_radius
         if self.support_share:
             inside &= self.action_share(states, actions) >= self.support_share - 1e-12
         return inside

@@ -558,6 +558,8 @@ def test_the_support_radius_and_share_hold_at_their_bounds():
     model = one_dimensional_model(support_radius=0.5)
     on = model.on_support(np.array([[0.7], [0.8], [0.6]]), np.array([0.0, 0.0, 1.0]))
     assert on.dtype == bool and on.tolist() == [True, False, True]  # 0.45, 0.55 and 0.4 away
+    at = one_dimensional_model(support_radius=0.25)  # exactly at the radius (0.25 - 0 in floats): on it
+    assert at.on_support(np.array([[0.5], [0.5000001]]), np.array([0.0, 0.0])).tolist() == [True, False]
     assert one_dimensional_model().on_support(np.array([[9.0]]), np.array([1.0])).dtype == bool
     # state 0.6: its two nearest points (0.25, 1.0) hold actions 0 and 1, each a share of 1/2
     for share in (0.5, 0.5 + 1e-12):
