@@ -499,20 +499,27 @@ def write_report(out: Path, settings: dict, seeds: list[int], results: list[dict
     (out / "report.md").write_text(markdown(summary, Settings(**settings), seeds))
 
 
-def merge(folders: list[str], out: Path) -> None:
-    """One report of several runs' results.json, in task order, the first (task, seed) kept."""
+def merged_results(folders: list[str], key: str, order: list[str]) -> tuple[dict, list[dict]]:
+    """The settings and results of several runs' results.json, the first result of each
+    (r[key], seed) kept, sorted by `order` of r[key] and then seed; refused (SystemExit) when the
+    runs were made with other settings."""
     runs = [json.loads((Path(f) / "results.json").read_text()) for f in folders]
     if any(r["settings"] != runs[0]["settings"] for r in runs):
         raise SystemExit("the runs were made with other settings: merge only runs of one protocol")
     seen, results = set(), []
     for r in (r for run in runs for r in run["results"]):
-        if (r["task"], r["seed"]) not in seen:
-            seen.add((r["task"], r["seed"]))
+        if (r[key], r["seed"]) not in seen:
+            seen.add((r[key], r["seed"]))
             results.append(r)
-    order = list(TASKS)
-    results.sort(key=lambda r: (order.index(r["task"]), r["seed"]))
+    results.sort(key=lambda r: (order.index(r[key]), r["seed"]))
+    return runs[0]["settings"], results
+
+
+def merge(folders: list[str], out: Path) -> None:
+    """One report of several runs' results.json, in task order, the first (task, seed) kept."""
+    settings, results = merged_results(folders, "task", list(TASKS))
     out.mkdir(parents=True, exist_ok=True)
-    write_report(out, runs[0]["settings"], sorted({r["seed"] for r in results}), results)
+    write_report(out, settings, sorted({r["seed"] for r in results}), results)
     print(f"{out / 'results.json'}, {out / 'report.md'}")
 
 

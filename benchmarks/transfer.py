@@ -46,6 +46,7 @@ from suite import (  # noqa: E402
     SETTINGS,
     fmt,
     mean_se,
+    merged_results,
     normalised,
     read_evaluation,
     run_stage,
@@ -329,22 +330,13 @@ def overview(summary: dict) -> list[str]:
 
 def merge(folders: list[str], out: Path) -> None:
     """One report of several runs' results.json, in case order, the first (case, seed) kept."""
-    runs = [json.loads((Path(f) / "results.json").read_text()) for f in folders]
-    if any(r["settings"] != runs[0]["settings"] for r in runs):
-        raise SystemExit("the runs were made with other settings: merge only runs of one protocol")
-    seen, results = set(), []
-    for r in (r for run in runs for r in run["results"]):
-        if (r["case"], r["seed"]) not in seen:
-            seen.add((r["case"], r["seed"]))
-            results.append(r)
-    order = list(CASES)
-    results.sort(key=lambda r: (order.index(r["case"]), r["seed"]))
+    settings, results = merged_results(folders, "case", list(CASES))
     seeds = sorted({r["seed"] for r in results})
     summary = summarise(results)
-    blob = {"settings": runs[0]["settings"], "seeds": seeds, "results": results, "summary": summary}
+    blob = {"settings": settings, "seeds": seeds, "results": results, "summary": summary}
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(blob, indent=1, default=str))
-    (out / "report.md").write_text(markdown(summary, Settings(**runs[0]["settings"]), seeds))
+    (out / "report.md").write_text(markdown(summary, Settings(**settings), seeds))
     print(f"{out / 'results.json'}, {out / 'report.md'}")
 
 
