@@ -173,7 +173,24 @@ def env_fqi_evaluation(
                 rng=np.random.default_rng(fqi_seed),
                 callback=record,
             )
-    references = continuous_references(
+    references = rollout_references(make_env, demos, bases, rollouts, max_steps, has_rewards, seed)
+    progress(pace.finished("references"), "references: random policy, BC")
+    return evaluation_outcome(env_id, labels, out, ended, references)
+
+
+def rollout_references(
+    make_env,
+    demos: Demonstrations,
+    bases: list[int],
+    rollouts: int,
+    max_steps: int,
+    has_rewards: bool,
+    seed: int,
+) -> dict:
+    """The references of a continuous evaluation (`continuous_references`) rolled out from the
+    greedy policies' reset seeds (each run's base and the `rollouts` after it), their generator
+    the evaluation seed's reference stream."""
+    return continuous_references(
         make_env,
         demos,
         seeds=[b + i for b in bases for i in range(rollouts)],
@@ -181,8 +198,6 @@ def env_fqi_evaluation(
         has_rewards=has_rewards,
         rng=np.random.default_rng([seed, REFERENCE_STREAM]),
     )
-    progress(pace.finished("references"), "references: random policy, BC")
-    return evaluation_outcome(env_id, labels, out, ended, references)
 
 
 def evaluation_outcome(
@@ -270,12 +285,5 @@ def env_dqn_evaluation(
                 seed=learner_seed,
                 on_checkpoint=tick,
             )
-    references = continuous_references(
-        make_env,
-        demos,
-        seeds=[b + i for b in bases for i in range(rollouts)],
-        max_steps=max_steps,
-        has_rewards=has_rewards,
-        rng=np.random.default_rng([seed, REFERENCE_STREAM]),
-    )
+    references = rollout_references(make_env, demos, bases, rollouts, max_steps, has_rewards, seed)
     return evaluation_outcome(env_id, labels, out, ended, references, learner="dqn (stable-baselines3)")

@@ -74,7 +74,7 @@ def env_evaluation(
     """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
     each (label, (S, A) table) reward, rescaled onto [-1, 0] (unless `rescale` is False: tables
     already placed against the absorbing value, `stages.method.support.termination_scaled`); every
-    episode scored by the environment's own return (`stages.domains.envs.sarsa_rewards_on_env`: on a
+    episode scored by the environment's own return (`stages.domains.envs.sarsa_episodes_with_rewards`: on a
     toy-text environment's transition table, all conditions in one vectorised SARSA; otherwise
     stepping the environment with the table put in by `RecoveredReward`; info["dynamics"] says
     which). Conditions draw from their own seed streams: returns (m, runs, episodes), mean and
