@@ -625,11 +625,13 @@ def test_check_box_env_names_what_does_not_fit():
 NO_TABLE = "OcrirlTestNoTable-v0"  # discrete spaces, no transition table `P`
 
 
-def no_table_env():
+def one_step_env(n_states: int, n_actions: int, table: dict | None = None):
+    """A discrete environment whose every episode ends after one step at state 0, with the
+    transition table `table` as its `P` (none when None) and no initial state distribution."""
     import gymnasium as gym
 
-    class NoTable(gym.Env):
-        observation_space, action_space = gym.spaces.Discrete(3), gym.spaces.Discrete(2)
+    class OneStep(gym.Env):
+        observation_space, action_space = gym.spaces.Discrete(n_states), gym.spaces.Discrete(n_actions)
 
         def reset(self, *, seed=None, options=None):
             super().reset(seed=seed)
@@ -638,7 +640,14 @@ def no_table_env():
         def step(self, action):
             return 0, 0.0, True, False, {}
 
-    return NoTable()
+    env = OneStep()
+    if table is not None:
+        env.P = table
+    return env
+
+
+def no_table_env():
+    return one_step_env(3, 2)
 
 
 def setup_module():
@@ -1203,20 +1212,7 @@ NO_STARTS = "OcrirlTestLakeWithoutStarts-v0"  # FrozenLake's table P, no initial
 def lake_without_starts():
     import gymnasium as gym
 
-    class LakeWithoutStarts(gym.Env):
-        observation_space, action_space = gym.spaces.Discrete(16), gym.spaces.Discrete(4)
-
-        def __init__(self):
-            self.P = gym.make("FrozenLake-v1").unwrapped.P
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            return 0, {}
-
-        def step(self, action):
-            return 0, 0.0, True, False, {}
-
-    return LakeWithoutStarts()
+    return one_step_env(16, 4, gym.make("FrozenLake-v1").unwrapped.P)
 
 
 def test_env_diagnostics_without_start_states_counts_none():
