@@ -9,7 +9,7 @@ the part of them that goes on (zero where the move terminates: the absorbing sta
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -96,6 +96,23 @@ def goal_probability(model: Model, policy: np.ndarray, goal: float, horizon: int
 REACH = 0.9  # a state reaches the goal under a reward when it does at least this share as often
 
 
+def no_trap_check(
+    model: Model, n_states: int, n_actions: int, gamma: float, *, horizon: int = 400, reach: float = REACH
+) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """`trapped_states` for many rewards on one model: the task's own optimal policy and its
+    goal probabilities solved once; returns reward (S, A) -> (reached, trapped) (S,) bool each."""
+    own, _, going_on = table_arrays(model, n_states, n_actions)
+    goal = goal_reward(model, n_states, n_actions)
+    best = goal_probability(model, optimal_q(own, going_on, gamma).argmax(axis=1), goal, horizon)
+    reached = live_states(model, n_states, n_actions) & (best > 0)
+
+    def check(reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mine = goal_probability(model, optimal_q(reward, going_on, gamma).argmax(axis=1), goal, horizon)
+        return reached, reached & (mine < reach * best)
+
+    return check
+
+
 def trapped_states(
     model: Model, reward: np.ndarray, gamma: float, *, horizon: int = 400, reach: float = REACH
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -105,9 +122,4 @@ def trapped_states(
     as often as the task's own reward's optimal policy does from there? Returns (the states
     where the own reward's policy reaches the goal (S,) bool, the trapped ones among them)."""
     S, A = reward.shape
-    own, _, going_on = table_arrays(model, S, A)
-    goal = goal_reward(model, S, A)
-    best = goal_probability(model, optimal_q(own, going_on, gamma).argmax(axis=1), goal, horizon)
-    mine = goal_probability(model, optimal_q(reward, going_on, gamma).argmax(axis=1), goal, horizon)
-    reached = live_states(model, S, A) & (best > 0)
-    return reached, reached & (mine < reach * best)
+    return no_trap_check(model, S, A, gamma, horizon=horizon, reach=reach)(reward)

@@ -200,15 +200,16 @@ def env_epic(
 
 
 def env_table(env_id: str):
-    """The toy-text model `unwrapped.P` of the gymnasium environment `env_id` and its sizes, or
-    None when it has none."""
+    """The toy-text model `unwrapped.P` of the gymnasium environment `env_id`, its sizes and its
+    `initial_state_distrib` (None where it has none), or None when it has no model."""
     import gymnasium as gym
 
     env = gym.make(env_id)
     model = getattr(env.unwrapped, "P", None)
+    isd = getattr(env.unwrapped, "initial_state_distrib", None)
     S, A = int(env.observation_space.n), int(env.action_space.n)
     env.close()
-    return None if model is None else (model, S, A)
+    return None if model is None else (model, S, A, isd)
 
 
 def fitted_expert_tables(demos_group: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -253,24 +254,20 @@ def env_diagnostics(env_id: str, art: Any, rewards: list[tuple[str, np.ndarray]]
     (S, A) table) learner's reward, from how many states the task's own optimal policy reaches the
     goal and from how many of them the reward's optimal policy does not
     (`stages.common.tables.trapped_states`), over every state and over the start states."""
-    from stages.common.tables import optimal_advantage, trapped_states
+    from stages.common.tables import no_trap_check, optimal_advantage
     from stages.common.values import values_information
 
     found = env_table(env_id)
     if found is None:
         return {}
-    model, S, A = found
+    model, S, A, isd = found
     scores, s, a = point_scores(art)
     info = values_information(scores, optimal_advantage(model, S, A, gamma)[s, a], s, added_to=VALUE_BASE)
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    isd = getattr(env.unwrapped, "initial_state_distrib", None)
-    env.close()
     starts = np.asarray(isd) > 0 if isd is not None else np.zeros(S, bool)
+    check = no_trap_check(model, S, A, gamma)  # the task's own optimal policy solved once
     traps = {}
     for label, table in rewards:
-        reached, trapped = trapped_states(model, table, gamma)
+        reached, trapped = check(table)
         traps[label] = {
             "reached": int(reached.sum()),
             "trapped": int(trapped.sum()),

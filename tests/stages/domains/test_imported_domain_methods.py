@@ -655,6 +655,8 @@ def setup_module():
 
     if NO_TABLE not in gym.registry:
         gym.register(id=NO_TABLE, entry_point=no_table_env)
+    if NO_STARTS not in gym.registry:
+        gym.register(id=NO_STARTS, entry_point=lake_without_starts)
 
 
 def test_env_table_is_the_toy_text_model_or_none():
@@ -662,10 +664,14 @@ def test_env_table_is_the_toy_text_model_or_none():
 
     from stages.domains.imported.tabular_env import env_table
 
-    model, S, A = env_table("FrozenLake-v1")
+    model, S, A, isd = env_table("FrozenLake-v1")
     assert (S, A) == (16, 4) and type(S) is int and type(A) is int
-    assert model == gym.make("FrozenLake-v1").unwrapped.P
+    lake = gym.make("FrozenLake-v1").unwrapped
+    assert model == lake.P
+    np.testing.assert_array_equal(isd, lake.initial_state_distrib)  # the lake starts at 0 only
+    assert np.flatnonzero(isd).tolist() == [0]
     assert env_table(NO_TABLE) is None
+    assert env_table(NO_STARTS)[3] is None  # a table without an initial state distribution
 
 
 def test_point_scores_against_counting():
@@ -1224,8 +1230,6 @@ def test_env_diagnostics_without_start_states_counts_none():
     from stages.domains.imported.tabular_env import env_diagnostics
     from tests.stages.domains.test_imported_tabular import tabular_art
 
-    if NO_STARTS not in gym.registry:
-        gym.register(id=NO_STARTS, entry_point=lake_without_starts)
     art = tabular_art([True, True, False, True], n_states=16, n_actions=4, seed=5)
     table = np.random.default_rng(7).normal(size=(16, 4))
     got = env_diagnostics(NO_STARTS, art, [("ocr-irl", table)], gamma=0.95)
