@@ -193,16 +193,7 @@ class RecoveredRewardVector(gym.vector.VectorWrapper):
 def sarsa_on_env(
     make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
 ) -> np.ndarray:
-    """(runs, episodes) the environment's own undiscounted return of each SARSA episode
-    (`sarsa_episodes_on_env`)."""
-    return sarsa_episodes_on_env(make_env, config, seed)[0]
-
-
-def sarsa_episodes_on_env(
-    make_env: Callable[[], gym.Env], config: SarsaConfig, seed: np.random.SeedSequence
-) -> tuple[np.ndarray, np.ndarray]:
-    """(runs, episodes) the environment's own undiscounted return of each SARSA episode, and
-    (runs, episodes) bool: the episode ended by the environment's termination.
+    """(runs, episodes) the environment's own undiscounted return of each SARSA episode.
 
     The agent learns from the reward each step returns — the environment's, or the recovered
     one when `make_env` gives a `RecoveredReward` (the episode is then scored by
@@ -211,7 +202,6 @@ def sarsa_episodes_on_env(
     `seed` and seeds the environment's first reset from it: the same seed gives the same returns.
     """
     returns = np.zeros((config.runs, config.episodes))
-    ended_by_termination = np.zeros((config.runs, config.episodes), dtype=bool)
     for r, stream in enumerate(seed.spawn(config.runs)):
         rng = np.random.default_rng(stream)
         env = make_env()
@@ -235,9 +225,9 @@ def sarsa_episodes_on_env(
                 s, a = s2, a2
                 if terminated or truncated:
                     break
-            returns[r, e], ended_by_termination[r, e] = total, terminated
+            returns[r, e] = total
         env.close()
-    return returns, ended_by_termination
+    return returns
 
 
 class SteppedEnvs:
