@@ -94,6 +94,20 @@ FAULTS = {
             ),
         ),
         Fault(
+            "undemonstrated-end-free",
+            "stages/method/support.py",
+            "0.0, -UNDEMONSTRATED_END * STEP_MARGIN / (1.0 - gamma))",
+            "0.0, 0.0)",
+            TABULAR_TESTS,
+        ),
+        Fault(
+            "sarsa-ignores-the-ending",
+            "stages/learners/sarsa.py",
+            "    ending_flat = ending.reshape(-1) if ending.any() else None\n",
+            "    ending_flat = None\n",
+            ("tests/stages/learners/test_sarsa.py", "tests/stages/domains"),
+        ),
+        Fault(
             "sarsa-rescaling-flipped",
             "stages/learners/sarsa.py",
             "    return -1.0 + (reward - lo) / (hi - lo), lo, hi\n",

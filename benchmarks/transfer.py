@@ -215,14 +215,17 @@ def source_chain(case: Case, seed: int, out: Path, settings: Settings, timeout: 
     return result
 
 
-def tabular_conditions(model: Path) -> list[tuple[str, np.ndarray]]:
-    """(label, (S, A) table) of every condition the source's model trains on the target."""
+def tabular_conditions(model: Path) -> tuple[list[tuple[str, np.ndarray]], dict[str, np.ndarray]]:
+    """(label, (S, A) table) of every condition the source's model trains on the target, and the
+    source's demonstrated endings (S,) bool by the label of each table that pays for the others
+    (every one but the step cost, which knows nothing of the demonstrations)."""
     ext = read_artifact(model)["extend"]
     tables = [("ocr-irl", ext["reward"])]
     tables += [(f"control: {c}", ext[f"controls/{c}"]) for c in ext.info["controls"]]
     tables.append((STATE_ONLY, state_only(ext["reward"])))
+    ends = {label: ext["ends"] for label, _ in tables} if "ends" in ext.arrays else {}
     tables.append((STEP_COST, np.full_like(ext["reward"], -1.0)))
-    return tables
+    return tables, ends
 
 
 def run_case(case: Case, seed: int, out: Path, settings: Settings, timeout: float | None) -> dict:
@@ -240,9 +243,9 @@ def run_case(case: Case, seed: int, out: Path, settings: Settings, timeout: floa
     r_bc = float(rollout_returns(task, bc_policy(folder / FILES["demos"]), seeds, rng).mean())
     if task.tabular:
         config = SarsaConfig(runs=settings.runs, episodes=settings.episodes)
-        tables = tabular_conditions(folder / FILES["extend"])
+        tables, ends = tabular_conditions(folder / FILES["extend"])
         arrays, info = env_evaluation(
-            case.target, tables, config, seed=seed, progress=lambda *a: None, rescale=False
+            case.target, tables, config, seed=seed, progress=lambda *a: None, rescale=False, ends=ends
         )
         labels, returns = info["labels"], arrays["returns"]
     else:

@@ -8,7 +8,10 @@ reward_option[w]` with `pi_omega` (S, K), the policy over options of the merge
 one); `visited` (K, S, A) the demonstrated (option, state, action), `demonstrated` (S, A) the
 same merged over options, `support` (S, A) the pairs the reward treats as the expert's (imported
 data: after the share test and the generalisation to undemonstrated states; else
-`demonstrated`); the controls `control_NAME` (S, A) when stored. The CSV holds one row per
+`demonstrated`); imported data's `ends` (S,) the absorbing states the demonstrations ended in
+(an arrival in any other costs `stages.method.support.terminal_values`, what `evaluate`'s
+learner adds at such a step: `TabularReward.transition_reward`); the controls `control_NAME`
+(S, A) when stored. The CSV holds one row per
 (state, action): `state,action,reward,visited,support` (visited: `demonstrated`).
 
 Car on the hill and imported continuous states (the kernel k-NN model of `/extend`): the
@@ -109,7 +112,7 @@ def tabular_arrays(art: Artifact) -> dict[str, np.ndarray]:
         "visited": visited,
         "demonstrated": demonstrated,
         "support": support,
-    }
+    } | ({"ends": np.asarray(g["ends"], bool)} if "ends" in g.arrays else {})
 
 
 def reward_csv(arrays: dict[str, np.ndarray]) -> str:

@@ -372,7 +372,7 @@ OPTIONAL_DATASETS: dict[tuple[str, str], dict[str, DatasetSpec]] = {
     ("demos", "tabular"): {"state_features": DatasetSpec(F, ("S", None))},
     ("extend", "four-rooms"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")},
     ("extend", "tabular"): {f"controls/{c}": DatasetSpec(F, ("S", "A")) for c in ("support", "negated")}
-    | {"support": DatasetSpec(B, ("S", "A"))},
+    | {"support": DatasetSpec(B, ("S", "A")), "ends": DatasetSpec(B, ("S",))},
     ("extend", "continuous"): {f"controls/{c}": DatasetSpec(F, ("n",)) for c in ("support", "negated")}
     | {"terminal_states": DatasetSpec(F, (None, "d"))},
     ("evaluate", "tabular"): {"terminated": DatasetSpec(B, ("m", "R", "E"))},

@@ -100,26 +100,46 @@ def no_trap_check(
     model: Model, n_states: int, n_actions: int, gamma: float, *, horizon: int = 400, reach: float = REACH
 ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """`trapped_states` for many rewards on one model: the task's own optimal policy and its
-    goal probabilities solved once; returns reward (S, A) -> (reached, trapped) (S,) bool each."""
-    own, _, going_on = table_arrays(model, n_states, n_actions)
+    goal probabilities solved once; returns (reward (S, A), terminal (S,) or None) -> (reached,
+    trapped) (S,) bool each (`trapped_states` says what terminal is)."""
+    own, moves, going_on = table_arrays(model, n_states, n_actions)
     goal = goal_reward(model, n_states, n_actions)
     best = goal_probability(model, optimal_q(own, going_on, gamma).argmax(axis=1), goal, horizon)
     reached = live_states(model, n_states, n_actions) & (best > 0)
 
-    def check(reward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def check(reward: np.ndarray, terminal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if terminal is not None:
+            reward = with_terminal_value(reward, moves, going_on, terminal, gamma)
         mine = goal_probability(model, optimal_q(reward, going_on, gamma).argmax(axis=1), goal, horizon)
         return reached, reached & (mine < reach * best)
 
     return check
 
 
+def with_terminal_value(
+    reward: np.ndarray, moves: np.ndarray, going_on: np.ndarray, terminal: np.ndarray, gamma: float
+) -> np.ndarray:
+    """(S, A) the expected reward of each (s, a) when a step that terminates in s' also earns
+    gamma * terminal[s'] (`stages.method.extend.TabularReward.transition_reward`): reward (S, A)
+    + gamma * sum_s' (moves - going_on)[s, a, s'] terminal[s'], so that value iteration on
+    `going_on` solves the learner's task exactly."""
+    return reward + gamma * (moves - going_on) @ np.asarray(terminal, float)
+
+
 def trapped_states(
-    model: Model, reward: np.ndarray, gamma: float, *, horizon: int = 400, reach: float = REACH
+    model: Model,
+    reward: np.ndarray,
+    gamma: float,
+    *,
+    terminal: np.ndarray | None = None,
+    horizon: int = 400,
+    reach: float = REACH,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The no-trap check of a learner's reward (S, A) on a toy-text model (issue 27): from every
-    state some action leaves, does the reward's optimal policy (value iteration; the absorbing
-    states worth 0, ties to the lowest action) reach the goal (`goal_reward`) at least `reach`
-    as often as the task's own reward's optimal policy does from there? Returns (the states
-    where the own reward's policy reaches the goal (S,) bool, the trapped ones among them)."""
+    state some action leaves, does the reward's optimal policy (value iteration; an absorbing
+    state worth `terminal` (S,) on arrival, 0 without it; ties to the lowest action) reach the
+    goal (`goal_reward`) at least `reach` as often as the task's own reward's optimal policy
+    does from there? Returns (the states where the own reward's policy reaches the goal (S,)
+    bool, the trapped ones among them)."""
     S, A = reward.shape
-    return no_trap_check(model, S, A, gamma, horizon=horizon, reach=reach)(reward)
+    return no_trap_check(model, S, A, gamma, horizon=horizon, reach=reach)(reward, terminal)

@@ -177,11 +177,15 @@ class Domain:
 
 def tabular_reward_models(extend: Any) -> dict[str, Any]:
     """A tabular `/extend` group's merged tables as `TabularReward`s: the recovered one (under
-    its source, "ocr-irl" or a baseline's name) and each stored control."""
+    its source, "ocr-irl" or a baseline's name) and each stored control, all with the group's
+    demonstrated endings ("ends", where it has them)."""
     from stages.method.extend import TabularReward
 
-    models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"])}
-    return models | {c: TabularReward(extend[f"controls/{c}"]) for c in extend.info.get("controls", [])}
+    ends = extend["ends"] if "ends" in extend.arrays else None
+    models = {extend.params.get("source", "ocr-irl"): TabularReward(extend["reward"], ends=ends)}
+    return models | {
+        c: TabularReward(extend[f"controls/{c}"], ends=ends) for c in extend.info.get("controls", [])
+    }
 
 
 def training_tables(extend: Any) -> list[tuple[str, np.ndarray]]:

@@ -59,8 +59,9 @@ def check_table_fits(reward: RewardFunction, obs: gym.Space, act: gym.Space) -> 
 def discount_of(reward: RewardFunction, gamma: float | None) -> float | None:
     """The discount of a model's terminal value: `gamma` if given, else the model's own (set by
     `schemas.load_reward_models`: the demonstrations' discount). ValueError when a model with a
-    terminal value (`transition_reward`) has neither; None for a model without one."""
-    if not hasattr(reward, "transition_reward"):
+    terminal value (`transition_reward`) has neither; None for a model without one (a tabular
+    model without demonstrated endings values every ending at 0 whatever the discount)."""
+    if not hasattr(reward, "transition_reward") or getattr(reward, "ends", True) is None:
         return gamma
     gamma = getattr(reward, "gamma", None) if gamma is None else gamma
     if gamma is None:
@@ -536,6 +537,7 @@ def sarsa_episodes_with_rewards(
     *,
     progress: Callable[..., None] | None = None,
     use_table: bool = True,
+    terminal: list[np.ndarray | None] | None = None,
 ) -> tuple[list[np.ndarray], list[np.ndarray], str]:
     """SARSA on the gymnasium environment `env_id` trained with each reward — None for the
     environment's own, or an (S, A) table — condition i from seeds[i]; every episode scored by the
@@ -555,7 +557,16 @@ def sarsa_episodes_with_rewards(
     starts from its own generator, so on a stochastic environment they give other numbers for the
     same seed, from the same distribution (given the same uniforms, the table lands where
     gymnasium's `step` and `reset` land), and on a deterministic one with one start the same.
-    `progress(fraction, what)` as the episodes complete."""
+    `progress(fraction, what)` as the episodes complete. `terminal`: per reward, None or (S,)
+    the value of ending in each state, added (times gamma) at a terminating step of that table's
+    condition (`stages.learners.sarsa.Condition`; the environment's own reward keeps its own)."""
+    terminals = [None] * len(rewards) if terminal is None else terminal
+
+    def conditions_with(config: SarsaConfig) -> list[Condition]:
+        return [
+            Condition(r, config, np.random.default_rng(s), terminal=None if r is None else t)
+            for r, s, t in zip(rewards, seeds, terminals, strict=True)
+        ]
 
     table = None
     if use_table:
@@ -565,15 +576,11 @@ def sarsa_episodes_with_rewards(
     if table is not None:
         cap = min(config.max_steps, table.max_episode_steps or config.max_steps)
         capped = dataclasses.replace(config, max_steps=cap)
-        conditions = [
-            Condition(r, capped, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)
-        ]
-        runs = sarsa_conditions(table, conditions, progress=progress, terminations=True)
+        runs = sarsa_conditions(table, conditions_with(capped), progress=progress, terminations=True)
         return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "transition table"
     envs = SteppedEnvs(lambda: gym.make(env_id), [x for seed in seeds for x in run_seeds(seed, config.runs)])
-    conditions = [Condition(r, config, np.random.default_rng(s)) for r, s in zip(rewards, seeds, strict=True)]
     try:
-        runs = sarsa_conditions(envs, conditions, progress=progress, terminations=True)
+        runs = sarsa_conditions(envs, conditions_with(config), progress=progress, terminations=True)
     finally:
         envs.close()
     return [ret for ret, _, _ in runs], [ends for _, _, ends in runs], "stepped"

@@ -50,13 +50,17 @@ class Condition:
 
     reward_table: (S, A) for every run, (runs, S, A) one per run, or None for the default reward;
     goals (runs,): each run's goal state (transfer), default the domain's; q0 (S, A): initial
-    values (with step size 0 and q0 = T log pi, the runs follow pi without learning)."""
+    values (with step size 0 and q0 = T log pi, the runs follow pi without learning);
+    terminal (S,): with a reward table, the value of arriving in each state when the step
+    terminates there, gamma times it added to that step's reward (`TabularReward.transition_reward`;
+    None: every ending worth 0)."""
 
     reward_table: np.ndarray | None
     config: SarsaConfig
     rng: np.random.Generator
     goals: np.ndarray | None = None
     q0: np.ndarray | None = None
+    terminal: np.ndarray | None = None
 
 
 class ConditionStreams:
@@ -136,12 +140,15 @@ def sarsa_conditions(
     gamma, max_steps = per(lambda c: c.config.gamma), per(lambda c: c.config.max_steps, np.int64)
     default = per(lambda c: c.reward_table is None, bool)
     table = np.zeros((R, S, A))
+    ending = np.zeros((R, S))  # gamma times the value of ending in s, per run
     q = np.zeros((R, S, A))
     goal = np.full(R, env.goal_state) if any(c.goals is not None for c in conditions) else None
     for c, start in zip(conditions, np.cumsum([0, *sizes[:-1]]), strict=True):
         rows = slice(start, start + c.config.runs)
         if c.reward_table is not None:
             table[rows] = c.reward_table  # (S, A) broadcast, or (runs, S, A)
+            if c.terminal is not None:
+                ending[rows] = c.config.gamma * np.asarray(c.terminal, float)
         if c.q0 is not None:
             q[rows] = c.q0
         if c.goals is not None:
@@ -156,6 +163,7 @@ def sarsa_conditions(
     ep_steps = np.zeros(R, dtype=np.int64)
     runs = np.arange(R)
     q_flat, q_rows, table_flat = q.reshape(-1), q.reshape(R * S, A), table.reshape(-1)
+    ending_flat = ending.reshape(-1) if ending.any() else None
 
     def of_active(active: np.ndarray) -> tuple:
         """What a time step reads of the active runs' settings (they change only when runs end)."""
@@ -188,6 +196,8 @@ def sarsa_conditions(
         s2, r_default, done = stepped[:3]
         sa = sa_row + s_act * A + a_act  # q[active, s_act, a_act] is q_flat[sa]
         r = np.where(default_a, r_default, table_flat[sa])
+        if ending_flat is not None:
+            r = r + np.where(done & ~default_a, ending_flat[row + s2], 0.0)
         a2 = boltzmann_actions(q_rows[row + s2], temperature_a, rng)
         if learning:  # step size 0 (following a policy): Q never changes
             q_sa = q_flat[sa]

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stages.method.support import state_only, terminal_values
+
 
 def kernel_knn(support: np.ndarray, values: np.ndarray, query: np.ndarray, *, k: int) -> np.ndarray:
     """Kernel k-NN regression on pre-scaled coordinates.
@@ -194,14 +196,29 @@ def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[
 
 class TabularReward:
     """A tabular extended reward (four rooms' merged R(s, a), shape (S, A)) as a callable
-    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table. It has no
-    terminal value: an imported table is placed against the absorbing value 0 already
-    (`stages.method.support.termination_scaled`). `gamma`: the demonstrations' discount where the
-    loader knows it (`schemas.load_reward_models`), else None."""
+    `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table. An imported
+    table is placed against the absorbing value 0 already (`stages.method.support.termination_scaled`);
+    with `ends` (S,) bool, the absorbing states the demonstrations ended in
+    (`stages.method.support.demonstrated_ends`), `terminal_value` gives an arrival elsewhere the
+    cost of an undemonstrated ending (`stages.method.support.terminal_values`) and
+    `transition_reward` adds gamma times it at a step into an absorbing state: what evaluate's
+    SARSA trains on. Without `ends` (four rooms, files written before them) every ending is
+    worth 0. `gamma`: the demonstrations' discount where the loader knows it
+    (`schemas.load_reward_models`), else None."""
 
-    def __init__(self, table: np.ndarray, gamma: float | None = None) -> None:
+    def __init__(self, table: np.ndarray, gamma: float | None = None, ends: np.ndarray | None = None) -> None:
         self.table = np.asarray(table, float)
         self.gamma = gamma
+        self.ends = None if ends is None else np.asarray(ends, bool)
+        if self.ends is not None and self.ends.shape != (self.table.shape[0],):
+            raise ValueError(f"ends must have shape ({self.table.shape[0]},), got {self.ends.shape}")
+
+    def _indices(self, name: str, x: np.ndarray, size: int) -> np.ndarray:
+        bad = (x != np.round(x)) | (x < 0) | (x >= size)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{name}[{i}] = {x[i]} is not an index in 0..{size - 1}")
+        return x.astype(np.int64)
 
     def __call__(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         s, a = np.asarray(states), np.asarray(actions)
@@ -209,19 +226,46 @@ class TabularReward:
             raise ValueError(
                 f"states and actions must be two arrays of shape (m,), got {s.shape} and {a.shape}"
             )
-        for name, x, size in (("states", s, self.table.shape[0]), ("actions", a, self.table.shape[1])):
-            bad = (x != np.round(x)) | (x < 0) | (x >= size)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                raise ValueError(f"{name}[{i}] = {x[i]} is not an index in 0..{size - 1}")
-        return self.table[s.astype(np.int64), a.astype(np.int64)]
+        s = self._indices("states", s, self.table.shape[0])
+        a = self._indices("actions", a, self.table.shape[1])
+        return self.table[s, a]
+
+    def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
+        """(m,) the value of arriving in the absorbing states (m,) indices: 0 at a demonstrated
+        ending, `-UNDEMONSTRATED_END * m / (1 - gamma)` elsewhere; 0 everywhere without `ends`."""
+        s = self._indices("states", np.asarray(states), self.table.shape[0])
+        if self.ends is None:
+            return np.zeros(len(s))
+        return terminal_values(self.ends, gamma)[s]
+
+    def terminal_values(self, gamma: float) -> np.ndarray | None:
+        """(S,) `terminal_value` of every state, None without `ends`: what a learner on the
+        table adds at a step into an absorbing state."""
+        return None if self.ends is None else terminal_values(self.ends, gamma)
+
+    def transition_reward(
+        self,
+        states: np.ndarray,
+        actions: np.ndarray,
+        next_states: np.ndarray,
+        absorbing: np.ndarray,
+        *,
+        gamma: float,
+    ) -> np.ndarray:
+        """(m,) R(s, a), plus `gamma * terminal_value(s')` where s' is absorbing (states, actions,
+        next_states (m,) indices, absorbing (m,) bool; a truncation is no ending): the reward
+        evaluate's SARSA and `stages.domains.envs.RecoveredReward` give a step. Without `ends`
+        R(s, a) alone, whatever gamma (None included)."""
+        reward = self(states, actions).copy()
+        done = np.asarray(absorbing, dtype=bool)
+        if done.any() and self.ends is not None:
+            reward[done] += gamma * self.terminal_value(np.asarray(next_states)[done], gamma=gamma)
+        return reward
 
     def state_only(self) -> TabularReward:
         """The state-only form r(s) = max_a R(s, a) for every action (the form AIRL argues
-        transfers across dynamics; `stages.method.support.state_only`), the same gamma."""
-        from stages.method.support import state_only
-
-        return TabularReward(state_only(self.table), self.gamma)
+        transfers across dynamics; `stages.method.support.state_only`), the same gamma and ends."""
+        return TabularReward(state_only(self.table), self.gamma, self.ends)
 
 
 def median_neighbour_distance(states: np.ndarray, actions: np.ndarray) -> float:

@@ -1,6 +1,6 @@
 """The support-aware extensions of imported rewards (docs/choices.md, "Held-out tasks").
 
-Four extensions of the method, each applied alike to the recovered reward and to its controls so
+Five extensions of the method, each applied alike to the recovered reward and to its controls so
 that the report can say what the method's own values add (SPEC section 6):
 
 - **The share test** (`share_support`): a noisy expert's random actions are not its support. A
@@ -22,6 +22,16 @@ that the report can say what the method's own values add (SPEC section 6):
   avoider (so ending the episode is never a way out); the support in a narrow band next to 0,
   far above the rest. A reward of one sign on every step is otherwise biased about termination
   whatever the task ("reward bias", Kostrikov et al. 2019).
+- **The value of an ending no demonstration showed** (`demonstrated_ends`, `terminal_values`):
+  a learner's step into an absorbing state that no demonstration ended in (a seeker's
+  demonstrations only: an avoider's falls are not its goal) is worth
+  `-UNDEMONSTRATED_END * m / (1 - gamma)` more than one into a demonstrated ending — half of
+  staying for ever at the support band's cheapest step. Without it every absorbing state is
+  worth 0 to a seeker's table, and beside LavaCorridor's lava one step into it ends the costs
+  sooner than the way round to the goal. The penalty is less than any loop costs for ever (at
+  least m a step), so ending anywhere still beats never ending: it cannot trap a state from
+  which only an undemonstrated ending is left (a goal reached without the key the expert always
+  carried), where a penalty of a whole off-support eternity (a kernel model's) would.
 
 Continuous point values (a kernel model's, whose off-support fill lies one range below them) are
 placed against the absorbing value the same way by `placed_point_values`.
@@ -45,6 +55,12 @@ from scipy.special import log_softmax, softmax
 # return on Taxi -286; with m = 0.003, 0.01, 0.02 they were 0.71-0.74 and -12 to -21 (Taxi's own
 # reward: -50).
 STEP_MARGIN = 0.01
+# The cost of ending in an absorbing state no demonstration ended in, as a share of the value of
+# staying on the support for ever at its band's cheapest step, m / (1 - gamma). Below 1, so that
+# ending anywhere beats every loop; chosen on the suite's seeds 0-9 (docs/choices.md): the
+# no-trap check's LavaCorridor traps 56 -> 12 at 0.3, -> 1 at 0.5 and 0.9 (the one: a lava cell
+# the noisy expert ended in), none new on the other tabular tasks.
+UNDEMONSTRATED_END = 0.5
 
 
 def demonstrated_counts(
@@ -116,6 +132,27 @@ def termination_info(absorbed: np.ndarray) -> dict:
         "episodes": len(absorbed),
         "step_margin": STEP_MARGIN,
     }
+
+
+def demonstrated_ends(
+    final_state: np.ndarray, absorbed: np.ndarray, relation: str, n_states: int
+) -> np.ndarray:
+    """(S,) bool: the absorbing states the demonstrations ended in (final_state (N,) indices,
+    absorbed (N,) bool), for an expert that seeks termination; none for one that avoids it
+    (its few falls are not its goal: every absorbing arrival is off its support)."""
+    ends = np.zeros(n_states, dtype=bool)
+    if relation != "avoids":
+        ends[np.asarray(final_state, np.int64)[np.asarray(absorbed, bool)]] = True
+    return ends
+
+
+def terminal_values(ends: np.ndarray, gamma: float) -> np.ndarray:
+    """(S,) the value of arriving in each state when the episode ends there, for a learner with
+    discount gamma: 0 at a demonstrated ending (ends (S,) bool, `demonstrated_ends`),
+    -UNDEMONSTRATED_END * m / (1 - gamma) elsewhere (m = STEP_MARGIN)."""
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    return np.where(np.asarray(ends, bool), 0.0, -UNDEMONSTRATED_END * STEP_MARGIN / (1.0 - gamma))
 
 
 def _onto(values: np.ndarray, lo: float, hi: float, constant: float | None = None) -> np.ndarray:

@@ -74,7 +74,7 @@ def test_the_default_reward_reaches_the_goal_from_every_start(tmp_path, name, dr
         arrays.pop(key)
     g = default_chain(tmp_path, arrays)["extend"]
     assert g.info["termination"]["relation"] == "seeks"
-    assert trapped_starts(g["reward"], w).tolist() == []
+    assert trapped_starts(g["reward"], w, ends=g["ends"]).tolist() == []
 
 
 @pytest.mark.parametrize("drop", [(), ("terminated",)], ids=["as-recorded", "no-terminated"])
@@ -113,7 +113,7 @@ def test_no_trap_at_states_no_demonstration_visited(tmp_path, name, seed):
     everywhere = np.flatnonzero(live_states(w.P, w.n_states, w.n_actions))
     assert (~visited[everywhere]).sum() > len(everywhere) / 2  # most states held out
     for label in ("reward", *(f"controls/{c}" for c in ("support", "negated"))):
-        assert trapped_starts(g[label], w, everywhere).tolist() == [], label
+        assert trapped_starts(g[label], w, everywhere, g["ends"]).tolist() == [], label
 
 
 def test_evaluate_on_the_environment_reports_traps_and_what_the_values_know(tmp_path):
@@ -151,20 +151,49 @@ def test_slippery_frozenlake_keeps_the_noisy_experts_random_actions_off_the_supp
     assert g.info["support_pairs"]["kept"] < g.info["support_pairs"]["visited"]
 
 
-def test_beside_the_demonstrated_route_the_lava_is_walked_around(tmp_path):
-    """LavaCorridor: from every cell of the rows the demonstrations walk (rows 2 and 3, beside
-    the lava, every heading, most never visited) the reward's optimal policy reaches the goal:
-    the fitted expert's rows at undemonstrated states make stepping back towards the route
-    cheaper than into the lava. With the fill there instead, every action of an undemonstrated
-    state costs the same, and from the cells facing the lava one step into it ends the episode
-    sooner than the way round (seeds 0-2: 3-4 such cells trapped). Only where the expert never
-    walked and its fit cannot tell the lava is ahead (row 1) may the reward still lead into it."""
+def test_an_ending_no_demonstration_showed_costs_enough_to_walk_round_the_lava(tmp_path):
+    """LavaCorridor: from every state of the map (every cell and heading, the row the expert
+    never walked included) the reward's optimal policy reaches the goal when a step into an
+    absorbing state no demonstration ended in costs what evaluate's learner pays (/extend's
+    "ends", `terminal_values`). With every ending worth 0 instead (the table alone), the cells
+    of the never-walked row that face the lava step into it: one step ends the costs sooner
+    than the way round (2 and 4 states on these seeds). Beside the route the fitted expert's
+    rows already lead back to it."""
     w = gridworlds.world("lavacorridor")
+    everywhere = np.flatnonzero(live_states(w.P, w.n_states, w.n_actions))
+    rows = w.cell_of(w.decode(everywhere)[0])[:, 0]
     for seed in (0, 1):
         arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=seed)
         (tmp_path / str(seed)).mkdir()
         g = default_chain(tmp_path / str(seed), arrays)["extend"]
-        states = np.arange(w.n_states)
-        rows = w.cell_of(w.decode(states)[0])[:, 0]
-        beside = states[live_states(w.P, w.n_states, w.n_actions) & (rows >= 2)]
+        ends = g["ends"]
+        goal = np.flatnonzero(w.grid[tuple(w.cell_of(w.decode(np.arange(w.n_states))[0]).T)] == "G")
+        assert ends.any() and set(np.flatnonzero(ends)) <= set(goal)  # the goal, with a heading
+        for label in ("reward", "controls/support", "controls/negated"):
+            assert trapped_starts(g[label], w, everywhere, ends).tolist() == [], label
+        trapped = trapped_starts(g["reward"], w, everywhere)
+        assert len(trapped) > 0
+        assert set(w.cell_of(w.decode(trapped)[0])[:, 0]) == {1}  # the row the expert never walked
+        beside = everywhere[rows >= 2]
         assert trapped_starts(g["reward"], w, beside).tolist() == []
+
+
+def test_an_undemonstrated_ending_costs_less_than_never_ending(tmp_path):
+    """KeyDoor's right room without the key (no start reaches it; the door opens only with the
+    key): the goal is the only ending left, and no demonstration ended there without the key.
+    The cost of an undemonstrated ending is below that of staying on the support for ever, so
+    the reward's optimal policy still goes to the goal from every such state; a kernel model's
+    cost, an eternity off the support (fill / (1 - gamma)), would keep it away for ever."""
+    w = gridworlds.world("keydoor")
+    arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=0)
+    g = default_chain(tmp_path, arrays)["extend"]
+    pos, _, key, door = w.decode(np.arange(w.n_states))
+    cells = w.cell_of(pos)
+    no_key = (cells[:, 1] > 3) & (key == 0) & (door == 0) & (w.grid[cells[:, 0], cells[:, 1]] == ".")
+    states = np.flatnonzero(no_key & live_states(w.P, w.n_states, w.n_actions))
+    assert len(states) >= 40 and not g["ends"][states].any()
+    assert trapped_starts(g["reward"], w, states, g["ends"]).tolist() == []
+    _, moves, going_on = gridworlds.table_arrays(w.P, w.n_states, w.n_actions)
+    eternity = np.where(g["ends"], 0.0, -1.0 / (1.0 - 0.99))
+    reward = g["reward"] + 0.99 * (moves - going_on) @ eternity
+    assert set(trapped_starts(reward, w, states).tolist()) == set(states.tolist())

@@ -18,6 +18,7 @@ import gridworlds  # noqa: E402, F401  (the tests take the maps from here)
 
 from stages.common import tables  # noqa: E402
 from stages.common.tables import REACH, optimal_q, table_arrays  # noqa: E402
+from stages.method.support import terminal_values  # noqa: E402
 
 
 def greedy_policy(reward: np.ndarray, w, gamma: float = 0.99) -> np.ndarray:
@@ -109,9 +110,14 @@ def alive_probability(policy: np.ndarray, w, horizon: int = 200) -> np.ndarray:
     return alive
 
 
-def trapped_starts(reward: np.ndarray, w, starts: np.ndarray | None = None) -> np.ndarray:
+def trapped_starts(
+    reward: np.ndarray, w, starts: np.ndarray | None = None, ends: np.ndarray | None = None
+) -> np.ndarray:
     """The start states (default: the map's) from which the task's own reward's optimal policy
-    reaches the goal but `reward`'s does not (below REACH of it): `stages.common.tables.trapped_states`."""
+    reaches the goal but `reward`'s does not (below REACH of it): `stages.common.tables.trapped_states`,
+    with `ends` (S,) bool (/extend's demonstrated endings) an arrival in any other absorbing
+    state costing what evaluate's learner pays (`stages.method.support.terminal_values`)."""
     starts = w.start_states if starts is None else starts
-    _, trapped = tables.trapped_states(w.P, reward, 0.99, reach=REACH)
+    terminal = None if ends is None else terminal_values(ends, 0.99)
+    _, trapped = tables.trapped_states(w.P, reward, 0.99, terminal=terminal, reach=REACH)
     return starts[trapped[starts]]

@@ -51,7 +51,9 @@ from stages.method.extend_stage import extend_tables
 from stages.method.fit import METHOD, method_summary
 from stages.method.phase1_stage import phase1_tabular
 from stages.method.support import (
+    UNDEMONSTRATED_END,
     demonstrated_counts,
+    demonstrated_ends,
     expert_rows,
     expert_termination,
     nearest_distance,
@@ -181,7 +183,10 @@ def extend_imported_tabular(
     "optimal-value" each merged table R becomes Q*_R - V*_R on the model of the toy-text
     environment `env_id` (`optimal_value_completion`: the same optimal policies, dense
     guidance). "reward_option" keeps the filled option tables before all of this; "support" (S, A)
-    the merged pairs the placement put in the support's band."""
+    the merged pairs the placement put in the support's band; "ends" (S,) the absorbing states
+    the demonstrations ended in (`demonstrated_ends`: none for an expert that avoids
+    termination), whose complement costs a learner an undemonstrated ending
+    (`TabularReward.terminal_value`)."""
     d = art["demos"].info["domain"]
     S, A = d["n_states"], d["n_actions"]
     phase1 = art["phase1"].arrays
@@ -213,6 +218,7 @@ def extend_imported_tabular(
         arrays[name] = np.where(demonstrated_states[:, None], placed, unseen)
     arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
     arrays["support"] = on_support & demonstrated_states[:, None]  # the merged pairs in the band
+    arrays["ends"] = demonstrated_ends(demos.final_state, demos.absorbed, relation, S)
     info["controls"] = [*info["controls"], "log-likelihood"]
     if completion == "optimal-value":
         P, terminal = env_model(env_id, S, A)
@@ -230,7 +236,8 @@ def extend_imported_tabular(
         if features is not None
         else "none: the tabular fit is uniform at undemonstrated states, their rows the fill",
         "coverage": coverage_info(features, demonstrated_states),
-        "termination": termination_info(demos.absorbed),
+        "termination": termination_info(demos.absorbed)
+        | {"undemonstrated_end": UNDEMONSTRATED_END, "ends": int(arrays["ends"].sum())},
         "training": AS_PLACED,
     }
     return arrays, info
@@ -393,6 +400,7 @@ class TabularDomain(Domain):
             max_steps=p["max_steps"],
         )
         tables = training_tables(art["extend"])
+        ends = art["extend"]["ends"] if "ends" in art["extend"].arrays else None
         arrays, info = env_evaluation(
             p["env"],
             tables,
@@ -400,10 +408,11 @@ class TabularDomain(Domain):
             seed=seed,
             progress=progress,
             rescale=not trained_as_placed(art["extend"].info),
+            ends=None if ends is None else {label: ends for label, _ in tables},
         )
         demos, d = demos_from(art["demos"].arrays), art["demos"].info
         epic = env_epic(p["env"], tables, demos, gamma=d["domain"]["gamma"])
-        diagnostics = env_diagnostics(p["env"], art, tables, gamma=d["domain"]["gamma"])
+        diagnostics = env_diagnostics(p["env"], art, tables, gamma=d["domain"]["gamma"], ends=ends)
         references = tabular_references(
             p["env"],
             demos,

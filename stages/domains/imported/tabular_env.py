@@ -21,7 +21,12 @@ from stages.domains.base import (
 )
 from stages.learners.rollouts import Demonstrations
 from stages.learners.sarsa import SarsaConfig, rescale_to_default
-from stages.method.support import demonstrated_counts, expert_log_probability, expert_policy
+from stages.method.support import (
+    demonstrated_counts,
+    expert_log_probability,
+    expert_policy,
+    terminal_values,
+)
 
 
 def env_model(env_id: str, n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -70,10 +75,14 @@ def env_evaluation(
     seed: int,
     progress: Progress,
     rescale: bool = True,
+    ends: dict[str, np.ndarray] | None = None,
 ) -> tuple[Arrays, dict]:
     """SARSA on the gymnasium environment `env_id` with its own reward ("env reward") and with
     each (label, (S, A) table) reward, rescaled onto [-1, 0] (unless `rescale` is False: tables
-    already placed against the absorbing value, `stages.method.support.termination_scaled`); every
+    already placed against the absorbing value, `stages.method.support.termination_scaled`), and
+    for each label in `ends`, its (S,) bool demonstrated endings (/extend's "ends"): a step into
+    any other absorbing state costs that table an undemonstrated ending
+    (`stages.method.support.terminal_values` at the learner's gamma); every
     episode scored by the environment's own return (`stages.domains.envs.sarsa_episodes_with_rewards`: on a
     toy-text environment's transition table, all conditions in one vectorised SARSA; otherwise
     stepping the environment with the table put in by `RecoveredReward`; info["dynamics"] says
@@ -95,7 +104,13 @@ def env_evaluation(
             rescaled, lo, hi = table, float(table.min()), float(table.max())
             scaling[label] = {"from_min": lo, "from_max": hi, "to_min": lo, "to_max": hi, "as_extended": True}
         tables.append(rescaled)
-    returns, ends, dynamics = sarsa_episodes_with_rewards(env_id, tables, config, streams, progress=progress)
+    ends = ends or {}
+    terminal = [None] + [
+        terminal_values(ends[label], config.gamma) if label in ends else None for label, _ in rewards
+    ]
+    returns, terminated, dynamics = sarsa_episodes_with_rewards(
+        env_id, tables, config, streams, progress=progress, terminal=terminal
+    )
     ret = np.stack(returns)
     tail = last_tenth(config.episodes)
     info = {
@@ -103,11 +118,21 @@ def env_evaluation(
         "env": env_id,
         "dynamics": dynamics,
         "rescale": scaling,
+        # what a step into an absorbing state no demonstration ended in costs, and which tables pay it
+        "undemonstrated_end": {
+            "value": float(terminal_values(np.zeros(1, bool), config.gamma)[0]),
+            "labels": list(ends),
+        },
         "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
         "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
         "contrasts": contrasts_with_env(ret, labels),
     }
-    arrays = {"returns": ret, "mean": ret.mean(axis=1), "std": ret.std(axis=1), "terminated": np.stack(ends)}
+    arrays = {
+        "returns": ret,
+        "mean": ret.mean(axis=1),
+        "std": ret.std(axis=1),
+        "terminated": np.stack(terminated),
+    }
     return arrays, info
 
 
@@ -247,13 +272,22 @@ def point_scores(art: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarra
 VALUE_BASE = ("count", "share", "log pi-hat")  # what R must add to (values_information's added_to)
 
 
-def env_diagnostics(env_id: str, art: Any, rewards: list[tuple[str, np.ndarray]], *, gamma: float) -> dict:
+def env_diagnostics(
+    env_id: str,
+    art: Any,
+    rewards: list[tuple[str, np.ndarray]],
+    *,
+    gamma: float,
+    ends: np.ndarray | None = None,
+) -> dict:
     """What a toy-text environment's table says of the rewards (issue 27), {} without a table:
     "values_information" — the recovered values against its optimal advantage A* beside the
     counts' and log pi-hat's (`stages.common.values.values_information`); "traps" — per (label,
     (S, A) table) learner's reward, from how many states the task's own optimal policy reaches the
     goal and from how many of them the reward's optimal policy does not
-    (`stages.common.tables.trapped_states`), over every state and over the start states."""
+    (`stages.common.tables.trapped_states`; with `ends` (S,) bool, /extend's demonstrated
+    endings, an arrival in any other absorbing state costing what evaluate's learner pays), over
+    every state and over the start states."""
     from stages.common.tables import no_trap_check, optimal_advantage
     from stages.common.values import values_information
 
@@ -265,9 +299,10 @@ def env_diagnostics(env_id: str, art: Any, rewards: list[tuple[str, np.ndarray]]
     info = values_information(scores, optimal_advantage(model, S, A, gamma)[s, a], s, added_to=VALUE_BASE)
     starts = np.asarray(isd) > 0 if isd is not None else np.zeros(S, bool)
     check = no_trap_check(model, S, A, gamma)  # the task's own optimal policy solved once
+    terminal = None if ends is None else terminal_values(ends, gamma)
     traps = {}
     for label, table in rewards:
-        reached, trapped = check(table)
+        reached, trapped = check(table, terminal)
         traps[label] = {
             "reached": int(reached.sum()),
             "trapped": int(trapped.sum()),

@@ -250,7 +250,7 @@ def test_tabular_evaluate_hands_every_table_and_reference_on(monkeypatch, placed
         ("tabular_references", refs),
         ("reference_scores", scores),
         ("demos_from", lambda arrays: ("steps", len(arrays))),
-        ("training_tables", lambda g: ["tables of", g]),
+        ("training_tables", lambda g: tables),
         ("import_has_rewards", lambda g: ("rewards of", g)),
     ):
         monkeypatch.setattr(tabular, name, fake)
@@ -258,7 +258,9 @@ def test_tabular_evaluate_hands_every_table_and_reference_on(monkeypatch, placed
         arrays={"expert/theta": theta, "expert/q_omega": q_omega},
         info={"domain": {"gamma": 0.8}, "expert": {"temperature": 0.5, "temperature_omega": 2.0}},
     )
-    extend = Group(arrays={}, info={"termination": {}} if placed else {})
+    ends = rng.random(5) < 0.5
+    extend = Group(arrays={"ends": ends} if placed else {}, info={"termination": {}} if placed else {})
+    tables = [("ocr-irl", extend), ("control: x", demos)]  # stand-ins, handed on as they are
     art = {"demos": demos, "extend": extend}
     options = EvaluateOptions(
         env="FrozenLake-v1", runs=2, episodes=4, alpha=0.3, temperature=0.2, gamma=0.9, max_steps=50
@@ -269,10 +271,15 @@ def test_tabular_evaluate_hands_every_table_and_reference_on(monkeypatch, placed
     expected = {"labels": ["a", "b", "c"], "normalised": 3, "traps": 1} | ({"epic": epic} if epic else {})
     assert info == expected
     args, kwargs = run.args
-    assert args == ("FrozenLake-v1", ["tables of", extend], SarsaConfig(2, 4, 0.3, 0.2, 0.9, 50))
+    assert args == ("FrozenLake-v1", tables, SarsaConfig(2, 4, 0.3, 0.2, 0.9, 50))
+    handed = kwargs.pop("ends")
     assert kwargs == {"seed": 11, "progress": progress, "rescale": not placed}
-    assert epic_r.args == (("FrozenLake-v1", ["tables of", extend], ("steps", 2)), {"gamma": 0.8})
-    assert diag.args == (("FrozenLake-v1", art, ["tables of", extend]), {"gamma": 0.8})
+    if placed:  # every table pays for an ending the demonstrations did not show, the same one
+        assert list(handed) == ["ocr-irl", "control: x"] and all(e is ends for e in handed.values())
+    else:  # files without ends: every ending worth 0
+        assert handed is None
+    assert epic_r.args == (("FrozenLake-v1", tables, ("steps", 2)), {"gamma": 0.8})
+    assert diag.args == (("FrozenLake-v1", art, tables), {"gamma": 0.8, "ends": ends if placed else None})
     args, kwargs = refs.args
     assert args[:2] == ("FrozenLake-v1", ("steps", 2))
     np.testing.assert_allclose(
@@ -799,12 +806,15 @@ def test_env_diagnostics_on_frozenlake_and_none_without_a_table():
     from stages.common.tables import optimal_advantage, trapped_states
     from stages.common.values import values_information
     from stages.domains.imported.tabular_env import env_diagnostics, point_scores
+    from stages.method.support import terminal_values
     from tests.stages.domains.test_imported_tabular import tabular_art
 
     art = tabular_art([True, True, False, True], n_states=16, n_actions=4, seed=5)
     rng = np.random.default_rng(6)
     rewards = [("ocr-irl", rng.normal(size=(16, 4))), ("control: support", -np.ones((16, 4)))]
-    got = env_diagnostics("FrozenLake-v1", art, rewards, gamma=0.95)
+    ends = np.zeros(16, bool)
+    ends[15] = True  # the goal demonstrated, no hole
+    got = env_diagnostics("FrozenLake-v1", art, rewards, gamma=0.95, ends=ends)
     model = gym.make("FrozenLake-v1").unwrapped.P
     scores, s, a = point_scores(art)
     expected = values_information(
@@ -812,7 +822,7 @@ def test_env_diagnostics_on_frozenlake_and_none_without_a_table():
     )
     assert got["values_information"] == expected
     for label, table in rewards:
-        reached, trapped = trapped_states(model, table, 0.95)
+        reached, trapped = trapped_states(model, table, 0.95, terminal=terminal_values(ends, 0.95))
         assert got["traps"][label] == {
             "reached": int(reached.sum()),
             "trapped": int(trapped.sum()),
@@ -986,6 +996,7 @@ def test_env_evaluation_hands_each_table_to_sarsa_and_summarises_its_returns(mon
     from stages.domains.base import contrasts_with_env
     from stages.domains.imported.tabular_env import env_evaluation
     from stages.learners.sarsa import SarsaConfig
+    from stages.method.support import terminal_values
 
     rng = np.random.default_rng(4)
     tables = [
@@ -998,13 +1009,20 @@ def test_env_evaluation_hands_each_table_to_sarsa_and_summarises_its_returns(mon
     monkeypatch.setattr(envs, "sarsa_episodes_with_rewards", sarsa)
     config = SarsaConfig(runs=3, episodes=20)
     progress = Recorder()
-    for rescale in (True, False):
+    demonstrated = rng.random(16) < 0.3
+    for rescale, paying in ((True, {}), (False, {"control: support": demonstrated})):
         sarsa.calls.clear()
         arrays, info = env_evaluation(
-            "FrozenLake-v1", tables, config, seed=8, progress=progress, rescale=rescale
+            "FrozenLake-v1", tables, config, seed=8, progress=progress, rescale=rescale, ends=paying
         )
         (env_id, handed, cfg, streams), kwargs = sarsa.args
+        terminal = kwargs.pop("terminal")
         assert (env_id, cfg, kwargs) == ("FrozenLake-v1", config, {"progress": progress})
+        assert terminal[:2] == [None, None] and len(terminal) == 3  # the env's reward, and ocr-irl
+        if paying:  # only the labelled table pays, at the learner's gamma
+            np.testing.assert_array_equal(terminal[2], terminal_values(demonstrated, config.gamma))
+        else:
+            assert terminal[2] is None
         assert handed[0] is None and len(handed) == 3
         for (label, table), got in zip(tables, handed[1:], strict=True):
             lo, hi = table.min(), table.max()
@@ -1034,6 +1052,10 @@ def test_env_evaluation_hands_each_table_to_sarsa_and_summarises_its_returns(mon
             "env": "FrozenLake-v1",
             "dynamics": "the table",
             "rescale": info["rescale"],
+            "undemonstrated_end": {
+                "value": -0.5 * 0.01 / (1 - config.gamma),
+                "labels": list(paying),
+            },
             "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},
             "area_under_curve": {lab: float(ret[i].mean()) for i, lab in enumerate(labels)},
             "contrasts": contrasts_with_env(ret, labels),

@@ -160,6 +160,9 @@ def expected_extension(art, *, share: float, fill: str) -> tuple[dict, dict]:
     pi_hat = np.exp(log_pi)
     arrays["controls/log-likelihood"] = placed(log_pi, pi_hat >= 1 / A - 1e-12, relation)
     arrays["support"] = on_support & demonstrated_states[:, None]  # the pairs placed in the band
+    arrays["ends"] = np.zeros(S, bool)  # where a seeker's absorbed episodes ended; none of an avoider's
+    for final, absorbed in zip(d["final_state"], d["absorbed"], strict=True):
+        arrays["ends"][final] |= bool(absorbed) and relation == "seeks"
     demonstrated = np.zeros((S, A), bool)
     for i in keep:
         demonstrated[points[i][1], points[i][2]] = True
@@ -196,6 +199,8 @@ def expected_extension(art, *, share: float, fill: str) -> tuple[dict, dict]:
             "absorbed": int(np.sum(d["absorbed"])),
             "episodes": 4,
             "step_margin": M,
+            "undemonstrated_end": 0.5,
+            "ends": int(arrays["ends"].sum()),
         },
         "training": "as placed",
     }

@@ -134,3 +134,88 @@ def test_condition_streams_draw_each_conditions_own_numbers_and_refuse_a_wrong_s
         streams.at(np.array([0, 1, 3])).random(4)
     with pytest.raises(ValueError, match="draw of 2 numbers for 1 runs"):
         streams.at(np.array([2])).choice(np.arange(4), 2)
+
+
+def _lava_chain(n: int = 5, slip: float = 0.2):
+    """A corridor of n cells as a toy-text table: action 1 moves right, 0 left, each failing with
+    probability `slip` (the agent stays); left of cell 0 is lava, right of cell n-1 the goal
+    (both absorbing: the lava is state n, the goal n + 1, reward 1 for the goal)."""
+    from stages.domains.envs import ToyTextTable
+
+    S = n + 2
+    nxt, prob = np.zeros((S, 2, 2), np.int64), np.zeros((S, 2, 2))
+    rew, term = np.zeros((S, 2, 2)), np.zeros((S, 2, 2), bool)
+    for s in range(S):
+        for a in (0, 1):
+            if s >= n:
+                nxt[s, a], prob[s, a], term[s, a] = s, (1.0, 0.0), True
+                continue
+            to = (n if s == 0 else s - 1) if a == 0 else (n + 1 if s == n - 1 else s + 1)
+            nxt[s, a], prob[s, a] = (to, s), (1.0 - slip, slip)
+            term[s, a, 0], rew[s, a, 0] = to >= n, float(to == n + 1)
+    start = np.array([1])
+    return ToyTextTable(nxt, prob, rew, term, start, np.ones(1), None)
+
+
+def naive_table_sarsa(table, reward, config, rng):
+    """One run of SARSA on a ToyTextTable, plain Python, the generator calls of the vectorised
+    code, each step's reward `reward.transition_reward` of the `TabularReward` (R(s, a), plus
+    gamma times the terminal value where the step terminates)."""
+    q = np.zeros((table.n_states, table.n_actions))
+    cum = lambda p: np.minimum((np.cumsum(p) < rng.random(1)[0]).sum(), len(p) - 1)  # noqa: E731
+    start = lambda: int(table.start_states[0]) + 0 * rng.random(1)[0]  # noqa: E731  (one draw, one start)
+    returns = []
+    s = int(start())
+    a = int(cum(softmax(q[s] / config.temperature)))
+    ep_ret, ep_len = 0.0, 0
+    while len(returns) < config.episodes:
+        u = rng.random(1)[0]
+        k = min(int(np.count_nonzero(table.cumulative[s, a] <= u)), table.next_state.shape[2] - 1)
+        s2, r_env, done = (
+            int(table.next_state[s, a, k]),
+            table.reward[s, a, k],
+            bool(table.terminated[s, a, k]),
+        )
+        r = reward.transition_reward(
+            np.array([s]), np.array([a]), np.array([s2]), np.array([done]), gamma=config.gamma
+        )[0]
+        a2 = int(cum(softmax(q[s2] / config.temperature)))
+        q[s, a] += config.alpha * (r + config.gamma * (0.0 if done else q[s2, a2]) - q[s, a])
+        ep_ret, ep_len = ep_ret + r_env, ep_len + 1
+        s, a = s2, a2
+        if done or ep_len >= config.max_steps:
+            returns.append(ep_ret)
+            ep_ret, ep_len = 0.0, 0
+            s = int(start())
+            a = int(cum(softmax(q[s] / config.temperature)))
+    return np.array(returns), q
+
+
+def test_sarsa_pays_the_terminal_value_of_the_state_a_step_ends_in():
+    """`Condition.terminal`: at a step that terminates in s', SARSA's reward is R(s, a) plus
+    gamma times the terminal value of s' — `TabularReward.transition_reward`, step by step in a
+    naive loop drawing the same numbers; without it the lava beside the start is the cheaper
+    ending of a table that costs every step the same, and the learner ends there far more often."""
+    from stages.learners.sarsa import Condition, sarsa_conditions
+    from stages.method.extend import TabularReward
+
+    table = _lava_chain()
+    config = SarsaConfig(runs=1, episodes=40, max_steps=50, temperature=0.05)
+    ends = np.zeros(table.n_states, bool)
+    ends[-1] = True  # the goal was demonstrated, the lava never
+    reward = TabularReward(np.full((table.n_states, 2), -0.03), ends=ends)
+    terminal = reward.terminal_values(config.gamma)
+    [(ret, _, finished)] = sarsa_conditions(
+        table,
+        [Condition(reward.table, config, np.random.default_rng(4), terminal=terminal)],
+        terminations=True,
+    )
+    naive, _ = naive_table_sarsa(table, reward, config, np.random.default_rng(4))
+    np.testing.assert_allclose(ret[0], naive, rtol=0, atol=1e-12)
+    [(ret0, _, _)] = sarsa_conditions(
+        table, [Condition(reward.table, config, np.random.default_rng(4))], terminations=True
+    )
+    plain, _ = naive_table_sarsa(table, TabularReward(reward.table), config, np.random.default_rng(4))
+    np.testing.assert_allclose(ret0[0], plain, rtol=0, atol=1e-12)
+    assert finished.all()
+    assert ret[0, -20:].mean() >= 0.9 and ret0[0, -20:].mean() <= 0.2  # the goal, against the lava

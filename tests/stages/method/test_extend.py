@@ -623,3 +623,32 @@ def test_option_tables_merge_with_the_slope_of_a_part_just_above_its_tolerance()
     )
     assert_allclose(got[0], reward + 3.0, atol=1e-3)
     assert_allclose(got[1], reward - 3.0, atol=1e-3)
+
+
+def test_tabular_reward_pays_an_undemonstrated_ending_at_terminating_steps_only():
+    """`TabularReward` with `ends`: terminal_value 0 at a demonstrated ending and
+    `terminal_values` elsewhere; transition_reward adds gamma times it where the step terminates,
+    nothing where it goes on; without ends every ending is worth 0; the state-only form keeps
+    the ends; ends of another length are refused."""
+    from stages.method.extend import TabularReward
+    from stages.method.support import terminal_values
+
+    table = np.arange(8.0).reshape(4, 2) / -10
+    ends = np.array([False, False, True, False])
+    R = TabularReward(table, gamma=0.9, ends=ends)
+    cost = terminal_values(np.zeros(1, bool), 0.9)[0]
+    np.testing.assert_array_equal(R.terminal_value(np.array([2, 3, 0]), gamma=0.9), [0.0, cost, cost])
+    np.testing.assert_array_equal(R.terminal_values(0.9), terminal_values(ends, 0.9))
+    s, a, s2 = np.array([0, 1, 1, 3]), np.array([1, 0, 0, 1]), np.array([2, 3, 3, 0])
+    done = np.array([True, True, False, False])
+    want = table[s, a] + np.array([0.0, 0.9 * cost, 0.0, 0.0])
+    np.testing.assert_allclose(R.transition_reward(s, a, s2, done, gamma=0.9), want, rtol=1e-15)
+    np.testing.assert_array_equal(R(s, a), table[s, a])  # the call itself: R(s, a) alone
+    plain = TabularReward(table)
+    assert plain.terminal_values(0.9) is None
+    np.testing.assert_array_equal(plain.transition_reward(s, a, s2, done, gamma=0.9), table[s, a])
+    np.testing.assert_array_equal(R.state_only().ends, ends)
+    with pytest.raises(ValueError, match=r"^ends must have shape \(4,\), got \(3,\)$"):
+        TabularReward(table, ends=ends[:3])
+    with pytest.raises(ValueError, match=r"^states\[0\] = 4 is not an index in 0..3$"):
+        R.terminal_value(np.array([4]), gamma=0.9)

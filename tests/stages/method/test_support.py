@@ -11,13 +11,16 @@ import pytest
 
 from stages.method.support import (
     STEP_MARGIN,
+    UNDEMONSTRATED_END,
     demonstrated_counts,
+    demonstrated_ends,
     expert_log_probability,
     expert_policy,
     expert_rows,
     expert_termination,
     nearest_distance,
     share_support,
+    terminal_values,
     termination_scaled,
 )
 
@@ -398,3 +401,92 @@ def test_a_share_within_rounding_below_the_threshold_passes_the_share_test():
     counts = np.array([[[1, 1, 0]]])
     assert share_support(counts, 0.5 + 1e-12).tolist() == [[[True, True, False]]]
     assert share_support(counts, 0.5 + 1e-9).tolist() == [[[False, False, False]]]
+
+
+def test_demonstrated_ends_are_a_seekers_absorbed_final_states_and_none_of_an_avoiders():
+    final, absorbed = np.array([3, 4, 4, 2, 1]), np.array([True, True, False, True, False])
+    want = np.zeros(6, bool)
+    want[[2, 3, 4]] = True  # 1 ended truncated only; 4 once truncated, once absorbed
+    np.testing.assert_array_equal(demonstrated_ends(final, absorbed, "seeks", 6), want, strict=True)
+    np.testing.assert_array_equal(demonstrated_ends(final, absorbed, "avoids", 6), np.zeros(6, bool))
+    assert not demonstrated_ends(final[:0], absorbed[:0], "seeks", 6).any()
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.9, 0.99])
+def test_an_undemonstrated_ending_costs_half_the_supports_cheapest_eternity(gamma):
+    ends = np.array([False, True, False])
+    want = -0.5 * 0.01 / (1.0 - gamma)
+    assert UNDEMONSTRATED_END == 0.5 and STEP_MARGIN == 0.01
+    np.testing.assert_allclose(terminal_values(ends, gamma), [want, 0.0, want], rtol=1e-15, atol=0)
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match=r"^gamma must be in \[0, 1\), got"):
+            terminal_values(ends, bad)
+
+
+def _corridor_with_lava(n: int) -> dict:
+    """Cells 0..n-1; action 0 left, 1 right; left of 0 the lava (state n), right of n-1 the goal
+    (state n+1, reward 1): both absorbing, both reached by a terminating step."""
+    model: dict = {}
+    for s in range(n):
+        model[s] = {
+            0: [(1.0, n, 0.0, True)] if s == 0 else [(1.0, s - 1, 0.0, False)],
+            1: [(1.0, n + 1, 1.0, True)] if s == n - 1 else [(1.0, s + 1, 0.0, False)],
+        }
+    for s in (n, n + 1):
+        model[s] = {a: [(1.0, s, 0.0, True)] for a in (0, 1)}
+    return model
+
+
+def test_beside_an_undemonstrated_ending_the_way_round_to_the_demonstrated_one_wins():
+    """A corridor off the support (every step -3m, the fitted expert's cheapest off-support
+    step): from the cell beside the lava the lava ends the costs at once, worth -3m, against
+    -3m (1 - gamma^n) / (1 - gamma) for the n steps to the goal. With the lava an undemonstrated
+    ending (-0.5 m / (1 - gamma) on arrival) the way round wins from every cell; the values of
+    both policies by hand, and the no-trap check, agree."""
+    from stages.common.tables import optimal_q, table_arrays, trapped_states, with_terminal_value
+
+    n, gamma, c = 6, 0.99, 3 * STEP_MARGIN
+    model = _corridor_with_lava(n)
+    reward = np.full((n + 2, 2), -c)
+    ends = np.zeros(n + 2, bool)
+    ends[n + 1] = True
+    terminal = terminal_values(ends, gamma)
+    _, moves, going_on = table_arrays(model, n + 2, 2)
+    q = optimal_q(with_terminal_value(reward, moves, going_on, terminal, gamma), going_on, gamma)
+    route = -c * (1 - gamma**n) / (1 - gamma)
+    assert q[0, 1] == pytest.approx(route, rel=1e-9)
+    assert q[0, 0] == pytest.approx(-c - gamma * 0.5 * STEP_MARGIN / (1 - gamma), rel=1e-12)
+    np.testing.assert_array_equal(q[:n].argmax(axis=1), 1)
+    reached, trapped = trapped_states(model, reward, gamma, terminal=terminal)
+    assert reached[:n].all() and not trapped.any()
+    q0 = optimal_q(reward, going_on, gamma)  # every ending worth 0
+    assert q0[0, 0] == pytest.approx(-c) and q0[0, 0] > q0[0, 1]
+    _, trapped = trapped_states(model, reward, gamma)
+    assert trapped[0] and not trapped[n - 1]
+
+
+def test_with_terminal_value_against_a_loop_over_the_outcomes():
+    from stages.common.tables import table_arrays, with_terminal_value
+
+    rng = np.random.default_rng(0)
+    S, A, gamma = 5, 2, 0.9
+    model = {
+        s: {
+            a: [
+                (0.3, int(rng.integers(S)), 0.0, bool(rng.random() < 0.5)),
+                (0.7, int(rng.integers(S)), 0.0, bool(rng.random() < 0.5)),
+            ]
+            for a in range(A)
+        }
+        for s in range(S)
+    }
+    reward, terminal = rng.normal(size=(S, A)), rng.normal(size=S)
+    _, moves, going_on = table_arrays(model, S, A)
+    want = reward.copy()
+    for s in range(S):
+        for a in range(A):
+            for p, s2, _, done in model[s][a]:
+                want[s, a] += gamma * p * terminal[s2] * done
+    np.testing.assert_allclose(
+        with_terminal_value(reward, moves, going_on, terminal, gamma), want, rtol=1e-14
+    )
