@@ -58,6 +58,7 @@ from stages.method.support import (
     expert_termination,
     nearest_distance,
     share_support,
+    terminal_values,
     termination_info,
     termination_scaled,
 )
@@ -186,7 +187,8 @@ def extend_imported_tabular(
     the merged pairs the placement put in the support's band; "ends" (S,) the absorbing states
     the demonstrations ended in (`demonstrated_ends`: none for an expert that avoids
     termination), whose complement costs a learner an undemonstrated ending
-    (`TabularReward.terminal_value`)."""
+    (`TabularReward.terminal_value`); a completed table holds that cost already (folded in
+    before the completion, on the model) and keeps no "ends"."""
     d = art["demos"].info["domain"]
     S, A = d["n_states"], d["n_actions"]
     phase1 = art["phase1"].arrays
@@ -221,9 +223,14 @@ def extend_imported_tabular(
     arrays["ends"] = demonstrated_ends(demos.final_state, demos.absorbed, relation, S)
     info["controls"] = [*info["controls"], "log-likelihood"]
     if completion == "optimal-value":
+        # the undemonstrated endings' cost folded in first (the expected value of a step's
+        # ending, exact on the model), so the completed table holds it and no ends are kept
         P, terminal = env_model(env_id, S, A)
+        ending = d["gamma"] * P[:, :, terminal] @ terminal_values(arrays.pop("ends"), d["gamma"])[terminal]
         for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
-            arrays[name] = optimal_value_completion(arrays[name], P, gamma=d["gamma"], terminal=terminal)
+            arrays[name] = optimal_value_completion(
+                arrays[name] + ending, P, gamma=d["gamma"], terminal=terminal
+            )
     demonstrated = np.zeros((S, A), dtype=bool)
     demonstrated[kept["points/state"], kept["points/action"]] = True
     features = art["demos"]["state_features"] if "state_features" in art["demos"].arrays else None
@@ -237,7 +244,10 @@ def extend_imported_tabular(
         else "none: the tabular fit is uniform at undemonstrated states, their rows the fill",
         "coverage": coverage_info(features, demonstrated_states),
         "termination": termination_info(demos.absorbed)
-        | {"undemonstrated_end": UNDEMONSTRATED_END, "ends": int(arrays["ends"].sum())},
+        | {
+            "undemonstrated_end": UNDEMONSTRATED_END,
+            "ends": int(demonstrated_ends(demos.final_state, demos.absorbed, relation, S).sum()),
+        },
         "training": AS_PLACED,
     }
     return arrays, info

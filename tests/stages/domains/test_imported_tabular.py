@@ -279,8 +279,9 @@ def test_placed_support_is_the_band_above_the_midpoint_to_the_rest(relation):
 
 def test_the_completion_on_frozenlake_has_the_placed_rewards_optimal_policies():
     """`--complete optimal-value --env FrozenLake-v1`: every table R (the reward and each control)
-    becomes Q*_R - V*_R on the lake's model (value iteration here, gamma the demonstrations'): 0 at
-    an optimal action and below it elsewhere; "support" is still read off the placed reward."""
+    becomes Q*_R - V*_R on the lake's model (value iteration here, gamma the demonstrations'), R
+    with the cost of the undemonstrated endings folded in: 0 at an optimal action and below it
+    elsewhere; "support" is still read off the placed reward."""
     import gymnasium as gym
 
     art = tabular_art([True, True, True, False], seed=7, n_states=16, n_actions=4)
@@ -296,8 +297,16 @@ def test_the_completion_on_frozenlake_has_the_placed_rewards_optimal_policies():
                 P[s, a, s2] += p
                 terminal[s2] |= bool(done) and p > 0
     assert info["completion"] == "optimal-value"
+    assert "ends" in plain and "ends" not in arrays  # the completed tables hold the endings' cost
+    cost = np.zeros((16, 4))  # by a loop: gamma times the expected cost of an undemonstrated ending
+    for s, moves in gym.make("FrozenLake-v1").unwrapped.P.items():
+        for a, outcomes in moves.items():
+            for p, s2, _, done in outcomes:
+                if done and not plain["ends"][s2]:
+                    cost[s, a] += 0.9 * p * (-0.5 * 0.01 / (1 - 0.9))
+    assert cost.min() < 0
     for name in ("reward", "controls/support", "controls/negated", "controls/log-likelihood"):
-        R, v = plain[name], np.zeros(16)
+        R, v = plain[name] + cost, np.zeros(16)
         for _ in range(5000):
             v = np.where(terminal, 0.0, (R + 0.9 * P @ np.where(terminal, 0.0, v)).max(axis=1))
         q = R + 0.9 * P @ np.where(terminal, 0.0, v)
