@@ -50,7 +50,8 @@ Jobs = Annotated[
     int,
     typer.Option(
         help="Processes for the independent runs (four rooms: one per reward and weight; car: one "
-        "per run); default: this machine's cores. The results do not depend on it.",
+        "per run; evaluate --env on continuous states: one per run and reward); default: this "
+        "machine's cores. The results do not depend on it.",
         min=1,
     ),
 ]

@@ -96,11 +96,8 @@ class FlatForest:
         self.is_leaf = self.left == np.arange(len(self.left))
         self.roots = starts
         self.depth = max(t.max_depth for t in trees)
-        # one record a node, so the compiled traversal reads one cache line a visit
-        self.nodes = np.zeros(len(self.left), dtype=NODE)
-        for name, column in (("left", self.left), ("right", self.right), ("feature", self.feature)):
-            self.nodes[name] = column
-        self.nodes["leaf"], self.nodes["threshold"] = self.is_leaf, self.threshold
+        # the compiled traversal's records: 16 bytes a node (`packed_nodes`)
+        self.nodes = packed_nodes(self.left, self.right, self.feature, self.threshold, self.is_leaf)
 
     def with_values(self, value: np.ndarray) -> FlatForest:
         """The same trees with other node values (the frozen structure's refitted leaves)."""
@@ -121,7 +118,7 @@ class FlatForest:
         size): compiled (`compiled_leaves`) where numba is installed, else by the vectorised
         traversal (`numpy_leaves`); the same comparisons in double precision, the same leaves."""
         x = np.ascontiguousarray(x, dtype=float)
-        if COMPILED is not None:
+        if COMPILED is not None and self.nodes is not None:
             return COMPILED(x, self.roots, self.nodes)
         return self.numpy_leaves(x)
 
@@ -136,16 +133,33 @@ class FlatForest:
         return node
 
 
-NODE = np.dtype(
-    [("left", np.int64), ("right", np.int64), ("feature", np.int32), ("leaf", np.int32), ("threshold", float)]
-)
+NODE = np.dtype([("threshold", float), ("right", np.int32), ("feature", np.int32)])
+
+
+def packed_nodes(
+    left: np.ndarray, right: np.ndarray, feature: np.ndarray, threshold: np.ndarray, is_leaf: np.ndarray
+) -> np.ndarray | None:
+    """(N,) `NODE` records of a flattened forest's nodes (global left, right, feature,
+    threshold, is_leaf (N,) each), 16 bytes a node against 32 with both children: the left child
+    is not stored, since scikit-learn grows its trees depth first and puts every internal node's
+    left child just after it (checked here); the feature is -1 at a leaf. None where a forest
+    breaks that order (or has 2^31 nodes): the numpy traversal then serves."""
+    n = np.arange(len(left))
+    if len(left) >= 2**31 or not np.array_equal(left[~is_leaf], n[~is_leaf] + 1):
+        return None
+    nodes = np.zeros(len(left), dtype=NODE)
+    nodes["threshold"] = threshold
+    nodes["right"] = np.where(is_leaf, 0, right)
+    nodes["feature"] = np.where(is_leaf, -1, feature)
+    return nodes
 
 
 def compiled_traversal():
     """The leaves of a flattened forest by a compiled loop (numba, cached on disk), or None where
     numba is not installed: tree by tree (the nodes near a root stay in cache across the batch),
     each sample down from the root while the node is not a leaf, left where x[feature] <=
-    threshold (NaN goes right, as in the numpy traversal): the same comparisons, the same leaves.
+    threshold (NaN goes right, as in the numpy traversal), over 16-byte `packed_nodes` records:
+    the same comparisons, the same leaves.
     A rollout batch of 10 states through 50 trees of 16,000 samples takes about 150 us against
     the numpy traversal's 960 us (docs/performance.md); the visits are memory-bound."""
     try:
@@ -159,8 +173,8 @@ def compiled_traversal():
         for t in range(roots.shape[0]):
             for i in range(x.shape[0]):
                 n = roots[t]
-                while nodes[n].leaf == 0:
-                    n = nodes[n].left if x[i, nodes[n].feature] <= nodes[n].threshold else nodes[n].right
+                while nodes[n].feature >= 0:  # an internal node: its left child is n + 1
+                    n = n + 1 if x[i, nodes[n].feature] <= nodes[n].threshold else nodes[n].right
                 out[i, t] = n
         return out
 

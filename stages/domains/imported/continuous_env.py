@@ -4,6 +4,8 @@ reward, the recovered one and its controls, each greedy policy scored by the env
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -116,23 +118,30 @@ def env_fqi_evaluation(
     policy and BC rolled out from the greedy policies' reset seeds) and the normalised returns
     and termination shares (`stages.domains.base.reference_scores`).
 
-    `progress` after the random samples of each run and after every FQI iteration of every
-    condition, its fraction by time with each kind of unit (samples, an iteration that grows
-    trees, one that refits leaves, the references) costed at its own measured mean
-    (`stages.common.pace.PacedWork`): the time left counts the work left, growths included."""
-    import gymnasium as gym
+    The (run, condition) fits are independent (each its run's samples and FQI seed, its own
+    greedy rollouts): with `n_jobs` > 1 they run in that many processes
+    (`stages.common.parallel.parallel_map`), each growing its trees on one core, the same
+    arrays as one process (tested); with 1 in this process, the trees on one core.
 
+    `progress` after the random samples of each run and after every FQI iteration of every
+    condition (in processes: after each fit, all its iterations at once), its fraction by time
+    with each kind of unit (samples, an iteration that grows trees, one that refits leaves, the
+    references) costed at its own measured mean (`stages.common.pace.PacedWork`): the time left
+    counts the work left, growths included."""
     from stages.common.pace import PacedWork
-    from stages.domains.envs import greedy_episodes, random_transitions
-    from stages.learners.fqi import LEARNERS, FQIConfig, fitted_q_iteration, grows_at
+    from stages.common.parallel import parallel_map
+    from stages.domains.envs import random_transitions
+    from stages.learners.fqi import LEARNERS, FQIConfig, grows_at
 
     def make_env():
+        import gymnasium as gym
+
         return gym.make(env_id)
 
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, iterations))
     ended = np.zeros((len(labels), runs, iterations))  # the share of greedy episodes terminated
-    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=n_jobs, **LEARNERS[fqi])
+    config = FQIConfig(iterations=iterations, gamma=gamma, n_jobs=1, **LEARNERS[fqi])
     grows = sum(grows_at(config, k) for k in range(1, iterations + 1))
     fits = runs * len(labels)
     pace = PacedWork(
@@ -141,7 +150,7 @@ def env_fqi_evaluation(
     total, done = fits * iterations, [0]
     progress(0.0, f"0/{total} FQI iterations")
     demo = demonstrated_transitions(demos)
-    bases = []
+    bases, tasks = [], []
     for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
         sample_seed, fqi_seed, eval_seed = stream.spawn(3)
         rnd = random_transitions(make_env, samples, np.random.default_rng(sample_seed))
@@ -149,33 +158,117 @@ def env_fqi_evaluation(
         base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
         bases.append(base)
         progress(pace.finished("samples"), f"{done[0]}/{total} FQI iterations, run {r + 1}/{runs}")
-        for m, label in enumerate(labels):
-            if label == "env reward":
-                reward = r_env
-            else:
-                reward = models[label].transition_reward(s, a.astype(float), s2, done_s, gamma=gamma)
-
-            def record(k, q, m=m, r=r, base=base):
-                ret, term = greedy_episodes(make_env, q, rollouts, base, max_steps)
-                out[m, r, k - 1], ended[m, r, k - 1] = ret.mean(), term.mean()
-                done[0] += 1
-                kind = "grow" if grows_at(config, k) else "refit"
-                progress(pace.finished(kind), f"{done[0]}/{total} FQI iterations, run {r + 1}/{runs}")
-
-            fitted_q_iteration(
-                s,
-                a,
-                reward,
-                s2,
-                done_s,
-                n_actions=int(a.max()) + 1 if len(a) else 1,
-                config=config,
-                rng=np.random.default_rng(fqi_seed),
-                callback=record,
+        for label in labels:
+            reward = (
+                r_env
+                if label == "env reward"
+                else models[label].transition_reward(s, a.astype(float), s2, done_s, gamma=gamma)
             )
-    references = rollout_references(make_env, demos, bases, rollouts, max_steps, has_rewards, seed)
+            tasks.append(
+                ConditionFit(env_id, (s, a, reward, s2, done_s), config, fqi_seed, base, rollouts, max_steps)
+            )
+
+    def iteration_done(k: int, r: int) -> None:
+        done[0] += 1
+        kind = "grow" if grows_at(config, k) else "refit"
+        progress(pace.finished(kind), f"{done[0]}/{total} FQI iterations, run {r + 1}/{runs}")
+
+    refs = References(env_id, demos, bases, rollouts, max_steps, has_rewards, seed)
+    if n_jobs <= 1:
+        for i, task in enumerate(tasks):
+            r, m = divmod(i, len(labels))
+            out[m, r], ended[m, r] = fit_condition(task, on_iteration=lambda k, r=r: iteration_done(k, r))
+        references = refs.run()
+    else:  # the references first, beside the first fit, so that no process waits for them at the end
+        results = parallel_map(run_task, [refs, *tasks], jobs=n_jobs)
+        references = next(results)
+        for i, (ret, term) in enumerate(results):
+            r, m = divmod(i, len(labels))
+            out[m, r], ended[m, r] = ret, term
+            for k in range(1, iterations + 1):
+                iteration_done(k, r)
     progress(pace.finished("references"), "references: random policy, BC")
     return evaluation_outcome(env_id, labels, out, ended, references)
+
+
+@dataclass(frozen=True)
+class References:
+    """`rollout_references` of an evaluation as a task of its own (`run_task`)."""
+
+    env_id: str
+    demos: Demonstrations
+    bases: list[int]
+    rollouts: int
+    max_steps: int
+    has_rewards: bool
+    seed: int
+
+    def run(self) -> dict:
+        def make_env():
+            import gymnasium as gym
+
+            return gym.make(self.env_id)
+
+        return rollout_references(
+            make_env, self.demos, self.bases, self.rollouts, self.max_steps, self.has_rewards, self.seed
+        )
+
+
+def run_task(task: References | ConditionFit) -> Any:
+    """What a worker process of `env_fqi_evaluation` does with one task."""
+    return task.run() if isinstance(task, References) else fit_condition(task)
+
+
+@dataclass(frozen=True)
+class ConditionFit:
+    """One (run, condition) of `env_fqi_evaluation`: the FQI samples (states (n, d), action
+    indices (n,), the condition's rewards (n,), next states (n, d), absorbing (n,)), the FQI
+    configuration and seed, and the greedy rollouts' first reset seed and count."""
+
+    env_id: str
+    samples: tuple[np.ndarray, ...]
+    config: Any
+    fqi_seed: np.random.SeedSequence
+    base: int
+    rollouts: int
+    max_steps: int
+
+
+def fit_condition(
+    task: ConditionFit, on_iteration: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """FQI on one (run, condition)'s samples and, after every iteration k, its greedy policy's mean
+    return and terminated share over the task's rollouts (`stages.domains.envs.greedy_episodes`),
+    `on_iteration(k)` after each: (iterations,) each."""
+    from stages.domains import envs
+    from stages.learners import fqi
+
+    def make_env():
+        import gymnasium as gym
+
+        return gym.make(task.env_id)
+
+    ret, term = np.zeros(task.config.iterations), np.zeros(task.config.iterations)
+    s, a, reward, s2, done = task.samples
+
+    def record(k, q):
+        returns, ends = envs.greedy_episodes(make_env, q, task.rollouts, task.base, task.max_steps)
+        ret[k - 1], term[k - 1] = returns.mean(), ends.mean()
+        if on_iteration is not None:
+            on_iteration(k)
+
+    fqi.fitted_q_iteration(
+        s,
+        a,
+        reward,
+        s2,
+        done,
+        n_actions=int(a.max()) + 1 if len(a) else 1,
+        config=task.config,
+        rng=np.random.default_rng(task.fqi_seed),
+        callback=record,
+    )
+    return ret, term
 
 
 def rollout_references(

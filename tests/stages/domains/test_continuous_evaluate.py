@@ -80,9 +80,10 @@ def balancing_demonstrations(episodes: int, seed: int):
 
 def test_fqi_on_an_environment_reports_references_and_paced_progress():
     """Progress at the start, after each run's samples, after every FQI iteration of every
-    condition and after the references, its fraction rising to 1; the references (demonstrator
-    from the rewards, random and BC from the greedy policies' reset seeds) and the last 10% of
-    the iterations; one seed in, the same numbers out."""
+    condition (in two processes after each fit) and after the references, its fraction rising
+    to 1; the references (demonstrator from the rewards, random and BC from the greedy policies'
+    reset seeds) and the last 10% of the iterations; one seed in, the same numbers out, in one
+    process or two."""
     from stages.domains.imported.continuous_env import env_fqi_evaluation
     from tests.stages.domains.test_reward_wrapper import cart_pole_model
 
@@ -90,7 +91,7 @@ def test_fqi_on_an_environment_reports_references_and_paced_progress():
     model = cart_pole_model(np.random.default_rng(0))
     calls = []
 
-    def run(progress):
+    def run(progress, n_jobs=1):
         return env_fqi_evaluation(
             "CartPole-v1",
             demos,
@@ -101,7 +102,7 @@ def test_fqi_on_an_environment_reports_references_and_paced_progress():
             samples=60,
             rollouts=2,
             max_steps=40,
-            n_jobs=1,
+            n_jobs=n_jobs,
             seed=5,
             progress=progress,
             fqi="regrow",
@@ -112,8 +113,9 @@ def test_fqi_on_an_environment_reports_references_and_paced_progress():
     assert len(calls) == 1 + 2 + 2 * 2 * 3 + 1
     fractions = [f for f, _ in calls]
     assert fractions[0] == 0.0 and fractions[-1] == 1.0 and all(np.diff(fractions) >= -1e-12)
-    assert [w for _, w in calls[1:4]] == [
+    assert [w for _, w in calls[1:5]] == [  # every run's samples, then the fits
         "0/12 FQI iterations, run 1/2",
+        "0/12 FQI iterations, run 2/2",
         "1/12 FQI iterations, run 1/2",
         "2/12 FQI iterations, run 1/2",
     ]
@@ -128,6 +130,15 @@ def test_fqi_on_an_environment_reports_references_and_paced_progress():
     assert arrays["terminated_share"].shape == (2, 2, 3)
     again = run(lambda *a: None)[1]
     assert again["references"] == refs and again["normalised_return"] == info["normalised_return"]
+    # in two processes, one (run, condition) fit each at a time: the same arrays, and progress
+    # after each fit for all its iterations, still rising to 1
+    calls.clear()
+    arrays2, info2 = run(lambda fraction, what="": calls.append((fraction, what)), n_jobs=2)
+    for key in arrays:
+        np.testing.assert_array_equal(arrays2[key], arrays[key], strict=True)
+    assert info2 == info
+    assert len(calls) == 1 + 2 + 2 * 2 * 3 + 1 and calls[-1][0] == 1.0
+    assert all(np.diff([f for f, _ in calls]) >= -1e-12)
 
 
 def test_fqi_evaluation_hands_fqi_its_configuration_and_summarises_every_iteration(monkeypatch):
@@ -230,13 +241,13 @@ def test_fqi_evaluation_scores_each_iteration_in_its_place_with_the_named_learne
         samples=10,
         rollouts=2,
         max_steps=10,
-        n_jobs=3,
+        n_jobs=1,  # in this process, where the recorders are
         seed=1,
         progress=lambda *a: None,
         fqi="regrow",
     )
-    expected = fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=3, **fqi.LEARNERS["regrow"])
-    assert expected != fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=3)
+    expected = fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=1, **fqi.LEARNERS["regrow"])
+    assert expected != fqi.FQIConfig(iterations=3, gamma=0.7, n_jobs=1)
     assert configs == [(expected, 2)] * 4
     order = [(r, m, k) for r in range(2) for m in range(2) for k in range(3)]  # runs, conditions, iterations
     for i, (r, m, k) in enumerate(order, start=1):

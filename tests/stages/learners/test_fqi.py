@@ -38,8 +38,29 @@ def test_the_compiled_traversal_reaches_the_numpy_traversals_leaves():
     on_split = rng.normal(size=(len(internal), 3))
     on_split[np.arange(len(internal)), flat.feature[internal]] = flat.threshold[internal]
     query = np.vstack([query, on_split, np.full((1, 3), np.nan)])
+    assert flat.nodes is not None  # scikit-learn's depth-first order: the packed records serve
     np.testing.assert_array_equal(flat.leaves(query), flat.numpy_leaves(query))
     assert flat.is_leaf[flat.leaves(query)].all()
+
+
+def test_packed_nodes_drop_the_left_child_only_where_it_follows_its_parent():
+    """A tree 0 -> (1, 4), 1 -> (2, 3) in depth-first order: 16-byte records with the right child
+    and the feature, -1 at the leaves; the same tree numbered otherwise (a left child not just
+    after its parent) is refused (None), and the forest's leaves then come from the numpy
+    traversal."""
+    from stages.learners.fqi import NODE, packed_nodes
+
+    left = np.array([1, 2, 2, 3, 4])  # leaves point to themselves, as FlatForest's do
+    right = np.array([4, 3, 2, 3, 4])
+    feature, threshold = np.array([1, 0, 0, 0, 0]), np.array([0.5, -1.0, 0.0, 0.0, 0.0])
+    is_leaf = np.array([False, False, True, True, True])
+    nodes = packed_nodes(left, right, feature, threshold, is_leaf)
+    assert NODE.itemsize == 16 and nodes.dtype == NODE
+    np.testing.assert_array_equal(nodes["right"], [4, 3, 0, 0, 0])
+    np.testing.assert_array_equal(nodes["feature"], [1, 0, -1, -1, -1])
+    np.testing.assert_array_equal(nodes["threshold"], threshold)
+    swapped = np.array([4, 2, 2, 3, 4]), np.array([1, 3, 2, 3, 4])  # node 0's children swapped
+    assert packed_nodes(*swapped, feature, threshold, is_leaf) is None
 
 
 def test_fqi_equals_value_iteration_on_a_deterministic_chain():
