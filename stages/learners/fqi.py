@@ -160,8 +160,9 @@ def compiled_traversal():
     each sample down from the root while the node is not a leaf, left where x[feature] <=
     threshold (NaN goes right, as in the numpy traversal), over 16-byte `packed_nodes` records:
     the same comparisons, the same leaves.
-    A rollout batch of 10 states through 50 trees of 16,000 samples takes about 150 us against
-    the numpy traversal's 960 us (docs/performance.md); the visits are memory-bound."""
+    A rollout batch of 10 states through 50 trees of 16,000 samples takes about 80 us (150-180
+    with 32-byte records) against the numpy traversal's 960 us (docs/performance.md); the visits
+    are memory-bound."""
     try:
         from numba import njit
     except ImportError:  # numba is a dependency; without it the numpy traversal serves
