@@ -194,6 +194,18 @@ def demonstrated_ranking(reward: np.ndarray, demonstrated: np.ndarray) -> tuple[
     return float((hit & alone).mean()), float((hit & ~alone).mean())
 
 
+def with_ending(
+    reward: np.ndarray, model: TabularReward | RewardModel, next_states, absorbing, gamma: float
+) -> np.ndarray:
+    """`reward` (m,), a fresh array of R(s, a), with `gamma * model.terminal_value(s')` added
+    where the step is absorbing (next_states (m,) or (m, d), absorbing (m,) bool): the one
+    `transition_reward` of every reward model."""
+    done = np.asarray(absorbing, dtype=bool)
+    if done.any():
+        reward[done] += gamma * model.terminal_value(np.asarray(next_states)[done], gamma=gamma)
+    return reward
+
+
 class TabularReward:
     """A tabular extended reward (four rooms' merged R(s, a), shape (S, A)) as a callable
     `R(states (m,), actions (m,)) -> (m,)` that refuses indices outside the table. An imported
@@ -256,11 +268,8 @@ class TabularReward:
         next_states (m,) indices, absorbing (m,) bool; a truncation is no ending): the reward
         evaluate's SARSA and `stages.domains.envs.RecoveredReward` give a step. Without `ends`
         R(s, a) alone, whatever gamma (None included)."""
-        reward = self(states, actions).copy()
-        done = np.asarray(absorbing, dtype=bool)
-        if done.any() and self.ends is not None:
-            reward[done] += gamma * self.terminal_value(np.asarray(next_states)[done], gamma=gamma)
-        return reward
+        reward = self(states, actions)
+        return reward if self.ends is None else with_ending(reward, self, next_states, absorbing, gamma)
 
     def state_only(self) -> TabularReward:
         """The state-only form r(s) = max_a R(s, a) for every action (the form AIRL argues
@@ -437,11 +446,7 @@ class RewardModel:
         the model's value of ending there must come with the step). states and next_states
         (m, d), actions (m,), absorbing (m,) bool. What `evaluate --env`'s and car's FQI train on
         and what the gymnasium wrappers (`stages.domains.envs`) give: one reward inside and out."""
-        reward = self(states, actions)
-        done = np.asarray(absorbing, dtype=bool)
-        if done.any():
-            reward[done] += gamma * self.terminal_value(np.asarray(next_states, float)[done], gamma=gamma)
-        return reward
+        return with_ending(self(states, actions), self, next_states, absorbing, gamma)
 
     def terminal_value(self, states: np.ndarray, *, gamma: float) -> np.ndarray:
         """(m,) the value of arriving in the absorbing states (m, d): 0 within `terminal_radius`
