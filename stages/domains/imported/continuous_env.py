@@ -24,6 +24,17 @@ from stages.domains.base import (
 from stages.learners.rollouts import Demonstrations
 
 
+def env_maker(env_id: str) -> Callable[[], Any]:
+    """A function making a fresh `gym.make(env_id)` each call (gymnasium imported on the first)."""
+
+    def make_env():
+        import gymnasium as gym
+
+        return gym.make(env_id)
+
+    return make_env
+
+
 def check_box_env(env_id: str, state_dim: int, n_actions: int) -> None:
     """UserError unless `env_id` makes a gymnasium environment with Box (d,) observations and
     Discrete(A) actions matching the demonstrations'."""
@@ -133,11 +144,7 @@ def env_fqi_evaluation(
     from stages.domains.envs import random_transitions
     from stages.learners.fqi import LEARNERS, FQIConfig, grows_at
 
-    def make_env():
-        import gymnasium as gym
-
-        return gym.make(env_id)
-
+    make_env = env_maker(env_id)
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, iterations))
     ended = np.zeros((len(labels), runs, iterations))  # the share of greedy episodes terminated
@@ -204,13 +211,14 @@ class References:
     seed: int
 
     def run(self) -> dict:
-        def make_env():
-            import gymnasium as gym
-
-            return gym.make(self.env_id)
-
         return rollout_references(
-            make_env, self.demos, self.bases, self.rollouts, self.max_steps, self.has_rewards, self.seed
+            env_maker(self.env_id),
+            self.demos,
+            self.bases,
+            self.rollouts,
+            self.max_steps,
+            self.has_rewards,
+            self.seed,
         )
 
 
@@ -243,11 +251,7 @@ def fit_condition(
     from stages.domains import envs
     from stages.learners import fqi
 
-    def make_env():
-        import gymnasium as gym
-
-        return gym.make(task.env_id)
-
+    make_env = env_maker(task.env_id)
     ret, term = np.zeros(task.config.iterations), np.zeros(task.config.iterations)
     s, a, reward, s2, done = task.samples
 
@@ -337,14 +341,10 @@ def env_dqn_evaluation(
     under the environment's own reward over `rollouts` episodes, the same reset seeds for every
     condition. Returns and info as `env_fqi_evaluation`'s, checkpoints in place of iterations:
     (m, runs, checkpoints), the references and the contrasts."""
-    import gymnasium as gym
-
     from stages.domains.envs import RecoveredReward, policy_episodes
     from stages.learners.dqn import dqn_learning_curve
 
-    def make_env():
-        return gym.make(env_id)
-
+    make_env = env_maker(env_id)
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, checkpoints))
     ended = np.zeros((len(labels), runs, checkpoints))

@@ -220,13 +220,15 @@ def extend_imported_tabular(
         arrays[name] = np.where(demonstrated_states[:, None], placed, unseen)
     arrays["controls/log-likelihood"] = termination_scaled(log_pi, pi_hat >= 1.0 / A - 1e-12, relation)
     arrays["support"] = on_support & demonstrated_states[:, None]  # the merged pairs in the band
-    arrays["ends"] = demonstrated_ends(demos.final_state, demos.absorbed, relation, S)
+    ends = demonstrated_ends(demos.final_state, demos.absorbed, relation, S)
+    arrays["ends"] = ends
     info["controls"] = [*info["controls"], "log-likelihood"]
     if completion == "optimal-value":
         # the undemonstrated endings' cost folded in first (the expected value of a step's
         # ending, exact on the model), so the completed table holds it and no ends are kept
+        del arrays["ends"]
         P, terminal = env_model(env_id, S, A)
-        ending = d["gamma"] * P[:, :, terminal] @ terminal_values(arrays.pop("ends"), d["gamma"])[terminal]
+        ending = d["gamma"] * P[:, :, terminal] @ terminal_values(ends, d["gamma"])[terminal]
         for name in ("reward", *(f"controls/{c}" for c in info["controls"])):
             arrays[name] = optimal_value_completion(
                 arrays[name] + ending, P, gamma=d["gamma"], terminal=terminal
@@ -246,7 +248,7 @@ def extend_imported_tabular(
         "termination": termination_info(demos.absorbed)
         | {
             "undemonstrated_end": UNDEMONSTRATED_END,
-            "ends": int(demonstrated_ends(demos.final_state, demos.absorbed, relation, S).sum()),
+            "ends": int(ends.sum()),
         },
         "training": AS_PLACED,
     }
