@@ -197,3 +197,24 @@ def test_an_undemonstrated_ending_costs_less_than_never_ending(tmp_path):
     eternity = np.where(g["ends"], 0.0, -1.0 / (1.0 - 0.99))
     reward = g["reward"] + 0.99 * (moves - going_on) @ eternity
     assert set(trapped_starts(reward, w, states).tolist()) == set(states.tolist())
+
+
+def test_the_lava_corridors_reward_reaches_the_goal_from_other_starts_and_round_the_moved_lava(tmp_path):
+    """The reward recovered on LavaCorridor, with its undemonstrated-ending cost, solved exactly
+    on changed layouts (the transfer suite's cases): from every start spread over the map
+    (LavaCorridorAnywhere, every floor cell and heading) it reaches the goal, where the table
+    alone traps the never-walked row facing the lava; with the lava strip moved one cell along
+    (LavaCorridorMoved) it reaches the goal from every start of the map. It does not know the
+    moved lava: from the one cell above the new lava where the expert used to step down, it steps
+    in (the expert's action, now wrong), so every state of the moved map is not asked."""
+    w = gridworlds.world("lavacorridor")
+    anywhere = gridworlds.world("lavacorridor", starts="anywhere")
+    moved = gridworlds.world("lavacorridor-moved")
+    for seed in (0, 1):
+        (tmp_path / str(seed)).mkdir()
+        arrays = gridworlds.demonstrations(w, episodes=50, noise=0.1, seed=seed)
+        g = default_chain(tmp_path / str(seed), arrays)["extend"]
+        assert len(anywhere.start_states) > 4 * len(w.start_states)
+        assert trapped_starts(g["reward"], anywhere, ends=g["ends"]).tolist() == []
+        assert len(trapped_starts(g["reward"], anywhere)) > 0  # every ending worth 0: traps
+        assert trapped_starts(g["reward"], moved, ends=g["ends"]).tolist() == []
