@@ -25,8 +25,8 @@ that the report can say what the method's own values add (SPEC section 6):
 - **The value of an ending no demonstration showed** (`demonstrated_ends`, `terminal_values`):
   a learner's step into an absorbing state that no demonstration ended in (a seeker's
   demonstrations only: an avoider's falls are not its goal) is worth
-  `-UNDEMONSTRATED_END * m / (1 - gamma)` more than one into a demonstrated ending — half of
-  staying for ever at the support band's cheapest step. Without it every absorbing state is
+  `-UNDEMONSTRATED_END * m / (1 - gamma)` more than one into a demonstrated ending — nine
+  tenths of staying for ever at the support band's cheapest step. Without it every absorbing state is
   worth 0 to a seeker's table, and beside LavaCorridor's lava one step into it ends the costs
   sooner than the way round to the goal. The penalty is less than any loop costs for ever (at
   least m a step), so ending anywhere still beats never ending: it cannot trap a state from
@@ -57,10 +57,14 @@ from scipy.special import log_softmax, softmax
 STEP_MARGIN = 0.01
 # The cost of ending in an absorbing state no demonstration ended in, as a share of the value of
 # staying on the support for ever at its band's cheapest step, m / (1 - gamma). Below 1, so that
-# ending anywhere beats every loop; chosen on the suite's seeds 0-9 (docs/choices.md): the
-# no-trap check's LavaCorridor traps 56 -> 12 at 0.3, -> 1 at 0.5 and 0.9 (the one: a lava cell
-# the noisy expert ended in), none new on the other tabular tasks.
-UNDEMONSTRATED_END = 0.5
+# ending anywhere beats every loop (at 1, ending after a cheapest step ties with looping on such
+# steps for ever). The suite's choice seeds cannot tell 0.5 to 0.99 apart (the no-trap check's
+# LavaCorridor traps, seeds 0-9: 56 at 0, 12 at 0.3, 1 from 0.5 to 0.99; seeds 20-29: 45, 8, 2;
+# the ones left are lava cells the noisy expert itself ended in, a demonstrated ending); report
+# seed 15 showed 0.5 too weak (a detour whose first, off-support turn costs 0.7 lost to the
+# lava: 6 cells), hence the largest value that keeps a tenth of the bound's margin, reported on
+# the fresh seeds 30-39 (docs/choices.md).
+UNDEMONSTRATED_END = 0.9
 
 
 def demonstrated_counts(

@@ -1053,7 +1053,7 @@ def test_env_evaluation_hands_each_table_to_sarsa_and_summarises_its_returns(mon
             "dynamics": "the table",
             "rescale": info["rescale"],
             "undemonstrated_end": {
-                "value": -0.5 * 0.01 / (1 - config.gamma),
+                "value": -0.9 * 0.01 / (1 - config.gamma),
                 "labels": list(paying),
             },
             "final_mean_return": {lab: float(ret[i, :, -tail:].mean()) for i, lab in enumerate(labels)},

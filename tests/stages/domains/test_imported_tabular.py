@@ -199,7 +199,7 @@ def expected_extension(art, *, share: float, fill: str) -> tuple[dict, dict]:
             "absorbed": int(np.sum(d["absorbed"])),
             "episodes": 4,
             "step_margin": M,
-            "undemonstrated_end": 0.5,
+            "undemonstrated_end": 0.9,
             "ends": int(arrays["ends"].sum()),
         },
         "training": "as placed",
@@ -303,7 +303,7 @@ def test_the_completion_on_frozenlake_has_the_placed_rewards_optimal_policies():
         for a, outcomes in moves.items():
             for p, s2, _, done in outcomes:
                 if done and not plain["ends"][s2]:
-                    cost[s, a] += 0.9 * p * (-0.5 * 0.01 / (1 - 0.9))
+                    cost[s, a] += 0.9 * p * (-0.9 * 0.01 / (1 - 0.9))
     assert cost.min() < 0
     for name in ("reward", "controls/support", "controls/negated", "controls/log-likelihood"):
         R, v = plain[name] + cost, np.zeros(16)

@@ -413,10 +413,10 @@ def test_demonstrated_ends_are_a_seekers_absorbed_final_states_and_none_of_an_av
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.9, 0.99])
-def test_an_undemonstrated_ending_costs_half_the_supports_cheapest_eternity(gamma):
+def test_an_undemonstrated_ending_costs_nine_tenths_of_the_supports_cheapest_eternity(gamma):
     ends = np.array([False, True, False])
-    want = -0.5 * 0.01 / (1.0 - gamma)
-    assert UNDEMONSTRATED_END == 0.5 and STEP_MARGIN == 0.01
+    want = -0.9 * 0.01 / (1.0 - gamma)
+    assert UNDEMONSTRATED_END == 0.9 and STEP_MARGIN == 0.01
     np.testing.assert_allclose(terminal_values(ends, gamma), [want, 0.0, want], rtol=1e-15, atol=0)
     for bad in (1.0, -0.1):
         with pytest.raises(ValueError, match=r"^gamma must be in \[0, 1\), got"):
@@ -441,7 +441,7 @@ def test_beside_an_undemonstrated_ending_the_way_round_to_the_demonstrated_one_w
     """A corridor off the support (every step -3m, the fitted expert's cheapest off-support
     step): from the cell beside the lava the lava ends the costs at once, worth -3m, against
     -3m (1 - gamma^n) / (1 - gamma) for the n steps to the goal. With the lava an undemonstrated
-    ending (-0.5 m / (1 - gamma) on arrival) the way round wins from every cell; the values of
+    ending (-0.9 m / (1 - gamma) on arrival) the way round wins from every cell; the values of
     both policies by hand, and the no-trap check, agree."""
     from stages.common.tables import optimal_q, table_arrays, trapped_states, with_terminal_value
 
@@ -455,7 +455,7 @@ def test_beside_an_undemonstrated_ending_the_way_round_to_the_demonstrated_one_w
     q = optimal_q(with_terminal_value(reward, moves, going_on, terminal, gamma), going_on, gamma)
     route = -c * (1 - gamma**n) / (1 - gamma)
     assert q[0, 1] == pytest.approx(route, rel=1e-9)
-    assert q[0, 0] == pytest.approx(-c - gamma * 0.5 * STEP_MARGIN / (1 - gamma), rel=1e-12)
+    assert q[0, 0] == pytest.approx(-c - gamma * UNDEMONSTRATED_END * STEP_MARGIN / (1 - gamma), rel=1e-12)
     np.testing.assert_array_equal(q[:n].argmax(axis=1), 1)
     reached, trapped = trapped_states(model, reward, gamma, terminal=terminal)
     assert reached[:n].all() and not trapped.any()
@@ -463,6 +463,75 @@ def test_beside_an_undemonstrated_ending_the_way_round_to_the_demonstrated_one_w
     assert q0[0, 0] == pytest.approx(-c) and q0[0, 0] > q0[0, 1]
     _, trapped = trapped_states(model, reward, gamma)
     assert trapped[0] and not trapped[n - 1]
+
+
+def _beside_the_lava(route: int, turn: float, forward: float) -> tuple[dict, np.ndarray, np.ndarray]:
+    """State 0 faces the lava (state route + 1, absorbing, undemonstrated) off the support:
+    action 0 steps in (cost `forward`), action 1 turns (cost `turn`) onto the support, states
+    1..route, where action 1 goes on at the band's cheapest step m and the last one enters the
+    goal (state route + 2, the demonstrated ending); action 0 there stays put off the support
+    (cost 1). Returns (model, reward (S, 2), ends (S,))."""
+    lava, goal = route + 1, route + 2
+    model: dict = {0: {0: [(1.0, lava, 0.0, True)], 1: [(1.0, 1, 0.0, False)]}}
+    for s in range(1, route + 1):
+        model[s] = {
+            0: [(1.0, s, 0.0, False)],
+            1: [(1.0, s + 1, 0.0, False) if s < route else (1.0, goal, 1.0, True)],
+        }
+    for s in (lava, goal):
+        model[s] = {a: [(1.0, s, 0.0, True)] for a in (0, 1)}
+    reward = np.zeros((route + 3, 2))
+    reward[0] = [-forward, -turn]
+    reward[1 : route + 1] = [-1.0, -STEP_MARGIN]
+    ends = np.zeros(route + 3, bool)
+    ends[goal] = True
+    return model, reward, ends
+
+
+def test_beside_the_lava_an_off_support_turn_onto_the_support_beats_the_undemonstrated_ending():
+    """LavaCorridor's report seed 15, by hand: facing the lava in the row the expert never
+    walked, the fitted expert's rows price stepping in at 0.17 and the turn onto the walked row
+    at 0.7; the walked row then costs m a step for 6 steps to the goal. The way round is worth
+    -0.7 - gamma m (1 - gamma^6) / (1 - gamma) = -0.80; the lava -0.17 - gamma u m / (1 - gamma):
+    -0.67 at u = 0.5 (the lava wins: trapped), -1.06 at the default 0.9 (the way round wins)."""
+    from stages.common.tables import optimal_q, table_arrays, trapped_states, with_terminal_value
+
+    gamma, route = 0.99, 6
+    model, reward, ends = _beside_the_lava(route, turn=0.7, forward=0.17)
+    _, moves, going_on = table_arrays(model, route + 3, 2)
+    way_round = -0.7 - gamma * STEP_MARGIN * (1 - gamma**route) / (1 - gamma)
+    half = np.where(ends, 0.0, -0.5 * STEP_MARGIN / (1 - gamma))
+    for u, terminal, trapped_at_0 in ((0.9, terminal_values(ends, gamma), False), (0.5, half, True)):
+        q = optimal_q(with_terminal_value(reward, moves, going_on, terminal, gamma), going_on, gamma)
+        assert q[0, 1] == pytest.approx(way_round, rel=1e-9)
+        assert q[0, 0] == pytest.approx(-0.17 - gamma * u * STEP_MARGIN / (1 - gamma), rel=1e-12)
+        _, trapped = trapped_states(model, reward, gamma, terminal=terminal)
+        assert bool(trapped[0]) is trapped_at_0 and not trapped[1 : route + 1].any()
+
+
+@pytest.mark.parametrize("gamma", [0.9, 0.99])
+def test_ending_after_a_cheapest_step_beats_looping_on_cheapest_steps_for_ever(gamma):
+    """One state, two actions at the support band's cheapest step m: stay for ever (worth
+    -m / (1 - gamma)) or end in an undemonstrated absorbing state (worth -m + gamma terminal).
+    Ending wins at the default cost (it is below the bound, 1); at the bound they tie."""
+    from stages.common.tables import optimal_q, table_arrays, with_terminal_value
+
+    model = {
+        0: {0: [(1.0, 0, 0.0, False)], 1: [(1.0, 1, 0.0, True)]},
+        1: {a: [(1.0, 1, 0.0, True)] for a in (0, 1)},
+    }
+    reward = np.full((2, 2), -STEP_MARGIN)
+    _, moves, going_on = table_arrays(model, 2, 2)
+    ends = np.zeros(2, bool)
+    q = optimal_q(
+        with_terminal_value(reward, moves, going_on, terminal_values(ends, gamma), gamma), going_on, gamma
+    )
+    forever = -STEP_MARGIN / (1 - gamma)  # the value of staying for ever
+    assert q[0, 1] == pytest.approx(-STEP_MARGIN * (1 + gamma * UNDEMONSTRATED_END / (1 - gamma)), rel=1e-12)
+    assert q[0, 1] > forever + 0.05 * STEP_MARGIN * gamma / (1 - gamma) and q[0].argmax() == 1
+    tie = with_terminal_value(reward, moves, going_on, np.full(2, -STEP_MARGIN / (1 - gamma)), gamma)
+    q = optimal_q(tie, going_on, gamma)
+    assert q[0, 1] == pytest.approx(forever, rel=1e-9) and q[0, 0] == pytest.approx(forever, rel=1e-9)
 
 
 def test_with_terminal_value_against_a_loop_over_the_outcomes():
