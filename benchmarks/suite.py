@@ -102,6 +102,7 @@ SMALL_DEMOS = {
     "mountaincar": 8,
     "acrobot": 8,
     "cartpole": 3,
+    "lunarlander": 5,
 }
 
 
@@ -183,6 +184,8 @@ def stage_commands(
     evaluate += ["--seed", str(seed)]
     if task.tabular:
         evaluate += ["--runs", str(settings.tabular_runs), "--episodes", str(settings.tabular_episodes)]
+    elif task.evaluate_options:  # a learner of its own (LunarLander: DQN)
+        evaluate += list(task.evaluate_options)
     else:
         evaluate += ["--runs", str(settings.continuous_runs)]
         evaluate += ["--iterations", str(settings.continuous_iterations)]

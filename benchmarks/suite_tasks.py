@@ -20,6 +20,10 @@ as a new user would record their own demonstrations:
 - Acrobot-v1: energy pumping on the second joint (torque +1 while its angular velocity is
   positive, else -1), which swings the tip above the bar in about 100 steps; one option.
 - CartPole-v1: a linear controller, push right when theta + 0.5 theta_dot > 0; one option.
+- LunarLander-v3 (8-d, 4 actions; the `box2d` extra): gymnasium's own `heuristic` controller;
+  one option; 30 demonstrations. Evaluated with `--learner dqn` (the `sb3` extra: stable-
+  baselines3's DQN with rl-baselines3-zoo's LunarLander settings, 100,000 steps, one run),
+  since FQI on random transitions does not learn it even from its own reward (issue 29).
 
 Option labels go into the step infos as `option` (the option acting at the step the info comes
 with) and `option_terminated` (an option was chosen there; False at reset, as recorders write it
@@ -114,6 +118,8 @@ class Task:
     features: Callable[[object], np.ndarray] | None = None  # tabular: (S, f) state features
     import_options: tuple[str, ...] = ()  # what `demos import` needs beyond the defaults
     make_kwargs: dict = field(default_factory=dict)
+    # continuous: `evaluate`'s learner options in place of the suite's FQI runs and iterations
+    evaluate_options: tuple[str, ...] = ()
 
     def make(self):
         """The environment, capped at MAX_STEPS steps when gymnasium gives it no time limit."""
@@ -148,6 +154,14 @@ def _gridworld(env) -> Expert:
     return Expert(lambda s: int(policy[s]), (lambda s: w.option_of(s)) if w.n_options > 1 else None)
 
 
+def _lander(env) -> Expert:
+    """gymnasium's heuristic LunarLander controller (PID on the angle and the hover height)."""
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    lander = env.unwrapped
+    return Expert(lambda o: int(heuristic(lander, np.asarray(o))))
+
+
 def _world_features(env) -> np.ndarray:
     return env.unwrapped.world.features()
 
@@ -171,6 +185,9 @@ TASKS: dict[str, Task] = {
         Task("mountaincar", mountain_car.ENV_ID, False, 20, lambda env: Expert(mountain_car.pump)),
         Task("acrobot", "Acrobot-v1", False, 20, lambda env: Expert(lambda o: 2 if o[5] > 0 else 0)),
         Task("cartpole", "CartPole-v1", False, 6, lambda env: Expert(lambda o: int(o[2] + 0.5 * o[3] > 0))),
+        Task("lunarlander", "LunarLander-v3", False, 30, _lander,
+             evaluate_options=("--learner", "dqn", "--steps", "100000", "--iterations", "10",
+                               "--runs", "1", "--rollouts", "10")),
     )
 }  # fmt: skip
 

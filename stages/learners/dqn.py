@@ -11,8 +11,9 @@ one machine.
 
 DQN_SETTINGS are rl-baselines3-zoo's for MountainCar-v0 (a network of two 256-unit layers, a
 learning rate of 4e-3, a replay buffer of 10,000, training every 16 steps with 8 gradient steps,
-exploration down to 7% over the first 20% of the steps), the settings issue 29 measured SB3 with;
-docs/choices.md says what they were chosen on.
+exploration down to 7% over the first 20% of the steps), the settings issue 29 measured SB3 with,
+used for every environment the zoo's table here (`ZOO_SETTINGS`, by the environment's name without
+its version) does not name; docs/choices.md says what they were chosen on.
 """
 
 from __future__ import annotations
@@ -35,6 +36,37 @@ DQN_SETTINGS: dict[str, Any] = {
     "exploration_final_eps": 0.07,
     "policy_kwargs": {"net_arch": [256, 256]},
 }
+
+
+# rl-baselines3-zoo's tuned DQN settings (hyperparams/dqn.yml) for the environments named, by
+# name without the version: LunarLander-v2's (the zoo's commit ce95481; 100,000 steps there),
+# which on the choice seeds 0-2 took DQN on LunarLander-v3's own reward to 0.69, 0.82 and 0.84 of
+# a noisy heuristic lander (10% random actions) at 100,000 steps, about 6.5 min a run on one core
+# (docs/choices.md).
+ZOO_SETTINGS: dict[str, dict[str, Any]] = {
+    "LunarLander": {
+        "learning_rate": 6.3e-4,
+        "batch_size": 128,
+        "buffer_size": 50_000,
+        "learning_starts": 0,
+        "gamma": 0.99,
+        "target_update_interval": 250,
+        "train_freq": 4,
+        "gradient_steps": -1,
+        "exploration_fraction": 0.12,
+        "exploration_final_eps": 0.1,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
+}
+
+
+def settings_for(env_id: str) -> tuple[str, dict[str, Any]]:
+    """(the settings' name, the settings) DQN trains with on `env_id` ("module:Name-vN" or
+    "Name-vN"): the zoo's for Name where `ZOO_SETTINGS` has them, else DQN_SETTINGS."""
+    name = env_id.rsplit(":", 1)[-1].rsplit("-v", 1)[0]
+    if name in ZOO_SETTINGS:
+        return f"rl-baselines3-zoo {name}", ZOO_SETTINGS[name]
+    return "rl-baselines3-zoo MountainCar, the default", DQN_SETTINGS
 
 
 def require_sb3() -> None:

@@ -342,9 +342,10 @@ def env_dqn_evaluation(
     condition. Returns and info as `env_fqi_evaluation`'s, checkpoints in place of iterations:
     (m, runs, checkpoints), the references and the contrasts."""
     from stages.domains.envs import RecoveredReward, policy_episodes
-    from stages.learners.dqn import dqn_learning_curve
+    from stages.learners.dqn import dqn_learning_curve, settings_for
 
     make_env = env_maker(env_id)
+    settings_name, settings = settings_for(env_id)
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, checkpoints))
     ended = np.zeros((len(labels), runs, checkpoints))
@@ -376,7 +377,9 @@ def env_dqn_evaluation(
                 steps=steps,
                 checkpoints=checkpoints,
                 seed=learner_seed,
+                settings=settings,
                 on_checkpoint=tick,
             )
     references = rollout_references(make_env, demos, bases, rollouts, max_steps, has_rewards, seed)
-    return evaluation_outcome(env_id, labels, out, ended, references, learner="dqn (stable-baselines3)")
+    learner = f"dqn (stable-baselines3; settings: {settings_name})"
+    return evaluation_outcome(env_id, labels, out, ended, references, learner=learner)

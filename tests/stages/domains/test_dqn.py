@@ -109,7 +109,8 @@ def test_dqn_evaluation_seeds_progress_and_arrays_with_the_learner_replaced(monk
 
     trained, rolled, states = [], [], []
 
-    def fake_curve(make_train_env, evaluate, *, steps, checkpoints, seed, on_checkpoint):
+    def fake_curve(make_train_env, evaluate, *, steps, checkpoints, seed, settings, on_checkpoint):
+        assert settings is dqn.DQN_SETTINGS  # CartPole: the zoo table here has none of its own
         trained.append((make_train_env(), steps, checkpoints, seed))
         for c in range(checkpoints):
             evaluate(lambda x: np.zeros(len(x), np.int64))
@@ -172,4 +173,44 @@ def test_dqn_evaluation_seeds_progress_and_arrays_with_the_learner_replaced(monk
         np.testing.assert_array_equal(arrays["returns"][m, r], np.arange(3) + 100.0 * j)
         np.testing.assert_array_equal(arrays["terminated_share"][m, r], np.full(3, j / 10))
     assert info["env"] == "CartPole-v1" and info["labels"] == ["env reward", "ocr-irl"]
-    assert info["learner"] == "dqn (stable-baselines3)"
+    assert info["learner"] == "dqn (stable-baselines3; settings: rl-baselines3-zoo MountainCar, the default)"
+
+
+def test_the_zoos_settings_for_an_environment_reach_its_dqn_and_the_rest_get_the_default(monkeypatch):
+    """`settings_for` names the zoo's settings by the environment's name without its version
+    (LunarLander's for LunarLander-v3, with or without a module), DQN_SETTINGS for any other; and
+    `env_dqn_evaluation` trains every condition with the environment's settings, saying which."""
+    from stages.domains.imported import continuous_env
+    from stages.learners import dqn
+
+    assert dqn.settings_for("LunarLander-v3") == (
+        "rl-baselines3-zoo LunarLander",
+        dqn.ZOO_SETTINGS["LunarLander"],
+    )
+    assert dqn.settings_for("gymnasium.envs.box2d:LunarLander-v2")[1] is dqn.ZOO_SETTINGS["LunarLander"]
+    assert dqn.settings_for("CartPole-v1")[1] is dqn.DQN_SETTINGS
+    assert dqn.ZOO_SETTINGS["LunarLander"]["gradient_steps"] == -1  # the zoo's: one per step taken
+    own = SMALL | {"learning_rate": 1e-3}
+    monkeypatch.setitem(dqn.ZOO_SETTINGS, "CartPole", own)
+    seen = []
+
+    def curve(make_train_env, evaluate, *, steps, checkpoints, seed, settings, on_checkpoint):
+        seen.append(settings)
+        return np.zeros(checkpoints), np.zeros(checkpoints)
+
+    monkeypatch.setattr("stages.learners.dqn.dqn_learning_curve", curve)
+    _, info = continuous_env.env_dqn_evaluation(
+        "CartPole-v1",
+        balancing_demonstrations(2, seed=1),
+        {"ocr-irl": cart_pole_model(np.random.default_rng(0))},
+        gamma=0.9,
+        runs=2,
+        steps=300,
+        checkpoints=2,
+        rollouts=1,
+        max_steps=10,
+        seed=3,
+        progress=lambda *a: None,
+    )
+    assert len(seen) == 4 and all(s is own for s in seen)
+    assert info["learner"] == "dqn (stable-baselines3; settings: rl-baselines3-zoo CartPole)"
