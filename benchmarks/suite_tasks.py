@@ -23,7 +23,7 @@ as a new user would record their own demonstrations:
 - LunarLander-v3 (8-d, 4 actions; the `box2d` extra): gymnasium's own `heuristic` controller;
   one option; 30 demonstrations. Evaluated with `--learner dqn` (the `sb3` extra: stable-
   baselines3's DQN with rl-baselines3-zoo's LunarLander settings, 100,000 steps, one run),
-  since FQI on random transitions does not learn it even from its own reward (issue 29).
+  since FQI on random transitions did not learn an 8-d lander even from its own reward (issue 29).
 
 Option labels go into the step infos as `option` (the option acting at the step the info comes
 with) and `option_terminated` (an option was chosen there; False at reset, as recorders write it
