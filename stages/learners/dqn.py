@@ -90,14 +90,18 @@ def dqn_learning_curve(
     """(checkpoints,) the mean return and the share of terminated episodes of the greedy policy at
     each checkpoint: a DQN trained on `make_train_env()` for `steps` steps (seeded with `seed`,
     one torch thread), `evaluate(act)` called after every steps / checkpoints steps with the
-    greedy policy `act(states (m, d)) -> (m,)` and returning (returns (e,), terminated (e,))."""
+    greedy policy `act(states (m, d)) -> (m,)` and returning (returns (e,), terminated (e,)).
+    Nothing is logged or written (SB3's default logger leaves an SB3-<date> folder in the
+    temporary directory at every learn call)."""
     import torch
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     torch.set_num_threads(1)
     env = make_train_env()
     model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **(settings or DQN_SETTINGS))
+    model.set_logger(Logger(folder=None, output_formats=[]))  # else learn leaves a folder in the temp dir
     marks = [round((c + 1) * steps / checkpoints) for c in range(checkpoints)]
     returns, ended = np.zeros(checkpoints), np.zeros(checkpoints)
     scored = [0]  # the checkpoints scored so far

@@ -385,7 +385,9 @@ class ContinuousDomain(Domain):
             control_labelled(self.reward_models(art["extend"])),
         )
         if p["learner"] == "dqn":
-            return env_dqn_evaluation(*data, steps=p["steps"], checkpoints=p["iterations"], **common)
+            return env_dqn_evaluation(
+                *data, steps=p["steps"], checkpoints=p["iterations"], n_jobs=p["n_jobs"], **common
+            )
         learner = {
             "iterations": p["iterations"],
             "samples": p["samples"],

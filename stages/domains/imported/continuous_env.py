@@ -222,9 +222,9 @@ class References:
         )
 
 
-def run_task(task: References | ConditionFit) -> Any:
-    """What a worker process of `env_fqi_evaluation` does with one task."""
-    return task.run() if isinstance(task, References) else fit_condition(task)
+def run_task(task: References | ConditionFit | DQNCondition) -> Any:
+    """What a worker process of `env_fqi_evaluation` or `env_dqn_evaluation` does with one task."""
+    return fit_condition(task) if isinstance(task, ConditionFit) else task.run()
 
 
 @dataclass(frozen=True)
@@ -319,6 +319,48 @@ def evaluation_outcome(
     return arrays, info
 
 
+@dataclass(frozen=True)
+class DQNCondition:
+    """One (run, condition) of `env_dqn_evaluation`: the environment, the reward model trained on
+    (None: the environment's own), the DQN's steps, checkpoints, seed and settings, and the
+    greedy policy's reset seeds and episode length."""
+
+    env_id: str
+    model: Any
+    gamma: float
+    steps: int
+    checkpoints: int
+    learner_seed: int
+    settings: dict[str, Any]
+    seeds: list[int]
+    max_steps: int
+
+    def run(self, on_checkpoint: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(checkpoints,) the greedy policy's mean return and terminated share at each checkpoint
+        (`stages.learners.dqn.dqn_learning_curve`), `on_checkpoint(c)` after each."""
+        from stages.domains.envs import RecoveredReward, policy_episodes
+        from stages.learners.dqn import dqn_learning_curve
+
+        make_env = env_maker(self.env_id)
+
+        def make_train_env():
+            env = make_env()
+            return env if self.model is None else RecoveredReward(env, self.model, gamma=self.gamma)
+
+        def evaluate(act):
+            return policy_episodes(make_env, lambda x, idx: act(x), self.seeds, self.max_steps)
+
+        return dqn_learning_curve(
+            make_train_env,
+            evaluate,
+            steps=self.steps,
+            checkpoints=self.checkpoints,
+            seed=self.learner_seed,
+            settings=self.settings,
+            on_checkpoint=on_checkpoint,
+        )
+
+
 def env_dqn_evaluation(
     env_id: str,
     demos: Demonstrations,
@@ -333,6 +375,7 @@ def env_dqn_evaluation(
     seed: int,
     progress: Progress,
     has_rewards: bool = False,
+    n_jobs: int = 1,
 ) -> tuple[Arrays, dict]:
     """`evaluate --env ID --learner dqn`: stable-baselines3's DQN (`stages.learners.dqn`) trained
     for `steps` steps on the environment with its own reward ("env reward") and with each reward
@@ -340,46 +383,50 @@ def env_dqn_evaluation(
     own stream of `seed`; at `checkpoints` evenly spaced points the greedy policy's mean return
     under the environment's own reward over `rollouts` episodes, the same reset seeds for every
     condition. Returns and info as `env_fqi_evaluation`'s, checkpoints in place of iterations:
-    (m, runs, checkpoints), the references and the contrasts."""
-    from stages.domains.envs import RecoveredReward, policy_episodes
-    from stages.learners.dqn import dqn_learning_curve, settings_for
+    (m, runs, checkpoints), the references and the contrasts.
 
-    make_env = env_maker(env_id)
+    The (run, condition) trainings are independent (`DQNCondition`, each with its own seed and
+    one torch thread): with `n_jobs` > 1 they run in that many processes, the references beside
+    the first (`stages.common.parallel.parallel_map`), the same arrays as one process (tested);
+    `progress` then after each training, all its checkpoints at once."""
+    from stages.common.parallel import parallel_map
+    from stages.learners.dqn import settings_for
+
     settings_name, settings = settings_for(env_id)
     labels = ["env reward", *models]
     out = np.zeros((len(labels), runs, checkpoints))
     ended = np.zeros((len(labels), runs, checkpoints))
     total, done = len(labels) * runs * checkpoints, [0]
     progress(0.0, f"0/{total} checkpoints")
-    bases = []
-    for r, stream in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+    bases, tasks = [], []
+    for stream in np.random.SeedSequence(seed).spawn(runs):
         train_seed, eval_seed = stream.spawn(2)
         base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
         bases.append(base)
-        seeds = [base + i for i in range(rollouts)]
         learner_seed = int(np.random.default_rng(train_seed).integers(2**31 - 1))
-        for m, label in enumerate(labels):
+        for label in labels:
+            model = None if label == "env reward" else models[label]
+            seeds = [base + i for i in range(rollouts)]
+            training = (steps, checkpoints, learner_seed, settings)
+            tasks.append(DQNCondition(env_id, model, gamma, *training, seeds, max_steps))
 
-            def make_train_env(label=label):
-                env = make_env()
-                return env if label == "env reward" else RecoveredReward(env, models[label], gamma=gamma)
+    def tick(r: int) -> None:
+        done[0] += 1
+        progress(done[0] / total, f"{done[0]}/{total} checkpoints, run {r + 1}/{runs}")
 
-            def evaluate(act, seeds=seeds):
-                return policy_episodes(make_env, lambda x, idx: act(x), seeds, max_steps)
-
-            def tick(c, r=r):
-                done[0] += 1
-                progress(done[0] / total, f"{done[0]}/{total} checkpoints, run {r + 1}/{runs}")
-
-            out[m, r], ended[m, r] = dqn_learning_curve(
-                make_train_env,
-                evaluate,
-                steps=steps,
-                checkpoints=checkpoints,
-                seed=learner_seed,
-                settings=settings,
-                on_checkpoint=tick,
-            )
-    references = rollout_references(make_env, demos, bases, rollouts, max_steps, has_rewards, seed)
+    refs = References(env_id, demos, bases, rollouts, max_steps, has_rewards, seed)
+    if n_jobs <= 1:
+        for i, task in enumerate(tasks):
+            r, m = divmod(i, len(labels))
+            out[m, r], ended[m, r] = task.run(on_checkpoint=lambda c, r=r: tick(r))
+        references = refs.run()
+    else:
+        results = parallel_map(run_task, [refs, *tasks], jobs=n_jobs)
+        references = next(results)
+        for i, (ret, term) in enumerate(results):
+            r, m = divmod(i, len(labels))
+            out[m, r], ended[m, r] = ret, term
+            for _ in range(checkpoints):
+                tick(r)
     learner = f"dqn (stable-baselines3; settings: {settings_name})"
     return evaluation_outcome(env_id, labels, out, ended, references, learner=learner)

@@ -53,29 +53,44 @@ def test_the_checkpoints_score_the_greedy_policy_at_their_steps_and_one_seed_rep
     np.testing.assert_array_equal(returns, again)
 
 
-def test_dqn_on_an_environment_trains_every_condition_and_reports_references(monkeypatch):
+def test_dqn_on_an_environment_trains_every_condition_and_reports_references(monkeypatch, tmp_path):
+    """Real DQN trainings: every condition learns and scores, the references are rolled out, two
+    processes give the same arrays as one, and SB3 leaves no log folder in the temporary
+    directory."""
     from stages.domains.imported.continuous_env import env_dqn_evaluation
 
     monkeypatch.setattr("stages.learners.dqn.DQN_SETTINGS", SMALL)
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
     demos = balancing_demonstrations(4, seed=7)
     model = cart_pole_model(np.random.default_rng(0))
-    arrays, info = env_dqn_evaluation(
-        "CartPole-v1",
-        demos,
-        {"ocr-irl": model},
-        gamma=0.9,
-        runs=1,
-        steps=300,
-        checkpoints=2,
-        rollouts=2,
-        max_steps=30,
-        seed=5,
-        progress=lambda *a: None,
-        has_rewards=True,
-    )
-    assert info["labels"] == ["env reward", "ocr-irl"] and arrays["returns"].shape == (2, 1, 2)
+
+    def evaluation(n_jobs):
+        return env_dqn_evaluation(
+            "CartPole-v1",
+            demos,
+            {"ocr-irl": model},
+            gamma=0.9,
+            runs=2,
+            steps=300,
+            checkpoints=2,
+            rollouts=2,
+            max_steps=30,
+            seed=5,
+            progress=lambda *a: None,
+            has_rewards=True,
+            n_jobs=n_jobs,
+        )
+
+    arrays, info = evaluation(1)
+    assert info["labels"] == ["env reward", "ocr-irl"] and arrays["returns"].shape == (2, 2, 2)
     assert np.isfinite(arrays["returns"]).all() and (arrays["returns"] > 0).all()  # CartPole: +1 a step
-    assert info["references"]["bc"]["episodes"] == 2 and info["learner"].startswith("dqn")
+    assert info["references"]["bc"]["episodes"] == 4 and info["learner"].startswith("dqn")
+    assert list(tmp_path.iterdir()) == []
+    in_processes, again = evaluation(2)
+    for key in ("returns", "terminated_share"):
+        np.testing.assert_array_equal(in_processes[key], arrays[key])
+    assert again["references"] == info["references"]
 
 
 def test_the_learner_option_reaches_dqn(monkeypatch):
@@ -93,6 +108,9 @@ def test_the_learner_option_reaches_dqn(monkeypatch):
     options = EvaluateOptions(env="CartPole-v1", learner="dqn", steps=1234, iterations=4, runs=2)
     continuous.ContinuousDomain().evaluate(art, options, seed=0, progress=lambda *a: None)
     assert seen["steps"] == 1234 and seen["checkpoints"] == 4 and seen["runs"] == 2
+    options = EvaluateOptions(env="CartPole-v1", learner="dqn", jobs=3)
+    continuous.ContinuousDomain().evaluate(art, options, seed=0, progress=lambda *a: None)
+    assert seen["n_jobs"] == 3  # --jobs: the conditions' trainings in processes
 
 
 def test_dqn_evaluation_seeds_progress_and_arrays_with_the_learner_replaced(monkeypatch):
