@@ -160,6 +160,15 @@ def backward_error(k_norm: float, x: np.ndarray, residual: np.ndarray, b_norm: n
     return float(err.max())
 
 
+class UnresolvedComplement(UserError):
+    """`range_complement`'s refusal: its a-posteriori residual is above the check's tolerance.
+    `basis` holds the W it found, for `phase2 --projection auto`'s cross-check against LSQR."""
+
+    def __init__(self, message: str, *, basis: np.ndarray) -> None:
+        super().__init__(message)
+        self.basis = basis
+
+
 def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) -> np.ndarray:
     """W (n, c): an orthonormal basis of range(L P)^perp = null(P L^T), the orthogonal complement
     of the span of the reward features (P = I - Q Q^T), so that P_Psi v = v - W W^T v.
@@ -180,8 +189,8 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
 
     This projects onto the exact range of Psi_raw: equal to phase 2's cut when no singular value
     of Psi_raw lies between rounding level and the cut (as on car on the hill), and checked a
-    posteriori, ||P L^T W||_F <= check_tol ||L||_1 sqrt(c), else a UserError names
-    `--projection truncated`.
+    posteriori, ||P L^T W||_F <= check_tol ||L||_1 sqrt(c), else an `UnresolvedComplement` (a
+    UserError) names `--projection truncated`.
     """
     n, r = Q.shape
     L = sp.csr_matrix(L)
@@ -246,8 +255,9 @@ def range_complement(L: sp.spmatrix, Q: np.ndarray, *, check_tol: float = 1e-6) 
     residual = np.sqrt(residual)
     bound = line_sum_norm(L, 1) * np.sqrt(max(W.shape[1], 1))
     if not residual <= check_tol * bound:
-        raise UserError(
+        raise UnresolvedComplement(
             f"the complement of the reward features is not resolved (residual {residual / bound:.2g}): "
-            "the shaping operator is too close to singular; use phase2 --projection truncated"
+            "the shaping operator is too close to singular; use phase2 --projection truncated",
+            basis=W,
         )
     return W

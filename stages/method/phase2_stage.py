@@ -24,10 +24,33 @@ TRUNCATED_MAX = 1000  # points up to which --projection auto applies phase 2's c
 LSQR_PROBE_SEED = 0  # the probe vector of phase 2's LSQR check (a Gaussian vector touches every direction)
 
 
+# The largest relative difference, on the probe vector, between the projections by an unresolved
+# complement and by LSQR that did not converge, below which `--projection auto` takes the
+# complement rather than the truncated projection's O(n^3). Two routes with different errors
+# that agree this well are each about that accurate: three orders below the support band's
+# width (STEP_MARGIN, 1% of the reward's range). LunarLander seed 12 (7,626 points; the suite):
+# the complement's residual 3.7e-6, LSQR stopped after 20,000 iterations (condition estimate
+# 1.5e8), the two 4.3e-6 apart on the probe and 2.9e-6 on select's reward (Spearman 1 - 2e-9);
+# the truncated fallback had not finished select in 24 min.
+COMPLEMENT_AGREEMENT = 1e-5
+
+
+def probe_vector(n: int) -> np.ndarray:
+    """(n,) phase 2's fixed Gaussian probe vector (a Gaussian vector touches every direction)."""
+    return np.random.default_rng(LSQR_PROBE_SEED).standard_normal(n)
+
+
 def lsqr_probe(L: sp.spmatrix, Q: np.ndarray) -> reduced.LsqrProjection:
-    """LSQR's projection of one fixed Gaussian vector (n,): whether select's will converge."""
-    v = np.random.default_rng(LSQR_PROBE_SEED).standard_normal(L.shape[0])
-    return reduced.lsqr_onto_features(L, Q, v)
+    """LSQR's projection of the probe vector (`probe_vector`): whether select's will converge."""
+    return reduced.lsqr_onto_features(L, Q, probe_vector(L.shape[0]))
+
+
+def complement_agreement(W: np.ndarray, probe: reduced.LsqrProjection, n: int) -> float:
+    """||P_W v - P_lsqr v|| / ||P_lsqr v|| for the probe vector v (n,): how far the complement
+    W's projection (`reduced.complement_projection`) is from LSQR's (`lsqr_probe`)."""
+    by_complement = reduced.complement_projection(W)(probe_vector(n))
+    scale = max(float(np.linalg.norm(probe.value)), np.finfo(float).tiny)
+    return float(np.linalg.norm(by_complement - probe.value)) / scale
 
 
 def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tuple[Arrays, dict]:
@@ -36,9 +59,12 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
     with `lsqr` select projects by LSQR (checked here on a probe vector); with `truncated` select
     applies phase 2's cut exactly by bidiagonalisation, O(n m^2). `auto` takes truncated up to
     TRUNCATED_MAX points; beyond, complement, else (its residual check fails, or I - L is not
-    stochastic) lsqr, else (LSQR does not converge) truncated; each fallback is noted."""
+    stochastic) lsqr, else (LSQR does not converge) the unresolved complement where it agrees
+    with LSQR's projection of the probe to COMPLEMENT_AGREEMENT, else truncated; each fallback
+    is noted."""
     n = len(phase1["points/mu"])
     notes = []
+    unresolved = None  # the basis of a complement whose residual check refused
     chosen = projection
     if projection == "auto":
         chosen = "truncated" if n <= TRUNCATED_MAX else "complement"
@@ -50,6 +76,7 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
         except UserError as err:
             if projection != "auto":
                 raise
+            unresolved = getattr(err, "basis", None)
             notes.append(f"auto fell back to lsqr: {str(err).split('; use')[0].split(': use')[0]}")
             chosen = "lsqr"
     if chosen == "lsqr":
@@ -60,6 +87,16 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
             return {}, {"projection": "lsqr", "complement_dim": None, "projection_note": note}
         if projection != "auto":
             raise UserError(f"LSQR did not converge ({found}): use phase2 --projection truncated")
+        if unresolved is not None:
+            apart = complement_agreement(unresolved, probe, n)
+            if apart <= COMPLEMENT_AGREEMENT:
+                notes.append(
+                    f"LSQR did not converge ({found}) but agrees with the complement on the probe "
+                    f"to {apart:.2g}: auto took the complement"
+                )
+                info = {"projection": "complement", "complement_dim": int(unresolved.shape[1])}
+                return {"range_complement": unresolved}, info | {"projection_note": "; ".join(notes)}
+            notes.append(f"the complement and LSQR are {apart:.2g} apart on the probe")
         notes.append(f"auto fell back to truncated: LSQR did not converge ({found})")
     note = "; ".join(notes) or None
     return {}, {"projection": "truncated", "complement_dim": None, "projection_note": note}

@@ -493,15 +493,9 @@ def test_complement_projection_on_the_command_line_matches_the_dense_path(tmp_pa
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
 
 
-def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path, monkeypatch):
-    """Car on the hill beyond auto's truncated size (lowered to 10 points) with a complement that
-    refuses (an impossible residual tolerance): phase 2 notes the fallback, its LSQR probe
-    converges, and select's reward by LSQR is the dense path's."""
-    import stages.method.complement
-    import stages.method.phase2_stage
-
-    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
-    monkeypatch.setattr(stages.method.phase2_stage, "TRUNCATED_MAX", 10)
+def reduced_and_dense_chains(tmp_path) -> tuple[dict, dict]:
+    """Car on the hill (8 noisy episodes) through phase 1, phase 2 and select (--hessian theta)
+    on the dense and on the reduced path: their artifacts (dense, reduced)."""
     demos = ["demos", "car-on-hill", "--episodes", "8", "--noise", "0.1", "--out", "d.h5"]
     assert invoke(demos, tmp_path).exit_code == 0
     for path in ("dense", "reduced"):
@@ -512,13 +506,73 @@ def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path,
         ):
             result = invoke(args, tmp_path)
             assert result.exit_code == 0, (args, result.stderr)
-    dense, reduced = read_artifact(tmp_path / "rdense.h5"), read_artifact(tmp_path / "rreduced.h5")
+    return read_artifact(tmp_path / "rdense.h5"), read_artifact(tmp_path / "rreduced.h5")
+
+
+def test_auto_projection_falls_back_to_lsqr_and_matches_the_dense_path(tmp_path, monkeypatch):
+    """Car on the hill beyond auto's truncated size (lowered to 10 points) with a complement that
+    refuses (an impossible residual tolerance): phase 2 notes the fallback, its LSQR probe
+    converges, and select's reward by LSQR is the dense path's."""
+    import stages.method.complement
+    import stages.method.phase2_stage
+
+    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.method.phase2_stage, "TRUNCATED_MAX", 10)
+    dense, reduced = reduced_and_dense_chains(tmp_path)
     info = reduced["phase2"].info
     assert info["projection"] == "lsqr" and "range_complement" not in reduced["phase2"].arrays
     assert (
         "auto fell back to lsqr" in info["projection_note"] and "probe converged" in info["projection_note"]
     )
     assert reduced["select"].info["projection"] == "lsqr"
+    a, b = dense["select"]["reward"], reduced["select"]["reward"]
+    assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
+
+
+def test_auto_projection_takes_an_unresolved_complement_that_lsqr_confirms(tmp_path, monkeypatch):
+    """Beyond auto's truncated size (lowered to 10 points), a complement whose residual check
+    refuses (an impossible tolerance) and an LSQR that is never trusted (LSQR_ERROR_MAX = 0): the
+    two agree on the probe, so phase 2 keeps the complement and says why, and select's reward is
+    the dense path's (LunarLander's 7,626 points had this case: the truncated fallback took
+    longer than 24 min)."""
+    import stages.method.complement
+    import stages.method.phase2_stage
+    import stages.method.reduced
+
+    monkeypatch.setattr(stages.method.complement.range_complement, "__kwdefaults__", {"check_tol": 0.0})
+    monkeypatch.setattr(stages.method.phase2_stage, "TRUNCATED_MAX", 10)
+    monkeypatch.setattr(stages.method.reduced, "LSQR_ERROR_MAX", 0.0)
+    dense, reduced = reduced_and_dense_chains(tmp_path)
+    info = reduced["phase2"].info
+    assert info["projection"] == "complement" and "range_complement" in reduced["phase2"].arrays
+    assert "agrees with the complement" in info["projection_note"]
+    assert info["complement_dim"] == reduced["phase2"]["range_complement"].shape[1]
+    assert reduced["select"].info["projection"] == "complement"
+    a, b = dense["select"]["reward"], reduced["select"]["reward"]
+    assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
+
+
+def test_auto_projection_refuses_a_complement_that_lsqr_contradicts(tmp_path, monkeypatch):
+    """The same, with the unresolved complement replaced by a wrong one (a random orthonormal
+    basis of its size): LSQR's probe contradicts it, phase 2 falls back to the truncated
+    projection, and select's reward is still the dense path's."""
+    import stages.method.complement as cm
+    import stages.method.phase2_stage
+    import stages.method.reduced
+
+    def wrong(L, Q, check_tol=1e-6):
+        W = cm.range_complement(L, Q)
+        random = np.linalg.qr(np.random.default_rng(0).normal(size=W.shape))[0]
+        raise cm.UnresolvedComplement("the complement of the reward features is not resolved", basis=random)
+
+    monkeypatch.setattr(stages.method.phase2_stage, "range_complement", wrong)
+    monkeypatch.setattr(stages.method.phase2_stage, "TRUNCATED_MAX", 10)
+    monkeypatch.setattr(stages.method.reduced, "LSQR_ERROR_MAX", 0.0)
+    dense, reduced = reduced_and_dense_chains(tmp_path)
+    info = reduced["phase2"].info
+    assert info["projection"] == "truncated" and "range_complement" not in reduced["phase2"].arrays
+    note = info["projection_note"]
+    assert "apart on the probe" in note and "fell back to truncated" in note
     a, b = dense["select"]["reward"], reduced["select"]["reward"]
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < 1e-8
 
