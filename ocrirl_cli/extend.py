@@ -133,6 +133,10 @@ def show(art: Artifact, out: str) -> None:
         if i.get("support_share"):
             share = f"{i['support_share']:.3g} of {i['support_k']}"
             rows.append(("least share of an action's neighbours", share))
+        if i.get("endings") is not None:
+            e = i["endings"]
+            ended = f"{e['confirmed']} of {e['demonstrated']} (another within the terminal radius)"
+            rows.append(("demonstrated endings kept", ended))
     else:
         rows = [
             ("fill", i["method"]),

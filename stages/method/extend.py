@@ -303,7 +303,8 @@ class RewardModel:
     share of the `support_k` nearest support points of s (any action): an action the expert took
     there less often than the share (by default 1/|A|, as often as a uniformly random policy
     would) is a noisy one.
-    With `terminal_states` (the absorbing states the demonstrations ended in) and
+    With `terminal_states` (the absorbing states the demonstrations ended in that another
+    demonstration's ending confirms: `stages.method.extend_stage.confirmed_endings`) and
     `terminal_radius`, `terminal_value` gives an absorbing next state that no demonstration
     reached the value of staying off the support for ever, `fill / (1 - gamma)`, and 0 to the
     demonstrated ones; `transition_reward` adds gamma times it to R(s, a) at a step into an

@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from stages.common.arrays import Arrays
 from stages.learners.rollouts import Demonstrations
@@ -101,6 +102,30 @@ SUPPORT_RADIUS_FACTOR = 2.0  # the support radius in median neighbour distances 
 TERMINAL_RADIUS_FACTOR = 5.0  # the demonstrated absorbing states' radius, in support radii
 
 
+# A demonstrated absorbing state counts as a demonstrated ending (worth 0 to a learner that
+# arrives within the terminal radius) only where this many of the demonstrations' endings,
+# itself included, lie within the terminal radius of it: confirmed by a second demonstration.
+# A noisy expert's accidents end in scattered states (LunarLander's crashes), its goal where
+# the others end too (landings come to rest on the pad). Choice seeds 0-9 of the suite (labels
+# from the data's last reward, for the count only): LunarLander keeps 181 of 223 landings and
+# 16 of 72 crashes, MountainCar 196 of 198 goal arrivals, Acrobot 194 of 200 (docs/choices.md).
+ENDING_CONFIRMATIONS = 2
+
+
+def confirmed_endings(ends: np.ndarray, *, state_scale: np.ndarray, radius: float) -> np.ndarray:
+    """(m,) bool: the demonstrated absorbing states ends (m, d) that at least ENDING_CONFIRMATIONS
+    of them (itself included) lie within `radius` of, in state units scaled by `state_scale`
+    (d,), as `RewardModel.terminal_value` measures; every one when none is confirmed (one
+    ending, or endings all apart: nothing tells a goal from an accident there)."""
+    ends = np.asarray(ends, float)
+    if len(ends) == 0:
+        return np.zeros(0, dtype=bool)
+    scaled = ends / np.asarray(state_scale, float)
+    counts = cKDTree(scaled).query_ball_point(scaled, r=radius, return_length=True)
+    confirmed = np.asarray(counts) >= ENDING_CONFIRMATIONS
+    return confirmed if confirmed.any() else np.ones(len(ends), dtype=bool)
+
+
 def extend_kernel(
     demos: Demonstrations,
     reward: np.ndarray,
@@ -156,13 +181,15 @@ def extend_kernel(
             support_radius = SUPPORT_RADIUS_FACTOR * median_neighbour_distance(
                 demos.state / np.asarray(state_scale, float), demos.action
             )
-        arrays["terminal_states"] = (
-            demos.final_state[demos.absorbed.astype(bool)] if terminal_states is None else terminal_states
-        )
+        ends = demos.final_state[demos.absorbed.astype(bool)] if terminal_states is None else terminal_states
+        terminal_radius = TERMINAL_RADIUS_FACTOR * support_radius
+        kept = confirmed_endings(ends, state_scale=state_scale, radius=terminal_radius)
+        arrays["terminal_states"] = np.asarray(ends)[kept]
         share = 1.0 / len(action_set) if support_share is None else support_share
         info |= {
             "support_radius": float(support_radius),
-            "terminal_radius": float(TERMINAL_RADIUS_FACTOR * support_radius),
+            "terminal_radius": float(terminal_radius),
+            "endings": {"demonstrated": len(ends), "confirmed": int(kept.sum())},
             "support_share": float(share),
             "support_k": k,
         }

@@ -652,3 +652,100 @@ def test_tabular_reward_pays_an_undemonstrated_ending_at_terminating_steps_only(
         TabularReward(table, ends=ends[:3])
     with pytest.raises(ValueError, match=r"^states\[0\] = 4 is not an index in 0..3$"):
         R.terminal_value(np.array([4]), gamma=0.9)
+
+
+def test_confirmed_endings_against_pairwise_distances():
+    """An ending counts where at least ENDING_CONFIRMATIONS endings (itself included) lie within
+    the radius in scaled units, counted here by brute force over all pairs; one exactly at the
+    radius counts (as `terminal_value` measures), and with none confirmed every ending is kept."""
+    from stages.method.extend_stage import ENDING_CONFIRMATIONS, confirmed_endings
+
+    rng = np.random.default_rng(5)
+    scale = np.array([2.0, 0.5, 10.0])
+    ends = rng.uniform(-1, 1, size=(40, 3)) * scale
+    for radius in (0.2, 0.3, 0.45):
+        x = ends / scale
+        counts = [sum(np.linalg.norm(x[i] - x[j]) <= radius for j in range(len(x))) for i in range(len(x))]
+        expected = np.array(counts) >= ENDING_CONFIRMATIONS
+        assert 0 < expected.sum() < len(ends)  # the radii split them
+        got = confirmed_endings(ends, state_scale=scale, radius=radius)
+        np.testing.assert_array_equal(got, expected)
+    pair = np.array([[0.0], [0.5], [3.0]])
+    np.testing.assert_array_equal(confirmed_endings(pair, state_scale=np.ones(1), radius=0.5), [1, 1, 0])
+    apart = np.array([[0.0], [1.0], [2.0]])
+    np.testing.assert_array_equal(confirmed_endings(apart, state_scale=np.ones(1), radius=0.5), [1, 1, 1])
+    assert confirmed_endings(np.zeros((0, 2)), state_scale=np.ones(2), radius=1.0).shape == (0,)
+
+
+def line_demonstrations(n_right: int, start_left: int):
+    """Demonstrations on the line x = i / 20 (i = 0..20), action 0 steps left and 1 right, the
+    episode absorbed at x = 0 or x = 1: n_right episodes from x = 0.5 walking right to x = 1, and
+    one from x = start_left / 20 walking left to x = 0 (a noisy expert's accident)."""
+    from stages.learners.rollouts import Demonstrations
+
+    episodes = [(list(range(10, 20)), 1, 20)] * n_right + [(list(range(start_left, 0, -1)), 0, 0)]
+    states, actions, finals, offsets = [], [], [], [0]
+    for cells, action, final in episodes:
+        states += [[c / 20] for c in cells]
+        actions += [action] * len(cells)
+        finals.append([final / 20])
+        offsets.append(offsets[-1] + len(cells))
+    T = len(actions)
+    return Demonstrations(
+        offsets=np.array(offsets),
+        option=np.zeros(T, np.int64),
+        state=np.array(states),
+        action=np.array(actions),
+        termination=np.zeros(T, bool),
+        reward=np.zeros(T),
+        final_state=np.array(finals),
+        absorbed=np.ones(len(episodes), bool),
+    )
+
+
+def line_optimal_actions(model, gamma: float) -> np.ndarray:
+    """(21,) the optimal action at each x = i / 20 under the model's transition reward, by value
+    iteration on the deterministic line (the steps into x = 0 and x = 1 absorbing)."""
+    x = np.arange(21)[:, None] / 20.0
+    V = np.zeros(21)
+    for _ in range(2000):
+        Q = np.empty((21, 2))
+        for a, step in ((0, -1), (1, 1)):
+            nxt = np.clip(np.arange(21) + step, 0, 20)
+            ends = (nxt == 0) | (nxt == 20)
+            r = model.transition_reward(x, np.full(21, float(a)), nxt[:, None] / 20.0, ends, gamma=gamma)
+            Q[:, a] = r + gamma * np.where(ends, 0.0, V[nxt])
+        V = Q.max(axis=1)
+    return Q.argmax(axis=1)
+
+
+@pytest.mark.parametrize("confirmations, expected", [(1, 0), (2, 1)])
+def test_a_learner_near_an_accident_heads_for_the_confirmed_goal(monkeypatch, confirmations, expected):
+    """On the line of `line_demonstrations` (four walks right to the goal at x = 1, one
+    accident walking left from x = 0.3 to x = 0), a learner at x = 0.25 under the extended
+    reward: with every demonstrated ending counted (ENDING_CONFIRMATIONS = 1) the accident
+    is worth the goal's 0 and 5 steps left beat 15, so the optimal policy walks into it; with
+    the default, the accident is unconfirmed, worth an off-support eternity, and the optimal
+    policy walks to the goal from every state."""
+    import stages.method.extend_stage as es
+
+    monkeypatch.setattr(es, "ENDING_CONFIRMATIONS", confirmations)
+    demos = line_demonstrations(4, start_left=6)
+    reward = np.full(len(demos.action), -0.01)
+    arrays, info = es.extend_kernel(
+        demos,
+        reward,
+        k=3,
+        sigma_s=0.05,
+        sigma_a=0.001,
+        state_scale=np.ones(1),
+        action_scale=1.0,
+        actions=np.array([0.0, 1.0]),
+        state_bounds=np.array([[0.0, 1.0]]),
+    )
+    assert info["endings"] == {"demonstrated": 5, "confirmed": 5 if confirmations == 1 else 4}
+    model = es.kernel_reward_models(arrays, info, actions=np.array([0.0, 1.0]), bounds=np.array([[0.0, 1.0]]))
+    policy = line_optimal_actions(model["ocr-irl"], gamma=0.99)
+    assert policy[5] == expected  # x = 0.25: 5 steps from the accident, 15 from the goal
+    if expected == 1:
+        np.testing.assert_array_equal(policy[1:20], 1)  # to the goal from every inner state
