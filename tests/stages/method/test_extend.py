@@ -719,7 +719,7 @@ def line_optimal_actions(model, gamma: float) -> np.ndarray:
     return Q.argmax(axis=1)
 
 
-@pytest.mark.parametrize("confirmations, expected", [(1, 0), (2, 1)])
+@pytest.mark.parametrize("confirmations, expected", [(1, 0), (None, 1)])
 def test_a_learner_near_an_accident_heads_for_the_confirmed_goal(monkeypatch, confirmations, expected):
     """On the line of `line_demonstrations` (four walks right to the goal at x = 1, one
     accident walking left from x = 0.3 to x = 0), a learner at x = 0.25 under the extended
@@ -729,7 +729,8 @@ def test_a_learner_near_an_accident_heads_for_the_confirmed_goal(monkeypatch, co
     policy walks to the goal from every state."""
     import stages.method.extend_stage as es
 
-    monkeypatch.setattr(es, "ENDING_CONFIRMATIONS", confirmations)
+    if confirmations is not None:  # None: the default
+        monkeypatch.setattr(es, "ENDING_CONFIRMATIONS", confirmations)
     demos = line_demonstrations(4, start_left=6)
     reward = np.full(len(demos.action), -0.01)
     arrays, info = es.extend_kernel(
