@@ -10,7 +10,7 @@ from stages.common.arrays import Arrays, csr_from
 from stages.common.errors import UserError
 from stages.method import phase2 as p2
 from stages.method import reduced
-from stages.method.complement import range_complement
+from stages.method.complement import UnresolvedComplement, range_complement
 
 
 def shaping_operator_of(phase1: Arrays, shaping: str) -> sp.csr_matrix:
@@ -45,10 +45,10 @@ def lsqr_probe(L: sp.spmatrix, Q: np.ndarray) -> reduced.LsqrProjection:
     return reduced.lsqr_onto_features(L, Q, probe_vector(L.shape[0]))
 
 
-def complement_agreement(W: np.ndarray, probe: reduced.LsqrProjection, n: int) -> float:
-    """||P_W v - P_lsqr v|| / ||P_lsqr v|| for the probe vector v (n,): how far the complement
-    W's projection (`reduced.complement_projection`) is from LSQR's (`lsqr_probe`)."""
-    by_complement = reduced.complement_projection(W)(probe_vector(n))
+def complement_agreement(W: np.ndarray, probe: reduced.LsqrProjection) -> float:
+    """||P_W v - P_lsqr v|| / ||P_lsqr v|| for the probe vector v (n,), W (n, c): how far the
+    complement W's projection (`reduced.complement_projection`) is from LSQR's (`lsqr_probe`)."""
+    by_complement = reduced.complement_projection(W)(probe_vector(W.shape[0]))
     scale = max(float(np.linalg.norm(probe.value)), np.finfo(float).tiny)
     return float(np.linalg.norm(by_complement - probe.value)) / scale
 
@@ -76,7 +76,7 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
         except UserError as err:
             if projection != "auto":
                 raise
-            unresolved = getattr(err, "basis", None)
+            unresolved = err.basis if isinstance(err, UnresolvedComplement) else None
             notes.append(f"auto fell back to lsqr: {str(err).split('; use')[0].split(': use')[0]}")
             chosen = "lsqr"
     if chosen == "lsqr":
@@ -88,7 +88,7 @@ def reduced_projection(phase1: Arrays, *, shaping: str, projection: str) -> tupl
         if projection != "auto":
             raise UserError(f"LSQR did not converge ({found}): use phase2 --projection truncated")
         if unresolved is not None:
-            apart = complement_agreement(unresolved, probe, n)
+            apart = complement_agreement(unresolved, probe)
             if apart <= COMPLEMENT_AGREEMENT:
                 notes.append(
                     f"LSQR did not converge ({found}) but agrees with the complement on the probe "

@@ -404,11 +404,21 @@ def env_dqn_evaluation(
         base = int(np.random.default_rng(eval_seed).integers(2**31 - rollouts))
         bases.append(base)
         learner_seed = int(np.random.default_rng(train_seed).integers(2**31 - 1))
-        for label in labels:
-            model = None if label == "env reward" else models[label]
-            seeds = [base + i for i in range(rollouts)]
-            training = (steps, checkpoints, learner_seed, settings)
-            tasks.append(DQNCondition(env_id, model, gamma, *training, seeds, max_steps))
+        seeds = [base + i for i in range(rollouts)]
+        tasks += [
+            DQNCondition(
+                env_id=env_id,
+                model=None if label == "env reward" else models[label],
+                gamma=gamma,
+                steps=steps,
+                checkpoints=checkpoints,
+                learner_seed=learner_seed,
+                settings=settings,
+                seeds=seeds,
+                max_steps=max_steps,
+            )
+            for label in labels
+        ]
 
     def tick(r: int) -> None:
         done[0] += 1
