@@ -750,3 +750,27 @@ def test_a_learner_near_an_accident_heads_for_the_confirmed_goal(monkeypatch, co
     assert policy[5] == expected  # x = 0.25: 5 steps from the accident, 15 from the goal
     if expected == 1:
         np.testing.assert_array_equal(policy[1:20], 1)  # to the goal from every inner state
+
+
+@pytest.mark.parametrize("start_left", [3, 9, 14])
+def test_with_the_accident_elsewhere_the_default_reaches_the_goal_from_every_state(start_left):
+    """The changed layouts of `line_demonstrations`: the accident's walk starts at x = 0.15, 0.45
+    or 0.7 (there it crosses the goal walks' states) and, by default, the optimal policy under the
+    extended reward walks to the goal from every inner state; the accident's ending is kept out."""
+    import stages.method.extend_stage as es
+
+    demos = line_demonstrations(4, start_left=start_left)
+    arrays, info = es.extend_kernel(
+        demos,
+        np.full(len(demos.action), -0.01),
+        k=3,
+        sigma_s=0.05,
+        sigma_a=0.001,
+        state_scale=np.ones(1),
+        action_scale=1.0,
+        actions=np.array([0.0, 1.0]),
+        state_bounds=np.array([[0.0, 1.0]]),
+    )
+    assert info["endings"] == {"demonstrated": 5, "confirmed": 4}
+    model = es.kernel_reward_models(arrays, info, actions=np.array([0.0, 1.0]), bounds=np.array([[0.0, 1.0]]))
+    np.testing.assert_array_equal(line_optimal_actions(model["ocr-irl"], gamma=0.99)[1:20], 1)
